@@ -1,0 +1,105 @@
+"""Static equilibrium by Newton iteration with a numerically perturbed stiffness matrix.
+
+This is the seed's method: start at the design position, compute the net force and
+torque on each stage, linearize there, step to where the linearized forces balance,
+and repeat. The stiffness is the derivative of the generalized forces with respect to
+the coordinates, found by perturbing each coordinate. The perturbation is taken along
+the imaginary axis (the complex-step derivative, Squire & Trapp 1998): dQ/dq =
+Im Q(q + i h) / h has no subtractive cancellation, so with h = 1e-30 it is exact to
+rounding, and the geometric stiffness of the static loads (the pendulum restoring
+forces) comes with it automatically.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from .mechanics import Assembly, Configuration
+from .rotations import rotation_vector
+
+COMPLEX_STEP = 1e-30
+
+
+class EquilibriumError(RuntimeError):
+    """The Newton iteration did not converge; the message lists the residual per stage."""
+
+
+@dataclass(frozen=True)
+class Equilibrium:
+    """The equilibrium configuration and how it was found."""
+
+    configuration: Configuration
+    iterations: int
+    history: list[float]              # largest residual before each step, N or N m
+    residual_force: dict[str, float]  # per free stage, N
+    residual_torque: dict[str, float]  # per free stage, N m
+    displacement: dict[str, np.ndarray]  # per free stage: COM translation (m), rotation (rad)
+
+    @property
+    def max_residual(self) -> float:
+        return max([*self.residual_force.values(), *self.residual_torque.values(), 0.0])
+
+    def __str__(self) -> str:
+        lines = [f"equilibrium in {self.iterations} Newton iteration(s), "
+                 f"max residual {self.max_residual:.3g} (N, N m)"]
+        for stage, d in self.displacement.items():
+            lines.append(f"  {stage:>12}: moved x,y,z = {_fmt(d[:3])} m, "
+                         f"roll,pitch,yaw = {_fmt(d[3:])} rad")
+        return "\n".join(lines)
+
+
+def _fmt(v) -> str:
+    return "(" + ", ".join(f"{x:+.3e}" for x in v) + ")"
+
+
+def stiffness(assembly: Assembly, c: Configuration) -> np.ndarray:
+    """K[i, j] = -dQ_i / dq_j over all coordinates (free, fixed and blade tips)."""
+    n = assembly.ndof
+    perturbed = c.moved(1j * COMPLEX_STEP * np.eye(n), assembly.nbody)
+    q = assembly.forces(perturbed)           # row j: forces with coordinate j perturbed
+    return -q.imag.T / COMPLEX_STEP
+
+
+def solve_equilibrium(assembly: Assembly, *, max_iterations: int = 30,
+                      tolerance: float = 1e-10) -> Equilibrium:
+    """Newton iteration from the design position.
+
+    Converged when every residual force is below ``tolerance`` times the total weight
+    of the free stages (and every torque below that times 1 m). Raises
+    EquilibriumError listing the residual force and torque per stage otherwise.
+    """
+    unknown = assembly.dof_kinds() != "fixed"
+    weight = float(np.sum(assembly.mass[~assembly.fixed]) * assembly.gravity) or 1.0
+    limit = tolerance * weight
+    c = assembly.design_configuration()
+    history = []
+    for iteration in range(max_iterations + 1):
+        residual = assembly.forces(c)[unknown]
+        history.append(float(np.max(np.abs(residual), initial=0.0)))
+        if history[-1] <= limit:
+            return _report(assembly, c, iteration, history)
+        if iteration == max_iterations:
+            break
+        k = stiffness(assembly, c)[np.ix_(unknown, unknown)]
+        step, *_ = np.linalg.lstsq(k, residual, rcond=1e-13)
+        dq = np.zeros(assembly.ndof)
+        dq[unknown] = step
+        c = c.moved(dq, assembly.nbody)
+    report = _report(assembly, c, max_iterations, history)
+    rows = "\n".join(f"  {s:>12}: force {report.residual_force[s]:.3e} N, "
+                     f"torque {report.residual_torque[s]:.3e} N m" for s in report.residual_force)
+    raise EquilibriumError(f"static equilibrium not found in {max_iterations} Newton iterations "
+                           f"(tolerance {limit:.3e} N); residual per stage:\n{rows}")
+
+
+def _report(a: Assembly, c: Configuration, iterations: int, history: list[float]) -> Equilibrium:
+    q = a.forces(c)[: 6 * a.nbody].reshape(a.nbody, 6)
+    free = [i for i in range(a.nbody) if not a.fixed[i]]
+    names = [a.body_names[i] for i in free]
+    return Equilibrium(
+        c, iterations, history,
+        {n: float(np.linalg.norm(q[i, :3])) for n, i in zip(names, free)},
+        {n: float(np.linalg.norm(q[i, 3:])) for n, i in zip(names, free)},
+        {n: np.concatenate([c.r[i] - a.design_com[i], rotation_vector(c.R[i])]) for n, i in zip(names, free)})

@@ -1,0 +1,38 @@
+"""The one error type a user sees for bad model input."""
+
+from __future__ import annotations
+
+
+class ModelError(ValueError):
+    """Bad model input, located as precisely as the source allows.
+
+    ``file`` is the model file (None for a model built in Python), ``key`` the dotted
+    key path inside it (``stages.top.mass``), ``line`` the 1-based line where the
+    format has one, and ``expected`` what would have been accepted.
+    """
+
+    def __init__(self, message: str, *, key: str | None = None, file: str | None = None,
+                 line: int | None = None, expected: str | None = None):
+        self.message = message
+        self.key = key
+        self.file = file
+        self.line = line
+        self.expected = expected
+        super().__init__(self._render())
+
+    def _render(self) -> str:
+        where = []
+        if self.file:
+            where.append(f"{self.file}" + (f":{self.line}" if self.line else ""))
+        if self.key:
+            where.append(f"at '{self.key}'")
+        text = (" ".join(where) + ": " if where else "") + self.message
+        if self.expected:
+            text += f" (expected {self.expected})"
+        return text
+
+    def located(self, *, file: str | None = None, line: int | None = None,
+                key: str | None = None) -> "ModelError":
+        """The same error with location details filled in where they were missing."""
+        return ModelError(self.message, key=self.key or key, file=self.file or file,
+                          line=self.line or line, expected=self.expected)

@@ -1,0 +1,132 @@
+"""Arithmetic expressions between named parameters, evaluated without ``eval``.
+
+A model file may write ``mass = "fmass"`` or ``stiffness = "0.5*(2*pi*f_u)**2*m_uim"``.
+The text is parsed by Python's ``ast`` module and walked here; only numbers, names,
+the arithmetic operators and a fixed list of math functions are accepted, so a model
+file can never run code.
+"""
+
+from __future__ import annotations
+
+import ast
+import math
+from functools import lru_cache
+from typing import Mapping
+
+from .errors import ModelError
+
+FUNCTIONS = {
+    "sqrt": math.sqrt, "sin": math.sin, "cos": math.cos, "tan": math.tan,
+    "asin": math.asin, "acos": math.acos, "atan": math.atan, "atan2": math.atan2,
+    "exp": math.exp, "log": math.log, "log10": math.log10, "abs": abs,
+    "min": min, "max": max, "hypot": math.hypot,
+    "radians": math.radians, "degrees": math.degrees,
+}
+CONSTANTS = {"pi": math.pi, "e": math.e}
+
+_BINARY = {
+    ast.Add: lambda a, b: a + b, ast.Sub: lambda a, b: a - b,
+    ast.Mult: lambda a, b: a * b, ast.Div: lambda a, b: a / b,
+    ast.Pow: lambda a, b: a ** b, ast.Mod: lambda a, b: a % b,
+}
+_UNARY = {ast.USub: lambda a: -a, ast.UAdd: lambda a: a}
+
+
+@lru_cache(maxsize=4096)
+def parse(text: str) -> ast.Expression:
+    """Parse and check an expression once; rebuilding a model re-uses the tree."""
+    try:
+        tree = ast.parse(text.strip(), mode="eval")
+    except SyntaxError as exc:
+        raise ModelError(f"cannot parse expression '{text}': {exc.msg}",
+                         expected="an arithmetic expression of numbers and parameter names") from None
+    for node in ast.walk(tree):
+        allowed = (ast.Expression, ast.BinOp, ast.UnaryOp, ast.Constant, ast.Name, ast.Load,
+                   ast.Call, *_BINARY, *_UNARY)
+        if not isinstance(node, allowed):
+            raise ModelError(f"expression '{text}' uses {type(node).__name__}, which is not allowed",
+                             expected="numbers, parameter names, + - * / ** %, and "
+                                      + ", ".join(sorted(FUNCTIONS)))
+        if isinstance(node, ast.Constant) and not isinstance(node.value, (int, float)):
+            raise ModelError(f"expression '{text}' contains the non-numeric constant {node.value!r}")
+        if isinstance(node, ast.Call):
+            if not isinstance(node.func, ast.Name) or node.func.id not in FUNCTIONS or node.keywords:
+                raise ModelError(f"expression '{text}' calls something that is not an allowed function",
+                                 expected=", ".join(sorted(FUNCTIONS)))
+    return tree
+
+
+def names(text: str) -> set[str]:
+    """The parameter names an expression refers to (functions and constants excluded)."""
+    tree = parse(text)
+    called = {n.func.id for n in ast.walk(tree) if isinstance(n, ast.Call)}
+    return {n.id for n in ast.walk(tree) if isinstance(n, ast.Name)} - called - set(CONSTANTS)
+
+
+def evaluate(text: str, scope: Mapping[str, float]) -> float:
+    """Value of an expression, with parameter values taken from ``scope``."""
+
+    def walk(node: ast.AST) -> float:
+        if isinstance(node, ast.Expression):
+            return walk(node.body)
+        if isinstance(node, ast.Constant):
+            return node.value
+        if isinstance(node, ast.Name):
+            if node.id in scope:
+                return scope[node.id]
+            if node.id in CONSTANTS:
+                return CONSTANTS[node.id]
+            raise ModelError(f"expression '{text}' names unknown parameter '{node.id}'",
+                             expected="a name defined under [parameters]")
+        if isinstance(node, ast.BinOp):
+            return _BINARY[type(node.op)](walk(node.left), walk(node.right))
+        if isinstance(node, ast.UnaryOp):
+            return _UNARY[type(node.op)](walk(node.operand))
+        if isinstance(node, ast.Call):
+            return FUNCTIONS[node.func.id](*(walk(a) for a in node.args))
+        raise AssertionError("parse() admitted a node it should have refused")
+
+    try:
+        return float(walk(parse(text)))
+    except (ZeroDivisionError, ValueError, OverflowError, TypeError) as exc:
+        if isinstance(exc, ModelError):
+            raise
+        raise ModelError(f"expression '{text}' cannot be evaluated: {exc}") from None
+
+
+def evaluate_parameters(parameters: Mapping[str, float | str]) -> dict[str, float]:
+    """Values of all parameters, each may refer to others (in any order, no cycles).
+
+    Raises ModelError with ``key='parameters.NAME'`` for an unknown name or a cycle.
+    """
+    values: dict[str, float] = {}
+    visiting: list[str] = []
+
+    def value_of(name: str) -> float:
+        if name in values:
+            return values[name]
+        if name in visiting:
+            cycle = " -> ".join(visiting[visiting.index(name):] + [name])
+            raise ModelError(f"parameters refer to each other in a cycle: {cycle}",
+                             key=f"parameters.{name}")
+        raw = parameters[name]
+        visiting.append(name)
+        try:
+            if isinstance(raw, str):
+                for dep in names(raw):
+                    if dep not in parameters:
+                        raise ModelError(f"expression '{raw}' names unknown parameter '{dep}'",
+                                         expected="a name defined under [parameters]")
+                    value_of(dep)
+                values[name] = evaluate(raw, values)
+            else:
+                values[name] = float(raw)
+        except ModelError as exc:
+            raise exc.located(key=f"parameters.{name}") from None
+        finally:
+            visiting.pop()
+        return values[name]
+
+    for name in parameters:
+        value_of(name)
+    return values

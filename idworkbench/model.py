@@ -1,0 +1,323 @@
+"""A model: named parameters and the seed's structures, with dotted addresses.
+
+A :class:`Model` is an immutable value. Every number in it has an address::
+
+    parameters.fmass            stages.top.com.z           springs.top_wire_1.stiffness
+    model.gravity               stages.uim.inertia.yy      springs.mount.stiffness.z.z
+
+``model.get(address)`` reads the evaluated value, ``model.with_values({address: v})``
+returns a changed copy (only the touched element is copied, so perturbing a parameter
+and rebuilding is cheap), and ``model.evaluate()`` turns every expression into a number.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+from dataclasses import dataclass, field
+from typing import Any, Iterable, Mapping
+
+import numpy as np
+
+from . import expressions
+from .elements import (DESIGN, Blade, GeneralSpring, Spring, Stage, Value, Wire, kind_of,
+                       value_fields)
+from .errors import ModelError
+
+SECTIONS = ("stages", "springs")
+
+
+@dataclass(frozen=True)
+class Source:
+    """Where a model came from: its file and the line of each key path in it."""
+
+    file: str | None = None
+    lines: Mapping[str, int] = field(default_factory=dict)
+
+    def line_of(self, key: str) -> int | None:
+        # An error in stages.top.com.z is reported at the line of the nearest key written.
+        parts = key.split(".")
+        for n in range(len(parts), 0, -1):
+            line = self.lines.get(".".join(parts[:n]))
+            if line:
+                return line
+        return None
+
+
+@dataclass(frozen=True)
+class Model:
+    """Parameters, stages and springs of a mechanical system (SI units throughout)."""
+
+    name: str = "model"
+    description: str = ""
+    gravity: Value = 9.81
+    parameters: Mapping[str, Value] = field(default_factory=dict)
+    stages: Mapping[str, Stage] = field(default_factory=dict)
+    springs: Mapping[str, Spring] = field(default_factory=dict)
+    source: Source = field(default_factory=Source, compare=False, repr=False)
+
+    # --- errors --------------------------------------------------------------------
+    def error(self, message: str, key: str | None = None, expected: str | None = None) -> ModelError:
+        """A ModelError located in this model's file, at ``key``."""
+        return ModelError(message, key=key, file=self.source.file,
+                          line=self.source.line_of(key) if key else None, expected=expected)
+
+    def _locate(self, exc: ModelError, key: str | None = None) -> ModelError:
+        key = exc.key or key
+        return exc.located(file=self.source.file, key=key,
+                           line=self.source.line_of(key) if key else None)
+
+    # --- addresses -----------------------------------------------------------------
+    def raw(self, address: str) -> Any:
+        """The value written at ``address``: a number, an expression or 'design'."""
+        section, rest = self._split(address)
+        if section == "parameters":
+            if rest not in self.parameters:
+                raise self.error(f"no parameter '{rest}'", address, "one of " + ", ".join(self.parameters))
+            return self.parameters[rest]
+        if section == "model":
+            if rest != "gravity":
+                raise self.error(f"no model quantity '{rest}'", address, "model.gravity")
+            return self.gravity
+        element, fname, comps = self._field(address)
+        value = getattr(element, fname.name)
+        for index in comps:
+            value = value[index]
+        return value
+
+    def get(self, address: str) -> float | np.ndarray:
+        """The evaluated value at ``address`` (a float, or an array for a vector field)."""
+        raw = self.raw(address)
+        scope = self.parameter_values()
+        try:
+            return _evaluate_value(raw, scope)
+        except ModelError as exc:
+            raise self._locate(exc, address) from None
+
+    def with_values(self, changes: Mapping[str, Value]) -> "Model":
+        """A copy with the values at the given addresses replaced (numbers or expressions)."""
+        model = self
+        for address, value in changes.items():
+            model = model._with_value(address, value)
+        return model
+
+    def _with_value(self, address: str, value: Value) -> "Model":
+        _check_value(value, address, self)
+        section, rest = self._split(address)
+        if section == "parameters":
+            if rest not in self.parameters:
+                raise self.error(f"no parameter '{rest}'", address)
+            return dataclasses.replace(self, parameters={**self.parameters, rest: value})
+        if section == "model":
+            self.raw(address)
+            return dataclasses.replace(self, gravity=value)
+        element, fname, comps = self._field(address)
+        new_field = _replace_in(getattr(element, fname.name), comps, value, self, address)
+        new_element = dataclasses.replace(element, **{fname.name: new_field})
+        name = address.split(".")[1]
+        table = dict(getattr(self, section))
+        table[name] = new_element
+        return dataclasses.replace(self, **{section: table})
+
+    def addresses(self) -> list[str]:
+        """Every numeric address of the model, scalars and vector components."""
+        out = [f"parameters.{p}" for p in self.parameters] + ["model.gravity"]
+        for section in SECTIONS:
+            for name, element in getattr(self, section).items():
+                for f in value_fields(type(element)):
+                    value = getattr(element, f.name)
+                    base = f"{section}.{name}.{f.name}"
+                    out.extend(_component_addresses(base, value, f.metadata))
+        return out
+
+    def _split(self, address: str) -> tuple[str, str]:
+        section, _, rest = address.partition(".")
+        if section not in ("parameters", "model", *SECTIONS) or not rest:
+            raise self.error(f"'{address}' is not an address", address,
+                             "parameters.NAME, model.gravity, stages.NAME.FIELD or springs.NAME.FIELD")
+        return section, rest
+
+    def _field(self, address: str) -> tuple[Any, dataclasses.Field, list[int]]:
+        parts = address.split(".")
+        section = parts[0]
+        if len(parts) < 3:
+            raise self.error(f"'{address}' names no field", address, f"{section}.NAME.FIELD")
+        table = getattr(self, section)
+        if parts[1] not in table:
+            raise self.error(f"no {section[:-1]} named '{parts[1]}'", address,
+                             "one of " + ", ".join(table))
+        element = table[parts[1]]
+        fields = {f.name: f for f in value_fields(type(element))}
+        if parts[2] not in fields:
+            raise self.error(f"{type(element).__name__} has no numeric field '{parts[2]}'", address,
+                             "one of " + ", ".join(fields))
+        f = fields[parts[2]]
+        names = f.metadata["components"]
+        comps = []
+        for part in parts[3:]:
+            if part not in names:
+                raise self.error(f"'{part}' is not a component of {parts[2]}", address,
+                                 "one of " + ", ".join(names))
+            comps.append(names.index(part))
+        if len(comps) > len(f.metadata["shape"]):
+            raise self.error(f"too many components in '{address}'", address)
+        return element, f, comps
+
+    # --- evaluation ----------------------------------------------------------------
+    def parameter_values(self) -> dict[str, float]:
+        try:
+            return expressions.evaluate_parameters(self.parameters)
+        except ModelError as exc:
+            raise self._locate(exc) from None
+
+    def evaluate(self) -> "Numbers":
+        """Every value as a number, checked: references resolve, masses and inertias are
+        physical. Raises ModelError naming the file, key path and line."""
+        scope = self.parameter_values()
+
+        def numeric(element, section: str, name: str):
+            changes = {}
+            for f in value_fields(type(element)):
+                key = f"{section}.{name}.{f.name}"
+                try:
+                    changes[f.name] = _evaluate_value(getattr(element, f.name), scope)
+                except ModelError as exc:
+                    raise self._locate(exc, key) from None
+            return dataclasses.replace(element, **changes)
+
+        try:
+            gravity = _evaluate_value(self.gravity, scope)
+        except ModelError as exc:
+            raise self._locate(exc, "model.gravity") from None
+        stages = {n: numeric(s, "stages", n) for n, s in self.stages.items()}
+        springs = {n: numeric(s, "springs", n) for n, s in self.springs.items()}
+        numbers = Numbers(self, gravity, scope, stages, springs)
+        numbers.check()
+        return numbers
+
+    def summary(self) -> str:
+        free = [n for n, s in self.stages.items() if not s.fixed]
+        fixed = [n for n, s in self.stages.items() if s.fixed]
+        kinds: dict[str, int] = {}
+        for s in self.springs.values():
+            kinds[kind_of(s)] = kinds.get(kind_of(s), 0) + 1
+        springs = ", ".join(f"{v} {k}{'s' if v > 1 else ''}" for k, v in kinds.items())
+        return (f"{self.name}: {len(free)} stages ({', '.join(free)}), fixed: {', '.join(fixed) or 'none'}; "
+                f"springs: {springs or 'none'}")
+
+
+@dataclass(frozen=True)
+class Numbers:
+    """A model with every value evaluated: floats, numpy arrays, or 'design'."""
+
+    model: Model
+    gravity: float
+    parameters: dict[str, float]
+    stages: dict[str, Stage]
+    springs: dict[str, Spring]
+
+    def check(self) -> None:
+        err = self.model.error
+        if not any(not s.fixed for s in self.stages.values()):
+            raise err("the model has no free stage", "stages", "at least one stage with fixed = false")
+        for name, stage in self.stages.items():
+            key = f"stages.{name}"
+            if stage.fixed:
+                continue
+            if not stage.mass > 0:
+                raise err(f"mass {stage.mass} kg is not positive", f"{key}.mass", "a mass > 0 kg")
+            moments = np.asarray(stage.inertia)
+            if not np.all(moments > 0):
+                raise err(f"inertia {moments.tolist()} is not positive definite", f"{key}.inertia",
+                          "three principal moments > 0 kg m^2")
+            a, b, c = moments
+            if a + b < c * (1 - 1e-9) or b + c < a * (1 - 1e-9) or a + c < b * (1 - 1e-9):
+                raise err(f"principal moments {moments.tolist()} break the triangle inequality, "
+                          "so no rigid body has them", f"{key}.inertia",
+                          "each moment at most the sum of the other two")
+        for name, spring in self.springs.items():
+            self._check_spring(name, spring)
+
+    def _check_spring(self, name: str, spring: Spring) -> None:
+        key = f"springs.{name}"
+        err = self.model.error
+
+        def stage_ref(field_name: str, value: str | None):
+            if value is not None and value not in self.stages:
+                raise err(f"names unknown stage '{value}'", f"{key}.{field_name}",
+                          "one of " + ", ".join(self.stages))
+
+        def blade_ref(field_name: str, value: str | None):
+            if value is not None and not isinstance(self.springs.get(value), Blade):
+                blades = [n for n, s in self.springs.items() if isinstance(s, Blade)]
+                raise err(f"names unknown blade '{value}'", f"{key}.{field_name}",
+                          "one of " + (", ".join(blades) or "(no blades defined)"))
+
+        if isinstance(spring, Wire):
+            for end in ("upper", "lower"):
+                stage, blade = getattr(spring, f"{end}_stage"), getattr(spring, f"{end}_blade")
+                stage_ref(f"{end}_stage", stage)
+                blade_ref(f"{end}_blade", blade)
+                if stage is None and blade is None:
+                    raise err(f"the {end} end is attached to nothing", f"{key}.{end}_stage",
+                              f"{end}_stage or {end}_blade")
+                if stage is not None and blade is not None and self.springs[blade].stage != stage:
+                    raise err(f"{end}_blade '{blade}' is clamped to '{self.springs[blade].stage}', "
+                              f"not to {end}_stage '{stage}'", f"{key}.{end}_stage")
+            if spring.stiffness is None and (spring.youngs_modulus is None or spring.radius is None):
+                raise err("the axial stiffness is not given", f"{key}.stiffness",
+                          "stiffness, or youngs_modulus and radius")
+            k = spring.stiffness if spring.stiffness is not None else spring.youngs_modulus
+            if not k > 0:
+                raise err("the axial stiffness is not positive", f"{key}.stiffness", "> 0")
+            if spring.length != DESIGN and not spring.length > 0:
+                raise err(f"zero-force length {spring.length} m is not positive", f"{key}.length")
+        elif isinstance(spring, Blade):
+            stage_ref("stage", spring.stage)
+            if not np.linalg.norm(spring.direction) > 0:
+                raise err("direction is the zero vector", f"{key}.direction", "a non-zero vector")
+            if not spring.stiffness > 0:
+                raise err("the stiffness is not positive", f"{key}.stiffness", "> 0 N/m")
+        elif isinstance(spring, GeneralSpring):
+            stage_ref("upper_stage", spring.upper_stage)
+            stage_ref("lower_stage", spring.lower_stage)
+            if spring.upper_stage == spring.lower_stage:
+                raise err("connects a stage to itself", f"{key}.lower_stage", "two different stages")
+
+
+def _evaluate_value(raw: Any, scope: Mapping[str, float]) -> Any:
+    if raw is None or (isinstance(raw, str) and raw == DESIGN):
+        return raw
+    if isinstance(raw, str):
+        return expressions.evaluate(raw, scope)
+    if isinstance(raw, (tuple, list)):
+        return np.array([_evaluate_value(v, scope) for v in raw], dtype=float)
+    return float(raw)
+
+
+def _check_value(value: Any, address: str, model: Model) -> None:
+    if isinstance(value, bool) or not isinstance(value, (int, float, str, tuple, list)):
+        raise model.error(f"cannot set {value!r}", address, "a number or an expression string")
+    if isinstance(value, float) and not math.isfinite(value):
+        raise model.error(f"cannot set {value!r}", address, "a finite number")
+
+
+def _replace_in(current: Any, comps: list[int], value: Any, model: Model, address: str) -> Any:
+    if not comps:
+        return tuple(value) if isinstance(value, list) else value
+    if not isinstance(current, tuple):
+        raise model.error(f"'{address}' is {current!r}, which has no components", address)
+    items = list(current)
+    items[comps[0]] = _replace_in(items[comps[0]], comps[1:], value, model, address)
+    return tuple(items)
+
+
+def _component_addresses(base: str, value: Any, meta: Mapping) -> Iterable[str]:
+    if value is None or (isinstance(value, str) and value == DESIGN):
+        return []
+    shape, names = meta["shape"], meta["components"]
+    if not shape:
+        return [base]
+    if len(shape) == 1:
+        return [f"{base}.{n}" for n in names]
+    return [f"{base}.{a}.{b}" for a in names for b in names]

@@ -1,0 +1,1 @@
+"""synthesis: H2 / H-infinity controller synthesis by LMIs, verification and export."""

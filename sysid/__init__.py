@@ -1,0 +1,1 @@
+"""sysid: frequency-domain subspace identification (observability range space extraction)."""
