@@ -67,17 +67,23 @@ class Mechanics:
         return modal_analysis(self.mass, self.stiffness, self.damping, self.dofs)
 
     def signals(self) -> tuple[list[Signal], list[Signal]]:
-        """The named inputs and outputs of :meth:`statespace`."""
+        """The named inputs and outputs of :meth:`statespace`.
+
+        Names join stage, DOF and kind with '_' (``structure_x``, ``tst_pitch_force``):
+        python-control looks signals up by identifier, so they cannot contain dots."""
         def unit(dof, kind):
             rot = dof.split(".")[-1] in ROTATIONS
             return {"motion": "rad" if rot else "m", "force": "N m" if rot else "N"}[kind]
 
-        inputs = ([Signal(d, unit(d, "motion"), "motion of a fixed body") for d in self.ground_dofs]
-                  + [Signal(f"{d}.force", unit(d, "force"), "generalized force on a stage DOF")
+        def name(dof, *suffix):
+            return "_".join([*dof.split("."), *suffix])
+
+        inputs = ([Signal(name(d), unit(d, "motion"), "motion of a fixed body") for d in self.ground_dofs]
+                  + [Signal(name(d, "force"), unit(d, "force"), "generalized force on a stage DOF")
                      for d in self.dofs])
-        outputs = ([Signal(d, unit(d, "motion"), "stage motion (COM translation, rotation)")
+        outputs = ([Signal(name(d), unit(d, "motion"), "stage motion (COM translation, rotation)")
                     for d in self.dofs]
-                   + [Signal(f"{d}.force", unit(d, "force"), "force the system exerts on a fixed body")
+                   + [Signal(name(d, "force"), unit(d, "force"), "force the system exerts on a fixed body")
                       for d in self.ground_dofs])
         return inputs, outputs
 
@@ -101,7 +107,8 @@ class Mechanics:
         d = np.block([[np.zeros((n, ng)), np.zeros((n, n))],
                       [self.reaction_damping @ e - k_gg, np.zeros((ng, n))]])
         inputs, outputs = self.signals()
-        states = [f"{q}.position" for q in self.dofs] + [f"{q}.velocity" for q in self.dofs]
+        states = ([f"{q.replace('.', '_')}_position" for q in self.dofs]
+                  + [f"{q.replace('.', '_')}_velocity" for q in self.dofs])
         return control.ss(a, b, c, d, inputs=[s.name for s in inputs],
                           outputs=[s.name for s in outputs], states=states, name=self.model.name)
 

@@ -82,6 +82,11 @@ def read_model(text: str, file: str | None = None) -> Model:
                        "a name of letters, digits and _, not pi or e")
         params[name] = _value(raw, f"parameters.{name}", (), False, fail)
 
+    for section in ("stages", "springs"):
+        for name in _table(doc.get(section, {}), section, fail):
+            if not re.fullmatch(r"[A-Za-z_]\w*", name):
+                raise fail(f"'{name}' cannot name an element: it becomes part of signal names",
+                           f"{section}.{name}", "letters, digits and _, not starting with a digit")
     stages = {}
     for name, table in _table(doc.get("stages", {}), "stages", fail).items():
         stages[name] = _element(Stage, _table(table, f"stages.{name}", fail), f"stages.{name}", fail)
