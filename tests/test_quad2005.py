@@ -82,11 +82,16 @@ def hardware_with_errors(mass_error, com_x):
         "parameters.m_tst": 39.6 + mass_error, "stages.tst.com.x": com_x})
 
 
+def weight(mass_error):
+    # the solver's tolerance is 1e-10 of the weight of the free stages
+    return 9.81 * (22.11 + 22.011 + 39.6 + 39.6 + mass_error)
+
+
 @pytest.mark.parametrize("mass_error, com_x", [(0.2, 1e-4), (0.5, 3e-4)])
 def test_newton_converges_in_six_steps_when_the_stages_must_move(mass_error, com_x):
     eq = iw.linearize(hardware_with_errors(mass_error, com_x)).equilibrium
     assert 1 <= eq.iterations <= 6, eq.history
-    assert eq.max_residual < 1e-8
+    assert eq.max_residual < 1e-10 * weight(mass_error)
     assert eq.displacement["tst"][2] < -5e-3            # the fibres stretch by ~7 mm
     assert abs(eq.displacement["tst"][4]) > 1e-3        # the COM offset pitches the optic
     # quadratic convergence once close
@@ -97,7 +102,7 @@ def test_newton_converges_in_six_steps_when_the_stages_must_move(mass_error, com
 def test_newton_converges_for_a_large_tilt():
     # 2 mm COM offset against a 1 mm flexure distance: the optic pitches by 0.2 rad
     eq = iw.linearize(hardware_with_errors(1.4, 0.002)).equilibrium
-    assert eq.iterations <= 10 and eq.max_residual < 1e-8
+    assert eq.iterations <= 10 and eq.max_residual < 1e-10 * weight(1.4)
     assert 0.1 < eq.displacement["tst"][4] < 0.3
 
 
