@@ -12,7 +12,7 @@ forces) comes with it automatically.
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 
 import numpy as np
 
@@ -36,6 +36,7 @@ class Equilibrium:
     residual_force: dict[str, float]  # per free stage, N
     residual_torque: dict[str, float]  # per free stage, N m
     displacement: dict[str, np.ndarray]  # per free stage: COM translation (m), rotation (rad)
+    stiffness: np.ndarray = field(repr=False)  # K over all coordinates at this configuration
 
     @property
     def max_residual(self) -> float:
@@ -54,11 +55,12 @@ def _fmt(v) -> str:
     return "(" + ", ".join(f"{x:+.3e}" for x in v) + ")"
 
 
-def stiffness(assembly: Assembly, c: Configuration) -> np.ndarray:
-    """K[i, j] = -dQ_i / dq_j over all coordinates (free, fixed and blade tips)."""
+def stiffness(assembly: Assembly, c: Configuration, *, taut: bool = False) -> np.ndarray:
+    """K[i, j] = -dQ_i / dq_j over all coordinates (free, fixed and blade tips).
+    ``taut``: count slack wires as taut (for Newton steps, see Assembly.forces)."""
     n = assembly.ndof
     perturbed = c.moved(1j * COMPLEX_STEP * np.eye(n), assembly.nbody)
-    q = assembly.forces(perturbed)           # row j: forces with coordinate j perturbed
+    q = assembly.forces(perturbed, taut=taut)   # row j: forces with coordinate j perturbed
     return -q.imag.T / COMPLEX_STEP
 
 
@@ -67,34 +69,61 @@ def solve_equilibrium(assembly: Assembly, *, max_iterations: int = 30,
     """Newton iteration from the design position.
 
     Converged when every residual force is below ``tolerance`` times the total weight
-    of the free stages (and every torque below that times 1 m). Raises
-    EquilibriumError listing the residual force and torque per stage otherwise.
+    of the free stages (every torque below that times 1 m), or below the rounding
+    floor of the force computation, ~10 eps |K| times the size of the model, which is
+    higher for very stiff springs. Raises EquilibriumError listing the residual force
+    and torque per stage otherwise.
     """
     unknown = assembly.dof_kinds() != "fixed"
     weight = float(np.sum(assembly.mass[~assembly.fixed]) * assembly.gravity) or 1.0
-    limit = tolerance * weight
+    size = max(1.0, float(np.max(np.abs(assembly.design_com))))
     c = assembly.design_configuration()
     history = []
     for iteration in range(max_iterations + 1):
         residual = assembly.forces(c)[unknown]
+        k_taut = stiffness(assembly, c, taut=True)
+        limit = max(tolerance * weight, 10 * np.finfo(float).eps * np.max(np.abs(k_taut)) * size)
         history.append(float(np.max(np.abs(residual), initial=0.0)))
         if history[-1] <= limit:
-            return _report(assembly, c, iteration, history)
+            return _report(assembly, c, iteration, history, stiffness(assembly, c))
         if iteration == max_iterations:
             break
-        k = stiffness(assembly, c)[np.ix_(unknown, unknown)]
-        step, *_ = np.linalg.lstsq(k, residual, rcond=1e-13)
+        step, *_ = np.linalg.lstsq(k_taut[np.ix_(unknown, unknown)], residual, rcond=1e-13)
         dq = np.zeros(assembly.ndof)
         dq[unknown] = step
-        c = c.moved(dq, assembly.nbody)
-    report = _report(assembly, c, max_iterations, history)
+        c = _line_search(assembly, c, dq, residual, unknown)
+    report = _report(assembly, c, max_iterations, history, stiffness(assembly, c))
     rows = "\n".join(f"  {s:>12}: force {report.residual_force[s]:.3e} N, "
                      f"torque {report.residual_torque[s]:.3e} N m" for s in report.residual_force)
     raise EquilibriumError(f"static equilibrium not found in {max_iterations} Newton iterations "
                            f"(tolerance {limit:.3e} N); residual per stage:\n{rows}")
 
 
-def _report(a: Assembly, c: Configuration, iterations: int, history: list[float]) -> Equilibrium:
+def _line_search(a: Assembly, c: Configuration, dq: np.ndarray, residual: np.ndarray,
+                 unknown: np.ndarray) -> Configuration:
+    """The Newton step, halved until the potential energy falls enough (Armijo) or the
+    residual shrinks.
+
+    Wires that go slack make the forces non-smooth, and a full step can overshoot into
+    a slack state; the energy is the merit function that keeps such steps honest. Close
+    to the solution the energy change is below its rounding, and the residual decides.
+    Near an unstable equilibrium (inverted pendulum) the step does not descend the
+    energy, and is taken whole, as plain Newton would."""
+    slope = -float(residual @ dq[unknown])        # dV/d(alpha) at alpha = 0
+    if slope >= 0:
+        return c.moved(dq, a.nbody)
+    start, start_residual = float(a.energy(c)), np.linalg.norm(residual)
+    alpha = 1.0
+    while True:
+        trial = c.moved(alpha * dq, a.nbody)
+        if (float(a.energy(trial)) <= start + 1e-4 * alpha * slope
+                or np.linalg.norm(a.forces(trial)[unknown]) < 0.5 * start_residual or alpha < 1e-4):
+            return trial
+        alpha /= 2
+
+
+def _report(a: Assembly, c: Configuration, iterations: int, history: list[float],
+            k_all: np.ndarray) -> Equilibrium:
     q = a.forces(c)[: 6 * a.nbody].reshape(a.nbody, 6)
     free = [i for i in range(a.nbody) if not a.fixed[i]]
     names = [a.body_names[i] for i in free]
@@ -102,4 +131,5 @@ def _report(a: Assembly, c: Configuration, iterations: int, history: list[float]
         c, iterations, history,
         {n: float(np.linalg.norm(q[i, :3])) for n, i in zip(names, free)},
         {n: float(np.linalg.norm(q[i, 3:])) for n, i in zip(names, free)},
-        {n: np.concatenate([c.r[i] - a.design_com[i], rotation_vector(c.R[i])]) for n, i in zip(names, free)})
+        {n: np.concatenate([c.r[i] - a.design_com[i], rotation_vector(c.R[i])]) for n, i in zip(names, free)},
+        k_all)

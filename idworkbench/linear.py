@@ -23,7 +23,7 @@ import numpy as np
 import scipy.linalg
 
 from .elements import DOF6
-from .equilibrium import Equilibrium, solve_equilibrium, stiffness
+from .equilibrium import Equilibrium, solve_equilibrium
 from .mechanics import Assembly, assemble
 from .model import Model
 from .modes import Modes, modal_analysis
@@ -123,7 +123,7 @@ def linearize(model: Model) -> Mechanics:
     free, fixed, tips = (np.flatnonzero(kinds == k) for k in ("free", "fixed", "tip"))
     kept = np.concatenate([free, fixed])
     # The loss rides through the condensation as the imaginary part of the stiffness.
-    k_red, c_red = _condense(stiffness(assembly, c) + 1j * loss_all, c_all, kept, tips)
+    k_red, c_red = _condense(eq.stiffness + 1j * loss_all, c_all, kept, tips)
 
     nf = len(free)
     k_ff = k_red.real[:nf, :nf]

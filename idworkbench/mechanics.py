@@ -120,16 +120,35 @@ class Assembly:
                              np.zeros(len(self.blades.names)))
 
     # --- generalized forces ----------------------------------------------------------
-    def forces(self, c: Configuration, *, gravity: bool = True) -> np.ndarray:
-        """Generalized forces on all coordinates, shape (..., ndof): N, N m, N on tips."""
+    def forces(self, c: Configuration, *, gravity: bool = True, taut: bool = False) -> np.ndarray:
+        """Generalized forces on all coordinates, shape (..., ndof): N, N m, N on tips.
+
+        ``taut`` keeps a slack wire's axial stiffness in the derivative (the imaginary
+        part of a complex step) while its force stays zero: the Newton step then pulls
+        slack wires in instead of seeing no stiffness at all."""
         q_body, q_tip = self._empty(c)
-        self._add_wire_forces(c, self._wire_tension(c), q_body, q_tip)
+        self._add_wire_forces(c, self._wire_tension(c, taut), q_body, q_tip)
         self._add_general_forces(c, self._general_wrench(c), q_body, q_tip)
         q_tip[:-1] += np.moveaxis(self.blades.preload - self.blades.stiffness * c.s, -1, 0)
         if gravity:
             weight = self.mass[~self.fixed] * self.gravity
             q_body[~self.fixed, ..., 2] -= weight.reshape((-1,) + (1,) * (q_body.ndim - 2))
         return self._pack(q_body, q_tip)
+
+    def energy(self, c: Configuration) -> np.ndarray:
+        """Potential energy (J): strain of wires, blades and general springs, and gravity.
+        The forces are minus its gradient (for general springs to first order in their
+        rotation); the equilibrium search uses it to judge its steps."""
+        _, _, _, length = self._wire_geometry(c)
+        stretch = np.maximum(length - self.wires.length, 0.0)
+        wires = 0.5 * np.sum(self.wires.stiffness * stretch ** 2, axis=-1)
+        blades = np.sum(0.5 * self.blades.stiffness * c.s ** 2 - self.blades.preload * c.s, axis=-1)
+        _, _, motion = self._general_geometry(c)
+        g = self.generals
+        generals = np.sum(0.5 * np.einsum("...ni,nij,...nj->...n", motion, g.stiffness, motion)
+                          - np.sum(g.preload * motion, axis=-1), axis=-1)
+        height = np.sum(self.mass[~self.fixed] * c.r[..., ~self.fixed, 2], axis=-1)
+        return wires + blades + generals + self.gravity * height
 
     def wire_patterns(self, c: Configuration) -> np.ndarray:
         """Generalized forces of unit tension in each wire, shape (nwire, ndof)."""
@@ -192,10 +211,11 @@ class Assembly:
         length = np.sqrt(np.sum(d * d, axis=-1))
         return xu, xl, d / length[..., None], length
 
-    def _wire_tension(self, c: Configuration) -> np.ndarray:
+    def _wire_tension(self, c: Configuration, taut: bool = False) -> np.ndarray:
         _, _, _, length = self._wire_geometry(c)
-        stretch = length - self.wires.length
-        return np.where(stretch.real > 0, self.wires.stiffness * stretch, 0.0)   # tension only
+        tension = self.wires.stiffness * (length - self.wires.length)
+        slack = 1j * tension.imag if taut else 0.0
+        return np.where(tension.real > 0, tension, slack)   # tension only
 
     def _add_wire_forces(self, c, tension, q_body, q_tip) -> None:
         xu, xl, n, _ = self._wire_geometry(c)
