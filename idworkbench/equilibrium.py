@@ -80,10 +80,11 @@ def solve_equilibrium(assembly: Assembly, *, max_iterations: int = 30,
     c = assembly.design_configuration()
     history = []
     for iteration in range(max_iterations + 1):
-        residual = assembly.forces(c)[unknown]
+        forces = assembly.forces(c)
+        residual = forces[unknown]
         k_taut = stiffness(assembly, c, taut=True)
         limit = max(tolerance * weight, 10 * np.finfo(float).eps * np.max(np.abs(k_taut)) * size)
-        history.append(float(np.max(np.abs(residual), initial=0.0)))
+        history.append(_largest_residual(assembly, forces))
         if history[-1] <= limit:
             return _report(assembly, c, iteration, history, stiffness(assembly, c))
         if iteration == max_iterations:
@@ -120,6 +121,14 @@ def _line_search(a: Assembly, c: Configuration, dq: np.ndarray, residual: np.nda
                 or np.linalg.norm(a.forces(trial)[unknown]) < 0.5 * start_residual or alpha < 1e-4):
             return trial
         alpha /= 2
+
+
+def _largest_residual(a: Assembly, forces: np.ndarray) -> float:
+    """The largest residual force or torque (vector norms per stage) or tip force."""
+    body = forces[: 6 * a.nbody].reshape(a.nbody, 6)[~a.fixed]
+    parts = [np.linalg.norm(body[:, :3], axis=1), np.linalg.norm(body[:, 3:], axis=1),
+             np.abs(forces[6 * a.nbody:])]
+    return float(max(np.max(p, initial=0.0) for p in parts))
 
 
 def _report(a: Assembly, c: Configuration, iterations: int, history: list[float],

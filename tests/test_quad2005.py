@@ -94,9 +94,11 @@ def test_newton_converges_in_six_steps_when_the_stages_must_move(mass_error, com
     assert eq.max_residual < 1e-10 * weight(mass_error)
     assert eq.displacement["tst"][2] < -5e-3            # the fibres stretch by ~7 mm
     assert abs(eq.displacement["tst"][4]) > 1e-3        # the COM offset pitches the optic
-    # quadratic convergence once close
+    # superlinear convergence once close, down to the rounding floor (~1e-9 relative);
+    # a linearly converging iteration would fail this (ratio 0.5: 8e-5 -> 4e-5 > 7e-6)
     h = np.array(eq.history) / eq.history[0]
-    assert all(b < 10 * a ** 1.5 for a, b in zip(h[:-1], h[1:]) if a < 1e-3)
+    pairs = [(a, b) for a, b in zip(h[:-1], h[1:]) if a < 0.1]
+    assert pairs and all(b < max(10 * a ** 1.5, 1e-9) for a, b in pairs), h
 
 
 def test_newton_converges_for_a_large_tilt():
