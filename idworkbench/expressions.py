@@ -56,11 +56,12 @@ def parse(text: str) -> ast.Expression:
     return tree
 
 
-def names(text: str) -> set[str]:
+@lru_cache(maxsize=4096)
+def names(text: str) -> frozenset[str]:
     """The parameter names an expression refers to (functions and constants excluded)."""
     tree = parse(text)
     called = {n.func.id for n in ast.walk(tree) if isinstance(n, ast.Call)}
-    return {n.id for n in ast.walk(tree) if isinstance(n, ast.Name)} - called - set(CONSTANTS)
+    return frozenset({n.id for n in ast.walk(tree) if isinstance(n, ast.Name)} - called - set(CONSTANTS))
 
 
 def evaluate(text: str, scope: Mapping[str, float]) -> float:

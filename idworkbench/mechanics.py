@@ -127,8 +127,10 @@ class Assembly:
         part of a complex step) while its force stays zero: the Newton step then pulls
         slack wires in instead of seeing no stiffness at all."""
         q_body, q_tip = self._empty(c)
-        self._add_wire_forces(c, self._wire_tension(c, taut), q_body, q_tip)
-        self._add_general_forces(c, self._general_wrench(c), q_body, q_tip)
+        if len(self.wires.names):
+            self._add_wire_forces(c, self._wire_tension(c, taut), q_body, q_tip)
+        if len(self.generals.names):
+            self._add_general_forces(c, self._general_wrench(c), q_body, q_tip)
         q_tip[:-1] += np.moveaxis(self.blades.preload - self.blades.stiffness * c.s, -1, 0)
         if gravity:
             weight = self.mass[~self.fixed] * self.gravity
