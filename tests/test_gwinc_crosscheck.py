@@ -12,7 +12,16 @@ pygwinc's fibre stiffness k(w) = N T kappa (cos kappa L + ...) / (sin kappa L - 
 kappa = w sqrt(rho A / T), includes the fibres' own mass (4 x 0.17 kg), which lowers
 the last link's stiffness by (kappa L)^2 / 3: 1.4e-5 at 1 Hz, 5.45e-3 at 20 Hz. Our
 wires are massless (as in the reference quad model). With the fibre mass removed the
-two models agree to rounding; with it, the whole difference is that term.
+two models agree to rounding; with it, the whole difference is that term, 0.549 % at
+20 Hz (just over the 0.5 % asked for), 0.14 % or less below 10 Hz.
+
+pygwinc's fibre mass is itself a first approximation: its chain uses the string's
+diagonal dynamic stiffness also as the transfer stiffness between the stages. An exact
+continuum string (dynamic stiffness N T kappa / sin(kappa L) [[cos, -1], [-1, cos]])
+in place of our last link differs from pygwinc by 0.82 % at 20 Hz, and a
+consistent-mass fibre matches that exact string to 3e-5 (measured while writing this
+test). Giving our wires mass would therefore move us away from pygwinc, towards the
+physics; it is left out because the reference quad model has massless wires too.
 """
 
 import numpy as np
