@@ -45,6 +45,19 @@ def _flag(doc: str, default: bool = False):
     return field(default=default, metadata={"kind": "bool", "doc": doc})
 
 
+def _choice(doc: str, choices: tuple[str, ...], default: Any = dataclasses.MISSING):
+    return field(default=default, metadata={"kind": "choice", "choices": choices, "doc": doc})
+
+
+def _names(doc: str):
+    return field(metadata={"kind": "names", "doc": doc})
+
+
+def _filter(doc: str):
+    """A Filter (idworkbench.filters) whose numbers may be expressions; set as a whole."""
+    return field(default=None, metadata={"kind": "filter", "doc": doc})
+
+
 ZERO3 = (0.0, 0.0, 0.0)
 
 
@@ -136,12 +149,131 @@ class GeneralSpring:
     loss_angle: Value = _q("rad", "structural loss angle of the stiffness", default=0.0)
 
 
+SENSOR_KINDS = ("relative", "position", "inertial", "geophone", "seismometer")
+INERTIAL_SENSORS = ("inertial", "geophone", "seismometer")
+VELOCITY_SENSORS = ("geophone", "seismometer")
+
+
+@dataclass(frozen=True)
+class Sensor:
+    """A sensor on a stage (the seed's sensor structure).
+
+    The output is the motion of ``position`` on ``stage`` relative to
+    ``reference_position`` on ``reference`` (or to inertial space, for inertial kinds),
+    projected on ``direction`` (the stage's body frame), then shaped by the kind's
+    response, ``gain``, ``filter`` and a first-order lag ``time_constant``:
+
+    - relative, position: flat response (ideal relative sensor, OSEM, capacitive), m
+    - inertial: ideal absolute displacement, m
+    - geophone, seismometer: velocity sensors with the inertial response of a proof
+      mass, s^2 / (s^2 + 2 zeta w0 s + w0^2), output in m/s times gain; a seismometer
+      is a broadband one (default natural frequency 1/120 Hz)
+
+    ``measures = "rotation"`` senses rotation about ``direction`` (rad) instead.
+    The noise input ``<name>_noise`` adds to the output; its amplitude spectral density
+    is noise_asd * sqrt(1 + (noise_corner_hz / f)^(2 noise_slope)) (output units/rtHz).
+    """
+
+    kind: str = _choice("kind of sensor", SENSOR_KINDS)
+    stage: str = _ref("stage that holds the sensor")
+    direction: tuple[Value, ...] = _q("1", "sensitive direction, stage body frame", shape=(3,),
+                                      components=XYZ)
+    position: tuple[Value, ...] = _q("m", "sensor point on the stage, body frame", shape=(3,),
+                                     components=XYZ, default=ZERO3)
+    reference: str | None = _ref("reference stage (relative kinds)", default=None)
+    reference_position: tuple[Value, ...] | None = _q(
+        "m", "reference point on the reference stage (default: the sensor point at design)",
+        shape=(3,), components=XYZ, default=None)
+    measures: str = _choice("translation along, or rotation about, direction",
+                            ("translation", "rotation"), default="translation")
+    gain: Value = _q("output unit per m (or m/s, rad)", "gain", default=1.0)
+    natural_frequency: Value | None = _q("Hz", "proof-mass resonance (geophone 1, seismometer 1/120)",
+                                         default=None)
+    damping_ratio: Value | None = _q("1", "proof-mass damping ratio (default 0.7)", default=None)
+    filter: Any = _filter("extra response (readout electronics, anti-aliasing)")
+    time_constant: Value = _q("s", "first-order lag of the readout chain", default=0.0)
+    noise_asd: Value = _q("output unit/rtHz", "white noise level of the readout", default=0.0)
+    noise_corner_hz: Value = _q("Hz", "corner below which the noise rises", default=0.0)
+    noise_slope: Value = _q("1", "power of 1/f of the ASD below the corner", default=1.0)
+
+
+ACTUATOR_KINDS = ("force", "voice_coil", "torque")
+
+
+@dataclass(frozen=True)
+class Actuator:
+    """A force (or, for kind 'torque', a moment) along ``direction`` at ``position`` of
+    ``stage``, with the reaction on ``reference`` (none: the reaction goes nowhere
+    modelled). The drive input ``<name>`` (and its noise ``<name>_noise``) passes
+    through ``gain`` (N per drive unit), ``filter`` (a coil driver, say) and
+    ``time_constant``; ``damping`` is the actuator's own velocity damping between its
+    two points along direction (N s/m), e.g. a voice coil's eddy currents."""
+
+    kind: str = _choice("kind of actuator", ACTUATOR_KINDS)
+    stage: str = _ref("stage the actuator pushes")
+    direction: tuple[Value, ...] = _q("1", "force direction, stage body frame", shape=(3,),
+                                      components=XYZ)
+    position: tuple[Value, ...] = _q("m", "point of action on the stage, body frame", shape=(3,),
+                                     components=XYZ, default=ZERO3)
+    reference: str | None = _ref("stage taking the reaction", default=None)
+    reference_position: tuple[Value, ...] | None = _q(
+        "m", "reaction point on the reference (default: the point of action at design)",
+        shape=(3,), components=XYZ, default=None)
+    gain: Value = _q("N per drive unit", "gain", default=1.0)
+    damping: Value = _q("N s/m", "velocity damping of the actuator", default=0.0)
+    filter: Any = _filter("drive electronics response")
+    time_constant: Value = _q("s", "first-order lag of the drive chain", default=0.0)
+    noise_asd: Value = _q("drive unit/rtHz", "white noise of the drive", default=0.0)
+    noise_corner_hz: Value = _q("Hz", "corner below which the noise rises", default=0.0)
+    noise_slope: Value = _q("1", "power of 1/f of the ASD below the corner", default=1.0)
+
+
+DOF_LABELS = ("L", "T", "V", "R", "P", "Y")
+
+
+@dataclass(frozen=True)
+class Bank:
+    """A named group of sensors (or actuators) of one stage, with the matrix from the
+    geometry that maps them to the stage's Cartesian DOFs L, T, V, R, P, Y (or the
+    DOF drives to them): outputs (or inputs) ``<bank>_L`` ... ``<bank>_Y``."""
+
+    stage: str = _ref("stage whose DOFs the bank senses or drives")
+    members: tuple[str, ...] = _names("sensors, or actuators, of the bank")
+
+
+@dataclass(frozen=True)
+class Loop:
+    """A control law: ``output`` (an actuator drive or an actuator-bank DOF input) is
+    driven by ``gain * filter`` of ``input`` (a sensor, sensor-bank DOF or blend).
+    Feedback sign is in the gain: a damping loop on a velocity sensor has gain < 0."""
+
+    input: str = field(metadata={"kind": "signal", "doc": "signal fed back"})
+    output: str = field(metadata={"kind": "signal", "doc": "drive it feeds"})
+    gain: Value = _q("drive unit per signal unit", "loop gain", default=1.0)
+    filter: Any = _filter("loop filter")
+    enabled: bool = _flag("closed (true) or open (false)", default=True)
+
+
+@dataclass(frozen=True)
+class Blend:
+    """A blended signal ``<name> = L(s) low + H(s) high`` with complementary filters
+    (L + H = 1) crossing at ``crossover_hz``: a low-frequency sensor (position) and a
+    high-frequency one (inertial) of the same motion in the same units."""
+
+    low: str = field(metadata={"kind": "signal", "doc": "low-frequency signal"})
+    high: str = field(metadata={"kind": "signal", "doc": "high-frequency signal"})
+    crossover_hz: Value = _q("Hz", "blending frequency")
+    order: int = field(default=2, metadata={"kind": "int", "doc": "order of the blend"})
+
+
+CONTROL_KINDS: dict[str, type] = {"loop": Loop, "blend": Blend}
 SPRING_KINDS: dict[str, type] = {"wire": Wire, "blade": Blade, "general": GeneralSpring}
 Spring = Union[Wire, Blade, GeneralSpring]
 
 
-def kind_of(spring: Spring) -> str:
-    return next(k for k, cls in SPRING_KINDS.items() if isinstance(spring, cls))
+def kind_of(element) -> str:
+    """The ``kind`` key a spring or control law is written with."""
+    return next(k for k, cls in {**SPRING_KINDS, **CONTROL_KINDS}.items() if isinstance(element, cls))
 
 
 def value_fields(cls: type) -> list[dataclasses.Field]:

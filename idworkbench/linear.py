@@ -24,7 +24,7 @@ import scipy.linalg
 
 from .elements import DOF6
 from .equilibrium import Equilibrium, solve_equilibrium
-from .mechanics import Assembly, assemble
+from .mechanics import Assembly, assemble, transducer_patterns
 from .model import Model
 from .modes import Modes, modal_analysis
 
@@ -61,6 +61,7 @@ class Mechanics:
     reaction_stiffness: np.ndarray   # K_gf, (ng, nf)
     reaction_damping: np.ndarray     # C_gf
     stiffness_asymmetry: float       # |K - K'| / |K|, zero at an exact equilibrium
+    transducers: dict[str, np.ndarray]  # sensor / actuator patterns over free then fixed DOFs
 
     @cached_property
     def modes(self) -> Modes:
@@ -115,10 +116,14 @@ class Mechanics:
 
 def linearize(model: Model) -> Mechanics:
     """Equilibrium, stiffness by perturbation, condensation: the linear mechanical model."""
-    assembly = assemble(model)
+    numbers = model.evaluate()
+    assembly = assemble(numbers)
     eq = solve_equilibrium(assembly)
     c = eq.configuration
     loss_all, c_all = assembly.elastic_and_damping(c)
+    patterns = transducer_patterns(numbers, assembly, c)
+    for name, actuator in numbers.actuators.items():      # an actuator's own velocity damping
+        c_all = c_all + actuator.damping * np.outer(patterns[name], patterns[name])
     kinds = assembly.dof_kinds()
     free, fixed, tips = (np.flatnonzero(kinds == k) for k in ("free", "fixed", "tip"))
     kept = np.concatenate([free, fixed])
@@ -137,7 +142,9 @@ def linearize(model: Model) -> Mechanics:
         loss_stiffness=loss_ff,
         coupling_stiffness=k_red.real[:, nf:], coupling_damping=c_red[:, nf:],
         reaction_stiffness=k_red.real[nf:, :nf], reaction_damping=c_red[nf:, :nf],
-        stiffness_asymmetry=float(np.linalg.norm(k_ff - k_ff.T) / max(np.linalg.norm(k_ff), 1e-300)))
+        stiffness_asymmetry=float(np.linalg.norm(k_ff - k_ff.T) / max(np.linalg.norm(k_ff), 1e-300)),
+        # transducers act on stages only, so their patterns need no condensation
+        transducers={n: p[kept] for n, p in patterns.items()})
 
 
 def _condense(k: np.ndarray, c: np.ndarray, kept: np.ndarray, tips: np.ndarray):

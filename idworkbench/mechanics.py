@@ -169,6 +169,20 @@ class Assembly:
         self._add_general_forces(c, unit, q_body, q_tip)
         return self._pack(q_body, q_tip).reshape(n, 6, self.ndof)
 
+    def point_pattern(self, c: Configuration, body: int, point: np.ndarray, direction: np.ndarray,
+                      rotation: bool = False) -> np.ndarray:
+        """Generalized force of a unit force along ``direction`` (world) at ``point`` of
+        ``body`` (body frame, from the COM), or of a unit moment about it. By virtual
+        work it is also the first-order motion of that point along direction (or the
+        rotation about it) per unit of each coordinate."""
+        pattern = np.zeros(self.ndof)
+        if rotation:
+            pattern[6 * body + 3: 6 * body + 6] = direction
+        else:
+            pattern[6 * body: 6 * body + 3] = direction
+            pattern[6 * body + 3: 6 * body + 6] = np.cross(c.R[body] @ point, direction)
+        return pattern
+
     def tip_directions(self, c: Configuration) -> np.ndarray:
         return np.einsum("...bij,bj->...bi", c.R[..., self.blades.body, :, :], self.blades.direction)
 
@@ -280,6 +294,29 @@ def assemble(model: Model | Numbers) -> Assembly:
     numbers = model.evaluate() if isinstance(model, Model) else model
     base = _assemble(numbers)
     return _solve_design_preloads(numbers, base)
+
+
+def transducer_patterns(numbers: Numbers, a: Assembly, c: Configuration) -> dict[str, np.ndarray]:
+    """For each sensor and actuator, the pattern over all coordinates of its main point
+    minus its reference point along its direction (see Assembly.point_pattern): a
+    sensor reads pattern . q, an actuator pushes with pattern * force."""
+    index = {name: i for i, name in enumerate(a.body_names)}
+    origin = {n: np.asarray(s.position) for n, s in numbers.stages.items()}
+    com = {n: np.asarray(s.com) for n, s in numbers.stages.items()}
+    out = {}
+    for element in (*numbers.sensors.items(), *numbers.actuators.items()):
+        name, e = element
+        rotation = getattr(e, "measures", "") == "rotation" or getattr(e, "kind", "") == "torque"
+        main = index[e.stage]
+        direction = c.R[main] @ (np.asarray(e.direction) / np.linalg.norm(e.direction))
+        pattern = a.point_pattern(c, main, np.asarray(e.position) - com[e.stage], direction, rotation)
+        if e.reference is not None:
+            ref = index[e.reference]
+            ref_point = (np.asarray(e.reference_position) if e.reference_position is not None
+                         else origin[e.stage] + np.asarray(e.position) - origin[e.reference])
+            pattern -= a.point_pattern(c, ref, ref_point - com[e.reference], direction, rotation)
+        out[name] = pattern
+    return out
 
 
 def freeze_design(model: Model) -> Model:

@@ -20,28 +20,36 @@ from typing import Any, Iterable, Mapping
 import numpy as np
 
 from . import expressions
-from .elements import (DESIGN, Blade, GeneralSpring, Spring, Stage, Value, Wire, kind_of,
-                       value_fields)
+from .elements import (DESIGN, INERTIAL_SENSORS, Actuator, Bank, Blade, Blend, GeneralSpring, Loop,
+                       Sensor, Spring, Stage, Value, Wire, kind_of, value_fields)
 from .errors import ModelError
+from .filters import Filter
 
-SECTIONS = ("stages", "springs")
+SECTIONS = ("stages", "springs", "sensors", "actuators", "banks", "controls")
 
 
 @dataclass(frozen=True)
 class Source:
-    """Where a model came from: its file and the line of each key path in it."""
+    """Where a model came from: its file, the line of each key path in it, and the
+    source of the model it extends (for keys it inherits)."""
 
     file: str | None = None
     lines: Mapping[str, int] = field(default_factory=dict)
+    base: "Source | None" = None
 
-    def line_of(self, key: str) -> int | None:
-        # An error in stages.top.com.z is reported at the line of the nearest key written.
+    def locate(self, key: str) -> tuple[str | None, int | None]:
+        """File and line of a key path: an error in stages.top.com.z is reported at the
+        line of the nearest key written, in the file that wrote it."""
         parts = key.split(".")
         for n in range(len(parts), 0, -1):
             line = self.lines.get(".".join(parts[:n]))
             if line:
-                return line
-        return None
+                return self.file, line
+            if self.base is not None and n >= 2:
+                file, line = self.base.locate(".".join(parts[:n]))
+                if line and ".".join(parts[:2]) not in self.lines:
+                    return file, line
+        return self.file, None
 
 
 @dataclass(frozen=True)
@@ -54,18 +62,22 @@ class Model:
     parameters: Mapping[str, Value] = field(default_factory=dict)
     stages: Mapping[str, Stage] = field(default_factory=dict)
     springs: Mapping[str, Spring] = field(default_factory=dict)
+    sensors: Mapping[str, Sensor] = field(default_factory=dict)
+    actuators: Mapping[str, Actuator] = field(default_factory=dict)
+    banks: Mapping[str, Bank] = field(default_factory=dict)
+    controls: Mapping[str, Loop | Blend] = field(default_factory=dict)
     source: Source = field(default_factory=Source, compare=False, repr=False)
 
     # --- errors --------------------------------------------------------------------
     def error(self, message: str, key: str | None = None, expected: str | None = None) -> ModelError:
-        """A ModelError located in this model's file, at ``key``."""
-        return ModelError(message, key=key, file=self.source.file,
-                          line=self.source.line_of(key) if key else None, expected=expected)
+        """A ModelError located in this model's file (or the one it extends), at ``key``."""
+        file, line = self.source.locate(key) if key else (self.source.file, None)
+        return ModelError(message, key=key, file=file, line=line, expected=expected)
 
     def _locate(self, exc: ModelError, key: str | None = None) -> ModelError:
         key = exc.key or key
-        return exc.located(file=self.source.file, key=key,
-                           line=self.source.line_of(key) if key else None)
+        file, line = self.source.locate(key) if key else (self.source.file, None)
+        return exc.located(file=file, key=key, line=line)
 
     # --- addresses -----------------------------------------------------------------
     def raw(self, address: str) -> Any:
@@ -102,8 +114,9 @@ class Model:
         return model
 
     def _with_value(self, address: str, value: Value) -> "Model":
-        _check_value(value, address, self)
         section, rest = self._split(address)
+        if section in ("parameters", "model"):
+            _check_value(value, address, self)
         if section == "parameters":
             if rest not in self.parameters:
                 raise self.error(f"no parameter '{rest}'", address)
@@ -112,7 +125,13 @@ class Model:
             self.raw(address)
             return dataclasses.replace(self, gravity=value)
         element, fname, comps = self._field(address)
-        new_field = _replace_in(getattr(element, fname.name), comps, value, self, address)
+        if fname.metadata["kind"] == "filter":
+            if not isinstance(value, Filter):
+                raise self.error(f"cannot set {value!r}", address, "an idworkbench.filters.Filter")
+            new_field = value
+        else:
+            _check_value(value, address, self)
+            new_field = _replace_in(getattr(element, fname.name), comps, value, self, address)
         new_element = dataclasses.replace(element, **{fname.name: new_field})
         name = address.split(".")[1]
         table = dict(getattr(self, section))
@@ -147,19 +166,20 @@ class Model:
             raise self.error(f"no {section[:-1]} named '{parts[1]}'", address,
                              "one of " + ", ".join(table))
         element = table[parts[1]]
-        fields = {f.name: f for f in value_fields(type(element))}
+        fields = {f.name: f for f in dataclasses.fields(element)
+                  if f.metadata.get("kind") in ("value", "filter")}
         if parts[2] not in fields:
             raise self.error(f"{type(element).__name__} has no numeric field '{parts[2]}'", address,
                              "one of " + ", ".join(fields))
         f = fields[parts[2]]
-        names = f.metadata["components"]
+        names = f.metadata.get("components", ())
         comps = []
         for part in parts[3:]:
             if part not in names:
                 raise self.error(f"'{part}' is not a component of {parts[2]}", address,
                                  "one of " + ", ".join(names))
             comps.append(names.index(part))
-        if len(comps) > len(f.metadata["shape"]):
+        if len(comps) > len(f.metadata.get("shape", ())):
             raise self.error(f"too many components in '{address}'", address)
         return element, f, comps
 
@@ -177,11 +197,18 @@ class Model:
 
         def numeric(element, section: str, name: str):
             changes = {}
-            for f in value_fields(type(element)):
+            for f in dataclasses.fields(element):
+                kind = f.metadata.get("kind")
+                if kind not in ("value", "filter"):
+                    continue
                 key = f"{section}.{name}.{f.name}"
+                raw = getattr(element, f.name)
                 try:
-                    changes[f.name] = _evaluate_value(getattr(element, f.name), scope)
-                except ModelError as exc:
+                    changes[f.name] = (_evaluate_filter(raw, scope) if kind == "filter"
+                                       else _evaluate_value(raw, scope))
+                except (ModelError, ValueError) as exc:
+                    if not isinstance(exc, ModelError):
+                        exc = ModelError(str(exc))
                     raise self._locate(exc, key) from None
             return dataclasses.replace(element, **changes)
 
@@ -189,9 +216,9 @@ class Model:
             gravity = _evaluate_value(self.gravity, scope)
         except ModelError as exc:
             raise self._locate(exc, "model.gravity") from None
-        stages = {n: numeric(s, "stages", n) for n, s in self.stages.items()}
-        springs = {n: numeric(s, "springs", n) for n, s in self.springs.items()}
-        numbers = Numbers(self, gravity, scope, stages, springs)
+        tables = {section: {n: numeric(e, section, n) for n, e in getattr(self, section).items()}
+                  for section in SECTIONS}
+        numbers = Numbers(self, gravity, scope, **tables)
         numbers.check()
         return numbers
 
@@ -201,9 +228,11 @@ class Model:
         kinds: dict[str, int] = {}
         for s in self.springs.values():
             kinds[kind_of(s)] = kinds.get(kind_of(s), 0) + 1
-        springs = ", ".join(f"{v} {k}{'s' if v > 1 else ''}" for k, v in kinds.items())
+        label = {"wire": "wire", "blade": "blade", "general": "general spring"}
+        springs = ", ".join(f"{v} {label[k]}{'s' if v > 1 else ''}" for k, v in kinds.items())
         return (f"{self.name}: {len(free)} stages ({', '.join(free)}), fixed: {', '.join(fixed) or 'none'}; "
-                f"springs: {springs or 'none'}")
+                f"springs: {springs or 'none'}; {len(self.sensors)} sensors, {len(self.actuators)} "
+                f"actuators, {len(self.banks)} banks, {len(self.controls)} control laws")
 
 
 @dataclass(frozen=True)
@@ -215,6 +244,10 @@ class Numbers:
     parameters: dict[str, float]
     stages: dict[str, Stage]
     springs: dict[str, Spring]
+    sensors: dict[str, Sensor]
+    actuators: dict[str, Actuator]
+    banks: dict[str, Bank]
+    controls: dict[str, Loop | Blend]
 
     def check(self) -> None:
         err = self.model.error
@@ -237,6 +270,47 @@ class Numbers:
                           "each moment at most the sum of the other two")
         for name, spring in self.springs.items():
             self._check_spring(name, spring)
+        for section in ("sensors", "actuators"):
+            for name, element in getattr(self, section).items():
+                self._check_transducer(section, name, element)
+        for name, bank in self.banks.items():
+            self._check_bank(name, bank)
+
+    def _check_transducer(self, section: str, name: str, e: Sensor | Actuator) -> None:
+        key = f"{section}.{name}"
+        err = self.model.error
+        for ref in ("stage", "reference"):
+            value = getattr(e, ref)
+            if value is not None and value not in self.stages:
+                raise err(f"names unknown stage '{value}'", f"{key}.{ref}", "one of " + ", ".join(self.stages))
+        if e.reference == e.stage:
+            raise err("is its own reference", f"{key}.reference", "another stage, or none")
+        if not np.linalg.norm(e.direction) > 0:
+            raise err("direction is the zero vector", f"{key}.direction", "a non-zero vector")
+        if isinstance(e, Sensor):
+            inertial = e.kind in INERTIAL_SENSORS
+            if inertial and e.reference is not None:
+                raise err(f"a {e.kind} senses against inertial space and takes no reference",
+                          f"{key}.reference", "no reference")
+            if not inertial and e.reference is None:
+                raise err(f"a {e.kind} sensor needs a reference stage", f"{key}.reference",
+                          "reference = a stage name")
+        for f in ("time_constant", "noise_asd", "noise_corner_hz"):
+            if getattr(e, f) < 0:
+                raise err(f"{f} is negative", f"{key}.{f}", ">= 0")
+
+    def _check_bank(self, name: str, bank: Bank) -> None:
+        key = f"banks.{name}"
+        err = self.model.error
+        if bank.stage not in self.stages:
+            raise err(f"names unknown stage '{bank.stage}'", f"{key}.stage")
+        kinds = {"sensors" if m in self.sensors else "actuators" if m in self.actuators else None
+                 for m in bank.members}
+        if None in kinds or len(kinds) != 1:
+            unknown = [m for m in bank.members if m not in self.sensors and m not in self.actuators]
+            raise err("members must all be sensors or all actuators"
+                      + (f"; unknown: {', '.join(unknown)}" if unknown else ""), f"{key}.members",
+                      "names of sensors, or of actuators")
 
     def _check_spring(self, name: str, spring: Spring) -> None:
         key = f"springs.{name}"
@@ -293,6 +367,16 @@ def _evaluate_value(raw: Any, scope: Mapping[str, float]) -> Any:
     if isinstance(raw, (tuple, list)):
         return np.array([_evaluate_value(v, scope) for v in raw], dtype=float)
     return float(raw)
+
+
+def _evaluate_filter(raw: Filter | None, scope: Mapping[str, float]) -> Filter | None:
+    if raw is None:
+        return None
+    value = lambda v: _evaluate_value(v, scope)
+    return Filter(value(raw.gain), tuple(value(f) for f in raw.zeros_hz),
+                  tuple(value(f) for f in raw.poles_hz),
+                  tuple((value(f), value(q)) for f, q in raw.resonant_zeros),
+                  tuple((value(f), value(q)) for f, q in raw.resonant_poles))
 
 
 def _check_value(value: Any, address: str, model: Model) -> None:

@@ -2,10 +2,18 @@
 
 Layout of a model file::
 
-    [model]            name, description, gravity (m/s^2)
+    [model]            name, description, gravity (m/s^2), extends (a built-in name or a
+                       path relative to this file: start from that model, then add or
+                       replace parameters and whole elements)
     [parameters]       name = number or "expression in other parameters"
     [stages.NAME]      fields of idworkbench.elements.Stage
     [springs.NAME]     kind = "wire" | "blade" | "general", then that kind's fields
+    [sensors.NAME]     fields of idworkbench.elements.Sensor
+    [actuators.NAME]   fields of idworkbench.elements.Actuator
+    [banks.NAME]       stage, members
+    [controls.NAME]    kind = "loop" | "blend", then that kind's fields
+
+Filters are inline tables: ``filter = { gain = 2, poles_hz = [100], resonant_poles = [[30, 5]] }``.
 
 Every error names the file, the key path and the line, and says what was expected.
 """
@@ -22,13 +30,16 @@ from typing import Any
 import tomli_w
 
 from . import expressions
-from .elements import DESIGN, SPRING_KINDS, Stage, kind_of
+from .elements import CONTROL_KINDS, DESIGN, SPRING_KINDS, Actuator, Bank, Sensor, Stage, kind_of
 from .errors import ModelError
-from .model import Model, Source
+from .filters import Filter
+from .model import SECTIONS, Model, Source
 
-RESERVED = ("sensors", "actuators", "controls")
-TOP_LEVEL = ("model", "parameters", "stages", "springs", *RESERVED)
-MODEL_KEYS = ("name", "description", "gravity")
+TOP_LEVEL = ("model", "parameters", *SECTIONS)
+MODEL_KEYS = ("name", "description", "gravity", "extends")
+PLAIN = {"stages": Stage, "sensors": Sensor, "actuators": Actuator, "banks": Bank}
+KINDED = {"springs": SPRING_KINDS, "controls": CONTROL_KINDS}
+FILTER_KEYS = ("gain", "zeros_hz", "poles_hz", "resonant_zeros", "resonant_poles")
 
 
 def builtin_names() -> list[str]:
@@ -40,9 +51,11 @@ def builtin_path(name: str) -> Path:
     return Path(str(resources.files("idworkbench") / "models" / f"{name}.toml"))
 
 
-def load_model(source: str | Path) -> Model:
+def load_model(source: str | Path, *, relative_to: Path | None = None) -> Model:
     """A model from a file path, or from the name of a built-in model (``quad2005``)."""
     path = Path(source)
+    if relative_to is not None and not path.is_absolute():
+        path = relative_to / path
     if not path.exists():
         if str(source) in builtin_names():
             path = builtin_path(str(source))
@@ -54,12 +67,11 @@ def load_model(source: str | Path) -> Model:
 
 
 def read_model(text: str, file: str | None = None) -> Model:
-    """Parse model text; ``file`` is only used to name the source in errors."""
+    """Parse model text; ``file`` names the source in errors and anchors ``extends``."""
     lines = _key_lines(text)
-    source = Source(file, lines)
 
     def fail(message: str, key: str | None = None, expected: str | None = None):
-        return ModelError(message, key=key, file=file, line=source.line_of(key) if key else None,
+        return ModelError(message, key=key, file=file, line=Source(file, lines).locate(key)[1] if key else None,
                           expected=expected)
 
     try:
@@ -69,12 +81,17 @@ def read_model(text: str, file: str | None = None) -> Model:
         raise ModelError(f"not valid TOML: {exc}", file=file,
                          line=int(match.group(1)) if match else None) from None
     _known_keys(doc, TOP_LEVEL, "", fail)
-    for section in RESERVED:
-        if section in doc:
-            raise fail(f"[{section}] is reserved for the signal layer, which this version does not read",
-                       section, "model, parameters, stages, springs")
     head = _table(doc.get("model", {}), "model", fail)
     _known_keys(head, MODEL_KEYS, "model", fail)
+    base = None
+    if "extends" in head:
+        if not isinstance(head["extends"], str):
+            raise fail("extends is not a name", "model.extends", "a built-in model name or a file path")
+        try:
+            base = load_model(head["extends"], relative_to=Path(file).parent if file else None)
+        except ModelError as exc:
+            raise exc.located(file=file, key="model.extends", line=lines.get("model.extends")) from None
+    source = Source(file, lines, base.source if base else None)
     params = {}
     for name, raw in _table(doc.get("parameters", {}), "parameters", fail).items():
         if not re.fullmatch(r"[A-Za-z_]\w*", name) or name in expressions.CONSTANTS:
@@ -82,28 +99,34 @@ def read_model(text: str, file: str | None = None) -> Model:
                        "a name of letters, digits and _, not pi or e")
         params[name] = _value(raw, f"parameters.{name}", (), False, fail)
 
-    for section in ("stages", "springs"):
-        for name in _table(doc.get(section, {}), section, fail):
+    tables = {}
+    for section in SECTIONS:
+        tables[section] = {}
+        for name, table in _table(doc.get(section, {}), section, fail).items():
+            key = f"{section}.{name}"
             if not re.fullmatch(r"[A-Za-z_]\w*", name):
                 raise fail(f"'{name}' cannot name an element: it becomes part of signal names",
-                           f"{section}.{name}", "letters, digits and _, not starting with a digit")
-    stages = {}
-    for name, table in _table(doc.get("stages", {}), "stages", fail).items():
-        stages[name] = _element(Stage, _table(table, f"stages.{name}", fail), f"stages.{name}", fail)
-    springs = {}
-    for name, table in _table(doc.get("springs", {}), "springs", fail).items():
-        key = f"springs.{name}"
-        table = dict(_table(table, key, fail))
-        kind = table.pop("kind", None)
-        if kind not in SPRING_KINDS:
-            raise fail(f"spring kind {kind!r} is not known", f"{key}.kind" if kind else key,
-                       "kind = " + " | ".join(f'"{k}"' for k in SPRING_KINDS))
-        springs[name] = _element(SPRING_KINDS[kind], table, key, fail)
+                           key, "letters, digits and _, not starting with a digit")
+            table = dict(_table(table, key, fail))
+            if section in KINDED:
+                kinds = KINDED[section]
+                kind = table.pop("kind", None)
+                if kind not in kinds:
+                    raise fail(f"{section[:-1]} kind {kind!r} is not known", f"{key}.kind" if kind else key,
+                               "kind = " + " | ".join(f'"{k}"' for k in kinds))
+                cls = kinds[kind]
+            else:
+                cls = PLAIN[section]
+            tables[section][name] = _element(cls, table, key, fail)
 
-    model = Model(name=head.get("name", Path(file).stem if file else "model"),
-                  description=head.get("description", ""),
-                  gravity=_value(head.get("gravity", 9.81), "model.gravity", (), False, fail),
-                  parameters=params, stages=stages, springs=springs, source=source)
+    if base is not None:     # the extending file adds or replaces parameters and elements
+        params = {**base.parameters, **params}
+        tables = {section: {**getattr(base, section), **tables[section]} for section in SECTIONS}
+    default = base if base is not None else Model()
+    model = Model(name=head.get("name", Path(file).stem if file else default.name),
+                  description=head.get("description", default.description),
+                  gravity=_value(head.get("gravity", default.gravity), "model.gravity", (), False, fail),
+                  parameters=params, **tables, source=source)
     model.evaluate()   # every reference, expression and physical check, located
     return model
 
@@ -113,8 +136,11 @@ def write_model(model: Model) -> str:
     doc: dict[str, Any] = {"model": {"name": model.name, "description": model.description,
                                      "gravity": model.gravity},
                            "parameters": dict(model.parameters)}
-    doc["stages"] = {n: _fields_of(s) for n, s in model.stages.items()}
-    doc["springs"] = {n: {"kind": kind_of(s), **_fields_of(s)} for n, s in model.springs.items()}
+    for section in SECTIONS:
+        elements = getattr(model, section)
+        if elements:
+            doc[section] = {n: ({"kind": kind_of(e)} if section in KINDED else {}) | _fields_of(e)
+                            for n, e in elements.items()}
     return tomli_w.dumps(doc)
 
 
@@ -139,6 +165,9 @@ def _fields_of(element) -> dict:
 
 
 def _plain(value):
+    if isinstance(value, Filter):
+        return {k: _plain(getattr(value, k)) for k in FILTER_KEYS
+                if getattr(value, k) != getattr(Filter(), k)}
     return [_plain(v) for v in value] if isinstance(value, tuple) else value
 
 
@@ -166,17 +195,53 @@ def _element(cls, table: dict, key: str, fail):
                 raise fail(f"missing field '{name}' ({f.metadata['doc']})", key, f"{name} = ...")
             continue
         raw, meta = table[name], f.metadata
-        if meta["kind"] == "bool":
+        kind = meta["kind"]
+        if kind == "bool":
             if not isinstance(raw, bool):
                 raise fail(f"{raw!r} is not true or false", where, "true or false")
             values[name] = raw
-        elif meta["kind"] == "ref":
-            if not isinstance(raw, str):
-                raise fail(f"{raw!r} is not a name", where, f"the name of a {meta['target']}")
+        elif kind == "int":
+            if isinstance(raw, bool) or not isinstance(raw, int) or raw < 1:
+                raise fail(f"{raw!r} is not a positive whole number", where, "1, 2, 3 ...")
             values[name] = raw
+        elif kind in ("ref", "signal"):
+            if not isinstance(raw, str):
+                raise fail(f"{raw!r} is not a name", where, f"the name of a {meta.get('target', 'signal')}")
+            values[name] = raw
+        elif kind == "choice":
+            if raw not in meta["choices"]:
+                raise fail(f"{raw!r} is not one of the choices", where,
+                           " | ".join(f'"{c}"' for c in meta["choices"]))
+            values[name] = raw
+        elif kind == "names":
+            if not isinstance(raw, list) or not raw or not all(isinstance(r, str) for r in raw):
+                raise fail(f"{raw!r} is not a list of names", where, '["name1", "name2", ...]')
+            values[name] = tuple(raw)
+        elif kind == "filter":
+            values[name] = _filter(raw, where, fail)
         else:
             values[name] = _value(raw, where, meta["shape"], meta["design"], fail)
     return cls(**values)
+
+
+def _filter(raw, key: str, fail) -> Filter:
+    table = _table(raw, key, fail)
+    _known_keys(table, FILTER_KEYS, key, fail)
+
+    def roots(name):
+        items = table.get(name, [])
+        if not isinstance(items, list):
+            raise fail(f"{name} is not an array", f"{key}.{name}", "an array of frequencies in Hz")
+        return tuple(_value(f, f"{key}.{name}", (), False, fail) for f in items)
+
+    def pairs(name):
+        items = table.get(name, [])
+        if not isinstance(items, list) or not all(isinstance(p, list) and len(p) == 2 for p in items):
+            raise fail(f"{name} is not an array of [f, Q] pairs", f"{key}.{name}", "[[f_Hz, Q], ...]")
+        return tuple(_value(p, f"{key}.{name}", (2,), False, fail) for p in items)
+
+    return Filter(_value(table.get("gain", 1.0), f"{key}.gain", (), False, fail),
+                  roots("zeros_hz"), roots("poles_hz"), pairs("resonant_zeros"), pairs("resonant_poles"))
 
 
 def _value(raw, key: str, shape: tuple, design: bool, fail):

@@ -124,6 +124,3 @@ def test_python_built_model_round_trips_and_equals_the_file_version():
     assert iw.read_model(BASE) == model
 
 
-def test_reserved_sections_are_refused_clearly():
-    with pytest.raises(ModelError, match=r"\[sensors\] is reserved"):
-        iw.read_model(BASE + "\n[sensors.s1]\nkind = 'position'\n", "bob.toml")

@@ -1,0 +1,147 @@
+"""Linear filters as instrument scientists write them: roots in Hz, resonances as (f, Q).
+
+A :class:`Filter` is ``gain * prod(zero factors) / prod(pole factors)`` with factors
+normalized to one at DC (the 'n' convention of LIGO's Foton)::
+
+    real root at f > 0 Hz        1 + s / (2 pi f)          (a pole there is a low-pass)
+    root at f = 0                s / (2 pi)                 (a differentiator or integrator,
+                                                             unity at 1 rad/s / 2 pi = 1 Hz)
+    resonant pair (f, Q)         1 + s / (2 pi f Q) + s^2 / (2 pi f)^2
+
+so ``gain`` is the DC gain (or, with roots at zero, the gain at 1 Hz of that power of s).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+import control
+import numpy as np
+
+TWO_PI = 2 * np.pi
+
+
+@dataclass(frozen=True)
+class Filter:
+    """A rational filter: roots in Hz, resonant pairs as (f Hz, Q)."""
+
+    gain: float = 1.0
+    zeros_hz: tuple[float, ...] = ()
+    poles_hz: tuple[float, ...] = ()
+    resonant_zeros: tuple[tuple[float, float], ...] = ()
+    resonant_poles: tuple[tuple[float, float], ...] = ()
+
+    def polynomials(self) -> tuple[np.ndarray, np.ndarray]:
+        """Numerator and denominator in s (highest power first)."""
+        num = np.array([self.gain], dtype=float)
+        den = np.array([1.0])
+        for f in self.zeros_hz:
+            num = np.polymul(num, _real_factor(f))
+        for f in self.poles_hz:
+            den = np.polymul(den, _real_factor(f))
+        for f, q in self.resonant_zeros:
+            num = np.polymul(num, _resonant_factor(f, q))
+        for f, q in self.resonant_poles:
+            den = np.polymul(den, _resonant_factor(f, q))
+        return num, den
+
+    @property
+    def relative_degree(self) -> int:
+        """Poles minus zeros: >= 0 is proper; -1 needs a velocity signal."""
+        return (len(self.poles_hz) + 2 * len(self.resonant_poles)
+                - len(self.zeros_hz) - 2 * len(self.resonant_zeros))
+
+    def response(self, freq_hz: np.ndarray) -> np.ndarray:
+        """Complex response at the given frequencies (Hz)."""
+        num, den = self.polynomials()
+        s = 1j * TWO_PI * np.asarray(freq_hz, dtype=float)
+        return np.polyval(num, s) / np.polyval(den, s)
+
+    def times(self, other: "Filter") -> "Filter":
+        """The product; identical zero and pole factors cancel exactly (a geophone's
+        calibration filter undoing its proof-mass resonance leaves no states behind)."""
+        zeros, poles = _cancel(self.zeros_hz + other.zeros_hz, self.poles_hz + other.poles_hz)
+        rzeros, rpoles = _cancel(self.resonant_zeros + other.resonant_zeros,
+                                 self.resonant_poles + other.resonant_poles)
+        return Filter(self.gain * other.gain, zeros, poles, rzeros, rpoles)
+
+    def statespace(self) -> control.StateSpace:
+        """A proper filter as a minimal state-space system (controllable canonical form)."""
+        if self.relative_degree < 0:
+            raise ValueError(f"filter {self} is improper (more zeros than poles)")
+        num, den = self.polynomials()
+        return _canonical(num, den)
+
+
+def _cancel(zeros: tuple, poles: tuple) -> tuple[tuple, tuple]:
+    poles = list(poles)
+    kept = []
+    for z in zeros:
+        if z in poles:
+            poles.remove(z)
+        else:
+            kept.append(z)
+    return tuple(kept), tuple(poles)
+
+
+def _real_factor(f: float) -> np.ndarray:
+    if f < 0:
+        raise ValueError(f"root frequency {f} Hz is negative; use a positive frequency for a "
+                         "left-half-plane root")
+    return np.array([1 / TWO_PI, 0.0]) if f == 0 else np.array([1 / (TWO_PI * f), 1.0])
+
+
+def _resonant_factor(f: float, q: float) -> np.ndarray:
+    if not (f > 0 and q > 0):
+        raise ValueError(f"resonance (f={f} Hz, Q={q}) needs f > 0 and Q > 0")
+    w = TWO_PI * f
+    return np.array([1 / w ** 2, 1 / (w * q), 1.0])
+
+
+def _canonical(num: np.ndarray, den: np.ndarray) -> control.StateSpace:
+    num = np.atleast_1d(np.trim_zeros(num, "f")) if np.any(num) else np.array([0.0])
+    lead = den[0]
+    num, den = num / lead, den / lead
+    n = len(den) - 1
+    if n == 0:
+        return control.ss([], [], [], [[num[-1]]])
+    num = np.concatenate([np.zeros(n + 1 - len(num)), num])
+    d = num[0]
+    c = (num[1:] - d * den[1:])[::-1]
+    a = np.zeros((n, n))
+    a[:-1, 1:] = np.eye(n - 1)
+    a[-1, :] = -den[1:][::-1]
+    b = np.zeros((n, 1))
+    b[-1, 0] = 1.0
+    # Balance: canonical forms of high-order filters are badly scaled.
+    sys = control.ss(a, b, c[None, :], [[d]])
+    return _balanced(sys)
+
+
+def _balanced(sys: control.StateSpace) -> control.StateSpace:
+    import scipy.linalg
+    if sys.nstates == 0:
+        return sys
+    _, (scale, perm) = scipy.linalg.matrix_balance(sys.A, permute=False, separate=True)
+    t = np.diag(scale)
+    ti = np.diag(1 / scale)
+    return control.ss(ti @ sys.A @ t, ti @ sys.B, sys.C @ t, sys.D)
+
+
+def complementary_pair(crossover_hz: float, order: int = 2) -> tuple[control.StateSpace, control.StateSpace]:
+    """Low- and high-pass filters that add up to exactly one: L(s) + H(s) = 1.
+
+    L = N(s) / (1 + s/w)^(2k-1) where N holds the lowest k terms of the binomial
+    expansion of (1 + s/w)^(2k-1), so L is flat to order k at DC and falls as s^-k
+    above the crossover, and H = 1 - L starts as s^k (k = ``order``).
+    Used to blend a low-frequency position sensor with a high-frequency inertial one."""
+    if order < 1:
+        raise ValueError("blend order must be at least 1")
+    w = TWO_PI * crossover_hz
+    n = 2 * order - 1
+    full = np.poly1d([1 / w, 1.0]) ** n                      # (1 + s/w)^n
+    coeffs = full.coeffs                                      # highest power first
+    low_num = coeffs.copy()
+    low_num[: n + 1 - order] = 0.0                            # keep the lowest `order` terms
+    high_num = coeffs - low_num
+    return _canonical(low_num, coeffs), _canonical(high_num, coeffs)

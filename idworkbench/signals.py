@@ -1,0 +1,421 @@
+"""Sensors, actuators, banks and control laws around the mechanics (the seed's Simulink layer).
+
+:func:`build` turns a model into a :class:`System`:
+
+- ``system.open_loop``: a python-control StateSpace. Inputs: ground motion
+  (``structure_x``), generalized forces (``tst_x_force``), actuator drives
+  (``act_v1``) and actuator-bank DOF drives (``top_drive_L``), actuator noises
+  (``act_v1_noise``) and sensor noises (``geo_v1_noise``). Outputs: stage motion
+  (``tst_x``), forces on the fixed bodies (``structure_z_force``), sensor outputs
+  (``geo_v1``), sensor-bank DOFs (``top_osem_L``) and blends.
+- ``system.closed_loop()``: the same with the model's control laws closed (or some
+  of them opened), plus each law's output (its control signal) as an output.
+- ``system.transfer(input, output, freqs)``: any transfer function by name.
+
+The open loop is assembled with numpy (it is rebuilt hundreds of times by
+diagnosis), but it is an ordinary named python-control system: users can interconnect
+it with their own controllers by signal name (``control.interconnect``).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+from functools import cached_property
+from typing import Iterable, Sequence
+
+import control
+import numpy as np
+
+from .elements import DOF_LABELS, VELOCITY_SENSORS, Actuator, Blend, Loop, Sensor
+from .errors import ModelError
+from .filters import Filter, complementary_pair
+from .freqresp import frequency_response
+from .linear import Mechanics, Signal, linearize
+from .model import Model
+from .modes import Modes, statespace_modes
+
+DEFAULT_NATURAL_FREQUENCY = {"geophone": 1.0, "seismometer": 1 / 120}
+DEFAULT_DAMPING_RATIO = 0.7
+
+
+@dataclass(frozen=True)
+class NoiseModel:
+    """Amplitude spectral density asd * sqrt(1 + (corner / f)^(2 slope)), units/rtHz."""
+
+    asd: float
+    corner_hz: float
+    slope: float
+
+    def __call__(self, freq_hz) -> np.ndarray:
+        f = np.asarray(freq_hz, dtype=float)
+        with np.errstate(divide="ignore"):
+            return self.asd * np.sqrt(1 + (self.corner_hz / f) ** (2 * self.slope))
+
+
+@dataclass(frozen=True)
+class Transducer:
+    """A compiled sensor or actuator: its geometry pattern and its response."""
+
+    name: str
+    kind: str
+    unit: str
+    response: Filter          # sensors: from the geometric signal; actuators: from the drive
+    velocity: bool            # a sensor whose response acts on velocity, not displacement
+    pattern: np.ndarray       # over the free then fixed DOFs of the mechanics
+    noise: NoiseModel
+
+
+@dataclass(frozen=True)
+class BankMatrix:
+    """A sensor bank's sensing matrix (DOFs x members) or an actuator bank's drive
+    matrix (members x DOFs), for the DOFs the bank's geometry resolves."""
+
+    name: str
+    kind: str                  # 'sensors' or 'actuators'
+    stage: str
+    members: list[str]
+    dofs: list[str]            # among L, T, V, R, P, Y
+    matrix: np.ndarray
+
+    @property
+    def signals(self) -> list[str]:
+        return [f"{self.name}_{d}" for d in self.dofs]
+
+
+@dataclass(frozen=True)
+class System:
+    """The mechanics with its sensors, actuators, banks and control laws."""
+
+    model: Model
+    mechanics: Mechanics
+    sensors: dict[str, Transducer]
+    actuators: dict[str, Transducer]
+    banks: dict[str, BankMatrix]
+    blends: dict[str, Blend]
+    loops: dict[str, Loop]
+    plant: control.StateSpace = field(repr=False)
+
+    @property
+    def open_loop(self) -> control.StateSpace:
+        return self.plant
+
+    def input_names(self) -> list[str]:
+        return list(self.plant.input_labels)
+
+    def output_names(self) -> list[str]:
+        return list(self.plant.output_labels)
+
+    def signals(self) -> tuple[list[Signal], list[Signal]]:
+        """Named inputs and outputs of the open loop, with units."""
+        mech_in, mech_out = self.mechanics.signals()
+        inputs = list(mech_in)
+        for b in self.banks.values():
+            if b.kind == "actuators":
+                inputs += [Signal(s, "N m" if d in "RPY" else "N", f"{b.stage} {d} drive through bank {b.name}")
+                           for s, d in zip(b.signals, b.dofs)]
+        inputs += [Signal(a.name, "drive", f"{a.kind} drive") for a in self.actuators.values()]
+        inputs += [Signal(f"{a.name}_noise", "drive", "actuator noise") for a in self.actuators.values()]
+        inputs += [Signal(f"{s.name}_noise", s.unit, "sensor noise") for s in self.sensors.values()]
+        outputs = list(mech_out)
+        outputs += [Signal(s.name, s.unit, f"{s.kind} sensor") for s in self.sensors.values()]
+        for b in self.banks.values():
+            if b.kind == "sensors":
+                outputs += [Signal(s, "", f"{b.stage} {d} from bank {b.name}") for s, d in zip(b.signals, b.dofs)]
+        outputs += [Signal(n, "", f"blend of {bl.low} and {bl.high} at {bl.crossover_hz:g} Hz")
+                    for n, bl in self.blends.items()]
+        return inputs, outputs
+
+    def closed_loop(self, open: Iterable[str] = ()) -> control.StateSpace:
+        """The plant with its enabled control laws closed, except those in ``open``."""
+        opened = set(open)
+        unknown = opened - set(self.loops)
+        if unknown:
+            raise KeyError(f"no control law named {', '.join(sorted(unknown))}; laws: {', '.join(self.loops)}")
+        active = {n: l for n, l in self.loops.items() if l.enabled and n not in opened}
+        return close_loops(self.plant, active)
+
+    def transfer(self, input: str | Sequence[str], output: str | Sequence[str], freqs_hz,
+                 *, closed: bool = True, open: Iterable[str] = ()) -> np.ndarray:
+        """Response [f, output, input] (or [f] for one input and one output)."""
+        sys = self.closed_loop(open) if closed else self.plant
+        ins = [input] if isinstance(input, str) else list(input)
+        outs = [output] if isinstance(output, str) else list(output)
+        i = _indices(ins, list(sys.input_labels), "input")
+        o = _indices(outs, list(sys.output_labels), "output")
+        h = frequency_response(sys.A, sys.B[:, i], sys.C[o, :], sys.D[np.ix_(o, i)], freqs_hz)
+        return h[:, 0, 0] if isinstance(input, str) and isinstance(output, str) else h
+
+    def modes(self, *, closed: bool = True, open: Iterable[str] = ()) -> Modes:
+        """Modes of the (closed-loop) system from its eigenvalues, named by the stage DOF
+        that dominates each; filter states show up as their own modes."""
+        sys = self.closed_loop(open) if closed else self.plant
+        return statespace_modes(sys.A, self.mechanics.mass, self.mechanics.dofs, list(sys.state_labels))
+
+
+def _indices(names: list[str], labels: list[str], what: str) -> list[int]:
+    missing = [n for n in names if n not in labels]
+    if missing:
+        raise KeyError(f"no {what} named {', '.join(missing)}; {what}s: {', '.join(labels)}")
+    return [labels.index(n) for n in names]
+
+
+# ---------------------------------------------------------------------------------------
+def build(model: Model) -> System:
+    """Mechanics, sensors, actuators, banks and blends as one open-loop plant."""
+    mech = linearize(model)
+    numbers = model.evaluate()
+    sensors = {n: _compile_sensor(n, s, mech, model) for n, s in numbers.sensors.items()}
+    actuators = {n: _compile_actuator(n, a, mech, model) for n, a in numbers.actuators.items()}
+    banks = {n: _bank_matrix(n, b, sensors, actuators, mech, model) for n, b in numbers.banks.items()}
+    blends = {n: c for n, c in numbers.controls.items() if isinstance(c, Blend)}
+    loops = {n: c for n, c in numbers.controls.items() if isinstance(c, Loop)}
+    plant = _assemble_plant(mech, sensors, actuators, banks, blends, model)
+    _check_loops(loops, plant, model)
+    return System(model, mech, sensors, actuators, banks, blends, loops, plant)
+
+
+def _lag(time_constant: float) -> Filter:
+    return Filter(poles_hz=(1 / (2 * np.pi * time_constant),)) if time_constant > 0 else Filter()
+
+
+def _compile_sensor(name: str, s: Sensor, mech: Mechanics, model: Model) -> Transducer:
+    key = f"sensors.{name}"
+    rotation = s.measures == "rotation"
+    response = Filter(gain=s.gain).times(s.filter or Filter()).times(_lag(s.time_constant))
+    velocity = False
+    unit = "rad" if rotation else "m"
+    if s.kind in VELOCITY_SENSORS:
+        f0 = s.natural_frequency if s.natural_frequency is not None else DEFAULT_NATURAL_FREQUENCY[s.kind]
+        zeta = s.damping_ratio if s.damping_ratio is not None else DEFAULT_DAMPING_RATIO
+        if not (f0 > 0 and zeta > 0):
+            raise model.error("natural frequency and damping ratio must be positive", f"{key}.natural_frequency")
+        # s^2 / (s^2 + 2 zeta w0 s + w0^2), acting on the velocity
+        response = response.times(Filter(gain=1 / f0 ** 2, zeros_hz=(0.0, 0.0),
+                                         resonant_poles=((f0, 1 / (2 * zeta)),)))
+        unit += "/s"
+        velocity = True
+    pattern = mech.transducers[name]
+    nf = len(mech.dofs)
+    if velocity and response.relative_degree >= 1:
+        # proper even on displacement: use it (this also lets it sit on a fixed body)
+        response = response.times(Filter(gain=2 * np.pi, zeros_hz=(0.0,)))
+        velocity = False
+    elif velocity and np.any(pattern[nf:]):
+        raise model.error(f"a {s.kind} on a fixed body (or referenced to one) would need the "
+                          "velocity of an input given as a displacement", f"{key}.stage",
+                          "an upper corner in its filter (poles_hz), which makes it proper")
+    if response.relative_degree < 0:
+        raise model.error("the sensor's response has more zeros than poles", f"{key}.filter",
+                          "a proper response")
+    return Transducer(name, s.kind, unit, response, velocity, pattern,
+                      NoiseModel(s.noise_asd, s.noise_corner_hz, s.noise_slope))
+
+
+def _compile_actuator(name: str, a: Actuator, mech: Mechanics, model: Model) -> Transducer:
+    response = Filter(gain=a.gain).times(a.filter or Filter()).times(_lag(a.time_constant))
+    if response.relative_degree < 0:
+        raise model.error("the actuator's response has more zeros than poles", f"actuators.{name}.filter",
+                          "a proper response")
+    unit = "N m" if a.kind == "torque" else "N"
+    return Transducer(name, a.kind, unit, response, False, mech.transducers[name],
+                      NoiseModel(a.noise_asd, a.noise_corner_hz, a.noise_slope))
+
+
+def _bank_matrix(name, bank, sensors, actuators, mech: Mechanics, model: Model) -> BankMatrix:
+    key = f"banks.{name}"
+    stage_dofs = [mech.dofs.index(f"{bank.stage}.{d}") for d in ("x", "y", "z", "roll", "pitch", "yaw")
+                  if f"{bank.stage}.{d}" in mech.dofs]
+    if len(stage_dofs) != 6:
+        raise model.error(f"stage '{bank.stage}' is fixed; a bank senses or drives a free stage", f"{key}.stage")
+    kind = "sensors" if bank.members[0] in sensors else "actuators"
+    table = sensors if kind == "sensors" else actuators
+    # each member's flat gain times its geometry on the stage's six DOFs
+    geometry = np.array([table[m].pattern[stage_dofs] * table[m].response.gain for m in bank.members])
+    if kind == "actuators":
+        geometry = geometry.T                                     # DOF wrench per unit drive
+    u, sv, vt = np.linalg.svd(geometry if kind == "sensors" else geometry.T, full_matrices=False)
+    rank = int(np.sum(sv > 1e-9 * sv[0]))
+    if rank == 0:
+        raise model.error("the members do not sense or drive any DOF of the stage", f"{key}.members")
+    # a DOF is resolved if its unit vector lies in the span the members reach
+    span = vt[:rank]
+    resolved = [i for i in range(6) if np.linalg.norm(span @ np.eye(6)[i]) > 1 - 1e-9]
+    matrix = np.linalg.pinv(geometry)
+    matrix = matrix[resolved] if kind == "sensors" else matrix[:, resolved]
+    return BankMatrix(name, kind, bank.stage, list(bank.members), [DOF_LABELS[i] for i in resolved], matrix)
+
+
+# ---------------------------------------------------------------------------------------
+def _assemble_plant(mech, sensors, actuators, banks, blends, model) -> control.StateSpace:
+    mechanical = mech.statespace()
+    am, bm, cm, dm = mechanical.A, mechanical.B, mechanical.C, mechanical.D
+    nf, ng = len(mech.dofs), len(mech.ground_dofs)
+    nm = am.shape[0]
+    e = np.linalg.solve(mech.mass, mech.coupling_damping[:nf])     # v = v' - E g
+
+    # Actuators: drive (+ noise) -> filter -> force along their pattern.
+    act = [actuators[n] for n in actuators]
+    act_blocks = [a.response.statespace() for a in act]
+    aa, ba, ca, da = _block_diagonal(act_blocks)
+    p_free = np.array([a.pattern[:nf] for a in act]).reshape(-1, nf).T      # nf x na
+    p_ground = np.array([a.pattern[nf:] for a in act]).reshape(-1, ng).T   # ng x na
+    na, nxa = len(act), aa.shape[0]
+
+    # Sensors: geometric signal z = Z_x x_m + Z_g g, then filter.
+    sen = [sensors[n] for n in sensors]
+    sen_blocks = [s.response.statespace() for s in sen]
+    as_, bs, cs, ds = _block_diagonal(sen_blocks)
+    ns, nxs = len(sen), as_.shape[0]
+    zx = np.zeros((ns, nm))
+    zg = np.zeros((ns, ng))
+    for i, s in enumerate(sen):
+        if s.velocity:
+            zx[i, nf:] = s.pattern[:nf]
+            zg[i] = -s.pattern[:nf] @ e
+        else:
+            zx[i, :nf] = s.pattern[:nf]
+            zg[i] = s.pattern[nf:]
+
+    # Inputs: g, F, drives, drive noises, sensor noises.
+    n_in = ng + nf + 2 * na + ns
+    n_x = nm + nxa + nxs
+    a = np.zeros((n_x, n_x))
+    b = np.zeros((n_x, n_in))
+    xm, xa, xs = slice(0, nm), slice(nm, nm + nxa), slice(nm + nxa, n_x)
+    ig, iforce = slice(0, ng), slice(ng, ng + nf)
+    idrive, inoise = slice(ng + nf, ng + nf + na), slice(ng + nf + na, ng + nf + 2 * na)
+    isn = slice(ng + nf + 2 * na, n_in)
+    b_force = bm[:, ng:]                                   # mechanics: force input columns
+    a[xm, xm] = am
+    a[xm, xa] = b_force @ p_free @ ca
+    b[xm, ig] = bm[:, :ng]
+    b[xm, iforce] = b_force
+    b[xm, idrive] = b[xm, inoise] = b_force @ p_free @ da
+    a[xa, xa] = aa
+    b[xa, idrive] = b[xa, inoise] = ba
+    # z = zx x_m + zg g, so the sensor states follow the mechanics
+    a[xs, xm] = bs @ zx
+    a[xs, xs] = as_
+    b[xs, ig] = bs @ zg
+
+    # Outputs: stage motion, ground forces, sensors.
+    c = np.zeros((nf + ng + ns, n_x))
+    d = np.zeros((nf + ng + ns, n_in))
+    c[:nf + ng, xm] = cm
+    d[:nf + ng, ig] = dm[:, :ng]
+    d[:nf + ng, iforce] = dm[:, ng:]
+    c[nf:nf + ng, xa] = p_ground @ ca                        # the actuators' reactions
+    d[nf:nf + ng, idrive] = d[nf:nf + ng, inoise] = p_ground @ da
+    c[nf + ng:, xm] = ds @ zx
+    c[nf + ng:, xs] = cs
+    d[nf + ng:, ig] = ds @ zg
+    d[nf + ng:, isn] = np.eye(ns)
+
+    mech_in, mech_out = (list(x) for x in (mechanical.input_labels, mechanical.output_labels))
+    inputs = (mech_in + [x.name for x in act] + [f"{x.name}_noise" for x in act]
+              + [f"{x.name}_noise" for x in sen])
+    outputs = mech_out + [x.name for x in sen]
+    states = list(mechanical.state_labels) + [f"{x.name}_state{i}" for x, blk in zip(act, act_blocks)
+                                              for i in range(blk.nstates)] + \
+        [f"{x.name}_state{i}" for x, blk in zip(sen, sen_blocks) for i in range(blk.nstates)]
+
+    # Banks: extra drive inputs through the drive matrix, extra outputs through sensing.
+    for bank in banks.values():
+        members = [outputs.index(m) if bank.kind == "sensors" else inputs.index(m) for m in bank.members]
+        if bank.kind == "sensors":
+            c = np.vstack([c, bank.matrix @ c[members]])
+            d = np.vstack([d, bank.matrix @ d[members]])
+            outputs += bank.signals
+        else:
+            b = np.hstack([b, b[:, members] @ bank.matrix])
+            d = np.hstack([d, d[:, members] @ bank.matrix])
+            inputs += bank.signals
+
+    # Blends: L(s) low + H(s) high, as extra states and one output each.
+    for name, blend in blends.items():
+        for signal, what in ((blend.low, "low"), (blend.high, "high")):
+            if signal not in outputs:
+                raise model.error(f"blend input '{signal}' is not a sensor or sensor-bank output",
+                                  f"controls.{name}.{what}", "one of " + ", ".join(outputs[nf + ng:]))
+        low, high = complementary_pair(blend.crossover_hz, blend.order)
+        pair = control.append(low, high)
+        rows = [outputs.index(blend.low), outputs.index(blend.high)]
+        nb = pair.nstates
+        a = np.block([[a, np.zeros((a.shape[0], nb))], [pair.B @ c[rows], pair.A]])
+        b = np.vstack([b, pair.B @ d[rows]])
+        c = np.block([[c, np.zeros((c.shape[0], nb))],
+                      [np.sum(pair.D @ c[rows], axis=0, keepdims=True), np.sum(pair.C, axis=0, keepdims=True)]])
+        d = np.vstack([d, np.sum(pair.D @ d[rows], axis=0, keepdims=True)])
+        outputs.append(name)
+        states += [f"{name}_state{i}" for i in range(nb)]
+
+    return control.ss(a, b, c, d, inputs=inputs, outputs=outputs, states=states, name=model.name)
+
+
+def _block_diagonal(blocks: list[control.StateSpace]):
+    """The SISO blocks side by side: (A, B, C, D) with one input and output per block."""
+    sizes = [blk.nstates for blk in blocks]
+    total, count = sum(sizes), len(blocks)
+    a, b = np.zeros((total, total)), np.zeros((total, count))
+    c, d = np.zeros((count, total)), np.zeros((count, count))
+    start = 0
+    for i, (blk, k) in enumerate(zip(blocks, sizes)):
+        part = slice(start, start + k)
+        a[part, part] = blk.A
+        b[part, i] = np.ravel(blk.B)
+        c[i, part] = np.ravel(blk.C)
+        d[i, i] = blk.D[0, 0]
+        start += k
+    return a, b, c, d
+
+
+def _check_loops(loops: dict[str, Loop], plant: control.StateSpace, model: Model) -> None:
+    outputs, inputs = list(plant.output_labels), list(plant.input_labels)
+    for name, loop in loops.items():
+        if loop.input not in outputs:
+            raise model.error(f"loop input '{loop.input}' is not a signal of the model",
+                              f"controls.{name}.input", "a sensor, sensor-bank DOF or blend")
+        if loop.output not in inputs:
+            raise model.error(f"loop output '{loop.output}' is not a drive of the model",
+                              f"controls.{name}.output", "an actuator or actuator-bank DOF")
+        if (loop.filter or Filter()).relative_degree < 0:
+            raise model.error("the loop filter has more zeros than poles", f"controls.{name}.filter",
+                              "a proper filter")
+
+
+def close_loops(plant: control.StateSpace, loops: dict[str, Loop]) -> control.StateSpace:
+    """Close SISO control laws around a plant: ``u[loop.output] += gain filter y[loop.input]``.
+
+    Exact linear-fractional closure: with the laws' block-diagonal controller K
+    (Ak, Bk, Ck, Dk) reading y through a selection Sy and writing u through Su,
+    y = Q (C x + D Su Ck xk + D u_ext) with Q = (I - D Su Dk Sy)^-1. The result keeps
+    every plant input (as an external input adding to the control) and output, and
+    adds each law's output under the law's name."""
+    if not loops:
+        return plant
+    outputs, inputs = list(plant.output_labels), list(plant.input_labels)
+    blocks = [Filter(gain=l.gain).times(l.filter or Filter()).statespace() for l in loops.values()]
+    ak, bk, ck, dk = _block_diagonal(blocks)
+    nl = len(blocks)
+    sy = np.zeros((nl, len(outputs)))
+    su = np.zeros((len(inputs), nl))
+    for i, l in enumerate(loops.values()):
+        sy[i, outputs.index(l.input)] = 1.0
+        su[inputs.index(l.output), i] = 1.0
+    a, b, c, d = plant.A, plant.B, plant.C, plant.D
+    n, nk = a.shape[0], ak.shape[0]
+    dc = su @ dk @ sy
+    q = np.linalg.inv(np.eye(len(outputs)) - d @ dc)
+    # y = Y_x x + Y_k xk + Y_u u_ext ; u = U_x x + U_k xk + U_u u_ext
+    y_x, y_k, y_u = q @ c, q @ d @ su @ ck, q @ d
+    u_x, u_k, u_u = dc @ y_x, su @ ck + dc @ y_k, np.eye(len(inputs)) + dc @ y_u
+    bky = bk @ sy
+    a_cl = np.block([[a + b @ u_x, b @ u_k], [bky @ y_x, ak + bky @ y_k]])
+    b_cl = np.vstack([b @ u_u, bky @ y_u])
+    w_x, w_k, w_u = dk @ sy @ y_x, ck + dk @ sy @ y_k, dk @ sy @ y_u
+    c_cl = np.block([[y_x, y_k], [w_x, w_k]])
+    d_cl = np.vstack([y_u, w_u])
+    states = list(plant.state_labels) + [f"{name}_state{i}" for name, blk in zip(loops, blocks)
+                                         for i in range(blk.nstates)]
+    return control.ss(a_cl, b_cl, c_cl, d_cl, inputs=inputs, outputs=outputs + list(loops),
+                      states=states, name=f"{plant.name}_closed")
