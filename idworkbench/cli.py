@@ -6,10 +6,13 @@ import argparse
 import json
 import sys
 
+import numpy as np
+
 from .equilibrium import EquilibriumError
 from .errors import ModelError
 from .linear import linearize
 from .modelfile import builtin_names, load_model
+from .signals import build
 
 
 def _model_report(args) -> int:
@@ -30,13 +33,57 @@ def _model_report(args) -> int:
 
 
 def _signals(args) -> int:
-    inputs, outputs = linearize(load_model(args.model)).signals()
+    inputs, outputs = build(load_model(args.model)).signals()
     print(f"inputs ({len(inputs)}):")
     for s in inputs:
         print(f"  {s}")
     print(f"outputs ({len(outputs)}):")
     for s in outputs:
         print(f"  {s}")
+    return 0
+
+
+def _frequencies(text: str | None) -> np.ndarray:
+    if text is None:
+        return np.logspace(-1, 3, 501)
+    try:
+        freqs = np.array([float(f) for f in text.split(",")])
+    except ValueError:
+        raise SystemExit(f"idwb: --freqs takes comma-separated frequencies in Hz, not '{text}'") from None
+    if np.any(freqs <= 0):
+        raise SystemExit("idwb: --freqs must be positive (Hz)")
+    return freqs
+
+
+def _transfer(args) -> int:
+    system = build(load_model(args.model))
+    freqs = _frequencies(args.freqs)
+    closed = not args.open_loop
+    try:
+        h = system.transfer(args.input, args.output, freqs, closed=closed, open=args.open or ())
+    except KeyError as exc:
+        print(f"idwb: {exc.args[0]}", file=sys.stderr)
+        return 2
+    inputs, outputs = system.signals()
+    unit_in = next((s.unit for s in inputs if s.name == args.input), "")
+    unit_out = next((s.unit for s in outputs if s.name == args.output), "")
+    unit = f"{unit_out or '1'}/{unit_in or '1'}"
+    loops = "open loop" if not closed else ("closed loop" + (f", opened: {', '.join(args.open)}" if args.open else ""))
+    if args.plot:
+        from .plots import bode
+        bode(freqs, [h], [f"{args.input} -> {args.output}"], unit=unit,
+             title=f"{system.model.name}: {loops}", path=args.plot)
+    if args.json:
+        print(json.dumps({"model": system.model.name, "input": args.input, "output": args.output,
+                          "unit": unit, "closed_loop": closed, "opened": args.open or [],
+                          "frequency_hz": freqs.tolist(), "real": h.real.tolist(), "imag": h.imag.tolist(),
+                          "magnitude": np.abs(h).tolist(), "phase_deg": np.degrees(np.angle(h)).tolist()},
+                         indent=1))
+    else:
+        print(f"{system.model.name}: {args.input} -> {args.output} [{unit}], {loops}")
+        print(f"{'frequency (Hz)':>15} {'magnitude':>13} {'phase (deg)':>12}")
+        for f, v in zip(freqs, h):
+            print(f"{f:>15.6g} {abs(v):>13.6g} {np.degrees(np.angle(v)):>12.2f}")
     return 0
 
 
@@ -59,6 +106,17 @@ def parser() -> argparse.ArgumentParser:
     s = sub.add_parser("signals", help="list the named inputs and outputs of a model")
     s.add_argument("model", help=model_help)
     s.set_defaults(run=_signals)
+
+    t = sub.add_parser("tf", help="a transfer function of a model, by input and output name")
+    t.add_argument("model", help=model_help)
+    t.add_argument("--input", required=True, help="input signal (see idwb signals MODEL)")
+    t.add_argument("--output", required=True, help="output signal")
+    t.add_argument("--freqs", help="comma-separated frequencies in Hz (default 0.1-1000 Hz, 501 points)")
+    t.add_argument("--open-loop", action="store_true", help="with every control law open")
+    t.add_argument("--open", nargs="+", metavar="LAW", help="open these control laws only")
+    t.add_argument("--json", action="store_true", help="print JSON with frequency_hz, real, imag")
+    t.add_argument("--plot", metavar="FILE", help="draw a Bode plot into FILE (png, pdf, svg)")
+    t.set_defaults(run=_transfer)
 
     d = sub.add_parser("demo", help="the end-to-end demonstration")
     d.set_defaults(run=_demo)

@@ -49,6 +49,10 @@ def _choice(doc: str, choices: tuple[str, ...], default: Any = dataclasses.MISSI
     return field(default=default, metadata={"kind": "choice", "choices": choices, "doc": doc})
 
 
+def _text(doc: str, default: Any = None):
+    return field(default=default, metadata={"kind": "text", "doc": doc})
+
+
 def _names(doc: str):
     return field(metadata={"kind": "names", "doc": doc})
 
@@ -187,6 +191,7 @@ class Sensor:
     measures: str = _choice("translation along, or rotation about, direction",
                             ("translation", "rotation"), default="translation")
     gain: Value = _q("output unit per m (or m/s, rad)", "gain", default=1.0)
+    unit: str | None = _text("unit of the output (default m, m/s or rad: right for gain 1)")
     natural_frequency: Value | None = _q("Hz", "proof-mass resonance (geophone 1, seismometer 1/120)",
                                          default=None)
     damping_ratio: Value | None = _q("1", "proof-mass damping ratio (default 0.7)", default=None)
@@ -220,6 +225,7 @@ class Actuator:
         "m", "reaction point on the reference (default: the point of action at design)",
         shape=(3,), components=XYZ, default=None)
     gain: Value = _q("N per drive unit", "gain", default=1.0)
+    unit: str | None = _text("unit of the drive (default N, or N m for a torque: right for gain 1)")
     damping: Value = _q("N s/m", "velocity damping of the actuator", default=0.0)
     filter: Any = _filter("drive electronics response")
     time_constant: Value = _q("s", "first-order lag of the drive chain", default=0.0)

@@ -3,15 +3,17 @@
 H(s) = C (s I - A)^-1 B + D. A direct solve costs n^3 per frequency. Here A is
 diagonalized once, A = V diag(lambda) V^-1, so that
 
-    H(s) = (C V) diag(1 / (s - lambda)) (V^-1 B) + D,
+    H(s) = H(s0) + (C V) diag((s0 - s) / ((s - lambda)(s0 - lambda))) (V^-1 B),
 
-which costs n p m per frequency: linear in the number of states for each of the p x m
-entries the answer has. The eigenvector basis can be ill-conditioned (nearly
+anchored on an exact solve H(s0) at the nearest of one anchor per decade, which costs
+n p m per frequency: linear in the number of states for each of the p x m entries
+the answer has. The eigenvector basis can be ill-conditioned (nearly
 defective A, e.g. repeated poles of a filter bank); then the modal sum loses digits,
 about eps * cond(V). The result is therefore checked against direct solves at probe
 frequencies, including those nearest the poles where the loss is worst, and if it
 misses the tolerance the computation falls back to the complex Schur form
-A = Z T Z^H, with one triangular solve (n^2 m) per frequency, which is backward stable.
+A = Z T Z^H, with one triangular solve (n^2 m) per frequency, which is backward stable,
+and if even that misses (never seen on balanced models), to a direct solve.
 """
 
 from __future__ import annotations
@@ -49,16 +51,25 @@ def frequency_response(a, b, c, d, freqs_hz, *, tolerance: float = 1e-10,
     if method == "direct":
         h = _direct(a, b, c, d, s)
         return (h, ResponseReport("direct", 0.0, np.nan)) if report else h
+    # Balancing (a diagonal similarity) first: suspension models mix stiff wires (1e10)
+    # and slow filters (1e-2) in one A; orthogonal transformations are only norm-wise
+    # accurate and would smear eps |A| over the small entries (seen: 2 % errors).
+    _, (scale, _) = scipy.linalg.matrix_balance(a, permute=False, separate=True)
+    a_bal, b_bal, c_bal = a / scale[:, None] * scale[None, :], b / scale[:, None], c * scale[None, :]
     if method in ("auto", "modal"):
-        lam, v = scipy.linalg.eig(a)
+        lam, v = scipy.linalg.eig(a_bal)
         cond = float(np.linalg.cond(v))
         if np.isfinite(cond):
-            h = _modal(lam, v, b, c, d, s)
+            h = _modal(lam, v, a_bal, b_bal, c_bal, d, s)
             error = _check(a, b, c, d, s, lam, h) if method == "auto" else np.nan
             if method == "modal" or error <= tolerance:
                 return (h, ResponseReport("modal", error, cond)) if report else h
-    h = _schur(a, b, c, d, s)
-    error = _check(a, b, c, d, s, None, h)
+    h, poles = _schur(a_bal, b_bal, c_bal, d, s)
+    error = _check(a, b, c, d, s, poles, h) if method == "auto" else np.nan
+    if method == "auto" and error > tolerance:
+        # last resort, slow but right: one LU solve per frequency
+        h = _direct(a, b, c, d, s)
+        return (h, ResponseReport("direct", 0.0, np.nan)) if report else h
     return (h, ResponseReport("schur", error, np.nan)) if report else h
 
 
@@ -67,38 +78,64 @@ def _direct(a, b, c, d, s):
     return np.stack([c @ np.linalg.solve(si * eye - a, b) + d for si in s])
 
 
-def _modal(lam, v, b, c, d, s):
+def _anchors(s: np.ndarray, poles: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """One anchor frequency per decade of the requested range (none on a pole), and
+    for each requested frequency the index of its nearest anchor in log frequency."""
+    mag = np.abs(s)
+    logs = np.log10(mag[mag > 0]) if np.any(mag > 0) else np.zeros(1)
+    lo, hi = logs.min(), logs.max()
+    anchors = 1j * 10 ** np.linspace(lo, hi, max(2, int(np.ceil(hi - lo)) + 1))
+    anchors = anchors[~np.any(np.isclose(anchors[:, None], poles[None, :], rtol=1e-12, atol=0), axis=1)]
+    nearest = np.argmin(np.abs(np.log10(np.maximum(mag, 1e-300))[:, None]
+                               - np.log10(np.abs(anchors))[None, :]), axis=1)
+    return anchors, nearest
+
+
+def _modal(lam, v, a, b, c, d, s):
+    """Modal sum anchored on exact solves: H(s) = H(s0) + C V diag((s0 - s) /
+    ((s - lambda)(s0 - lambda))) V^-1 B, with H(s0) from an LU solve at the anchor
+    nearest to s. The plain sum would add large static parts of fast modes that
+    cancel at low frequency (seen: 2e-8 errors at 0.01 Hz); anchored, each term
+    vanishes as s -> s0."""
     right = np.linalg.solve(v, b)              # V^-1 B, n x m
     left = c @ v                               # C V, p x n
+    anchors, nearest = _anchors(s, lam)
+    exact = _direct(a, b, c, d, anchors)
     out = np.empty((len(s), c.shape[0], b.shape[1]), dtype=complex)
     for start in range(0, len(s), CHUNK):
-        chunk = s[start:start + CHUNK]
-        weights = 1.0 / (chunk[:, None] - lam[None, :])          # F x n
-        out[start:start + CHUNK] = (left[None, :, :] * weights[:, None, :]) @ right + d
+        chunk, near = s[start:start + CHUNK, None], nearest[start:start + CHUNK]
+        s0 = anchors[near][:, None]
+        weights = (s0 - chunk) / ((chunk - lam) * (s0 - lam))                 # F x n
+        out[start:start + CHUNK] = (left[None, :, :] * weights[:, None, :]) @ right + exact[near]
     return out
 
 
 def _schur(a, b, c, d, s):
+    """Complex Schur form, anchored like the modal sum: X = (sI - T)^-1 (s0 - s) Y0
+    with Y0 = (s0 I - T)^-1 Z^H B, and H(s) = H(s0) + C Z X."""
     t, z = scipy.linalg.schur(a, output="complex")
     bz = z.conj().T @ b
     cz = c @ z
     eye = np.eye(a.shape[0])
+    anchors, nearest = _anchors(s, np.diag(t))
+    exact = _direct(a, b, c, d, anchors)
+    y0 = [scipy.linalg.solve_triangular(s0 * eye - t, bz) for s0 in anchors]
     out = np.empty((len(s), c.shape[0], b.shape[1]), dtype=complex)
-    for i, si in enumerate(s):
-        out[i] = cz @ scipy.linalg.solve_triangular(si * eye - t, bz) + d
-    return out
+    for i, (si, k) in enumerate(zip(s, nearest)):
+        x = scipy.linalg.solve_triangular(si * eye - t, (anchors[k] - si) * y0[k])
+        out[i] = cz @ x + exact[k]
+    return out, np.diag(t)
 
 
-def _check(a, b, c, d, s, lam, h) -> float:
+def _check(a, b, c, d, s, lam: np.ndarray, h) -> float:
     """Largest relative error of h against direct solves at probe frequencies."""
     if len(s) == 0:
         return 0.0
-    probes = set(np.linspace(0, len(s) - 1, min(len(s), 6)).astype(int))
-    if lam is not None:
-        # the frequencies nearest to the least-damped poles: where the modal sum is worst
-        near = np.argmin(np.abs(s[:, None] - 1j * np.abs(lam.imag)[None, :]), axis=0)
-        damping = np.abs(lam.real) / np.maximum(np.abs(lam), 1e-300)
-        probes.update(near[np.argsort(damping)[:6]].tolist())
+    probes = set(np.linspace(0, len(s) - 1, min(len(s), 12)).astype(int))
+    # the frequencies nearest to the poles, least damped first: where errors are worst
+    near = np.argmin(np.abs(s[:, None] - 1j * np.abs(lam)[None, :]), axis=0)
+    damping = np.abs(lam.real) / np.maximum(np.abs(lam), 1e-300)
+    probes.update(near[np.argsort(damping)[:12]].tolist())
     idx = np.array(sorted(probes))
     ref = _direct(a, b, c, d, s[idx])
     num = np.linalg.norm(h[idx] - ref, axis=(1, 2))

@@ -204,7 +204,7 @@ def _element(cls, table: dict, key: str, fail):
             if isinstance(raw, bool) or not isinstance(raw, int) or raw < 1:
                 raise fail(f"{raw!r} is not a positive whole number", where, "1, 2, 3 ...")
             values[name] = raw
-        elif kind in ("ref", "signal"):
+        elif kind in ("ref", "signal", "text"):
             if not isinstance(raw, str):
                 raise fail(f"{raw!r} is not a name", where, f"the name of a {meta.get('target', 'signal')}")
             values[name] = raw

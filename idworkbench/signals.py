@@ -58,7 +58,7 @@ class Transducer:
 
     name: str
     kind: str
-    unit: str
+    unit: str                 # sensors: of the output; actuators: of the drive
     response: Filter          # sensors: from the geometric signal; actuators: from the drive
     velocity: bool            # a sensor whose response acts on velocity, not displacement
     pattern: np.ndarray       # over the free then fixed DOFs of the mechanics
@@ -113,8 +113,8 @@ class System:
             if b.kind == "actuators":
                 inputs += [Signal(s, "N m" if d in "RPY" else "N", f"{b.stage} {d} drive through bank {b.name}")
                            for s, d in zip(b.signals, b.dofs)]
-        inputs += [Signal(a.name, "drive", f"{a.kind} drive") for a in self.actuators.values()]
-        inputs += [Signal(f"{a.name}_noise", "drive", "actuator noise") for a in self.actuators.values()]
+        inputs += [Signal(a.name, a.unit, f"{a.kind} drive") for a in self.actuators.values()]
+        inputs += [Signal(f"{a.name}_noise", a.unit, "actuator drive noise") for a in self.actuators.values()]
         inputs += [Signal(f"{s.name}_noise", s.unit, "sensor noise") for s in self.sensors.values()]
         outputs = list(mech_out)
         outputs += [Signal(s.name, s.unit, f"{s.kind} sensor") for s in self.sensors.values()]
@@ -207,7 +207,7 @@ def _compile_sensor(name: str, s: Sensor, mech: Mechanics, model: Model) -> Tran
     if response.relative_degree < 0:
         raise model.error("the sensor's response has more zeros than poles", f"{key}.filter",
                           "a proper response")
-    return Transducer(name, s.kind, unit, response, velocity, pattern,
+    return Transducer(name, s.kind, s.unit or unit, response, velocity, pattern,
                       NoiseModel(s.noise_asd, s.noise_corner_hz, s.noise_slope))
 
 
@@ -216,7 +216,7 @@ def _compile_actuator(name: str, a: Actuator, mech: Mechanics, model: Model) -> 
     if response.relative_degree < 0:
         raise model.error("the actuator's response has more zeros than poles", f"actuators.{name}.filter",
                           "a proper response")
-    unit = "N m" if a.kind == "torque" else "N"
+    unit = a.unit or ("N m" if a.kind == "torque" else "N")
     return Transducer(name, a.kind, unit, response, False, mech.transducers[name],
                       NoiseModel(a.noise_asd, a.noise_corner_hz, a.noise_slope))
 
