@@ -15,6 +15,7 @@ from .errors import ModelError
 from .linear import Mechanics, Signal, linearize
 from .mechanics import assemble, freeze_design
 from .model import Model
+from . import modelfile
 from .modelfile import builtin_names, load_model, read_model, save_model, write_model
 from .modes import Modes
 

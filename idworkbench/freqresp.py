@@ -23,7 +23,7 @@ from dataclasses import dataclass
 import numpy as np
 import scipy.linalg
 
-CHUNK = 256          # frequencies per batch: bounds memory at CHUNK * p * n complex numbers
+CHUNK = 512          # frequencies per batch: bounds memory at CHUNK * p * m complex numbers
 
 
 @dataclass(frozen=True)
@@ -99,15 +99,18 @@ def _modal(lam, v, a, b, c, d, s):
     vanishes as s -> s0."""
     right = np.linalg.solve(v, b)              # V^-1 B, n x m
     left = c @ v                               # C V, p x n
+    p, m = c.shape[0], b.shape[1]
+    # residues r_k = outer(left[:, k], right[k, :]) as rows: H = W @ R is one big GEMM
+    residues = (left.T[:, :, None] * right[:, None, :]).reshape(len(lam), p * m)
     anchors, nearest = _anchors(s, lam)
-    exact = _direct(a, b, c, d, anchors)
-    out = np.empty((len(s), c.shape[0], b.shape[1]), dtype=complex)
+    exact = _direct(a, b, c, d, anchors).reshape(len(anchors), p * m)
+    out = np.empty((len(s), p * m), dtype=complex)
     for start in range(0, len(s), CHUNK):
         chunk, near = s[start:start + CHUNK, None], nearest[start:start + CHUNK]
         s0 = anchors[near][:, None]
         weights = (s0 - chunk) / ((chunk - lam) * (s0 - lam))                 # F x n
-        out[start:start + CHUNK] = (left[None, :, :] * weights[:, None, :]) @ right + exact[near]
-    return out
+        out[start:start + CHUNK] = weights @ residues + exact[near]
+    return out.reshape(len(s), p, m)
 
 
 def _schur(a, b, c, d, s):

@@ -34,6 +34,25 @@ def test_model_table_and_signals(capsys):
     assert "inputs (30)" in out and "outputs (30)" in out
 
 
+def test_transfer_function_json_and_plot(capsys, tmp_path):
+    plot = tmp_path / "bode.png"
+    code, out, _ = run(capsys, "tf", "stanford_platform", "--input", "vc_v1", "--output", "geo_v1",
+                       "--freqs", "1,12.3,100", "--json", "--plot", str(plot))
+    assert code == 0 and plot.stat().st_size > 10_000
+    doc = json.loads(out)
+    assert doc["frequency_hz"] == [1.0, 12.3, 100.0] and doc["unit"] == "V/V" and doc["closed_loop"]
+    h = [complex(r, i) for r, i in zip(doc["real"], doc["imag"])]
+    from idworkbench.signals import build
+    import idworkbench as iw
+    ref = build(iw.load_model("stanford_platform")).transfer("vc_v1", "geo_v1", [1.0, 12.3, 100.0])
+    assert max(abs(a - b) / abs(b) for a, b in zip(h, ref)) < 1e-12
+    code, out, _ = run(capsys, "tf", "stanford_platform", "--input", "vc_v1", "--output", "geo_v1",
+                       "--freqs", "12.3", "--open", "damp_v1")
+    assert code == 0 and "opened: damp_v1" in out
+    code, _, err = run(capsys, "tf", "stanford_platform", "--input", "vc_v9", "--output", "geo_v1")
+    assert code == 2 and "no input named vc_v9" in err
+
+
 def test_bad_model_file_is_reported_with_its_place(capsys, tmp_path):
     bad = tmp_path / "bad.toml"
     bad.write_text('[stages.ground]\nfixed = true\n[stages.bob]\nmass = -1\ninertia = [1, 1, 1]\n')
