@@ -58,7 +58,8 @@ def _names(doc: str):
 
 
 def _filter(doc: str):
-    """A Filter (idworkbench.filters) whose numbers may be expressions; set as a whole."""
+    """A Filter (zero-pole-gain, whose numbers may be expressions) or a StateSpaceFilter
+    (numbers), from idworkbench.filters; set as a whole."""
     return field(default=None, metadata={"kind": "filter", "doc": doc})
 
 

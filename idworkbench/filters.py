@@ -73,6 +73,32 @@ class Filter:
         return _canonical(num, den)
 
 
+@dataclass(frozen=True)
+class StateSpaceFilter:
+    """A SISO filter given by its state-space matrices (a control law designed
+    elsewhere, e.g. by :mod:`synthesis`): x' = a x + b u, y = c x + d u."""
+
+    a: tuple[tuple[float, ...], ...]
+    b: tuple[tuple[float, ...], ...]
+    c: tuple[tuple[float, ...], ...]
+    d: tuple[tuple[float, ...], ...]
+
+    @property
+    def relative_degree(self) -> int:
+        return 0          # proper by construction
+
+    def statespace(self) -> control.StateSpace:
+        a, b, c, d = (np.array(m, dtype=float).reshape(shape) for m, shape in
+                      ((self.a, (len(self.a), len(self.a))), (self.b, (len(self.a), 1)),
+                       (self.c, (1, len(self.a))), (self.d, (1, 1))))
+        return control.ss(a, b, c, d)
+
+    def response(self, freq_hz: np.ndarray) -> np.ndarray:
+        from .freqresp import frequency_response
+        sys = self.statespace()
+        return frequency_response(sys.A, sys.B, sys.C, sys.D, freq_hz)[:, 0, 0]
+
+
 def _cancel(zeros: tuple, poles: tuple) -> tuple[tuple, tuple]:
     poles = list(poles)
     kept = []

@@ -23,7 +23,7 @@ from . import expressions
 from .elements import (DESIGN, INERTIAL_SENSORS, Actuator, Bank, Blade, Blend, GeneralSpring, Loop,
                        Sensor, Spring, Stage, Value, Wire, kind_of, value_fields)
 from .errors import ModelError
-from .filters import Filter
+from .filters import Filter, StateSpaceFilter
 
 SECTIONS = ("stages", "springs", "sensors", "actuators", "banks", "controls")
 
@@ -126,8 +126,8 @@ class Model:
             return dataclasses.replace(self, gravity=value)
         element, fname, comps = self._field(address)
         if fname.metadata["kind"] == "filter":
-            if not isinstance(value, Filter):
-                raise self.error(f"cannot set {value!r}", address, "an idworkbench.filters.Filter")
+            if not isinstance(value, (Filter, StateSpaceFilter)):
+                raise self.error(f"cannot set {value!r}", address, "a Filter or StateSpaceFilter")
             new_field = value
         else:
             _check_value(value, address, self)
@@ -369,9 +369,9 @@ def _evaluate_value(raw: Any, scope: Mapping[str, float]) -> Any:
     return float(raw)
 
 
-def _evaluate_filter(raw: Filter | None, scope: Mapping[str, float]) -> Filter | None:
-    if raw is None:
-        return None
+def _evaluate_filter(raw, scope: Mapping[str, float]):
+    if raw is None or isinstance(raw, StateSpaceFilter):
+        return raw
     value = lambda v: _evaluate_value(v, scope)
     return Filter(value(raw.gain), tuple(value(f) for f in raw.zeros_hz),
                   tuple(value(f) for f in raw.poles_hz),

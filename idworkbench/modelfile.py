@@ -32,7 +32,7 @@ import tomli_w
 from . import expressions
 from .elements import CONTROL_KINDS, DESIGN, SPRING_KINDS, Actuator, Bank, Sensor, Stage, kind_of
 from .errors import ModelError
-from .filters import Filter
+from .filters import Filter, StateSpaceFilter
 from .model import SECTIONS, Model, Source
 
 TOP_LEVEL = ("model", "parameters", *SECTIONS)
@@ -40,6 +40,7 @@ MODEL_KEYS = ("name", "description", "gravity", "extends")
 PLAIN = {"stages": Stage, "sensors": Sensor, "actuators": Actuator, "banks": Bank}
 KINDED = {"springs": SPRING_KINDS, "controls": CONTROL_KINDS}
 FILTER_KEYS = ("gain", "zeros_hz", "poles_hz", "resonant_zeros", "resonant_poles")
+STATESPACE_KEYS = ("a", "b", "c", "d")
 
 
 def builtin_names() -> list[str]:
@@ -165,6 +166,8 @@ def _fields_of(element) -> dict:
 
 
 def _plain(value):
+    if isinstance(value, StateSpaceFilter):
+        return {k: _plain(getattr(value, k)) for k in STATESPACE_KEYS}
     if isinstance(value, Filter):
         return {k: _plain(getattr(value, k)) for k in FILTER_KEYS
                 if getattr(value, k) != getattr(Filter(), k)}
@@ -224,8 +227,10 @@ def _element(cls, table: dict, key: str, fail):
     return cls(**values)
 
 
-def _filter(raw, key: str, fail) -> Filter:
+def _filter(raw, key: str, fail) -> Filter | StateSpaceFilter:
     table = _table(raw, key, fail)
+    if set(table) & set(STATESPACE_KEYS):
+        return _statespace_filter(table, key, fail)
     _known_keys(table, FILTER_KEYS, key, fail)
 
     def roots(name):
@@ -242,6 +247,26 @@ def _filter(raw, key: str, fail) -> Filter:
 
     return Filter(_value(table.get("gain", 1.0), f"{key}.gain", (), False, fail),
                   roots("zeros_hz"), roots("poles_hz"), pairs("resonant_zeros"), pairs("resonant_poles"))
+
+
+def _statespace_filter(table: dict, key: str, fail) -> StateSpaceFilter:
+    _known_keys(table, STATESPACE_KEYS, key, fail)
+    missing = [k for k in STATESPACE_KEYS if k not in table]
+    if missing:
+        raise fail(f"a state-space filter needs a, b, c and d; missing {', '.join(missing)}", key,
+                   "a = [[...]], b = [[...]], c = [[...]], d = [[...]]")
+    n = len(table["a"]) if isinstance(table["a"], list) else -1
+    shapes = {"a": (n, n), "b": (n, 1), "c": (1, n), "d": (1, 1)}
+    out = {}
+    for k, (rows, cols) in shapes.items():
+        m = table[k]
+        ok = (isinstance(m, list) and len(m) == rows and all(isinstance(r, list) and len(r) == cols
+              and all(isinstance(v, (int, float)) and not isinstance(v, bool) for v in r) for r in m))
+        if not ok:
+            raise fail(f"{k} is not a {rows}x{cols} array of numbers", f"{key}.{k}",
+                       f"{rows} rows of {cols} numbers (SISO: a n x n, b n x 1, c 1 x n, d 1 x 1)")
+        out[k] = tuple(tuple(float(v) for v in r) for r in m)
+    return StateSpaceFilter(**out)
 
 
 def _value(raw, key: str, shape: tuple, design: bool, fail):

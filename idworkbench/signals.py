@@ -383,6 +383,11 @@ def _check_loops(loops: dict[str, Loop], plant: control.StateSpace, model: Model
                               "a proper filter")
 
 
+def loop_block(loop: Loop) -> control.StateSpace:
+    """A control law as a SISO system: gain times its filter (zpk or state space)."""
+    return loop.gain * (loop.filter or Filter()).statespace()
+
+
 def close_loops(plant: control.StateSpace, loops: dict[str, Loop]) -> control.StateSpace:
     """Close SISO control laws around a plant: ``u[loop.output] += gain filter y[loop.input]``.
 
@@ -394,7 +399,7 @@ def close_loops(plant: control.StateSpace, loops: dict[str, Loop]) -> control.St
     if not loops:
         return plant
     outputs, inputs = list(plant.output_labels), list(plant.input_labels)
-    blocks = [Filter(gain=l.gain).times(l.filter or Filter()).statespace() for l in loops.values()]
+    blocks = [loop_block(l) for l in loops.values()]
     ak, bk, ck, dk = _block_diagonal(blocks)
     nl = len(blocks)
     sy = np.zeros((nl, len(outputs)))

@@ -57,8 +57,9 @@ def test_actuator_reaction_is_felt_by_the_ground(stanford):
 
 
 def test_local_damping_loops_damp_every_suspension_mode(stanford):
-    def suspension(modes):
-        return [z for z, d in zip(modes.damping_ratio, modes.dominant) if d.startswith("platform.")]
+    def suspension(modes):   # the six platform modes below 50 Hz (coil and filter modes are far above)
+        return [z for f, z, d in zip(modes.frequency_hz, modes.damping_ratio, modes.dominant)
+                if d.startswith("platform.") and f < 50]
     open_, closed = suspension(stanford.modes(closed=False)), suspension(stanford.modes())
     assert len(open_) == len(closed) == 6
     assert max(open_) < 0.01 and min(closed) > 0.15
@@ -187,3 +188,39 @@ def test_extends_reports_errors_in_the_extending_file(tmp_path):
     assert err.value.file == str(base) and err.value.key == "stages.tst.mass"
     assert base.read_text().splitlines()[err.value.line - 1].strip() == 'mass = "m_tst"'
 
+
+
+def test_state_space_control_law_equals_its_zpk_twin():
+    """A loop filter given as state-space matrices behaves exactly like the same filter
+    given as zeros and poles, and survives a trip through the model file."""
+    from idworkbench.filters import StateSpaceFilter
+    base = iw.load_model("stanford_platform")
+    ss = Filter(poles_hz=(300.0,)).statespace()
+    as_ss = StateSpaceFilter(*(tuple(map(tuple, m)) for m in (ss.A, ss.B, ss.C, ss.D)))
+    model = base.with_values({f"controls.damp_{k}.filter": as_ss for k in ("v1", "h1", "v2", "h2", "v3", "h3")})
+    again = iw.read_model(iw.write_model(model))
+    assert again == model and isinstance(again.controls["damp_v1"].filter, StateSpaceFilter)
+    np.testing.assert_allclose(build(again).transfer("vc_v1", "geo_v1", F),
+                               build(base).transfer("vc_v1", "geo_v1", F), rtol=1e-10)
+
+
+def test_malformed_state_space_filter_is_located():
+    text = (iw.write_model(iw.load_model("platform"))
+            + '\n[sensors.s]\nkind = "position"\nstage = "platform"\ndirection = [0, 0, 1]\n'
+              'reference = "ground"\n\n[actuators.a]\nkind = "force"\nstage = "platform"\n'
+              'direction = [0, 0, 1]\nreference = "ground"\n\n[controls.k]\nkind = "loop"\n'
+              'input = "s"\noutput = "a"\nfilter = { a = [[-1.0]], b = [[1.0, 2.0]], c = [[1.0]], d = [[0.0]] }\n')
+    with pytest.raises(iw.ModelError, match=r"k\.toml:\d+ at 'controls\.k\.filter\.b': b is not a 1x1 array"):
+        iw.read_model(text, "k.toml")
+    fixed = iw.read_model(text.replace("b = [[1.0, 2.0]]", "b = [[1.0]]"))
+    assert build(fixed).closed_loop().nstates == build(fixed).open_loop.nstates + 1
+
+
+def test_sensor_noise_model(stanford):
+    noise = stanford.sensors["geo_v1"].noise
+    f = np.array([0.01, 1.0, 100.0])
+    np.testing.assert_allclose(noise(f), 5e-9 * np.sqrt(1 + (1.0 / f) ** 2), rtol=1e-12)
+    assert "geo_v1_noise" in stanford.input_names() and "vc_v1_noise" in stanford.input_names()
+    # sensor noise adds to the sensor output one for one
+    h = stanford.transfer("geo_v1_noise", "geo_v1", np.array([1e4]), closed=False)
+    assert h[0] == pytest.approx(1.0)
