@@ -26,6 +26,7 @@ test: $(VENV)/.installed-test
 
 benchmark: $(VENV)/.installed
 	$(BIN)/python benchmarks/bench_build.py
+	$(BIN)/python benchmarks/bench_freqresp.py
 
 clean:
 	rm -rf $(VENV) build *.egg-info

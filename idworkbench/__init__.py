@@ -7,6 +7,7 @@ Start here::
     mech = iw.linearize(model)                 # equilibrium, stiffness, state space
     print(mech.equilibrium, mech.modes)
     sys = mech.statespace()                    # python-control StateSpace, named signals
+    system = iw.build(model)                   # with sensors, actuators and control laws
 """
 
 from .elements import DESIGN, Blade, GeneralSpring, Stage, Wire
@@ -18,9 +19,11 @@ from .model import Model
 from . import modelfile
 from .modelfile import builtin_names, load_model, read_model, save_model, write_model
 from .modes import Modes
+from .signals import System, build
 
 __all__ = [
     "DESIGN", "Blade", "GeneralSpring", "Stage", "Wire", "Equilibrium", "EquilibriumError",
     "ModelError", "Mechanics", "Signal", "linearize", "assemble", "freeze_design", "Model",
     "builtin_names", "load_model", "read_model", "save_model", "write_model", "Modes",
+    "System", "build",
 ]

@@ -88,9 +88,19 @@ def _transfer(args) -> int:
 
 
 def _demo(args) -> int:
-    # The best end-to-end path that exists so far: build the quad, print its modes.
-    print("idwb demo: the built-in quad2005 model")
-    return _model_report(argparse.Namespace(model="quad2005", json=False))
+    # The best end-to-end path that exists so far: the quad's modes, then its top-mass
+    # damping switched on and off.
+    print("idwb demo 1/2: the built-in quad2005 model")
+    _model_report(argparse.Namespace(model="quad2005", json=False))
+    system = build(load_model("quad2005_damped"))
+    print("\nidwb demo 2/2: quad2005_damped, ground to test-mass longitudinal motion (m/m)")
+    freqs = np.array([0.44, 1.0, 2.0, 3.4, 10.0])
+    on = np.abs(system.transfer("structure_x", "tst_x", freqs))
+    off = np.abs(system.transfer("structure_x", "tst_x", freqs, open=list(system.loops)))
+    print(f"{'frequency (Hz)':>15} {'damping on':>12} {'damping off':>12}")
+    for f, a, b in zip(freqs, on, off):
+        print(f"{f:>15.3g} {a:>12.4g} {b:>12.4g}")
+    return 0
 
 
 def parser() -> argparse.ArgumentParser:
