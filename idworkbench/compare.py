@@ -1,0 +1,219 @@
+"""Compare a model with measured transfer functions: where, and how much, it fails.
+
+The statistics are those of the measurement: each point's complex residual
+H_model - H_data divided by its absolute standard uncertainty |H_data| sigma, whose
+squared magnitude averages 2 for a model that is right (sigma is the standard
+deviation of ln|H| and of the phase alike). So
+
+    chi2_per_point = mean |H_model - H_data|^2 / (2 |H_data|^2 sigma^2)
+
+is near 1 when "the model is as good as the noise allows". The reported ``error`` is
+the inverse-variance weighted RMS relative error |H_model / H_data - 1|; per channel
+and per decade of frequency the log-magnitude and phase errors are given too.
+Resonances are compared as poles of the model against peaks of the largest singular
+value of the measured H(f) across channels (the complex mode indicator function).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Mapping
+
+import numpy as np
+import scipy.signal
+
+from .measurement import TransferData
+from .signals import System
+
+MAX_SIGMA = 0.5      # points less certain than this carry no weight in the error figure
+
+
+@dataclass(frozen=True)
+class ChannelError:
+    output: str
+    input: str
+    error: float              # weighted RMS relative error
+    chi2_per_point: float
+    log_magnitude_rms: float  # weighted RMS of ln(|H_model| / |H_data|)
+    phase_rms_deg: float      # weighted RMS of the phase difference
+
+    def record(self) -> dict:
+        return {k: (float(v) if isinstance(v, (float, np.floating)) else v) for k, v in self.__dict__.items()}
+
+
+@dataclass(frozen=True)
+class BandError:
+    low_hz: float
+    high_hz: float
+    error: float
+    chi2_per_point: float
+    points: int
+
+
+@dataclass(frozen=True)
+class Resonance:
+    """A resonance seen in the model, the data or both ('matched', 'shifted',
+    'missing in model', 'not in data')."""
+
+    status: str
+    model_hz: float | None
+    data_hz: float | None
+    model_damping: float | None
+    data_damping: float | None
+
+    def __str__(self) -> str:
+        f = lambda x: "-" if x is None else f"{x:.4g}"
+        shift = (f" ({(self.model_hz / self.data_hz - 1):+.2%})"
+                 if self.model_hz and self.data_hz else "")
+        return (f"{self.status:>16}: model {f(self.model_hz)} Hz (zeta {f(self.model_damping)}), "
+                f"data {f(self.data_hz)} Hz (zeta {f(self.data_damping)}){shift}")
+
+
+@dataclass(frozen=True)
+class Comparison:
+    """Model against data: the figures, and the arrays to plot or fit."""
+
+    data: TransferData
+    model_response: np.ndarray    # (F, O, I), aligned with data
+    residual: np.ndarray          # (F, O, I) complex, (H_model - H_data) / (|H_data| sigma)
+    error: float
+    chi2_per_point: float
+    channels: list[ChannelError]
+    bands: list[BandError]
+    resonances: list[Resonance]
+
+    def worst_channels(self, n: int = 5) -> list[ChannelError]:
+        return sorted(self.channels, key=lambda c: -c.chi2_per_point)[:n]
+
+    def record(self) -> dict:
+        return {"error": self.error, "chi2_per_point": self.chi2_per_point,
+                "points": int(self.residual.size),
+                "channels": [c.record() for c in self.channels],
+                "bands": [b.__dict__ for b in self.bands],
+                "resonances": [r.__dict__ for r in self.resonances]}
+
+    def __str__(self) -> str:
+        lines = [f"model vs data: weighted relative error {self.error:.3g}, "
+                 f"chi2 per point {self.chi2_per_point:.3g} over {self.residual.size} points "
+                 f"({'consistent with the noise' if self.chi2_per_point < 1.5 else 'the model fails'})",
+                 "worst channels (output <- input):"]
+        for c in self.worst_channels():
+            lines.append(f"  {c.output:>14} <- {c.input:<14} chi2/pt {c.chi2_per_point:10.3g}  "
+                         f"error {c.error:8.3g}  |dlnH| {c.log_magnitude_rms:7.3g}  dphase {c.phase_rms_deg:6.2f} deg")
+        lines.append("by frequency band:")
+        for b in self.bands:
+            lines.append(f"  {b.low_hz:8.3g} - {b.high_hz:<8.3g} Hz  chi2/pt {b.chi2_per_point:10.3g}  "
+                         f"error {b.error:8.3g}")
+        if self.resonances:
+            lines.append("resonances:")
+            lines.extend(f"  {r}" for r in self.resonances)
+        return "\n".join(lines)
+
+    def plots(self, folder: str | Path) -> list[Path]:
+        from .plots import comparison_plots
+        return comparison_plots(self, Path(folder))
+
+
+def model_response(system: System, data: TransferData, mapping: Mapping[str, str] | None = None,
+                   closed: bool = False) -> np.ndarray:
+    """The model's response on the data's channels and frequencies; ``mapping`` renames
+    data channels to model signals where the names differ."""
+    mapping = dict(mapping or {})
+    outputs = [mapping.get(o, o) for o in data.outputs]
+    inputs = [mapping.get(i, i) for i in data.inputs]
+    return system.transfer(inputs, outputs, data.frequency_hz, closed=closed)
+
+
+def residuals(model: np.ndarray, data: TransferData) -> np.ndarray:
+    """(H_model - H_data) / (|H_data| sigma): unit variance per real part for a right model."""
+    with np.errstate(divide="ignore", invalid="ignore"):
+        r = (model - data.response) / (np.abs(data.response) * data.uncertainty)
+    return np.where(np.isfinite(r), r, 0.0)
+
+
+def compare(system: System, data: TransferData, mapping: Mapping[str, str] | None = None,
+            closed: bool = False, band_edges_hz: np.ndarray | None = None) -> Comparison:
+    model = model_response(system, data, mapping, closed)
+    return compare_arrays(model, data, system=system, band_edges_hz=band_edges_hz, closed=closed)
+
+
+def compare_arrays(model: np.ndarray, data: TransferData, *, system: System | None = None,
+                   band_edges_hz: np.ndarray | None = None, closed: bool = False) -> Comparison:
+    r = residuals(model, data)
+    chi2 = np.abs(r) ** 2 / 2
+    weight = np.where(data.uncertainty < MAX_SIGMA, 1 / np.maximum(data.uncertainty, 1e-6) ** 2, 0.0)
+    with np.errstate(divide="ignore", invalid="ignore"):
+        ratio = model / data.response
+    ratio = np.where(np.isfinite(ratio), ratio, 1.0)
+    rel = np.abs(ratio - 1) ** 2
+    logmag = np.log(np.abs(np.where(ratio == 0, 1.0, ratio))) ** 2
+    phase = np.angle(ratio) ** 2
+
+    def wrms(x, w):
+        return float(np.sqrt(np.sum(w * x) / np.sum(w))) if np.sum(w) > 0 else float("nan")
+
+    channels = [ChannelError(o, i, wrms(rel[:, a, b], weight[:, a, b]), float(np.mean(chi2[:, a, b])),
+                             wrms(logmag[:, a, b], weight[:, a, b]),
+                             float(np.degrees(wrms(phase[:, a, b], weight[:, a, b]))))
+                for a, o in enumerate(data.outputs) for b, i in enumerate(data.inputs)]
+    f = data.frequency_hz
+    if band_edges_hz is None:
+        band_edges_hz = 10.0 ** np.arange(np.floor(np.log10(f.min())), np.ceil(np.log10(f.max())) + 1)
+    bands = []
+    for lo, hi in zip(band_edges_hz[:-1], band_edges_hz[1:]):
+        m = (f >= lo) & (f < hi)
+        if m.any():
+            bands.append(BandError(float(lo), float(hi), wrms(rel[m], weight[m]), float(np.mean(chi2[m])),
+                                   int(m.sum())))
+    resonances = compare_resonances(system, data, closed) if system is not None else []
+    return Comparison(data, model, r, wrms(rel, weight), float(np.mean(chi2)), channels, bands, resonances)
+
+
+def data_resonances(data: TransferData, prominence: float = 0.3) -> list[tuple[float, float]]:
+    """(frequency, damping ratio) of the peaks of the largest singular value of H(f):
+    peaks prominent by ``prominence`` decades, damping from the half-power width."""
+    sigma = np.linalg.svd(data.response, compute_uv=False)[:, 0]
+    level = np.log10(np.maximum(sigma, 1e-300))
+    peaks, _ = scipy.signal.find_peaks(level, prominence=prominence)
+    f = data.frequency_hz
+    found = []
+    for p in peaks:
+        half = sigma[p] / np.sqrt(2)
+        lo = p
+        while lo > 0 and sigma[lo] > half:
+            lo -= 1
+        hi = p
+        while hi < len(f) - 1 and sigma[hi] > half:
+            hi += 1
+        width = f[hi] - f[lo]
+        found.append((float(f[p]), float(width / (2 * f[p]))))
+    return found
+
+
+def compare_resonances(system: System, data: TransferData, closed: bool = False,
+                       tolerance: float = 0.05) -> list[Resonance]:
+    """Model poles in the data's band against the data's resonances: matched (within
+    a frequency bin), shifted (within ``tolerance``), missing in the model, not in data."""
+    f = data.frequency_hz
+    modes = system.modes(closed=closed)
+    poles = [(float(fr), float(z)) for fr, z in zip(modes.frequency_hz, modes.damping_ratio)
+             if f.min() <= fr <= f.max() and np.isfinite(z) and z < 0.2]
+    peaks = data_resonances(data)
+    resolution = float(np.median(np.diff(f)))
+    used, out = set(), []
+    for fd, zd in peaks:
+        options = [(abs(fm - fd), k) for k, (fm, _) in enumerate(poles) if k not in used
+                   and abs(fm - fd) <= tolerance * fd]
+        if options:
+            _, k = min(options)
+            used.add(k)
+            fm, zm = poles[k]
+            status = "matched" if abs(fm - fd) <= resolution else "shifted"
+            out.append(Resonance(status, fm, fd, zm, zd))
+        else:
+            out.append(Resonance("missing in model", None, fd, None, zd))
+    # a model pole whose peak the data does not show (it may be hidden by a neighbour)
+    out.extend(Resonance("not in data", fm, None, zm, None) for k, (fm, zm) in enumerate(poles)
+               if k not in used)
+    return sorted(out, key=lambda r: r.data_hz or r.model_hz)
