@@ -1,0 +1,454 @@
+"""Which physical effect is the model missing? Candidates, ranking, refits, a verdict.
+
+1. :func:`candidate_effects` generates, from the model itself, the effects a scientist
+   would suspect: a centre-of-mass offset, mass and inertia errors and tilted principal
+   axes of each stage; stiffness errors of each group of nominally identical springs
+   and asymmetries within it, wire length and break-off height errors, extra loss;
+   gain, orientation, position errors and unmodelled lags of each sensor and actuator;
+   and unmodelled resonances (an extra mass on a spring) on each stage.
+2. Each candidate is ranked by how much of the weighted residual its first-order
+   sensitivity explains (one rebuild per parameter, in parallel).
+3. The best are refitted by nonlinear least squares on the weighted residual, with
+   parameter uncertainties from the Jacobian; a likelihood-ratio test with a
+   look-elsewhere (Bonferroni) correction decides which effects are significant.
+4. The verdict says it in words; when nothing explains the residual it says where the
+   unexplained part is.
+
+The weighted residual is that of :mod:`idworkbench.compare`: real and imaginary parts
+of (H_model - H_data) / (|H_data| sigma), unit variance each for a right model.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+from concurrent.futures import Executor, ProcessPoolExecutor
+from dataclasses import dataclass, field
+from typing import Callable, Iterable, Sequence
+
+import numpy as np
+import scipy.optimize
+import scipy.stats
+
+from .compare import compare_arrays, model_response, residuals
+from .elements import Blade, GeneralSpring, Stage, Wire
+from .measurement import TransferData
+from .mechanics import freeze_design
+from .model import Model
+from .signals import build
+
+CONSISTENT = 1.5          # chi2 per point at which a model counts as explaining the data
+SIGNIFICANCE = 1e-3       # family-wise false-alarm probability for calling an effect real
+
+
+@dataclass(frozen=True)
+class Parameter:
+    """One fitted number of an effect. Its value theta changes each target address by
+    ``coefficient * theta`` (absolute) or by a factor ``1 + coefficient * theta``."""
+
+    name: str
+    targets: tuple[tuple[str, float], ...]
+    relative: bool
+    scale: float           # a typical size of theta: the sensitivity step and fit scale
+    unit: str
+
+    def changes(self, model: Model, theta: float) -> dict[str, float]:
+        out = {}
+        for address, coefficient in self.targets:
+            nominal = float(model.get(address))
+            out[address] = nominal * (1 + coefficient * theta) if self.relative else nominal + coefficient * theta
+        return out
+
+
+@dataclass(frozen=True)
+class Effect:
+    """A physical effect: a name a scientist recognizes and its parameters."""
+
+    name: str
+    kind: str
+    parameters: tuple[Parameter, ...]
+    structure: "Resonator | None" = field(default=None, compare=False, repr=False)
+
+    def apply(self, model: Model, theta: Sequence[float]) -> Model:
+        """The model with this effect of size ``theta`` added."""
+        if self.structure is not None:
+            return self.structure(model, np.asarray(theta, dtype=float))
+        deltas: dict[str, float] = {}     # parameters may share an address (two tilts)
+        for p, t in zip(self.parameters, theta):
+            for address, value in p.changes(model, float(t)).items():
+                deltas[address] = deltas.get(address, 0.0) + value - float(model.get(address))
+        return model.with_values({a: float(model.get(a)) + d for a, d in deltas.items()})
+
+
+@dataclass(frozen=True)
+class Candidate:
+    """A ranked and (if refitted) fitted effect."""
+
+    effect: Effect
+    predicted_chi2: float            # chi2 per point after the first-order fit
+    error_before: float
+    chi2_before: float
+    theta: np.ndarray | None = None  # fitted values
+    sigma: np.ndarray | None = None  # their standard uncertainties
+    error_after: float | None = None
+    chi2_after: float | None = None
+    p_value: float | None = None
+    significant: bool = False
+    channels: tuple[str, ...] = ()   # the channels the fit improves most
+
+    def record(self) -> dict:
+        params = []
+        if self.theta is not None:
+            for p, t, s in zip(self.effect.parameters, self.theta, self.sigma):
+                params.append({"name": p.name, "value": float(t), "sigma": float(s), "unit": p.unit,
+                               "relative": p.relative})
+        return {"effect": self.effect.name, "kind": self.effect.kind, "parameters": params,
+                "error_before": self.error_before, "error_after": self.error_after,
+                "chi2_before": self.chi2_before, "chi2_after": self.chi2_after,
+                "predicted_chi2": self.predicted_chi2, "p_value": self.p_value,
+                "significant": self.significant, "channels": list(self.channels)}
+
+    def describe(self) -> str:
+        if self.theta is None:
+            return f"{self.effect.name}: predicted chi2/pt {self.predicted_chi2:.3g} (not refitted)"
+        sizes = ", ".join(f"{p.name} = {_fmt(t, p)} +- {_fmt(s, p)}"
+                          for p, t, s in zip(self.effect.parameters, self.theta, self.sigma))
+        return (f"{self.effect.name} ({sizes}): chi2/pt {self.chi2_before:.3g} -> {self.chi2_after:.3g}, "
+                f"error {self.error_before:.3g} -> {self.error_after:.3g}"
+                + (f"; explains {', '.join(self.channels[:3])}" if self.channels else ""))
+
+
+def _fmt(value: float, p: Parameter) -> str:
+    return f"{100 * value:.3g} %" if p.relative else f"{value:.3g} {p.unit}"
+
+
+@dataclass(frozen=True)
+class Diagnosis:
+    chi2_before: float
+    error_before: float
+    candidates: list[Candidate]          # ranked: refitted ones first, by chi2 after
+    verdict: str
+    unexplained: list[str]               # where the residual remains, when nothing explains it
+
+    @property
+    def best(self) -> Candidate | None:
+        return self.candidates[0] if self.candidates and self.candidates[0].significant else None
+
+    def record(self) -> dict:
+        return {"verdict": self.verdict, "chi2_before": self.chi2_before, "error_before": self.error_before,
+                "candidates": [c.record() for c in self.candidates], "unexplained": self.unexplained}
+
+    def __str__(self) -> str:
+        lines = [self.verdict, "candidates (best first):"]
+        for k, c in enumerate(self.candidates[:8], 1):
+            lines.append(f"  {k}. {'*' if c.significant else ' '} {c.describe()}")
+        lines.extend(f"  unexplained: {u}" for u in self.unexplained)
+        return "\n".join(lines)
+
+
+# --- the library of candidate effects ----------------------------------------------------
+def candidate_effects(model: Model, data: TransferData | None = None,
+                      resonance_grid: int = 12) -> list[Effect]:
+    """Effects generated from the model's own stages, springs, sensors and actuators."""
+    effects: list[Effect] = []
+    free = [n for n, s in model.stages.items() if not s.fixed]
+    for name in free:
+        stage = f"stages.{name}"
+        effects.append(Effect(f"centre-of-mass offset of {name}", "com_offset", tuple(
+            Parameter(f"com.{a}", ((f"{stage}.com.{a}", 1.0),), False, 1e-3, "m") for a in "xyz")))
+        effects.append(Effect(f"mass error of {name}", "mass", (
+            Parameter("mass", ((f"{stage}.mass", 1.0),), True, 1e-3, ""),)))
+        effects.append(Effect(f"inertia errors of {name}", "inertia", tuple(
+            Parameter(f"I{a}", ((f"{stage}.inertia.{a}", 1.0),), True, 1e-3, "") for a in ("xx", "yy", "zz"))))
+        effects.append(Effect(f"tilt of the principal axes of {name}", "axes_tilt", tuple(
+            Parameter(a, ((f"{stage}.inertia_axes.{a}", 1.0),), False, 1e-2, "rad")
+            for a in ("roll", "pitch", "yaw"))))
+    for group in _identical_spring_groups(model):
+        effects.extend(_spring_effects(model, group))
+    for section, kind in (("sensors", "sensor"), ("actuators", "actuator")):
+        for name, element in getattr(model, section).items():
+            effects.extend(_transducer_effects(section, kind, name, element, model))
+    if data is not None and resonance_grid:
+        f = data.frequency_hz
+        for name in free:
+            for fr in np.geomspace(f.min() * 1.2, f.max() / 1.2, resonance_grid):
+                effects.append(_resonance_effect(model, name, float(fr)))
+    return effects
+
+
+def _identical_spring_groups(model: Model) -> list[list[str]]:
+    """Springs of one kind, between the same stages, with the same written stiffness."""
+    groups: dict[tuple, list[str]] = {}
+    for name, s in model.springs.items():
+        if isinstance(s, Wire):
+            key = ("wire", s.upper_stage or model.springs[s.upper_blade].stage, s.lower_stage,
+                   str(s.stiffness), str(s.youngs_modulus), str(s.radius))
+        elif isinstance(s, Blade):
+            key = ("blade", s.stage, str(s.stiffness))
+        else:
+            key = ("general", s.upper_stage, s.lower_stage, str(s.stiffness))
+        groups.setdefault(key, []).append(name)
+    return list(groups.values())
+
+
+def _stiffness_addresses(model: Model, name: str) -> list[str]:
+    s = model.springs[name]
+    if isinstance(s, Wire):
+        return [f"springs.{name}.stiffness" if s.stiffness is not None else f"springs.{name}.youngs_modulus"]
+    if isinstance(s, Blade):
+        return [f"springs.{name}.stiffness"]
+    names = ("x", "y", "z", "roll", "pitch", "yaw")
+    return [f"springs.{name}.stiffness.{a}.{b}" for i, a in enumerate(names) for j, b in enumerate(names)
+            if model.get(f"springs.{name}.stiffness.{a}.{b}") != 0]
+
+
+def _spring_effects(model: Model, group: list[str]) -> list[Effect]:
+    label = group[0] if len(group) == 1 else f"{group[0]} ... ({len(group)} alike)"
+    all_k = tuple((a, 1.0) for n in group for a in _stiffness_addresses(model, n))
+    out = [Effect(f"stiffness error of {label}", "stiffness", (Parameter("stiffness", all_k, True, 1e-3, ""),)),
+           Effect(f"extra loss in {label}", "damping", (
+               Parameter("loss_angle", tuple((f"springs.{n}.loss_angle", 1.0) for n in group), False, 1e-3, "rad"),))]
+    if len(group) > 1:
+        out.extend(Effect(f"asymmetry: {n} stiffer than its {len(group) - 1} siblings", "asymmetry", (
+            Parameter("stiffness", tuple((a, 1.0) for a in _stiffness_addresses(model, n)), True, 1e-3, ""),))
+            for n in group)
+    first = model.springs[group[0]]
+    if isinstance(first, Wire):
+        if not isinstance(model.raw(f"springs.{group[0]}.length"), str):
+            out.append(Effect(f"length error of {label}", "length", (
+                Parameter("length", tuple((f"springs.{n}.length", 1.0) for n in group), False, 1e-4, "m"),)))
+        out.append(Effect(f"break-off height error of {label}", "breakoff", (
+            Parameter("lower dz", tuple((f"springs.{n}.lower_position.z", 1.0) for n in group), False, 1e-4, "m"),
+            Parameter("upper dz", tuple((f"springs.{n}.upper_position.z", 1.0) for n in group), False, 1e-4, "m"))))
+    return out
+
+
+def _perpendicular(direction: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    d = direction / np.linalg.norm(direction)
+    helper = np.eye(3)[int(np.argmin(np.abs(d)))]
+    u = np.cross(d, helper)
+    u /= np.linalg.norm(u)
+    return u, np.cross(d, u)
+
+
+def _transducer_effects(section: str, kind: str, name: str, element, model: Model) -> list[Effect]:
+    key = f"{section}.{name}"
+    direction = np.asarray(model.get(f"{key}.direction"), dtype=float)
+    norm = float(np.linalg.norm(direction))
+    u, v = _perpendicular(direction)
+    tilt = tuple(Parameter(f"tilt {k}", tuple((f"{key}.direction.{a}", norm * w[i]) for i, a in enumerate("xyz")
+                                              if abs(w[i]) > 1e-12), False, 1e-2, "rad")
+                 for k, w in (("1", u), ("2", v)))
+    out = [Effect(f"{kind} gain error of {name}", f"{kind}_gain", (Parameter("gain", ((f"{key}.gain", 1.0),), True, 1e-3, ""),)),
+           Effect(f"{kind} orientation error of {name}", f"{kind}_orientation", tilt),
+           Effect(f"unmodelled pole (lag) in the {kind} chain of {name}", f"{kind}_lag",
+                  (Parameter("time constant", ((f"{key}.time_constant", 1.0),), False, 1e-4, "s"),))]
+    if section == "sensors":
+        out.append(Effect(f"{kind} position error of {name}", f"{kind}_position", tuple(
+            Parameter(f"d{a}", ((f"{key}.position.{a}", 1.0),), False, 1e-3, "m") for a in "xyz")))
+    return out
+
+
+@dataclass(frozen=True)
+class Resonator:
+    """An extra mass on isotropic translational (and rotational) springs tuned to
+    ``frequency_hz``, attached at a stage's centre of mass: theta[0] is that mass
+    relative to the stage's. A class, not a closure, so that it can be sent to
+    another process."""
+
+    stage: str
+    frequency_hz: float
+
+    def __call__(self, m: Model, theta: np.ndarray) -> Model:
+        mr = max(abs(float(theta[0])), 1e-9) * float(m.get(f"stages.{self.stage}.mass"))
+        inertia = mr * 1e-3
+        w2 = (2 * np.pi * self.frequency_hz * (1 + float(theta[1]))) ** 2
+        com = np.asarray(m.get(f"stages.{self.stage}.com"), dtype=float)
+        origin = np.asarray(m.get(f"stages.{self.stage}.position"), dtype=float) + com
+        name = f"resonator_{self.stage}_{int(round(self.frequency_hz * 1000))}"
+        stiffness = tuple(tuple((mr * w2 if i < 3 else inertia * w2) if i == j else 0.0 for j in range(6))
+                          for i in range(6))
+        spring = GeneralSpring(upper_stage=self.stage, lower_stage=name,
+                               upper_position=tuple(float(x) for x in com), stiffness=stiffness,
+                               # it carries the extra mass's weight: an upward push on it
+                               preload=(0.0, 0.0, mr * float(m.get("model.gravity")), 0.0, 0.0, 0.0))
+        stages = {**m.stages, name: Stage(mass=mr, inertia=(inertia,) * 3,
+                                           position=tuple(float(x) for x in origin))}
+        return dataclasses.replace(m, stages=stages, springs={**m.springs, f"{name}_spring": spring})
+
+
+def _resonance_effect(model: Model, stage: str, frequency_hz: float) -> Effect:
+    return Effect(f"unmodelled resonance near {frequency_hz:.3g} Hz on {stage}", "resonance",
+                  (Parameter("mass fraction", (), True, 1e-3, ""), Parameter("frequency", (), True, 1e-2, "")),
+                  Resonator(stage, frequency_hz))
+
+
+# --- evaluation ----------------------------------------------------------------------
+@dataclass(frozen=True)
+class Problem:
+    """What every evaluation needs: picklable, so it can run in another process."""
+
+    model: Model
+    data: TransferData
+    closed: bool = False
+
+    def residual(self, effect: Effect | None = None, theta: Sequence[float] = ()) -> np.ndarray:
+        model = self.model if effect is None else effect.apply(self.model, theta)
+        r = residuals(model_response(build(model), self.data, closed=self.closed), self.data)
+        return np.concatenate([r.real.ravel(), r.imag.ravel()])
+
+
+def _sensitivity(task) -> np.ndarray:
+    problem, effect, r0 = task
+    columns = []
+    for k, p in enumerate(effect.parameters):
+        theta = np.zeros(len(effect.parameters))
+        theta[k] = p.scale
+        columns.append((problem.residual(effect, theta) - r0) / p.scale)
+    return np.array(columns).T
+
+
+def _map(function, tasks: list, executor: Executor | None, progress) -> list:
+    if executor is None:
+        out = []
+        for k, t in enumerate(tasks):
+            out.append(function(t))
+            progress(k + 1, len(tasks))
+        return out
+    futures = [executor.submit(function, t) for t in tasks]
+    out = []
+    for k, fut in enumerate(futures):
+        out.append(fut.result())
+        progress(k + 1, len(tasks))
+    return out
+
+
+def diagnose(model: Model, data: TransferData, *, effects: Iterable[Effect] | None = None,
+             refit: int = 5, closed: bool = False, executor: Executor | str | None = "local",
+             progress: Callable[[int, int], None] | None = None) -> Diagnosis:
+    """Rank the candidate effects by their first-order power to explain the residual,
+    refit the ``refit`` best fully, and decide which are significant.
+
+    ``executor``: 'local' (a process pool on the local cores), None (serial), a Dask
+    scheduler address 'tcp://host:port', or any concurrent.futures Executor."""
+    progress = progress or (lambda done, total: None)
+    # the model stands for built hardware: its wires are cut and blades preloaded for
+    # the nominal design, so an added effect moves the stages instead of re-cutting them
+    model = freeze_design(model)
+    problem = Problem(model, data, closed)
+    effects = list(effects) if effects is not None else candidate_effects(model, data)
+    r0 = problem.residual()
+    n_real = len(r0)
+    points = n_real // 2
+    chi2_0 = float(r0 @ r0) / n_real
+    base = compare_arrays(model_response(build(model), data, closed=closed), data)
+
+    pool, owned = _executor(executor)
+    try:
+        jacobians = _map(_sensitivity, [(problem, e, r0) for e in effects], pool, progress)
+    finally:
+        if owned:
+            pool.shutdown()
+    ranked = []
+    for effect, jac in zip(effects, jacobians):
+        step, *_ = np.linalg.lstsq(jac, -r0, rcond=1e-10)
+        predicted = r0 + jac @ step
+        ranked.append((float(predicted @ predicted) / n_real, effect, step))
+    ranked.sort(key=lambda x: x[0])
+
+    tests = len(effects)
+    candidates = []
+    for predicted, effect, step in ranked[:refit]:
+        candidates.append(_refit(problem, effect, step, r0, predicted, base, tests))
+    candidates = _supported(sorted(candidates, key=lambda c: c.chi2_after))
+    candidates += [Candidate(e, p, base.error, chi2_0) for p, e, _ in ranked[refit:]]
+    verdict, unexplained = _verdict(chi2_0, candidates, base)
+    return Diagnosis(chi2_0, base.error, candidates, verdict, unexplained)
+
+
+def _executor(executor) -> tuple[Executor | None, bool]:
+    if executor is None or isinstance(executor, Executor):
+        return executor, False
+    if executor == "local":
+        import os
+        workers = os.cpu_count() or 1
+        return (ProcessPoolExecutor(workers), True) if workers > 1 else (None, False)
+    if isinstance(executor, str) and executor.startswith("tcp://"):
+        from distributed import Client      # dask.distributed: work that outgrows one machine
+        return Client(executor).get_executor(), True
+    raise ValueError(f"executor {executor!r}: expected 'local', None, 'tcp://host:port' or an Executor")
+
+
+def _refit(problem: Problem, effect: Effect, start: np.ndarray, r0: np.ndarray, predicted: float,
+           base, tests: int) -> Candidate:
+    scales = np.array([p.scale for p in effect.parameters])
+    fit = scipy.optimize.least_squares(lambda t: problem.residual(effect, t), start, x_scale=scales,
+                                       diff_step=1e-3, method="trf", max_nfev=40 * (len(start) + 1))
+    n_real = len(r0)
+    before, after = float(r0 @ r0), float(fit.fun @ fit.fun)
+    dof = n_real - len(start)
+    inflation = max(1.0, after / dof)           # misfit beyond the noise widens the errors
+    sigma = _uncertainties(fit.jac) * np.sqrt(inflation)
+    # likelihood ratio: the drop in chi2 is chi2(k) distributed if the effect is absent;
+    # scaled by the remaining misfit, and corrected for looking at every candidate
+    drop = (before - after) / inflation
+    p_value = float(scipy.stats.chi2.sf(max(drop, 0.0), len(start)))
+    significant = p_value * tests < SIGNIFICANCE and drop > 0
+    fitted_model = effect.apply(problem.model, fit.x)
+    after_cmp = compare_arrays(model_response(build(fitted_model), problem.data, closed=problem.closed), problem.data)
+    improvement = sorted(((c0.chi2_per_point - c1.chi2_per_point, f"{c1.output}<-{c1.input}")
+                          for c0, c1 in zip(base.channels, after_cmp.channels)), reverse=True)
+    channels = tuple(name for gain, name in improvement[:5] if gain > 0)
+    return Candidate(effect, predicted, base.error, before / n_real, fit.x, sigma, after_cmp.error,
+                     after / n_real, p_value, significant, channels)
+
+
+def _uncertainties(jac: np.ndarray) -> np.ndarray:
+    """Standard uncertainties from the Jacobian by SVD: a parameter the data cannot see
+    at all gets an infinite one, without spoiling the others."""
+    u, sv, vt = np.linalg.svd(jac, full_matrices=False)
+    seen = sv > 1e-10 * (sv[0] if len(sv) else 1.0)
+    variance = np.sum((vt[seen].T / sv[seen]) ** 2, axis=1)
+    blind = np.any(np.abs(vt[~seen]) > 1e-6, axis=0) if np.any(~seen) else np.zeros(jac.shape[1], bool)
+    return np.where(blind, np.inf, np.sqrt(variance))
+
+
+def _supported(candidates: list[Candidate]) -> list[Candidate]:
+    """Only effects that fit nearly as well as the best are supported by the data: the
+    others lowered a large misfit without explaining it."""
+    if not candidates:
+        return candidates
+    best = candidates[0].chi2_after
+    return [dataclasses.replace(c, significant=c.significant and c.chi2_after <= 2 * max(best, 1.0))
+            for c in candidates]
+
+
+def _verdict(chi2_0: float, candidates: list[Candidate], base) -> tuple[str, list[str]]:
+    best = candidates[0] if candidates else None
+    if chi2_0 < CONSISTENT and not (best and best.significant):
+        return (f"the model is consistent with the data (chi2 per point {chi2_0:.3g}); "
+                "no candidate effect is significant", [])
+    if best and best.significant and best.chi2_after < CONSISTENT:
+        alternatives = [c.effect.name for c in candidates[1:] if c.significant]
+        return (f"missing effect: {best.describe()}"
+                + (f"; as good: {', '.join(alternatives)}" if alternatives else ""), [])
+    where = _unexplained(base)
+    if best and best.significant:
+        return (f"{best.effect.name} explains part of the residual (chi2 per point {chi2_0:.3g} -> "
+                f"{best.chi2_after:.3g}); add it and diagnose again for the rest", where)
+    return (f"no effect in the library explains the residual (chi2 per point {chi2_0:.3g}); "
+            "the unexplained part is listed below", where)
+
+
+def _unexplained(comparison) -> list[str]:
+    out = [f"channel {c.output} <- {c.input}: chi2/pt {c.chi2_per_point:.3g}"
+           for c in comparison.worst_channels(4) if c.chi2_per_point > CONSISTENT]
+    worst = max(comparison.bands, key=lambda b: b.chi2_per_point, default=None)
+    if worst is not None and worst.chi2_per_point > CONSISTENT:
+        out.append(f"band {worst.low_hz:.3g}-{worst.high_hz:.3g} Hz: chi2/pt {worst.chi2_per_point:.3g}")
+    f = comparison.data.frequency_hz
+    per_f = np.mean(np.abs(comparison.residual) ** 2 / 2, axis=(1, 2))
+    peak = int(np.argmax(per_f))
+    out.append(f"the residual peaks at {f[peak]:.4g} Hz (chi2/pt {per_f[peak]:.3g} there)")
+    out.extend(f"resonance {r}" for r in comparison.resonances if r.status == "missing in model")
+    return out
