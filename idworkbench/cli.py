@@ -87,6 +87,133 @@ def _transfer(args) -> int:
     return 0
 
 
+def _assignments(items: list[str] | None) -> dict[str, float | str]:
+    out = {}
+    for item in items or []:
+        address, sep, value = item.partition("=")
+        if not sep:
+            raise SystemExit(f"idwb: --set takes ADDRESS=VALUE, not '{item}'")
+        try:
+            out[address.strip()] = float(value)
+        except ValueError:
+            out[address.strip()] = value.strip()       # an expression in the parameters
+    return out
+
+
+def _band(text: str) -> tuple[float, float]:
+    try:
+        lo, hi = (float(x) for x in text.split(":"))
+    except ValueError:
+        raise SystemExit(f"idwb: --band takes LOW:HIGH in Hz, not '{text}'") from None
+    return lo, hi
+
+
+def _measure(args) -> int:
+    from .mechanics import freeze_design
+    from .simulate import simulate_measurement
+    model = load_model(args.model)
+    changes = _assignments(args.set)
+    if changes:     # the hardware was built to the nominal design, then differs from it
+        model = freeze_design(model).with_values(changes)
+    system = build(model)
+    inputs = args.inputs or list(system.actuators)
+    outputs = args.outputs or list(system.sensors)
+    data = simulate_measurement(system, inputs, outputs, band_hz=_band(args.band), resolution_hz=args.resolution,
+                                averages=args.averages, readout_noise=args.noise, closed=args.closed, seed=args.seed)
+    data = data.__class__(**{**data.__dict__, "metadata": {**data.metadata, "set": {k: str(v) for k, v in changes.items()}}})
+    path = data.save(args.out)
+    print(f"{data}\nwritten to {path}")
+    return 0
+
+
+def _load_data(path):
+    from .measurement import TransferData
+    return TransferData.load(path)
+
+
+def _compare(args) -> int:
+    from .compare import compare
+    system = build(load_model(args.model))
+    data = _load_data(args.data)
+    mapping = dict(m.split("=", 1) for m in args.map or [])
+    result = compare(system, data, mapping, closed=args.closed)
+    plots = result.plots(args.plots) if args.plots else []
+    if args.json:
+        print(json.dumps({**result.record(), "plots": [str(p) for p in plots]}, indent=1))
+    else:
+        print(result)
+        for p in plots:
+            print(f"plot: {p}")
+    return 0
+
+
+def _progress(label: str):
+    from tqdm import tqdm
+    bar = None
+
+    def update(done, total):
+        nonlocal bar
+        if bar is None:
+            bar = tqdm(total=total, desc=label, file=sys.stderr, leave=False)
+        bar.update(done - bar.n)
+        if done == total:
+            bar.close()
+    return update
+
+
+def _diagnose(args) -> int:
+    from .diagnose import diagnose
+    executor = None if args.serial else (args.scheduler or "local")
+    result = diagnose(load_model(args.model), _load_data(args.data), refit=args.refit, closed=args.closed,
+                      executor=executor, progress=_progress("ranking candidates"))
+    if args.json:
+        print(json.dumps(result.record(), indent=1, default=float))
+    else:
+        print(result)
+    return 0
+
+
+def _fit(args) -> int:
+    from pathlib import Path
+    from .diagnose import diagnose, find_effects, fit_effects
+    from .modelfile import save_model
+    out = Path(args.out)
+    if out.exists():
+        print(f"idwb: {out} exists; fit never overwrites a file, choose a new name", file=sys.stderr)
+        return 2
+    if Path(args.model).exists() and out.resolve() == Path(args.model).resolve():
+        print("idwb: --out must differ from the input model", file=sys.stderr)
+        return 2
+    model, data = load_model(args.model), _load_data(args.data)
+    if args.effect:
+        try:
+            effects = find_effects(model, args.effect, data)
+        except KeyError as exc:
+            print(f"idwb: {exc.args[0]}", file=sys.stderr)
+            return 2
+    else:
+        best = diagnose(model, data, closed=args.closed, executor=None if args.serial else "local",
+                        progress=_progress("ranking candidates")).best
+        if best is None:
+            print("idwb: diagnose finds no significant effect to add; name one with --effect", file=sys.stderr)
+            return 2
+        effects = [best.effect]
+    fitted, candidates = fit_effects(model, data, effects, closed=args.closed)
+    save_model(fitted, out)
+    step = fitted.history[-1]
+    if args.json:
+        print(json.dumps({"out": str(out), "step": step, "effects": [c.record() for c in candidates]},
+                         indent=1, default=float))
+    else:
+        for c in candidates:
+            print(c.describe())
+        print(f"chi2 per point {step['chi2_before']:.4g} -> {step['chi2_after']:.4g}; written to {out}")
+    if args.plot:
+        from .plots import error_history
+        error_history(fitted.history, args.plot)
+    return 0
+
+
 def _demo(args) -> int:
     # The best end-to-end path that exists so far: the quad's modes, then its top-mass
     # damping switched on and off.
@@ -128,6 +255,43 @@ def parser() -> argparse.ArgumentParser:
     t.add_argument("--plot", metavar="FILE", help="draw a Bode plot into FILE (png, pdf, svg)")
     t.set_defaults(run=_transfer)
 
+    ms = sub.add_parser("measure", help="simulate a measurement of a model (hidden effects with --set)")
+    ms.add_argument("model", help=model_help)
+    ms.add_argument("--out", required=True, help="HDF5 file to write (never overwritten)")
+    ms.add_argument("--set", nargs="+", metavar="ADDRESS=VALUE", help="change the model first (the hidden effect)")
+    ms.add_argument("--seed", type=int, default=0)
+    ms.add_argument("--noise", type=float, default=0.01,
+                    help="white readout noise at each output, as a fraction of its RMS (default 0.01)")
+    ms.add_argument("--inputs", nargs="+", help="drives to excite (default: every actuator)")
+    ms.add_argument("--outputs", nargs="+", help="signals to record (default: every sensor)")
+    ms.add_argument("--band", default="1:100", help="LOW:HIGH in Hz (default 1:100)")
+    ms.add_argument("--resolution", type=float, help="frequency resolution in Hz (default: LOW)")
+    ms.add_argument("--averages", type=int, default=20)
+    ms.add_argument("--closed", action="store_true", help="measure with the control laws closed")
+    ms.set_defaults(run=_measure)
+
+    for name, helptext, runner in (("compare", "compare a model with measured transfer functions", _compare),
+                                   ("diagnose", "which physical effect is the model missing?", _diagnose),
+                                   ("fit", "add effects, refit, write a new model file", _fit)):
+        c = sub.add_parser(name, help=helptext)
+        c.add_argument("model", help=model_help)
+        c.add_argument("data", help="measurement file (.h5 from idwb measure, .txt, .csv, .mat)")
+        c.add_argument("--closed", action="store_true", help="the data was taken with the loops closed")
+        c.add_argument("--json", action="store_true")
+        c.set_defaults(run=runner)
+        if name == "compare":
+            c.add_argument("--plots", metavar="DIR", help="write Bode overlays, the error map and error vs frequency")
+            c.add_argument("--map", nargs="+", metavar="DATA=MODEL", help="data channel names that differ from the model's")
+        else:
+            c.add_argument("--serial", action="store_true", help="evaluate candidates in this process only")
+        if name == "diagnose":
+            c.add_argument("--refit", type=int, default=5, help="how many of the best candidates to refit")
+            c.add_argument("--scheduler", metavar="tcp://HOST:PORT", help="a Dask scheduler to evaluate candidates on")
+        if name == "fit":
+            c.add_argument("--effect", nargs="+", metavar="NAME", help="effects to add (default: the best of diagnose)")
+            c.add_argument("--out", required=True, help="new model file (never overwrites)")
+            c.add_argument("--plot", metavar="FILE", help="plot the error history falling")
+
     d = sub.add_parser("demo", help="the end-to-end demonstration")
     d.set_defaults(run=_demo)
     return p
@@ -140,6 +304,9 @@ def main(argv: list[str] | None = None) -> int:
     except (ModelError, EquilibriumError) as exc:
         print(f"idwb: {exc}", file=sys.stderr)
         return 2
+    except BrokenPipeError:          # the reader (head, less) has gone: not an error
+        sys.stderr.close()
+        return 0
 
 
 if __name__ == "__main__":

@@ -452,3 +452,71 @@ def _unexplained(comparison) -> list[str]:
     out.append(f"the residual peaks at {f[peak]:.4g} Hz (chi2/pt {per_f[peak]:.3g} there)")
     out.extend(f"resonance {r}" for r in comparison.resonances if r.status == "missing in model")
     return out
+
+
+# --- adding effects: the loop compare, diagnose, add, refit ----------------------------
+def find_effects(model: Model, names: Sequence[str], data: TransferData | None = None) -> list[Effect]:
+    """Library effects by name (exact, or a unique part of a name)."""
+    library = candidate_effects(freeze_design(model), data)
+    chosen = []
+    for name in names:
+        exact = [e for e in library if e.name == name]
+        partial = exact or [e for e in library if name.lower() in e.name.lower()]
+        if len(partial) != 1:
+            options = "; ".join(e.name for e in partial[:8]) or "none"
+            raise KeyError(f"effect {name!r} matches {len(partial)} candidates ({options}); "
+                           "name one exactly (idwb diagnose lists them)")
+        chosen.append(partial[0])
+    return chosen
+
+
+def fit_effects(model: Model, data: TransferData, effects: Sequence[Effect], *,
+                closed: bool = False) -> tuple[Model, list[Candidate]]:
+    """Add the effects to the (design-frozen) model and refit their parameters jointly
+    with those of every effect an earlier step added (from the model's history), so
+    that an effect fitted first cannot keep what a later one explains. Returns the new
+    model, with the step appended to its history, and the fitted candidates."""
+    earlier = [name for step in model.history for name in step.get("effects", [])]
+    new_names = [e.name for e in effects]
+    effects = [e for e in find_effects(model, [n for n in dict.fromkeys(earlier) if n not in new_names], data)
+               if e.kind != "resonance"] + list(effects)
+    base = freeze_design(model)
+    problem = Problem(base, data, closed)
+    counts = [len(e.parameters) for e in effects]
+    splits = np.cumsum(counts)[:-1]
+
+    def apply_all(theta):
+        m = base
+        for effect, part in zip(effects, np.split(theta, splits)):
+            m = effect.apply(m, part)
+        return m
+
+    def residual(theta):
+        r = residuals(model_response(build(apply_all(theta)), data, closed=closed), data)
+        return np.concatenate([r.real.ravel(), r.imag.ravel()])
+
+    r0 = problem.residual()
+    scales = np.array([p.scale for e in effects for p in e.parameters])
+    # a first-order step from the sensitivities, then nonlinear least squares
+    jac = np.array([(residual(np.where(np.arange(len(scales)) == k, scales, 0.0)) - r0) / scales[k]
+                    for k in range(len(scales))]).T
+    start, *_ = np.linalg.lstsq(jac, -r0, rcond=1e-10)
+    fit = scipy.optimize.least_squares(residual, start, x_scale=scales, diff_step=1e-3, method="trf",
+                                       max_nfev=40 * (len(scales) + 1))
+    fitted = apply_all(fit.x)
+    n_real = len(r0)
+    sigma = _uncertainties(fit.jac) * np.sqrt(max(1.0, float(fit.fun @ fit.fun) / (n_real - len(scales))))
+    before = compare_arrays(model_response(build(base), data, closed=closed), data)
+    after = compare_arrays(model_response(build(fitted), data, closed=closed), data)
+    step = {"step": len(model.history) + 1 if model.history else 1, "effects": new_names,
+            "chi2_before": before.chi2_per_point, "chi2_after": after.chi2_per_point,
+            "error_before": before.error, "error_after": after.error}
+    history = model.history or ({"step": 0, "effects": [], "chi2_after": before.chi2_per_point,
+                                 "error_after": before.error},)
+    step["step"] = len(history)
+    fitted = dataclasses.replace(fitted, history=tuple(history) + (step,))
+    out = []
+    for effect, theta, s in zip(effects, np.split(fit.x, splits), np.split(sigma, splits)):
+        out.append(Candidate(effect, after.chi2_per_point, before.error, before.chi2_per_point, theta, s,
+                             after.error, after.chi2_per_point, None, True))
+    return fitted, out

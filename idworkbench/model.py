@@ -66,6 +66,7 @@ class Model:
     actuators: Mapping[str, Actuator] = field(default_factory=dict)
     banks: Mapping[str, Bank] = field(default_factory=dict)
     controls: Mapping[str, Loop | Blend] = field(default_factory=dict)
+    history: tuple[Mapping, ...] = ()   # fits that made this model: step, effects, chi2, error
     source: Source = field(default_factory=Source, compare=False, repr=False)
 
     # --- errors --------------------------------------------------------------------

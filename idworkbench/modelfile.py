@@ -36,7 +36,7 @@ from .filters import Filter, StateSpaceFilter
 from .model import SECTIONS, Model, Source
 
 TOP_LEVEL = ("model", "parameters", *SECTIONS)
-MODEL_KEYS = ("name", "description", "gravity", "extends")
+MODEL_KEYS = ("name", "description", "gravity", "extends", "history")
 PLAIN = {"stages": Stage, "sensors": Sensor, "actuators": Actuator, "banks": Bank}
 KINDED = {"springs": SPRING_KINDS, "controls": CONTROL_KINDS}
 FILTER_KEYS = ("gain", "zeros_hz", "poles_hz", "resonant_zeros", "resonant_poles")
@@ -124,10 +124,13 @@ def read_model(text: str, file: str | None = None) -> Model:
         params = {**base.parameters, **params}
         tables = {section: {**getattr(base, section), **tables[section]} for section in SECTIONS}
     default = base if base is not None else Model()
+    history = head.get("history", list(default.history))
+    if not isinstance(history, list) or not all(isinstance(h, dict) for h in history):
+        raise fail("history is not a list of tables", "model.history", "[{ step = 1, ... }, ...]")
     model = Model(name=head.get("name", Path(file).stem if file else default.name),
                   description=head.get("description", default.description),
                   gravity=_value(head.get("gravity", default.gravity), "model.gravity", (), False, fail),
-                  parameters=params, **tables, source=source)
+                  parameters=params, **tables, history=tuple(history), source=source)
     model.evaluate()   # every reference, expression and physical check, located
     return model
 
@@ -135,7 +138,8 @@ def read_model(text: str, file: str | None = None) -> Model:
 def write_model(model: Model) -> str:
     """TOML text of a model; reading it back gives an equal model."""
     doc: dict[str, Any] = {"model": {"name": model.name, "description": model.description,
-                                     "gravity": model.gravity},
+                                     "gravity": model.gravity} | ({"history": [dict(h) for h in model.history]}
+                                                                  if model.history else {}),
                            "parameters": dict(model.parameters)}
     for section in SECTIONS:
         elements = getattr(model, section)

@@ -101,3 +101,23 @@ def comparison_plots(comparison, folder: Path, channels: int = 4) -> list[Path]:
     fig.savefig(path, dpi=130)
     paths.append(path)
     return paths
+
+
+def error_history(history, path: str | Path | None = None):
+    """chi2 per point after each step of compare - diagnose - add - refit, falling."""
+    fig, (ax,) = figure(1, height=3.2, sharex=False)
+    steps = [h["step"] for h in history]
+    chi2 = [h["chi2_after"] for h in history]
+    ax.semilogy(steps, chi2, "o-", color="tab:blue", label="model vs data")
+    ax.axhline(1.0, color="0.5", ls="--", label="noise level")
+    for h in history[1:]:
+        ax.annotate("\n".join(h["effects"]), (h["step"], h["chi2_after"]), textcoords="offset points",
+                    xytext=(6, 6), fontsize="x-small")
+    ax.set_xticks(steps)
+    ax.set_xlabel("fit step (effects added)")
+    ax.set_ylabel("chi2 per point")
+    ax.grid(True, which="both", alpha=0.3)
+    ax.legend(fontsize="small")
+    if path is not None:
+        fig.savefig(path, dpi=130)
+    return fig
