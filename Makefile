@@ -27,6 +27,7 @@ test: $(VENV)/.installed-test
 benchmark: $(VENV)/.installed
 	$(BIN)/python benchmarks/bench_build.py
 	$(BIN)/python benchmarks/bench_freqresp.py
+	$(BIN)/python benchmarks/bench_diagnose.py
 
 clean:
 	rm -rf $(VENV) build *.egg-info

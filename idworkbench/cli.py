@@ -109,8 +109,11 @@ def _band(text: str) -> tuple[float, float]:
 
 
 def _measure(args) -> int:
+    from pathlib import Path
     from .mechanics import freeze_design
     from .simulate import simulate_measurement
+    if Path(args.out).exists():
+        raise FileExistsError(f"{args.out} exists; choose a new name (measurements are never overwritten)")
     model = load_model(args.model)
     changes = _assignments(args.set)
     if changes:     # the hardware was built to the nominal design, then differs from it
@@ -301,7 +304,7 @@ def main(argv: list[str] | None = None) -> int:
     args = parser().parse_args(argv)
     try:
         return args.run(args)
-    except (ModelError, EquilibriumError) as exc:
+    except (ModelError, EquilibriumError, FileExistsError) as exc:
         print(f"idwb: {exc}", file=sys.stderr)
         return 2
     except BrokenPipeError:          # the reader (head, less) has gone: not an error

@@ -32,12 +32,15 @@ import scipy.stats
 
 from .compare import compare_arrays, model_response, residuals
 from .elements import Blade, GeneralSpring, Stage, Wire
+from .equilibrium import EquilibriumError
+from .errors import ModelError
 from .measurement import TransferData
 from .mechanics import freeze_design
 from .model import Model
 from .signals import build
 
 CONSISTENT = 1.5          # chi2 per point at which a model counts as explaining the data
+ROBUST = 10.0             # residual (in sigma) beyond which a point stops steering the ranking
 SIGNIFICANCE = 1e-3       # family-wise false-alarm probability for calling an effect real
 
 
@@ -51,6 +54,7 @@ class Parameter:
     relative: bool
     scale: float           # a typical size of theta: the sensitivity step and fit scale
     unit: str
+    lower: float = -np.inf  # physical bounds on theta (a lag or a loss cannot be negative)
 
     def changes(self, model: Model, theta: float) -> dict[str, float]:
         out = {}
@@ -207,7 +211,8 @@ def _spring_effects(model: Model, group: list[str]) -> list[Effect]:
     all_k = tuple((a, 1.0) for n in group for a in _stiffness_addresses(model, n))
     out = [Effect(f"stiffness error of {label}", "stiffness", (Parameter("stiffness", all_k, True, 1e-3, ""),)),
            Effect(f"extra loss in {label}", "damping", (
-               Parameter("loss_angle", tuple((f"springs.{n}.loss_angle", 1.0) for n in group), False, 1e-3, "rad"),))]
+               Parameter("loss_angle", tuple((f"springs.{n}.loss_angle", 1.0) for n in group), False, 1e-3, "rad",
+                         lower=0.0),))]
     if len(group) > 1:
         out.extend(Effect(f"asymmetry: {n} stiffer than its {len(group) - 1} siblings", "asymmetry", (
             Parameter("stiffness", tuple((a, 1.0) for a in _stiffness_addresses(model, n)), True, 1e-3, ""),))
@@ -242,7 +247,7 @@ def _transducer_effects(section: str, kind: str, name: str, element, model: Mode
     out = [Effect(f"{kind} gain error of {name}", f"{kind}_gain", (Parameter("gain", ((f"{key}.gain", 1.0),), True, 1e-3, ""),)),
            Effect(f"{kind} orientation error of {name}", f"{kind}_orientation", tilt),
            Effect(f"unmodelled pole (lag) in the {kind} chain of {name}", f"{kind}_lag",
-                  (Parameter("time constant", ((f"{key}.time_constant", 1.0),), False, 1e-4, "s"),))]
+                  (Parameter("time constant", ((f"{key}.time_constant", 1.0),), False, 1e-4, "s", lower=0.0),))]
     if section == "sensors":
         out.append(Effect(f"{kind} position error of {name}", f"{kind}_position", tuple(
             Parameter(f"d{a}", ((f"{key}.position.{a}", 1.0),), False, 1e-3, "m") for a in "xyz")))
@@ -279,7 +284,7 @@ class Resonator:
 
 def _resonance_effect(model: Model, stage: str, frequency_hz: float) -> Effect:
     return Effect(f"unmodelled resonance near {frequency_hz:.3g} Hz on {stage}", "resonance",
-                  (Parameter("mass fraction", (), True, 1e-3, ""), Parameter("frequency", (), True, 1e-2, "")),
+                  (Parameter("mass fraction", (), True, 1e-3, "", lower=0.0), Parameter("frequency", (), True, 1e-2, "")),
                   Resonator(stage, frequency_hz))
 
 
@@ -294,8 +299,20 @@ class Problem:
 
     def residual(self, effect: Effect | None = None, theta: Sequence[float] = ()) -> np.ndarray:
         model = self.model if effect is None else effect.apply(self.model, theta)
-        r = residuals(model_response(build(model), self.data, closed=self.closed), self.data)
-        return np.concatenate([r.real.ravel(), r.imag.ravel()])
+        return _weighted_residual(model, self.data, self.closed)
+
+
+PENALTY = 1e4   # residual of a non-physical model (say, inertias no rigid body has)
+
+
+def _weighted_residual(model: Model, data: TransferData, closed: bool) -> np.ndarray:
+    """Real and imaginary parts of the normalized residual; a fit that wanders out of
+    the physical models gets a large residual instead of an exception, so it turns back."""
+    try:
+        r = residuals(model_response(build(model), data, closed=closed), data)
+    except (ModelError, EquilibriumError):
+        return np.full(2 * data.response.size, PENALTY)
+    return np.concatenate([r.real.ravel(), r.imag.ravel()])
 
 
 def _sensitivity(task) -> np.ndarray:
@@ -338,32 +355,41 @@ def diagnose(model: Model, data: TransferData, *, effects: Iterable[Effect] | No
     problem = Problem(model, data, closed)
     effects = list(effects) if effects is not None else candidate_effects(model, data)
     r0 = problem.residual()
-    n_real = len(r0)
-    points = n_real // 2
-    chi2_0 = float(r0 @ r0) / n_real
+    chi2_0 = float(r0 @ r0) / len(r0)
     base = compare_arrays(model_response(build(model), data, closed=closed), data)
 
     pool, owned = _executor(executor)
     try:
         jacobians = _map(_sensitivity, [(problem, e, r0) for e in effects], pool, progress)
+        ranked = _rank(effects, jacobians, r0)
+        refitted = _map(_refit_task, [(problem, effect, step, r0, predicted, base, len(effects))
+                                      for predicted, effect, step in ranked[:refit]], pool, lambda d, t: None)
     finally:
         if owned:
             pool.shutdown()
-    ranked = []
-    for effect, jac in zip(effects, jacobians):
-        step, *_ = np.linalg.lstsq(jac, -r0, rcond=1e-10)
-        predicted = r0 + jac @ step
-        ranked.append((float(predicted @ predicted) / n_real, effect, step))
-    ranked.sort(key=lambda x: x[0])
-
-    tests = len(effects)
-    candidates = []
-    for predicted, effect, step in ranked[:refit]:
-        candidates.append(_refit(problem, effect, step, r0, predicted, base, tests))
-    candidates = _supported(sorted(candidates, key=lambda c: c.chi2_after))
-    candidates += [Candidate(e, p, base.error, chi2_0) for p, e, _ in ranked[refit:]]
+    candidates = (_supported(sorted(refitted, key=lambda c: c.chi2_after))
+                  + [Candidate(e, p, base.error, chi2_0) for p, e, _ in ranked[refit:]])
     verdict, unexplained = _verdict(chi2_0, candidates, base)
     return Diagnosis(chi2_0, base.error, candidates, verdict, unexplained)
+
+
+def _rank(effects: list[Effect], jacobians: list[np.ndarray], r0: np.ndarray) -> list[tuple]:
+    """(predicted chi2 per point, effect, first-order step), best first.
+
+    Robust first order: a resonance shifted by many linewidths makes its points'
+    residual wildly nonlinear in any parameter, so each residual is passed through
+    c tanh(r / c) and its sensitivity weighted by sech^2(r / c); the ranking is then
+    carried by the many points where the effect is still linear (mass and spring
+    lines, cross-couplings), which tell mass, stiffness and inertia apart."""
+    clipped = ROBUST * np.tanh(r0 / ROBUST)
+    weight = 1 - np.tanh(r0 / ROBUST) ** 2          # sech^2, without overflow
+    ranked = []
+    for effect, jac in zip(effects, jacobians):
+        wj = weight[:, None] * jac
+        step, *_ = np.linalg.lstsq(wj, -clipped, rcond=1e-10)
+        predicted = clipped + wj @ step
+        ranked.append((float(predicted @ predicted) / len(r0), effect, step))
+    return sorted(ranked, key=lambda x: x[0])
 
 
 def _executor(executor) -> tuple[Executor | None, bool]:
@@ -379,11 +405,15 @@ def _executor(executor) -> tuple[Executor | None, bool]:
     raise ValueError(f"executor {executor!r}: expected 'local', None, 'tcp://host:port' or an Executor")
 
 
+def _refit_task(task) -> Candidate:
+    return _refit(*task)
+
+
 def _refit(problem: Problem, effect: Effect, start: np.ndarray, r0: np.ndarray, predicted: float,
            base, tests: int) -> Candidate:
     scales = np.array([p.scale for p in effect.parameters])
-    fit = scipy.optimize.least_squares(lambda t: problem.residual(effect, t), start, x_scale=scales,
-                                       diff_step=1e-3, method="trf", max_nfev=40 * (len(start) + 1))
+    lower = np.array([p.lower for p in effect.parameters])
+    fit = _robust_fit(lambda t: problem.residual(effect, t), start, scales, lower)
     n_real = len(r0)
     before, after = float(r0 @ r0), float(fit.fun @ fit.fun)
     dof = n_real - len(start)
@@ -394,13 +424,28 @@ def _refit(problem: Problem, effect: Effect, start: np.ndarray, r0: np.ndarray, 
     drop = (before - after) / inflation
     p_value = float(scipy.stats.chi2.sf(max(drop, 0.0), len(start)))
     significant = p_value * tests < SIGNIFICANCE and drop > 0
-    fitted_model = effect.apply(problem.model, fit.x)
-    after_cmp = compare_arrays(model_response(build(fitted_model), problem.data, closed=problem.closed), problem.data)
+    try:
+        fitted_model = effect.apply(problem.model, fit.x)
+        after_cmp = compare_arrays(model_response(build(fitted_model), problem.data, closed=problem.closed),
+                                   problem.data)
+    except (ModelError, EquilibriumError):      # the fit ended outside the physical models
+        return Candidate(effect, predicted, base.error, before / n_real, fit.x, sigma, np.inf, np.inf,
+                         1.0, False)
     improvement = sorted(((c0.chi2_per_point - c1.chi2_per_point, f"{c1.output}<-{c1.input}")
                           for c0, c1 in zip(base.channels, after_cmp.channels)), reverse=True)
     channels = tuple(name for gain, name in improvement[:5] if gain > 0)
     return Candidate(effect, predicted, base.error, before / n_real, fit.x, sigma, after_cmp.error,
                      after / n_real, p_value, significant, channels)
+
+
+def _robust_fit(residual, start: np.ndarray, scales: np.ndarray, lower: np.ndarray):
+    """Bounded least squares that first ignores the points a far-off start cannot
+    explain yet (soft-L1 loss at ROBUST sigma), then polishes with the plain chi2."""
+    start = np.maximum(start, lower + 1e-3 * scales)           # strictly inside the bounds
+    options = dict(x_scale=scales, diff_step=1e-3, method="trf", max_nfev=30 * (len(start) + 1),
+                   bounds=(lower, np.inf))
+    rough = scipy.optimize.least_squares(residual, start, loss="soft_l1", f_scale=ROBUST, **options)
+    return scipy.optimize.least_squares(residual, rough.x, **options)
 
 
 def _uncertainties(jac: np.ndarray) -> np.ndarray:
@@ -441,15 +486,24 @@ def _verdict(chi2_0: float, candidates: list[Candidate], base) -> tuple[str, lis
 
 
 def _unexplained(comparison) -> list[str]:
-    out = [f"channel {c.output} <- {c.input}: chi2/pt {c.chi2_per_point:.3g}"
-           for c in comparison.worst_channels(4) if c.chi2_per_point > CONSISTENT]
-    worst = max(comparison.bands, key=lambda b: b.chi2_per_point, default=None)
-    if worst is not None and worst.chi2_per_point > CONSISTENT:
-        out.append(f"band {worst.low_hz:.3g}-{worst.high_hz:.3g} Hz: chi2/pt {worst.chi2_per_point:.3g}")
-    f = comparison.data.frequency_hz
-    per_f = np.mean(np.abs(comparison.residual) ** 2 / 2, axis=(1, 2))
-    peak = int(np.argmax(per_f))
-    out.append(f"the residual peaks at {f[peak]:.4g} Hz (chi2/pt {per_f[peak]:.3g} there)")
+    """Where the residual is: the worst channels, the worst band, and the frequency at
+    which those channels are most wrong relatively (chi2 would point at the sharpest
+    measured resonance instead, where a small error has a large weight)."""
+    worst = [c for c in comparison.worst_channels(4) if c.chi2_per_point > CONSISTENT]
+    out = [f"channel {c.output} <- {c.input}: chi2/pt {c.chi2_per_point:.3g}" for c in worst]
+    band = max(comparison.bands, key=lambda b: b.chi2_per_point, default=None)
+    if band is not None and band.chi2_per_point > CONSISTENT:
+        out.append(f"band {band.low_hz:.3g}-{band.high_hz:.3g} Hz: chi2/pt {band.chi2_per_point:.3g}")
+    data = comparison.data
+    if worst:
+        idx = [(data.outputs.index(c.output), data.inputs.index(c.input)) for c in worst]
+        with np.errstate(divide="ignore", invalid="ignore"):
+            ratio = np.stack([comparison.model_response[:, o, i] / data.response[:, o, i] for o, i in idx], 1)
+            sigma = np.stack([data.uncertainty[:, o, i] for o, i in idx], 1)
+        wrong = np.where((sigma < 0.3) & np.isfinite(ratio), np.abs(np.log(np.where(ratio == 0, 1, ratio))), 0)
+        peak = int(np.argmax(np.max(wrong, axis=1)))
+        out.append(f"the model is most wrong at {data.frequency_hz[peak]:.4g} Hz in those channels "
+                   f"(|ln(H_model / H_data)| = {np.max(wrong[peak]):.2g})")
     out.extend(f"resonance {r}" for r in comparison.resonances if r.status == "missing in model")
     return out
 
@@ -492,17 +546,17 @@ def fit_effects(model: Model, data: TransferData, effects: Sequence[Effect], *,
         return m
 
     def residual(theta):
-        r = residuals(model_response(build(apply_all(theta)), data, closed=closed), data)
-        return np.concatenate([r.real.ravel(), r.imag.ravel()])
+        return _weighted_residual(apply_all(theta), data, closed)
 
     r0 = problem.residual()
     scales = np.array([p.scale for e in effects for p in e.parameters])
+    lower = np.array([p.lower for e in effects for p in e.parameters])
     # a first-order step from the sensitivities, then nonlinear least squares
     jac = np.array([(residual(np.where(np.arange(len(scales)) == k, scales, 0.0)) - r0) / scales[k]
                     for k in range(len(scales))]).T
-    start, *_ = np.linalg.lstsq(jac, -r0, rcond=1e-10)
-    fit = scipy.optimize.least_squares(residual, start, x_scale=scales, diff_step=1e-3, method="trf",
-                                       max_nfev=40 * (len(scales) + 1))
+    weight = 1 - np.tanh(r0 / ROBUST) ** 2          # sech^2, without overflow
+    start, *_ = np.linalg.lstsq(weight[:, None] * jac, -ROBUST * np.tanh(r0 / ROBUST), rcond=1e-10)
+    fit = _robust_fit(residual, start, scales, lower)
     fitted = apply_all(fit.x)
     n_real = len(r0)
     sigma = _uncertainties(fit.jac) * np.sqrt(max(1.0, float(fit.fun @ fit.fun) / (n_real - len(scales))))

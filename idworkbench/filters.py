@@ -67,6 +67,11 @@ class Filter:
 
     def statespace(self) -> control.StateSpace:
         """A proper filter as a minimal state-space system (controllable canonical form)."""
+        return control.ss(*self.matrices())
+
+    def matrices(self) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+        """(A, B, C, D) of :meth:`statespace`, without building a python-control object
+        (models are rebuilt hundreds of times in a fit)."""
         if self.relative_degree < 0:
             raise ValueError(f"filter {self} is improper (more zeros than poles)")
         num, den = self.polynomials()
@@ -88,15 +93,16 @@ class StateSpaceFilter:
         return 0          # proper by construction
 
     def statespace(self) -> control.StateSpace:
-        a, b, c, d = (np.array(m, dtype=float).reshape(shape) for m, shape in
-                      ((self.a, (len(self.a), len(self.a))), (self.b, (len(self.a), 1)),
-                       (self.c, (1, len(self.a))), (self.d, (1, 1))))
-        return control.ss(a, b, c, d)
+        return control.ss(*self.matrices())
+
+    def matrices(self) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+        n = len(self.a)
+        return tuple(np.array(m, dtype=float).reshape(shape) for m, shape in
+                     ((self.a, (n, n)), (self.b, (n, 1)), (self.c, (1, n)), (self.d, (1, 1))))
 
     def response(self, freq_hz: np.ndarray) -> np.ndarray:
         from .freqresp import frequency_response
-        sys = self.statespace()
-        return frequency_response(sys.A, sys.B, sys.C, sys.D, freq_hz)[:, 0, 0]
+        return frequency_response(*self.matrices(), freq_hz)[:, 0, 0]
 
 
 def _cancel(zeros: tuple, poles: tuple) -> tuple[tuple, tuple]:
@@ -124,34 +130,26 @@ def _resonant_factor(f: float, q: float) -> np.ndarray:
     return np.array([1 / w ** 2, 1 / (w * q), 1.0])
 
 
-def _canonical(num: np.ndarray, den: np.ndarray) -> control.StateSpace:
+def _canonical(num: np.ndarray, den: np.ndarray):
+    """(A, B, C, D) of num / den in controllable canonical form, balanced: canonical
+    forms of high-order filters are badly scaled."""
+    import scipy.linalg
     num = np.atleast_1d(np.trim_zeros(num, "f")) if np.any(num) else np.array([0.0])
     lead = den[0]
     num, den = num / lead, den / lead
     n = len(den) - 1
     if n == 0:
-        return control.ss([], [], [], [[num[-1]]])
+        return np.zeros((0, 0)), np.zeros((0, 1)), np.zeros((1, 0)), np.array([[num[-1]]])
     num = np.concatenate([np.zeros(n + 1 - len(num)), num])
     d = num[0]
-    c = (num[1:] - d * den[1:])[::-1]
+    c = (num[1:] - d * den[1:])[::-1][None, :]
     a = np.zeros((n, n))
     a[:-1, 1:] = np.eye(n - 1)
     a[-1, :] = -den[1:][::-1]
     b = np.zeros((n, 1))
     b[-1, 0] = 1.0
-    # Balance: canonical forms of high-order filters are badly scaled.
-    sys = control.ss(a, b, c[None, :], [[d]])
-    return _balanced(sys)
-
-
-def _balanced(sys: control.StateSpace) -> control.StateSpace:
-    import scipy.linalg
-    if sys.nstates == 0:
-        return sys
-    _, (scale, perm) = scipy.linalg.matrix_balance(sys.A, permute=False, separate=True)
-    t = np.diag(scale)
-    ti = np.diag(1 / scale)
-    return control.ss(ti @ sys.A @ t, ti @ sys.B, sys.C @ t, sys.D)
+    _, (scale, _) = scipy.linalg.matrix_balance(a, permute=False, separate=True)
+    return a / scale[:, None] * scale[None, :], b / scale[:, None], c * scale[None, :], np.array([[d]])
 
 
 def complementary_pair(crossover_hz: float, order: int = 2) -> tuple[control.StateSpace, control.StateSpace]:
@@ -170,4 +168,4 @@ def complementary_pair(crossover_hz: float, order: int = 2) -> tuple[control.Sta
     low_num = coeffs.copy()
     low_num[: n + 1 - order] = 0.0                            # keep the lowest `order` terms
     high_num = coeffs - low_num
-    return _canonical(low_num, coeffs), _canonical(high_num, coeffs)
+    return control.ss(*_canonical(low_num, coeffs)), control.ss(*_canonical(high_num, coeffs))

@@ -25,7 +25,7 @@ import scipy.linalg
 from .elements import DOF6
 from .equilibrium import Equilibrium, solve_equilibrium
 from .mechanics import Assembly, assemble, transducer_patterns
-from .model import Model
+from .model import Model, Numbers
 from .modes import Modes, modal_analysis
 
 ROTATIONS = set(DOF6[3:])
@@ -114,9 +114,10 @@ class Mechanics:
                           outputs=[s.name for s in outputs], states=states, name=self.model.name)
 
 
-def linearize(model: Model) -> Mechanics:
-    """Equilibrium, stiffness by perturbation, condensation: the linear mechanical model."""
-    numbers = model.evaluate()
+def linearize(model: Model, numbers: Numbers | None = None) -> Mechanics:
+    """Equilibrium, stiffness by perturbation, condensation: the linear mechanical model.
+    ``numbers``: the model already evaluated, when the caller has it."""
+    numbers = numbers or model.evaluate()
     assembly = assemble(numbers)
     eq = solve_equilibrium(assembly)
     c = eq.configuration

@@ -162,8 +162,8 @@ def _indices(names: list[str], labels: list[str], what: str) -> list[int]:
 # ---------------------------------------------------------------------------------------
 def build(model: Model) -> System:
     """Mechanics, sensors, actuators, banks and blends as one open-loop plant."""
-    mech = linearize(model)
     numbers = model.evaluate()
+    mech = linearize(model, numbers)
     sensors = {n: _compile_sensor(n, s, mech, model) for n, s in numbers.sensors.items()}
     actuators = {n: _compile_actuator(n, a, mech, model) for n, a in numbers.actuators.items()}
     banks = {n: _bank_matrix(n, b, sensors, actuators, mech, model) for n, b in numbers.banks.items()}
@@ -255,7 +255,7 @@ def _assemble_plant(mech, sensors, actuators, banks, blends, model) -> control.S
 
     # Actuators: drive (+ noise) -> filter -> force along their pattern.
     act = [actuators[n] for n in actuators]
-    act_blocks = [a.response.statespace() for a in act]
+    act_blocks = [a.response.matrices() for a in act]
     aa, ba, ca, da = _block_diagonal(act_blocks)
     p_free = np.array([a.pattern[:nf] for a in act]).reshape(-1, nf).T      # nf x na
     p_ground = np.array([a.pattern[nf:] for a in act]).reshape(-1, ng).T   # ng x na
@@ -263,7 +263,7 @@ def _assemble_plant(mech, sensors, actuators, banks, blends, model) -> control.S
 
     # Sensors: geometric signal z = Z_x x_m + Z_g g, then filter.
     sen = [sensors[n] for n in sensors]
-    sen_blocks = [s.response.statespace() for s in sen]
+    sen_blocks = [s.response.matrices() for s in sen]
     as_, bs, cs, ds = _block_diagonal(sen_blocks)
     ns, nxs = len(sen), as_.shape[0]
     zx = np.zeros((ns, nm))
@@ -316,8 +316,8 @@ def _assemble_plant(mech, sensors, actuators, banks, blends, model) -> control.S
               + [f"{x.name}_noise" for x in sen])
     outputs = mech_out + [x.name for x in sen]
     states = list(mechanical.state_labels) + [f"{x.name}_state{i}" for x, blk in zip(act, act_blocks)
-                                              for i in range(blk.nstates)] + \
-        [f"{x.name}_state{i}" for x, blk in zip(sen, sen_blocks) for i in range(blk.nstates)]
+                                              for i in range(blk[0].shape[0])] + \
+        [f"{x.name}_state{i}" for x, blk in zip(sen, sen_blocks) for i in range(blk[0].shape[0])]
 
     # Banks: extra drive inputs through the drive matrix, extra outputs through sensing.
     for bank in banks.values():
@@ -352,19 +352,19 @@ def _assemble_plant(mech, sensors, actuators, banks, blends, model) -> control.S
     return control.ss(a, b, c, d, inputs=inputs, outputs=outputs, states=states, name=model.name)
 
 
-def _block_diagonal(blocks: list[control.StateSpace]):
-    """The SISO blocks side by side: (A, B, C, D) with one input and output per block."""
-    sizes = [blk.nstates for blk in blocks]
+def _block_diagonal(blocks: list[tuple]):
+    """SISO blocks (A, B, C, D) side by side, one input and one output per block."""
+    sizes = [blk[0].shape[0] for blk in blocks]
     total, count = sum(sizes), len(blocks)
     a, b = np.zeros((total, total)), np.zeros((total, count))
     c, d = np.zeros((count, total)), np.zeros((count, count))
     start = 0
-    for i, (blk, k) in enumerate(zip(blocks, sizes)):
+    for i, ((ab, bb, cb, db), k) in enumerate(zip(blocks, sizes)):
         part = slice(start, start + k)
-        a[part, part] = blk.A
-        b[part, i] = np.ravel(blk.B)
-        c[i, part] = np.ravel(blk.C)
-        d[i, i] = blk.D[0, 0]
+        a[part, part] = ab
+        b[part, i] = np.ravel(bb)
+        c[i, part] = np.ravel(cb)
+        d[i, i] = db[0, 0]
         start += k
     return a, b, c, d
 
@@ -383,9 +383,10 @@ def _check_loops(loops: dict[str, Loop], plant: control.StateSpace, model: Model
                               "a proper filter")
 
 
-def loop_block(loop: Loop) -> control.StateSpace:
-    """A control law as a SISO system: gain times its filter (zpk or state space)."""
-    return loop.gain * (loop.filter or Filter()).statespace()
+def loop_block(loop: Loop) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    """A control law as SISO matrices (A, B, C, D): gain times its filter."""
+    a, b, c, d = (loop.filter or Filter()).matrices()
+    return a, b, loop.gain * c, loop.gain * d
 
 
 def close_loops(plant: control.StateSpace, loops: dict[str, Loop]) -> control.StateSpace:
@@ -421,6 +422,6 @@ def close_loops(plant: control.StateSpace, loops: dict[str, Loop]) -> control.St
     c_cl = np.block([[y_x, y_k], [w_x, w_k]])
     d_cl = np.vstack([y_u, w_u])
     states = list(plant.state_labels) + [f"{name}_state{i}" for name, blk in zip(loops, blocks)
-                                         for i in range(blk.nstates)]
+                                         for i in range(blk[0].shape[0])]
     return control.ss(a_cl, b_cl, c_cl, d_cl, inputs=inputs, outputs=outputs + list(loops),
                       states=states, name=f"{plant.name}_closed")

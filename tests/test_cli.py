@@ -67,3 +67,42 @@ def test_installed_command():
                             timeout=120)
     assert result.returncode == 0, result.stderr
     assert len(json.loads(result.stdout)["modes"]) == 24
+
+
+def test_measure_compare_diagnose_fit_loop(capsys, tmp_path):
+    data = tmp_path / "hidden.h5"
+    code, out, _ = run(capsys, "measure", "stanford_platform", "--out", str(data), "--set",
+                       "sensors.geo_v3.gain=287", "--band", "2:50", "--resolution", "0.5", "--averages", "8",
+                       "--seed", "3")
+    assert code == 0 and data.exists()
+    stamp = data.stat().st_mtime_ns
+    code, _, err = run(capsys, "measure", "stanford_platform", "--out", str(data))
+    assert code == 2 and "never overwritten" in err and data.stat().st_mtime_ns == stamp
+
+    code, out, _ = run(capsys, "compare", "stanford_platform", str(data), "--json", "--plots", str(tmp_path / "p"))
+    doc = json.loads(out)
+    assert doc["chi2_per_point"] > 10 and {"input", "output", "error"} <= set(doc["channels"][0])
+    assert len(doc["plots"]) == 6
+
+    code, out, _ = run(capsys, "diagnose", "stanford_platform", str(data), "--json", "--serial", "--refit", "3")
+    doc = json.loads(out)
+    first = doc["candidates"][0]
+    assert first["effect"] == "sensor gain error of geo_v3" and first["significant"]
+    assert {"effect", "parameters", "error_before", "error_after", "significant"} <= set(first)
+    assert first["parameters"][0]["value"] == pytest.approx(287 / 276 - 1, rel=0.01)
+    assert doc["verdict"].startswith("missing effect: sensor gain error of geo_v3")
+
+    fitted = tmp_path / "fitted.toml"
+    code, out, _ = run(capsys, "fit", "stanford_platform", str(data), "--effect", "sensor gain error of geo_v3",
+                       "--out", str(fitted), "--json", "--plot", str(tmp_path / "history.png"))
+    doc = json.loads(out)
+    assert code == 0 and doc["step"]["chi2_after"] < 1.5 < doc["step"]["chi2_before"]
+    assert (tmp_path / "history.png").stat().st_size > 5000
+    code, out, _ = run(capsys, "compare", str(fitted), str(data), "--json")
+    assert json.loads(out)["chi2_per_point"] < 1.5
+    before = fitted.read_text()
+    code, _, err = run(capsys, "fit", "stanford_platform", str(data), "--out", str(fitted), "--serial")
+    assert code == 2 and "never overwrites" in err and fitted.read_text() == before
+    code, _, err = run(capsys, "fit", "stanford_platform", str(data), "--effect", "gain", "--out",
+                       str(tmp_path / "x.toml"))
+    assert code == 2 and "matches" in err

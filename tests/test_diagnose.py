@@ -1,0 +1,141 @@
+"""Diagnosis on data with hidden effects: the promise of the product, tested.
+
+A seeded harness hides one effect of a random kind, target and size in the Stanford
+platform, simulates a measurement with noise (6 coils x 6 geophones, 2-50 Hz at
+0.25 Hz, 10 averages, 1 % readout noise), and diagnoses the nominal model.
+"""
+
+import os
+from concurrent.futures import ProcessPoolExecutor
+
+import numpy as np
+import pytest
+
+import idworkbench as iw
+from idworkbench.compare import compare
+from idworkbench.diagnose import Effect, candidate_effects, diagnose, find_effects, fit_effects
+from idworkbench.filters import Filter
+from idworkbench.simulate import simulate_measurement
+
+TRIALS = 30
+MEASUREMENT = dict(band_hz=(2, 50), resolution_hz=0.25, averages=10, readout_noise=0.01)
+# kind: the size range of its parameters (relative parameters as fractions)
+SIZES = {"com_offset": (2e-3, 8e-3), "mass": (0.005, 0.02), "inertia": (0.01, 0.03),
+         "stiffness": (0.005, 0.02), "asymmetry": (0.02, 0.06), "sensor_gain": (0.01, 0.05),
+         "sensor_orientation": (0.01, 0.03), "actuator_gain": (0.01, 0.05),
+         "actuator_orientation": (0.01, 0.03), "sensor_lag": (2e-4, 8e-4)}
+
+
+@pytest.fixture(scope="module")
+def nominal():
+    return iw.freeze_design(iw.load_model("stanford_platform"))
+
+
+@pytest.fixture(scope="module")
+def pool():
+    with ProcessPoolExecutor(max(1, os.cpu_count() or 1)) as executor:
+        yield executor
+
+
+def hidden_effect(nominal, seed):
+    """A random effect of the library's kinds: its kind, target, direction and size."""
+    rng = np.random.default_rng(seed)
+    kinds = sorted(SIZES)
+    kind = kinds[seed % len(kinds)] if seed < len(kinds) else kinds[rng.integers(len(kinds))]
+    effect = rng.choice([e for e in candidate_effects(nominal) if e.kind == kind])
+    lo, hi = SIZES[kind]
+    direction = rng.normal(size=len(effect.parameters))
+    if kind == "inertia":                          # one moment off
+        direction = np.eye(3)[rng.integers(3)]
+    direction /= np.linalg.norm(direction)
+    if kind in ("sensor_lag",):
+        direction = np.abs(direction)              # a lag is a positive time constant
+    theta = rng.uniform(lo, hi) * direction * rng.choice([-1, 1]) ** (kind != "sensor_lag")
+    try:
+        effect.apply(nominal, theta).evaluate()
+    except iw.ModelError:                          # not a rigid body (a thin plate's Izz): the other sign
+        theta = -theta
+    return effect, theta
+
+
+def measure(model, seed):
+    system = iw.build(model)
+    return simulate_measurement(system, list(system.actuators), list(system.sensors), seed=seed, **MEASUREMENT)
+
+
+def test_hidden_effects_are_found_and_fitted_to_the_noise(nominal, pool):
+    found, results = 0, []
+    for seed in range(TRIALS):
+        effect, theta = hidden_effect(nominal, seed)
+        truth = effect.apply(nominal, theta)
+        data = measure(truth, seed)
+        result = diagnose(nominal, data, executor=pool)
+        best = result.candidates[0]
+        chi2_true = compare(iw.build(truth), data).chi2_per_point
+        ok = best.effect.name == effect.name and best.significant and best.chi2_after <= 1.5 * chi2_true
+        found += ok
+        results.append((seed, effect.name, best.effect.name, round(best.chi2_after, 3), round(chi2_true, 3)))
+    print("\n".join(map(str, results)))
+    assert found >= 0.9 * TRIALS, results
+
+
+def test_two_hidden_effects_are_both_found_by_repeating_the_loop(nominal, pool):
+    truth = nominal.with_values({"stages.platform.com.y": 0.006, "actuators.vc_h2.gain": 20.0 * 1.04})
+    data = measure(truth, 101)
+    model, names = nominal, []
+    for _ in range(2):
+        best = diagnose(model, data, executor=pool).best
+        assert best is not None
+        names.append(best.effect.name)
+        model, _ = fit_effects(model, data, [best.effect])
+    assert set(names) == {"centre-of-mass offset of platform", "actuator gain error of vc_h2"}
+    chi2_true = compare(iw.build(truth), data).chi2_per_point
+    assert model.history[-1]["chi2_after"] <= 1.5 * chi2_true
+    assert [h["chi2_after"] for h in model.history] == sorted((h["chi2_after"] for h in model.history), reverse=True)
+    assert model.get("actuators.vc_h2.gain") == pytest.approx(20.8, rel=1e-3)
+    assert model.get("stages.platform.com.y") == pytest.approx(0.006, abs=2e-5)
+
+
+@pytest.mark.parametrize("seed", [7, 8])
+def test_no_hidden_effect_is_consistent(nominal, pool, seed):
+    result = diagnose(nominal, measure(nominal, seed), executor=pool)
+    assert result.best is None
+    assert result.verdict.startswith("the model is consistent with the data")
+
+
+def test_effect_outside_the_library_is_named_as_unexplained(nominal, pool):
+    """A resonance of a sensor's mount (a resonant pole-zero pair in geo_h1's chain at
+    23 Hz): no library effect explains it, and the verdict points at geo_h1's channels
+    and at the band and frequency where it is."""
+    import dataclasses
+    sensors = dict(nominal.sensors)
+    sensors["geo_h1"] = dataclasses.replace(sensors["geo_h1"], filter=Filter(
+        resonant_poles=((23.0, 30.0),), resonant_zeros=((25.0, 30.0),)))
+    truth = dataclasses.replace(nominal, sensors=sensors)
+    result = diagnose(nominal, measure(truth, 5), executor=pool)
+    assert result.best is None or result.best.chi2_after > 1.5
+    assert "no effect in the library explains" in result.verdict or "explains part" in result.verdict
+    text = "\n".join(result.unexplained)
+    assert "geo_h1" in text
+    assert "band 10-100 Hz" in text
+    peak = float(text.split("the model is most wrong at ")[1].split(" Hz")[0])
+    assert 22.0 < peak < 26.0
+
+
+def test_effect_names_are_found_and_unknown_ones_refused(nominal):
+    effects = find_effects(nominal, ["centre-of-mass offset of platform", "gain error of geo_v1"])
+    assert [e.kind for e in effects] == ["com_offset", "sensor_gain"]
+    with pytest.raises(KeyError, match="matches"):
+        find_effects(nominal, ["gain error"])
+    assert len(candidate_effects(nominal, measure(nominal, 0))) >= 40
+
+
+def test_dask_cluster_gives_the_same_ranking(nominal):
+    distributed = pytest.importorskip("distributed")
+    data = measure(nominal.with_values({"sensors.geo_v3.gain": 276.0 * 1.03}), 3)
+    effects = [e for e in candidate_effects(nominal, data) if e.kind in ("sensor_gain", "mass")]
+    serial = diagnose(nominal, data, effects=effects, executor=None, refit=2)
+    with distributed.LocalCluster(n_workers=2, threads_per_worker=1, dashboard_address=None) as cluster:
+        remote = diagnose(nominal, data, effects=effects, executor=cluster.scheduler_address, refit=2)
+    assert [c.effect.name for c in remote.candidates] == [c.effect.name for c in serial.candidates]
+    assert remote.best.effect.name == "sensor gain error of geo_v3"

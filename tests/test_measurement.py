@@ -1,0 +1,98 @@
+"""The measured-data type, its files, the H1 estimate and the measurement simulator."""
+
+import numpy as np
+import pytest
+import scipy.io
+import scipy.signal
+
+import idworkbench as iw
+from idworkbench.compare import compare
+from idworkbench.measurement import TransferData, h1_estimate
+from idworkbench.simulate import simulate_measurement
+
+
+@pytest.fixture(scope="module")
+def platform():
+    return iw.build(iw.load_model("stanford_platform"))
+
+
+@pytest.fixture(scope="module")
+def data(platform):
+    return simulate_measurement(platform, list(platform.actuators), list(platform.sensors), band_hz=(2, 50),
+                                resolution_hz=0.25, averages=20, readout_noise=0.01, seed=11)
+
+
+def test_hdf5_round_trip_is_lossless_and_never_overwrites(data, tmp_path):
+    path = data.save(tmp_path / "m.h5")
+    again = TransferData.load(path)
+    for key in ("frequency_hz", "response", "uncertainty", "coherence"):
+        np.testing.assert_array_equal(getattr(again, key), getattr(data, key))
+    assert (again.outputs, again.inputs, again.averages, again.output_units, again.metadata) == \
+           (data.outputs, data.inputs, data.averages, data.output_units, data.metadata)
+    with pytest.raises(FileExistsError):
+        data.save(path)
+
+
+def test_simulated_data_has_the_statistics_it_claims(platform, data):
+    """Against the model that made it, chi2 per point is near 1 and the normalized
+    log-magnitude and phase errors of well-measured points have unit spread."""
+    c = compare(platform, data)
+    assert 0.9 < c.chi2_per_point < 1.3, c.chi2_per_point
+    ratio = data.response / c.model_response
+    good = data.uncertainty < 0.05
+    assert np.std(np.log(np.abs(ratio[good])) / data.uncertainty[good]) == pytest.approx(1.0, abs=0.25)
+    assert np.std(np.angle(ratio[good]) / data.uncertainty[good]) == pytest.approx(1.0, abs=0.25)
+
+
+def test_h1_estimate_recovers_a_filter_from_time_series():
+    rng = np.random.default_rng(0)
+    fs, n = 256.0, 2 ** 16
+    b, a = scipy.signal.butter(2, 20.0, fs=fs)
+    x = rng.standard_normal(n)
+    y = scipy.signal.lfilter(b, a, x) + 0.05 * rng.standard_normal(n)
+    est = h1_estimate(x[None, :, None], y[None, :, None], fs, nperseg=1024, input_names=["x"],
+                      output_names=["y"], excited=[0])
+    _, h = scipy.signal.freqz(b, a, worN=est.frequency_hz, fs=fs)
+    band = est.frequency_hz < 40
+    z = np.abs(est.response[band, 0, 0] - h[band]) / (np.abs(est.response[band, 0, 0]) * est.uncertainty[band, 0, 0])
+    assert np.sqrt(np.mean(z ** 2) / 2) == pytest.approx(1.0, abs=0.3)
+    assert np.all(est.coherence[band] > 0.9)
+
+
+def test_text_and_mat_imports(tmp_path):
+    f = np.array([1.0, 2.0, 5.0])
+    h = np.array([1 + 1j, 0.5 - 0.2j, 0.1 + 0.0j])
+    text = tmp_path / "tf.txt"
+    np.savetxt(text, np.column_stack([f, h.real, h.imag, [0.99, 0.98, 0.9]]), header="freq real imag coh\naverages: 10")
+    d = TransferData.load(text)
+    np.testing.assert_allclose(d.response[:, 0, 0], h)
+    assert d.averages == 10 and d.uncertainty[2, 0, 0] == pytest.approx(np.sqrt(0.1 / (20 * 0.9)))
+    polar = tmp_path / "polar.txt"
+    np.savetxt(polar, np.column_stack([f, np.abs(h), np.degrees(np.angle(h))]), header="freq mag phase")
+    np.testing.assert_allclose(TransferData.load(polar).response[:, 0, 0], h)
+    mat = tmp_path / "tf.mat"
+    scipy.io.savemat(mat, {"f": f, "H": h.reshape(3, 1, 1), "outputs": ["geo"], "inputs": ["coil"]})
+    m = TransferData.load(mat)
+    assert m.outputs == ["geo"] and m.inputs == ["coil"]
+    np.testing.assert_allclose(m.response[:, 0, 0], h)
+    bad = tmp_path / "bad.txt"
+    bad.write_text("1 2\n3 4\n")
+    with pytest.raises(iw.ModelError, match="has 2 columns"):
+        TransferData.load(bad)
+    with pytest.raises(iw.ModelError, match="not an idworkbench measurement|cannot read"):
+        (tmp_path / "x.h5").write_bytes(b"not hdf5")
+        TransferData.load(tmp_path / "x.h5")
+
+
+def test_comparison_report_and_plots(platform, data, tmp_path):
+    wrong = iw.build(iw.freeze_design(iw.load_model("stanford_platform")).with_values({"stages.platform.mass": 155.0}))
+    c = compare(wrong, data)
+    doc = c.record()
+    assert {"error", "chi2_per_point", "channels"} <= set(doc)
+    assert {"input", "output", "error"} <= set(doc["channels"][0])
+    assert c.chi2_per_point > 100 and len(doc["channels"]) == 36
+    # the heavier platform has its suspension resonances shifted down
+    shifted = [r for r in c.resonances if r.status in ("shifted", "matched") and r.model_hz]
+    assert shifted and all(r.model_hz < r.data_hz for r in shifted if r.status == "shifted")
+    paths = c.plots(tmp_path / "plots")
+    assert len(paths) == 6 and all(p.stat().st_size > 10_000 for p in paths)
