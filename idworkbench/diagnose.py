@@ -341,7 +341,7 @@ def _map(function, tasks: list, executor: Executor | None, progress) -> list:
 
 
 def diagnose(model: Model, data: TransferData, *, effects: Iterable[Effect] | None = None,
-             refit: int = 5, closed: bool = False, executor: Executor | str | None = "local",
+             refit: int = 3, closed: bool = False, executor: Executor | str | None = "local",
              progress: Callable[[int, int], None] | None = None) -> Diagnosis:
     """Rank the candidate effects by their first-order power to explain the residual,
     refit the ``refit`` best fully, and decide which are significant.
@@ -442,10 +442,11 @@ def _robust_fit(residual, start: np.ndarray, scales: np.ndarray, lower: np.ndarr
     """Bounded least squares that first ignores the points a far-off start cannot
     explain yet (soft-L1 loss at ROBUST sigma), then polishes with the plain chi2."""
     start = np.maximum(start, lower + 1e-3 * scales)           # strictly inside the bounds
-    options = dict(x_scale=scales, diff_step=1e-3, method="trf", max_nfev=30 * (len(start) + 1),
-                   bounds=(lower, np.inf))
-    rough = scipy.optimize.least_squares(residual, start, loss="soft_l1", f_scale=ROBUST, **options)
-    return scipy.optimize.least_squares(residual, rough.x, **options)
+    options = dict(x_scale=scales, diff_step=1e-3, method="trf", bounds=(lower, np.inf))
+    # the rough stage only has to reach the right basin: a few steps
+    rough = scipy.optimize.least_squares(residual, start, loss="soft_l1", f_scale=ROBUST,
+                                         max_nfev=10 * (len(start) + 1), **options)
+    return scipy.optimize.least_squares(residual, rough.x, max_nfev=30 * (len(start) + 1), **options)
 
 
 def _uncertainties(jac: np.ndarray) -> np.ndarray:
