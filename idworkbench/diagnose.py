@@ -358,15 +358,14 @@ def diagnose(model: Model, data: TransferData, *, effects: Iterable[Effect] | No
     chi2_0 = float(r0 @ r0) / len(r0)
     base = compare_arrays(model_response(build(model), data, closed=closed), data)
 
-    pool, owned = _executor(executor)
+    pool, close = _executor(executor)
     try:
         jacobians = _map(_sensitivity, [(problem, e, r0) for e in effects], pool, progress)
         ranked = _rank(effects, jacobians, r0)
         refitted = _map(_refit_task, [(problem, effect, step, r0, predicted, base, len(effects))
                                       for predicted, effect, step in ranked[:refit]], pool, lambda d, t: None)
     finally:
-        if owned:
-            pool.shutdown()
+        close()
     candidates = (_supported(sorted(refitted, key=lambda c: c.chi2_after))
                   + [Candidate(e, p, base.error, chi2_0) for p, e, _ in ranked[refit:]])
     verdict, unexplained = _verdict(chi2_0, candidates, base)
@@ -392,16 +391,21 @@ def _rank(effects: list[Effect], jacobians: list[np.ndarray], r0: np.ndarray) ->
     return sorted(ranked, key=lambda x: x[0])
 
 
-def _executor(executor) -> tuple[Executor | None, bool]:
+def _executor(executor) -> tuple[Executor | None, Callable[[], None]]:
+    """The executor to use and how to release it (only what this call opened)."""
     if executor is None or isinstance(executor, Executor):
-        return executor, False
+        return executor, lambda: None
     if executor == "local":
         import os
         workers = os.cpu_count() or 1
-        return (ProcessPoolExecutor(workers), True) if workers > 1 else (None, False)
+        if workers == 1:
+            return None, lambda: None
+        pool = ProcessPoolExecutor(workers)
+        return pool, pool.shutdown
     if isinstance(executor, str) and executor.startswith("tcp://"):
         from distributed import Client      # dask.distributed: work that outgrows one machine
-        return Client(executor).get_executor(), True
+        client = Client(executor)
+        return client.get_executor(), client.close
     raise ValueError(f"executor {executor!r}: expected 'local', None, 'tcp://host:port' or an Executor")
 
 

@@ -101,7 +101,7 @@ class TransferData:
 
     @classmethod
     def load(cls, path: str | Path) -> "TransferData":
-        """Read a file written by :meth:`save`, or import .txt/.csv/.mat by extension."""
+        """Read a file written by :meth:`save`, or import .txt/.csv/.mat/.xml (DTT) by extension."""
         path = Path(path)
         if not path.exists():
             raise ModelError(f"no measurement file {path}", file=str(path))
@@ -109,6 +109,8 @@ class TransferData:
             return read_text(path)
         if path.suffix.lower() == ".mat":
             return read_mat(path)
+        if path.suffix.lower() == ".xml":
+            return read_dtt(path)
         import h5py
         try:
             with h5py.File(path, "r") as h5:
@@ -222,3 +224,40 @@ def read_mat(path: Path) -> TransferData:
              else np.full(h.shape, 0.01))
     return TransferData(f, h.astype(complex), outputs, inputs, sigma, coherence, averages,
                         metadata={"source": str(path)})
+
+
+def read_dtt(path: Path) -> TransferData:
+    """Transfer functions from a LIGO DTT (diaggui) XML export, through the dttxml
+    package: each excitation channel (DTT's channel A) is an input, each response
+    channel (B) an output; the coherence and the number of averages give the
+    uncertainty. Pairs DTT did not measure are NaN with infinite uncertainty."""
+    import dttxml
+    try:
+        raw = dttxml.dtt_read(str(path))
+    except Exception as exc:      # dttxml raises whatever the XML parser or its reader hit
+        raise ModelError(f"cannot read {path} as a DTT XML file: {exc}", file=str(path),
+                         expected="a diaggui .xml export with transfer-function results") from None
+    tfs = raw.results.get("TF", {})
+    if not tfs:
+        raise ModelError(f"{path} holds no transfer-function results", file=str(path),
+                         expected="a DTT swept-sine or broadband transfer-function measurement")
+    inputs = sorted(tfs)
+    outputs = sorted({b for tf in tfs.values() for b in tf.channelB})
+    f = np.asarray(tfs[inputs[0]].FHz, dtype=float)
+    response = np.full((len(f), len(outputs), len(inputs)), np.nan, complex)
+    coherence = np.full(response.shape, np.nan)
+    averages = min(int(tf.averages) for tf in tfs.values())
+    for i, name in enumerate(inputs):
+        tf = tfs[name]
+        if not np.allclose(tf.FHz, f):
+            raise ModelError(f"{path}: excitation {name} was measured on other frequencies", file=str(path))
+        coh = raw.results.get("COH", {}).get(name)
+        for k, out in enumerate(tf.channelB):
+            o = outputs.index(out)
+            response[:, o, i] = tf.xfer[k]
+            if coh is not None and out in coh.channelB_inv:
+                coherence[:, o, i] = coh.coherence[coh.channelB_inv[out]]
+    measured = np.isfinite(response) & np.isfinite(coherence)
+    sigma = np.where(measured, uncertainty_from_coherence(np.nan_to_num(coherence), averages), np.inf)
+    return TransferData(f, response, outputs, inputs, sigma, coherence, averages,
+                        metadata={"source": str(path), "format": "DTT XML"})

@@ -96,3 +96,38 @@ def test_comparison_report_and_plots(platform, data, tmp_path):
     assert shifted and all(r.model_hz < r.data_hz for r in shifted if r.status == "shifted")
     paths = c.plots(tmp_path / "plots")
     assert len(paths) == 6 and all(p.stat().st_size > 10_000 for p in paths)
+
+
+def dtt_result(index, excitation, responses, f, values, subtype, dtype):
+    """A DTT 'Result' node as diaggui writes it (the structure dttxml parses):
+    Params for the subtype, averages, sizes, frequency axis and channels, then the
+    base64 stream of M x N values."""
+    import base64
+    params = [("Subtype", subtype), ("Averages", 12), ("M", len(responses)), ("N", len(f)),
+              ("f0", f[0]), ("df", f[1] - f[0]), ("BW", 0.1), ("Window", 1), ("AverageType", 0),
+              ("ChannelA", excitation)] + [(f"ChannelB[{k}]", r) for k, r in enumerate(responses)]
+    body = "".join(f'<Param Name="{n}">{v}</Param>' for n, v in params)
+    stream = base64.b64encode(np.asarray(values, dtype=dtype).tobytes()).decode()
+    return (f'<LIGO_LW Name="Result[{index}]" Type="TransferFunction"><Time Name="t0">1234567890</Time>'
+            f'{body}<Array><Stream>{stream}</Stream></Array></LIGO_LW>')
+
+
+def test_dtt_xml_import(tmp_path):
+    f = np.linspace(1.0, 10.0, 10)
+    h = np.array([1 / (1 + 1j * f), 2 / (1 + 1j * f / 3)])            # two responses to one drive
+    coh = np.array([np.full(10, 0.99), np.full(10, 0.9)])
+    xml = ('<?xml version="1.0"?><LIGO_LW Name="Diag">'
+           + dtt_result(0, "H1:SUS-ETMX_M0_EXC", ["H1:SUS-ETMX_M0_OSEM_F1", "H1:SUS-ETMX_M0_OSEM_F2"], f, h, 0, "c8")
+           + dtt_result(1, "H1:SUS-ETMX_M0_EXC", ["H1:SUS-ETMX_M0_OSEM_F1", "H1:SUS-ETMX_M0_OSEM_F2"], f, coh, 2, "f4")
+           + "</LIGO_LW>")
+    path = tmp_path / "meas.xml"
+    path.write_text(xml)
+    d = TransferData.load(path)
+    assert d.inputs == ["H1:SUS-ETMX_M0_EXC"] and d.outputs == ["H1:SUS-ETMX_M0_OSEM_F1", "H1:SUS-ETMX_M0_OSEM_F2"]
+    np.testing.assert_allclose(d.frequency_hz, f)
+    np.testing.assert_allclose(d.response[:, :, 0], h.T, rtol=1e-6)        # stored as complex64
+    assert d.averages == 12
+    np.testing.assert_allclose(d.uncertainty[:, 1, 0], np.sqrt(0.1 / (24 * 0.9)), rtol=1e-5)
+    (tmp_path / "empty.xml").write_text('<?xml version="1.0"?><LIGO_LW Name="Diag"></LIGO_LW>')
+    with pytest.raises(iw.ModelError, match="no transfer-function results"):
+        TransferData.load(tmp_path / "empty.xml")
