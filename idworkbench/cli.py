@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import json
 import sys
 
@@ -123,7 +124,7 @@ def _measure(args) -> int:
     outputs = args.outputs or list(system.sensors)
     data = simulate_measurement(system, inputs, outputs, band_hz=_band(args.band), resolution_hz=args.resolution,
                                 averages=args.averages, readout_noise=args.noise, closed=args.closed, seed=args.seed)
-    data = data.__class__(**{**data.__dict__, "metadata": {**data.metadata, "set": {k: str(v) for k, v in changes.items()}}})
+    data = dataclasses.replace(data, metadata={**data.metadata, "set": {k: str(v) for k, v in changes.items()}})
     path = data.save(args.out)
     print(f"{data}\nwritten to {path}")
     return 0

@@ -153,19 +153,17 @@ def h1_estimate(inputs: np.ndarray, outputs: np.ndarray, fs: float, *, nperseg: 
     response = np.zeros((len(f), n_out, n_in), complex)
     coherence = np.zeros((len(f), n_out, n_in))
     segments = (inputs.shape[1] - noverlap) // (nperseg - noverlap)
-    np_errors = np.errstate(divide="ignore", invalid="ignore")    # unexcited lines: 0 / 0
-    np_errors.__enter__()
-    for k in range(records):
-        drives = [excited[k]] if excited is not None else range(n_in)
-        for i in drives:
-            x = inputs[k, :, i]
-            _, sxx = scipy.signal.welch(x, **spectral)
-            for o in range(n_out):
-                _, syx = scipy.signal.csd(x, outputs[k, :, o], **spectral)
-                _, syy = scipy.signal.welch(outputs[k, :, o], **spectral)
-                response[:, o, i] = syx / sxx          # scipy's csd(x, y) is conj(X) Y: S_yx
-                coherence[:, o, i] = np.abs(syx) ** 2 / (sxx * syy)
-    np_errors.__exit__(None, None, None)
+    with np.errstate(divide="ignore", invalid="ignore"):      # unexcited lines: 0 / 0
+        for k in range(records):
+            drives = [excited[k]] if excited is not None else range(n_in)
+            for i in drives:
+                x = inputs[k, :, i]
+                _, sxx = scipy.signal.welch(x, **spectral)
+                for o in range(n_out):
+                    _, syx = scipy.signal.csd(x, outputs[k, :, o], **spectral)
+                    _, syy = scipy.signal.welch(outputs[k, :, o], **spectral)
+                    response[:, o, i] = syx / sxx          # scipy's csd(x, y) is conj(X) Y: S_yx
+                    coherence[:, o, i] = np.abs(syx) ** 2 / (sxx * syy)
     keep = f > 0
     return TransferData(f[keep], response[keep], list(output_names), list(input_names),
                         uncertainty_from_coherence(coherence[keep], segments), coherence[keep], segments,

@@ -14,6 +14,7 @@ stiffness can be found by complex-step perturbation (:mod:`idworkbench.equilibri
 
 from __future__ import annotations
 
+import dataclasses
 from dataclasses import dataclass
 
 import numpy as np
@@ -396,8 +397,6 @@ def _matrix6(value) -> np.ndarray:
 
 
 def _solve_design_preloads(n: Numbers, a: Assembly) -> Assembly:
-    import dataclasses
-
     wires = [i for i, k in enumerate(a.wires.names) if n.springs[k].length == DESIGN]
     blades = [i for i, k in enumerate(a.blades.names) if n.springs[k].preload == DESIGN]
     generals = [i for i, k in enumerate(a.generals.names) if isinstance(n.springs[k].preload, str)]

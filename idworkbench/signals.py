@@ -93,17 +93,13 @@ class System:
     banks: dict[str, BankMatrix]
     blends: dict[str, Blend]
     loops: dict[str, Loop]
-    plant: control.StateSpace = field(repr=False)
-
-    @property
-    def open_loop(self) -> control.StateSpace:
-        return self.plant
+    open_loop: control.StateSpace = field(repr=False)
 
     def input_names(self) -> list[str]:
-        return list(self.plant.input_labels)
+        return list(self.open_loop.input_labels)
 
     def output_names(self) -> list[str]:
-        return list(self.plant.output_labels)
+        return list(self.open_loop.output_labels)
 
     def signals(self) -> tuple[list[Signal], list[Signal]]:
         """Named inputs and outputs of the open loop, with units."""
@@ -132,12 +128,12 @@ class System:
         if unknown:
             raise KeyError(f"no control law named {', '.join(sorted(unknown))}; laws: {', '.join(self.loops)}")
         active = {n: l for n, l in self.loops.items() if l.enabled and n not in opened}
-        return close_loops(self.plant, active)
+        return close_loops(self.open_loop, active)
 
     def transfer(self, input: str | Sequence[str], output: str | Sequence[str], freqs_hz,
                  *, closed: bool = True, open: Iterable[str] = ()) -> np.ndarray:
         """Response [f, output, input] (or [f] for one input and one output)."""
-        sys = self.closed_loop(open) if closed else self.plant
+        sys = self.closed_loop(open) if closed else self.open_loop
         ins = [input] if isinstance(input, str) else list(input)
         outs = [output] if isinstance(output, str) else list(output)
         i = _indices(ins, list(sys.input_labels), "input")
@@ -148,7 +144,7 @@ class System:
     def modes(self, *, closed: bool = True, open: Iterable[str] = ()) -> Modes:
         """Modes of the (closed-loop) system from its eigenvalues, named by the stage DOF
         that dominates each; filter states show up as their own modes."""
-        sys = self.closed_loop(open) if closed else self.plant
+        sys = self.closed_loop(open) if closed else self.open_loop
         return statespace_modes(sys.A, self.mechanics.mass, self.mechanics.dofs, list(sys.state_labels))
 
 
@@ -171,7 +167,7 @@ def build(model: Model) -> System:
     loops = {n: c for n, c in numbers.controls.items() if isinstance(c, Loop)}
     plant = _assemble_plant(mech, sensors, actuators, banks, blends, model)
     _check_loops(loops, plant, model)
-    return System(model, mech, sensors, actuators, banks, blends, loops, plant)
+    return System(model, mech, sensors, actuators, banks, blends, loops, open_loop=plant)
 
 
 def _lag(time_constant: float) -> Filter:

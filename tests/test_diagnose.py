@@ -48,9 +48,9 @@ def hidden_effect(nominal, seed):
     if kind == "inertia":                          # one moment off
         direction = np.eye(3)[rng.integers(3)]
     direction /= np.linalg.norm(direction)
-    if kind in ("sensor_lag",):
-        direction = np.abs(direction)              # a lag is a positive time constant
-    theta = rng.uniform(lo, hi) * direction * rng.choice([-1, 1]) ** (kind != "sensor_lag")
+    # a lag is a positive time constant; other effects go either way
+    sign = 1.0 if kind == "sensor_lag" else rng.choice([-1.0, 1.0])
+    theta = rng.uniform(lo, hi) * sign * (np.abs(direction) if kind == "sensor_lag" else direction)
     try:
         effect.apply(nominal, theta).evaluate()
     except iw.ModelError:                          # not a rigid body (a thin plate's Izz): the other sign
