@@ -219,18 +219,45 @@ def _fit(args) -> int:
 
 
 def _demo(args) -> int:
-    # The best end-to-end path that exists so far: the quad's modes, then its top-mass
-    # damping switched on and off.
-    print("idwb demo 1/2: the built-in quad2005 model")
+    # The best end-to-end path that exists so far: the quad's modes; its top-mass
+    # damping on and off; and the loop the product exists for: a measurement with
+    # hidden effects, compare, diagnose, add the effect, refit, watch the error fall.
+    from pathlib import Path
+    from .diagnose import diagnose, fit_effects
+    from .mechanics import freeze_design
+    from .plots import error_history
+    from .simulate import simulate_measurement
+
+    print("idwb demo 1/3: the built-in quad2005 model")
     _model_report(argparse.Namespace(model="quad2005", json=False))
     system = build(load_model("quad2005_damped"))
-    print("\nidwb demo 2/2: quad2005_damped, ground to test-mass longitudinal motion (m/m)")
+    print("\nidwb demo 2/3: quad2005_damped, ground to test-mass longitudinal motion (m/m)")
     freqs = np.array([0.44, 1.0, 2.0, 3.4, 10.0])
     on = np.abs(system.transfer("structure_x", "tst_x", freqs))
     off = np.abs(system.transfer("structure_x", "tst_x", freqs, open=list(system.loops)))
     print(f"{'frequency (Hz)':>15} {'damping on':>12} {'damping off':>12}")
     for f, a, b in zip(freqs, on, off):
         print(f"{f:>15.3g} {a:>12.4g} {b:>12.4g}")
+
+    print("\nidwb demo 3/3: the Stanford platform measured with two hidden effects")
+    nominal = load_model("stanford_platform")
+    hidden = freeze_design(nominal).with_values({"stages.platform.com.y": 0.008, "sensors.geo_v2.gain": 290.0})
+    truth = build(hidden)
+    data = simulate_measurement(truth, list(truth.actuators), list(truth.sensors), band_hz=(2, 50),
+                                resolution_hz=0.25, averages=10, readout_noise=0.01, seed=4)
+    print(f"  simulated: {data} (hidden: com.y = 8 mm, geo_v2 gain +5.1 %)")
+    model = nominal
+    for step in (1, 2):
+        result = diagnose(model, data, progress=_progress(f"step {step}: ranking candidates"))
+        print(f"  step {step}: {result.verdict}")
+        if result.best is None:
+            break
+        model, _ = fit_effects(model, data, [result.best.effect])
+    out = Path(args.out)
+    out.mkdir(parents=True, exist_ok=True)
+    error_history(model.history, out / "error_history.png")
+    print("  chi2 per point: " + " -> ".join(f"{h['chi2_after']:.3g}" for h in model.history)
+          + f" (noise level ~1); plot: {out / 'error_history.png'}")
     return 0
 
 
@@ -297,6 +324,7 @@ def parser() -> argparse.ArgumentParser:
             c.add_argument("--plot", metavar="FILE", help="plot the error history falling")
 
     d = sub.add_parser("demo", help="the end-to-end demonstration")
+    d.add_argument("--out", default="demo-output", help="folder for the demo's plots (default demo-output)")
     d.set_defaults(run=_demo)
     return p
 

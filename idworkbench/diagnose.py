@@ -344,7 +344,8 @@ def diagnose(model: Model, data: TransferData, *, effects: Iterable[Effect] | No
              refit: int = 3, closed: bool = False, executor: Executor | str | None = "local",
              progress: Callable[[int, int], None] | None = None) -> Diagnosis:
     """Rank the candidate effects by their first-order power to explain the residual,
-    refit the ``refit`` best fully, and decide which are significant.
+    refit the best fully (and the next ``refit - 1`` too, unless the best already
+    explains the data to the noise level), and decide which are significant.
 
     ``executor``: 'local' (a process pool on the local cores), None (serial), a Dask
     scheduler address 'tcp://host:port', or any concurrent.futures Executor."""
@@ -362,8 +363,14 @@ def diagnose(model: Model, data: TransferData, *, effects: Iterable[Effect] | No
     try:
         jacobians = _map(_sensitivity, [(problem, e, r0) for e in effects], pool, progress)
         ranked = _rank(effects, jacobians, r0)
-        refitted = _map(_refit_task, [(problem, effect, step, r0, predicted, base, len(effects))
-                                      for predicted, effect, step in ranked[:refit]], pool, lambda d, t: None)
+        tasks = [(problem, effect, step, r0, predicted, base, len(effects))
+                 for predicted, effect, step in ranked[:refit]]
+        # The best first: if it explains the data to the noise, no challenger can do
+        # significantly better, and refitting them (a wrong effect's fit wanders) is
+        # skipped; otherwise the challengers are refitted side by side.
+        refitted = _map(_refit_task, tasks[:1], None, lambda d, t: None)
+        if refitted and refitted[0].chi2_after > CONSISTENT:
+            refitted += _map(_refit_task, tasks[1:], pool, lambda d, t: None)
     finally:
         close()
     candidates = (_supported(sorted(refitted, key=lambda c: c.chi2_after))
@@ -447,10 +454,12 @@ def _robust_fit(residual, start: np.ndarray, scales: np.ndarray, lower: np.ndarr
     explain yet (soft-L1 loss at ROBUST sigma), then polishes with the plain chi2."""
     start = np.maximum(start, lower + 1e-3 * scales)           # strictly inside the bounds
     options = dict(x_scale=scales, diff_step=1e-3, method="trf", bounds=(lower, np.inf))
-    # the rough stage only has to reach the right basin: a few steps
+    # The rough stage only has to reach the right basin: a few steps. A right effect
+    # then converges in a few more; a wrong one would wander (each step also costs a
+    # finite-difference Jacobian), so both are capped.
     rough = scipy.optimize.least_squares(residual, start, loss="soft_l1", f_scale=ROBUST,
-                                         max_nfev=10 * (len(start) + 1), **options)
-    return scipy.optimize.least_squares(residual, rough.x, max_nfev=30 * (len(start) + 1), **options)
+                                         max_nfev=5 * (len(start) + 1), **options)
+    return scipy.optimize.least_squares(residual, rough.x, max_nfev=15 * (len(start) + 1), **options)
 
 
 def _uncertainties(jac: np.ndarray) -> np.ndarray:
