@@ -40,6 +40,7 @@ from .model import Model
 from .signals import build
 
 CONSISTENT = 1.5          # chi2 per point at which a model counts as explaining the data
+EXPLAINS = 0.95           # share of the excess chi2 a real effect removes (one of several)
 ROBUST = 10.0             # residual (in sigma) beyond which a point stops steering the ranking
 SIGNIFICANCE = 1e-3       # family-wise false-alarm probability for calling an effect real
 
@@ -71,7 +72,7 @@ class Effect:
     name: str
     kind: str
     parameters: tuple[Parameter, ...]
-    structure: "Resonator | None" = field(default=None, compare=False, repr=False)
+    structure: "Resonator | Joint | None" = field(default=None, compare=False, repr=False)
 
     def apply(self, model: Model, theta: Sequence[float]) -> Model:
         """The model with this effect of size ``theta`` added."""
@@ -136,7 +137,10 @@ class Diagnosis:
 
     @property
     def best(self) -> Candidate | None:
-        return self.candidates[0] if self.candidates and self.candidates[0].significant else None
+        """The effect to add: significant, and explaining the data, or most of it (a real
+        effect among several removes nearly all of the misfit it causes)."""
+        top = self.candidates[0] if self.candidates else None
+        return top if top is not None and top.significant and _explains(top, self.chi2_before) else None
 
     def record(self) -> dict:
         return {"verdict": self.verdict, "chi2_before": self.chi2_before, "error_before": self.error_before,
@@ -282,6 +286,27 @@ class Resonator:
         return dataclasses.replace(m, stages=stages, springs={**m.springs, f"{name}_spring": spring})
 
 
+@dataclass(frozen=True)
+class Joint:
+    """Several effects applied in turn, their parameters one after the other: a
+    candidate refitted together with the effects an earlier step already added."""
+
+    effects: tuple[Effect, ...]
+
+    def __call__(self, m: Model, theta: np.ndarray) -> Model:
+        splits = np.cumsum([len(e.parameters) for e in self.effects])[:-1]
+        for effect, part in zip(self.effects, np.split(theta, splits)):
+            m = effect.apply(m, part)
+        return m
+
+
+def joint(effects: Sequence[Effect]) -> Effect:
+    if len(effects) == 1:
+        return effects[0]
+    return Effect(" + ".join(e.name for e in effects), "joint",
+                  tuple(p for e in effects for p in e.parameters), Joint(tuple(effects)))
+
+
 def _resonance_effect(model: Model, stage: str, frequency_hz: float) -> Effect:
     return Effect(f"unmodelled resonance near {frequency_hz:.3g} Hz on {stage}", "resonance",
                   (Parameter("mass fraction", (), True, 1e-3, "", lower=0.0), Parameter("frequency", (), True, 1e-2, "")),
@@ -352,6 +377,7 @@ def diagnose(model: Model, data: TransferData, *, effects: Iterable[Effect] | No
     progress = progress or (lambda done, total: None)
     # the model stands for built hardware: its wires are cut and blades preloaded for
     # the nominal design, so an added effect moves the stages instead of re-cutting them
+    earlier = _earlier_effects(model, data)
     model = freeze_design(model)
     problem = Problem(model, data, closed)
     effects = list(effects) if effects is not None else candidate_effects(model, data)
@@ -363,7 +389,7 @@ def diagnose(model: Model, data: TransferData, *, effects: Iterable[Effect] | No
     try:
         jacobians = _map(_sensitivity, [(problem, e, r0) for e in effects], pool, progress)
         ranked = _rank(effects, jacobians, r0)
-        tasks = [(problem, effect, step, r0, predicted, base, len(effects))
+        tasks = [(problem, effect, step, r0, predicted, base, len(effects), earlier)
                  for predicted, effect, step in ranked[:refit]]
         # The best first: if it explains the data to the noise, no challenger can do
         # significantly better, and refitting them (a wrong effect's fit wanders) is
@@ -420,32 +446,44 @@ def _refit_task(task) -> Candidate:
     return _refit(*task)
 
 
+def _earlier_effects(model: Model, data: TransferData) -> tuple[Effect, ...]:
+    """The effects earlier fits added (from the model's history), to refit with each
+    candidate: one fitted first must not keep what a later one explains."""
+    names = list(dict.fromkeys(n for step in model.history for n in step.get("effects", [])))
+    return tuple(e for e in find_effects(model, names, data) if e.kind != "resonance") if names else ()
+
+
 def _refit(problem: Problem, effect: Effect, start: np.ndarray, r0: np.ndarray, predicted: float,
-           base, tests: int) -> Candidate:
-    scales = np.array([p.scale for p in effect.parameters])
-    lower = np.array([p.lower for p in effect.parameters])
-    fit = _robust_fit(lambda t: problem.residual(effect, t), start, scales, lower)
+           base, tests: int, earlier: tuple[Effect, ...] = ()) -> Candidate:
+    """Refit one candidate (with the earlier effects, jointly); report its own parameters."""
+    together = joint(earlier + (effect,))
+    n_earlier = len(together.parameters) - len(effect.parameters)
+    start = np.concatenate([np.zeros(n_earlier), start])
+    scales = np.array([p.scale for p in together.parameters])
+    lower = np.array([p.lower for p in together.parameters])
+    fit = _robust_fit(lambda t: problem.residual(together, t), start, scales, lower)
     n_real = len(r0)
     before, after = float(r0 @ r0), float(fit.fun @ fit.fun)
     dof = n_real - len(start)
     inflation = max(1.0, after / dof)           # misfit beyond the noise widens the errors
-    sigma = _uncertainties(fit.jac) * np.sqrt(inflation)
+    sigma = (_uncertainties(fit.jac) * np.sqrt(inflation))[n_earlier:]
+    theta = fit.x[n_earlier:]
     # likelihood ratio: the drop in chi2 is chi2(k) distributed if the effect is absent;
     # scaled by the remaining misfit, and corrected for looking at every candidate
     drop = (before - after) / inflation
-    p_value = float(scipy.stats.chi2.sf(max(drop, 0.0), len(start)))
+    p_value = float(scipy.stats.chi2.sf(max(drop, 0.0), len(effect.parameters)))
     significant = p_value * tests < SIGNIFICANCE and drop > 0
     try:
-        fitted_model = effect.apply(problem.model, fit.x)
+        fitted_model = together.apply(problem.model, fit.x)
         after_cmp = compare_arrays(model_response(build(fitted_model), problem.data, closed=problem.closed),
                                    problem.data)
     except (ModelError, EquilibriumError):      # the fit ended outside the physical models
-        return Candidate(effect, predicted, base.error, before / n_real, fit.x, sigma, np.inf, np.inf,
+        return Candidate(effect, predicted, base.error, before / n_real, theta, sigma, np.inf, np.inf,
                          1.0, False)
     improvement = sorted(((c0.chi2_per_point - c1.chi2_per_point, f"{c1.output}<-{c1.input}")
                           for c0, c1 in zip(base.channels, after_cmp.channels)), reverse=True)
     channels = tuple(name for gain, name in improvement[:5] if gain > 0)
-    return Candidate(effect, predicted, base.error, before / n_real, fit.x, sigma, after_cmp.error,
+    return Candidate(effect, predicted, base.error, before / n_real, theta, sigma, after_cmp.error,
                      after / n_real, p_value, significant, channels)
 
 
@@ -482,6 +520,11 @@ def _supported(candidates: list[Candidate]) -> list[Candidate]:
             for c in candidates]
 
 
+def _explains(candidate: Candidate, chi2_0: float) -> bool:
+    excess = chi2_0 - 1.0
+    return candidate.chi2_after < CONSISTENT or (excess > 0 and (chi2_0 - candidate.chi2_after) >= EXPLAINS * excess)
+
+
 def _verdict(chi2_0: float, candidates: list[Candidate], base) -> tuple[str, list[str]]:
     best = candidates[0] if candidates else None
     if chi2_0 < CONSISTENT and not (best and best.significant):
@@ -492,10 +535,12 @@ def _verdict(chi2_0: float, candidates: list[Candidate], base) -> tuple[str, lis
         return (f"missing effect: {best.describe()}"
                 + (f"; as good: {', '.join(alternatives)}" if alternatives else ""), [])
     where = _unexplained(base)
-    if best and best.significant:
-        return (f"{best.effect.name} explains part of the residual (chi2 per point {chi2_0:.3g} -> "
+    if best and best.significant and _explains(best, chi2_0):
+        return (f"{best.effect.name} explains most of the residual (chi2 per point {chi2_0:.3g} -> "
                 f"{best.chi2_after:.3g}); add it and diagnose again for the rest", where)
-    return (f"no effect in the library explains the residual (chi2 per point {chi2_0:.3g}); "
+    closest = (f"; the closest, {best.effect.name}, only lowers chi2 per point to {best.chi2_after:.3g}"
+               if best and np.isfinite(best.chi2_after) and best.theta is not None else "")
+    return (f"no effect in the library explains the residual (chi2 per point {chi2_0:.3g}){closest}; "
             "the unexplained part is listed below", where)
 
 
@@ -550,21 +595,18 @@ def fit_effects(model: Model, data: TransferData, effects: Sequence[Effect], *,
                if e.kind != "resonance"] + list(effects)
     base = freeze_design(model)
     problem = Problem(base, data, closed)
-    counts = [len(e.parameters) for e in effects]
-    splits = np.cumsum(counts)[:-1]
+    splits = np.cumsum([len(e.parameters) for e in effects])[:-1]
+    together = joint(effects)
 
     def apply_all(theta):
-        m = base
-        for effect, part in zip(effects, np.split(theta, splits)):
-            m = effect.apply(m, part)
-        return m
+        return together.apply(base, theta)
 
     def residual(theta):
         return _weighted_residual(apply_all(theta), data, closed)
 
     r0 = problem.residual()
-    scales = np.array([p.scale for e in effects for p in e.parameters])
-    lower = np.array([p.lower for e in effects for p in e.parameters])
+    scales = np.array([p.scale for p in together.parameters])
+    lower = np.array([p.lower for p in together.parameters])
     # a first-order step from the sensitivities, then nonlinear least squares
     jac = np.array([(residual(np.where(np.arange(len(scales)) == k, scales, 0.0)) - r0) / scales[k]
                     for k in range(len(scales))]).T

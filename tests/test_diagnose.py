@@ -113,8 +113,8 @@ def test_effect_outside_the_library_is_named_as_unexplained(nominal, pool):
         resonant_poles=((23.0, 30.0),), resonant_zeros=((25.0, 30.0),)))
     truth = dataclasses.replace(nominal, sensors=sensors)
     result = diagnose(nominal, measure(truth, 5), executor=pool)
-    assert result.best is None or result.best.chi2_after > 1.5
-    assert "no effect in the library explains" in result.verdict or "explains part" in result.verdict
+    assert result.best is None
+    assert result.verdict.startswith("no effect in the library explains the residual")
     text = "\n".join(result.unexplained)
     assert "geo_h1" in text
     assert "band 10-100 Hz" in text
