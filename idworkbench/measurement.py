@@ -155,19 +155,37 @@ def h1_estimate(inputs: np.ndarray, outputs: np.ndarray, fs: float, *, nperseg: 
     segments = (inputs.shape[1] - noverlap) // (nperseg - noverlap)
     with np.errstate(divide="ignore", invalid="ignore"):      # unexcited lines: 0 / 0
         for k in range(records):
-            drives = [excited[k]] if excited is not None else range(n_in)
-            for i in drives:
-                x = inputs[k, :, i]
-                _, sxx = scipy.signal.welch(x, **spectral)
-                for o in range(n_out):
-                    _, syx = scipy.signal.csd(x, outputs[k, :, o], **spectral)
-                    _, syy = scipy.signal.welch(outputs[k, :, o], **spectral)
-                    response[:, o, i] = syx / sxx          # scipy's csd(x, y) is conj(X) Y: S_yx
-                    coherence[:, o, i] = np.abs(syx) ** 2 / (sxx * syy)
+            if excited is None:
+                _mimo_h1(inputs[k], outputs[k], spectral, response, coherence)
+                continue
+            i = excited[k]
+            x = inputs[k, :, i]
+            _, sxx = scipy.signal.welch(x, **spectral)
+            for o in range(n_out):
+                _, syx = scipy.signal.csd(x, outputs[k, :, o], **spectral)
+                _, syy = scipy.signal.welch(outputs[k, :, o], **spectral)
+                response[:, o, i] = syx / sxx          # scipy's csd(x, y) is conj(X) Y: S_yx
+                coherence[:, o, i] = np.abs(syx) ** 2 / (sxx * syy)
     keep = f > 0
     return TransferData(f[keep], response[keep], list(output_names), list(input_names),
                         uncertainty_from_coherence(coherence[keep], segments), coherence[keep], segments,
                         metadata=dict(metadata or {}, fs=fs, nperseg=nperseg))
+
+
+def _mimo_h1(x: np.ndarray, y: np.ndarray, spectral: dict, response: np.ndarray, coherence: np.ndarray) -> None:
+    """H1 = S_yx S_xx^-1 for inputs driven together; the coherence stored for every
+    input of an output is that output's multiple coherence (S_yx S_xx^-1 S_xy / S_yy)."""
+    n_in, n_out = x.shape[1], y.shape[1]
+    sxx = np.stack([np.stack([scipy.signal.csd(x[:, a], x[:, b], **spectral)[1] for b in range(n_in)], -1)
+                    for a in range(n_in)], -2)                    # f x in x in, [a, b] = E conj(Xa) Xb
+    syx = np.stack([np.stack([scipy.signal.csd(x[:, a], y[:, o], **spectral)[1] for a in range(n_in)], -1)
+                    for o in range(n_out)], -2)                   # f x out x in
+    syy = np.stack([scipy.signal.welch(y[:, o], **spectral)[1] for o in range(n_out)], -1)
+    # S_yx[o, a] = sum_b H[o, b] S_xx[a, b], i.e. S_xx H^T = S_yx^T
+    h = np.linalg.solve(sxx, np.swapaxes(syx, -1, -2)).swapaxes(-1, -2)
+    response[:] = h
+    explained = np.real(np.einsum("foi,foi->fo", h, np.conj(syx)))
+    coherence[:] = (explained / syy)[:, :, None]
 
 
 def read_text(path: Path, output: str | None = None, input: str | None = None) -> TransferData:

@@ -131,3 +131,24 @@ def test_dtt_xml_import(tmp_path):
     (tmp_path / "empty.xml").write_text('<?xml version="1.0"?><LIGO_LW Name="Diag"></LIGO_LW>')
     with pytest.raises(iw.ModelError, match="no transfer-function results"):
         TransferData.load(tmp_path / "empty.xml")
+
+
+def test_mimo_h1_separates_inputs_driven_together():
+    """Two inputs driven at once (as the DaISy shakers are): the MIMO H1 recovers each
+    path; a per-input ratio would mix in the other input."""
+    rng = np.random.default_rng(4)
+    fs, n = 256.0, 2 ** 16
+    x = rng.standard_normal((n, 2))
+    x[:, 1] += 0.7 * x[:, 0]                                # correlated drives
+    b1, a1 = scipy.signal.butter(2, 10.0, fs=fs)
+    b2, a2 = scipy.signal.butter(1, 40.0, fs=fs)
+    y = (scipy.signal.lfilter(b1, a1, x[:, 0]) + 2 * scipy.signal.lfilter(b2, a2, x[:, 1]))[:, None]
+    y = y + 0.01 * rng.standard_normal(y.shape)
+    est = h1_estimate(x[None], y[None], fs, nperseg=512, input_names=["a", "b"], output_names=["y"])
+    f = est.frequency_hz
+    _, h1 = scipy.signal.freqz(b1, a1, worN=f, fs=fs)
+    _, h2 = scipy.signal.freqz(b2, a2, worN=f, fs=fs)
+    band = (f > 1) & (f < 60)             # the first bins carry the Hann window's leakage from DC
+    np.testing.assert_allclose(est.response[band, 0, 0], h1[band], atol=0.02)
+    np.testing.assert_allclose(est.response[band, 0, 1], 2 * h2[band], atol=0.02)
+    assert np.all(est.coherence[band] > 0.99)

@@ -1,0 +1,160 @@
+"""Frequency-domain subspace identification by observability range space extraction.
+
+From samples H(j w_k) of a MIMO transfer function at arbitrary frequencies, a
+continuous-time state-space model (A, B, C, D) of a chosen order n:
+
+1. The frequencies are mapped to the unit circle by the bilinear (Cayley) map
+   z = (alpha + j w) / (alpha - j w), which keeps the data matrices well conditioned
+   (raw powers of j w span many decades); alpha is the geometric centre of the band.
+2. With q > n block rows, the data matrices
+       G = [z_k^i H_k]  (i < q, stacked),   W = [z_k^i I]
+   are formed, their real and imaginary parts side by side; the component of G
+   orthogonal to W (from an LQ factorization) has the extended observability matrix
+   as its dominant left singular subspace (McKelvey, Akcay & Ljung 1996; Liu,
+   Jacques & Miller 1994).
+3. C is its first block row, A_d solves the shift equation in least squares.
+4. B_d and D_d follow from linear least squares on H_k = D + C (z_k I - A_d)^-1 B, each
+   row weighted by 1 / (|H_k| sigma_k) when uncertainties are given.
+5. The discrete model is mapped back: A = alpha (A_d - I)(A_d + I)^-1, and so on.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+import scipy.linalg
+
+
+@dataclass(frozen=True)
+class Identified:
+    """A continuous-time model identified from frequency-response data."""
+
+    a: np.ndarray
+    b: np.ndarray
+    c: np.ndarray
+    d: np.ndarray
+    singular_values: np.ndarray    # of the projected data matrix: the order is where they drop
+    alpha: float                   # the bilinear map's centre, rad/s
+
+    @property
+    def order(self) -> int:
+        return self.a.shape[0]
+
+    def poles(self) -> np.ndarray:
+        return np.linalg.eigvals(self.a)
+
+    def response(self, freqs_hz: np.ndarray) -> np.ndarray:
+        from idworkbench.freqresp import frequency_response
+        return frequency_response(self.a, self.b, self.c, self.d, freqs_hz)
+
+    def statespace(self, inputs=None, outputs=None):
+        import control
+        return control.ss(self.a, self.b, self.c, self.d, inputs=inputs, outputs=outputs)
+
+
+def identify(freqs_hz: np.ndarray, response: np.ndarray, order: int, *, block_rows: int | None = None,
+             uncertainty: np.ndarray | None = None, stable: bool = False) -> Identified:
+    """A model of ``order`` states from ``response[f, output, input]`` at ``freqs_hz``.
+
+    ``block_rows`` (q): at least order + 1, default 2 order (more averages noise, costs
+    more). ``uncertainty``: relative standard uncertainty per point, for weighting.
+    ``stable``: reflect unstable poles into the stable half-plane before B and D are fitted."""
+    w = 2 * np.pi * np.asarray(freqs_hz, dtype=float)
+    h = np.asarray(response, dtype=complex)
+    nf, p, m = h.shape
+    q = block_rows or 2 * order
+    if q <= order:
+        raise ValueError(f"block_rows = {q} must exceed the order {order}")
+    if nf * m < order + 1:
+        raise ValueError(f"{nf} frequencies x {m} inputs cannot determine {order} states")
+    alpha = float(np.exp(np.mean(np.log(w[w > 0])))) if np.any(w > 0) else 1.0
+    z = (alpha + 1j * w) / (alpha - 1j * w)
+    weight = _weights(h, uncertainty)                       # one scalar per frequency
+
+    # Data matrices: frequency k contributes columns [z^i H_k] and [z^i I_m], i < q.
+    powers = z[None, :] ** np.arange(q)[:, None]            # q x nf
+    g = (powers[:, None, :, None] * (weight[:, None, None] * h).transpose(1, 0, 2)[None]).reshape(q * p, nf * m)
+    wm = (powers[:, None, :, None] * (weight[:, None, None] * np.eye(m)[None, :, :]).transpose(1, 0, 2)[None]
+          ).reshape(q * m, nf * m)
+    stacked = np.vstack([np.hstack([wm.real, wm.imag]), np.hstack([g.real, g.imag])])
+    # LQ factorization: the G rows' part orthogonal to the W rows is the lower-right block
+    r = np.linalg.qr(stacked.T, mode="r").T
+    r22 = r[q * m:, q * m:]
+    u, sv, _ = np.linalg.svd(r22)
+    observability = u[:, :order]
+    c_d = observability[:p]
+    a_d = np.linalg.lstsq(observability[:-p], observability[p:], rcond=None)[0]
+    if stable:
+        a_d = _reflect_unstable(a_d)
+    b_d, d_d = _fit_b_d(a_d, c_d, z, h, uncertainty)
+    a, b, c, d = _to_continuous(a_d, b_d, c_d, d_d, alpha)
+    return Identified(a, b, c, d, sv, alpha)
+
+
+def _weights(h: np.ndarray, uncertainty: np.ndarray | None) -> np.ndarray:
+    if uncertainty is None:
+        return np.ones(h.shape[0])
+    # absolute uncertainty |H| sigma, one number per frequency: their RMS
+    absolute = np.sqrt(np.mean((np.abs(h) * uncertainty) ** 2, axis=(1, 2)))
+    return 1.0 / np.maximum(absolute, 1e-300 + 1e-12 * np.max(absolute))
+
+
+def _fit_b_d(a_d, c_d, z, h, uncertainty):
+    nf, p, m = h.shape
+    n = a_d.shape[0]
+    # rows: H_k[:, j] = C (z_k - A)^-1 b_j + d_j, stacked over k and output, real and imag
+    phi = np.empty((nf, p, n + p), complex)
+    eye = np.eye(n)
+    for k in range(nf):
+        phi[k, :, :n] = c_d @ np.linalg.solve(z[k] * eye - a_d, eye)
+        phi[k, :, n:] = np.eye(p)
+    rows = np.ones((nf, p, m)) if uncertainty is None else 1.0 / np.maximum(np.abs(h) * uncertainty, 1e-300)
+    b_d, d_d = np.empty((n, m)), np.empty((p, m))
+    for j in range(m):
+        wk = rows[:, :, j].reshape(-1)
+        lhs = (phi.reshape(nf * p, n + p)) * wk[:, None]
+        rhs = h[:, :, j].reshape(-1) * wk
+        sol = np.linalg.lstsq(np.vstack([lhs.real, lhs.imag]), np.concatenate([rhs.real, rhs.imag]), rcond=None)[0]
+        b_d[:, j], d_d[:, j] = sol[:n], sol[n:]
+    return b_d, d_d
+
+
+def _reflect_unstable(a_d: np.ndarray) -> np.ndarray:
+    lam, v = np.linalg.eig(a_d)
+    outside = np.abs(lam) > 1
+    if not outside.any():
+        return a_d
+    lam = np.where(outside, 1 / np.conj(lam), lam)
+    return np.real(v @ np.diag(lam) @ np.linalg.inv(v))
+
+
+def _to_continuous(a_d, b_d, c_d, d_d, alpha):
+    n = a_d.shape[0]
+    inv = np.linalg.inv(a_d + np.eye(n))
+    root = np.sqrt(2 * alpha)
+    return (alpha * (a_d - np.eye(n)) @ inv, root * inv @ b_d, root * c_d @ inv, d_d - c_d @ inv @ b_d)
+
+
+@dataclass(frozen=True)
+class Mode:
+    frequency_hz: float
+    damping_ratio: float
+    shape: np.ndarray        # at the outputs, complex, unit norm
+    residue: np.ndarray      # output x input residue matrix of the pole
+
+
+def modal_parameters(model: Identified) -> list[Mode]:
+    """One mode per complex pole pair (and per real pole), sorted by frequency."""
+    lam, v = np.linalg.eig(model.a)
+    left = np.linalg.inv(v)
+    modes = []
+    for k in np.argsort(np.abs(lam)):
+        if lam[k].imag < 0:
+            continue
+        wn = abs(lam[k])
+        shape = model.c @ v[:, k]
+        norm = np.linalg.norm(shape)
+        modes.append(Mode(wn / (2 * np.pi), -lam[k].real / wn if wn > 0 else np.nan,
+                          shape / norm if norm > 0 else shape, np.outer(shape, left[k] @ model.b)))
+    return modes
