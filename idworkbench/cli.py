@@ -218,6 +218,69 @@ def _fit(args) -> int:
     return 0
 
 
+def _identify(args) -> int:
+    from pathlib import Path
+    from sysid.subspace import identify, modal_parameters, stabilization
+    if args.fs:
+        data = _time_series_transfer(args)
+    else:
+        data = _load_data(args.data)
+        data = data.select(outputs=args.outputs, inputs=args.inputs)
+    if args.band:
+        data = data.select(band_hz=_band(args.band))
+    finite = np.all(np.isfinite(data.response), axis=(1, 2))
+    f, h, sigma = data.frequency_hz[finite], data.response[finite], data.uncertainty[finite]
+    if args.orders:
+        lo, hi = (int(x) for x in args.orders.split(":"))
+        stab = stabilization(f, h, range(lo, hi + 1, max(1, (hi - lo) // 10)), uncertainty=sigma)
+        order = stab.orders[-1]
+        model = stab.model(order)
+        # physical: the very pole a recurring cluster ended on at this order
+        ends = [c.frequency_hz for c in stab.physical() if c.orders[-1] == order]
+        modes = [(m, any(abs(m.frequency_hz / e - 1) < 1e-12 for e in ends)) for m in modal_parameters(model)]
+        if args.plots:
+            Path(args.plots).mkdir(parents=True, exist_ok=True)
+            from .plots import stabilization_diagram
+            stabilization_diagram(stab, Path(args.plots) / "stabilization.png")
+    else:
+        order = args.order or 20
+        model = identify(f, h, order, uncertainty=sigma)
+        # one order says nothing about recurrence: physical here means stable and lightly damped
+        modes = [(m, 0 < m.damping_ratio < 0.2) for m in modal_parameters(model)]
+    error = float(np.linalg.norm(model.response(f) - h) / np.linalg.norm(h))
+    if args.json:
+        print(json.dumps({"order": order, "frf_relative_error": error, "inputs": data.inputs, "outputs": data.outputs,
+                          "modes": [{"frequency_hz": m.frequency_hz, "damping_ratio": m.damping_ratio,
+                                     "physical": bool(ok)} for m, ok in modes]}, indent=1))
+    else:
+        print(f"order {order}: relative FRF error {error:.3g} over {h.size} points")
+        print(f"{'frequency (Hz)':>15} {'damping':>10}  physical")
+        for m, ok in modes:
+            print(f"{m.frequency_hz:>15.5g} {m.damping_ratio:>10.3g}  {'yes' if ok else 'no'}")
+    return 0
+
+
+def _time_series_transfer(args):
+    """Columns of a time-series matrix (.mat with one matrix, or text) -> MIMO H1."""
+    import scipy.io
+    from .measurement import h1_estimate
+    path = args.data
+    if str(path).endswith(".mat"):
+        mat = {k: v for k, v in scipy.io.loadmat(path).items() if not k.startswith("__")}
+        if len(mat) != 1:
+            raise ModelError(f"{path} holds {len(mat)} variables", file=str(path), expected="one samples x channels matrix")
+        series = next(iter(mat.values()))
+    else:
+        series = np.loadtxt(path, ndmin=2)
+    columns = lambda items: [int(c) - 1 for c in items]          # 1-based, as data sets document them
+    if not args.inputs or not args.outputs:
+        raise SystemExit("idwb: with --fs, --inputs and --outputs name columns (1-based)")
+    u, y = series[:, columns(args.inputs)], series[:, columns(args.outputs)]
+    nperseg = min(len(series) // 8, int(args.fs))
+    return h1_estimate(u[None], y[None], args.fs, nperseg=2 ** int(np.log2(nperseg)),
+                       input_names=[f"col{c}" for c in args.inputs], output_names=[f"col{c}" for c in args.outputs])
+
+
 def _demo(args) -> int:
     # The best end-to-end path that exists so far: the quad's modes; its top-mass
     # damping on and off; and the loop the product exists for: a measurement with
@@ -322,6 +385,19 @@ def parser() -> argparse.ArgumentParser:
             c.add_argument("--effect", nargs="+", metavar="NAME", help="effects to add (default: the best of diagnose)")
             c.add_argument("--out", required=True, help="new model file (never overwrites)")
             c.add_argument("--plot", metavar="FILE", help="plot the error history falling")
+
+    ident = sub.add_parser("identify", help="identify a state-space model from transfer functions or time series")
+    ident.add_argument("data", help="measurement file, or with --fs a time-series matrix (.mat or text)")
+    group = ident.add_mutually_exclusive_group()
+    group.add_argument("--order", type=int, help="model order (default 20)")
+    group.add_argument("--orders", metavar="LO:HI", help="a stabilization diagram over these orders")
+    ident.add_argument("--inputs", nargs="+", help="input channels (names; with --fs, 1-based columns)")
+    ident.add_argument("--outputs", nargs="+", help="output channels (names; with --fs, 1-based columns)")
+    ident.add_argument("--fs", type=float, help="sample rate of time series, Hz")
+    ident.add_argument("--band", help="LOW:HIGH in Hz")
+    ident.add_argument("--json", action="store_true")
+    ident.add_argument("--plots", metavar="DIR", help="write the stabilization diagram (with --orders)")
+    ident.set_defaults(run=_identify)
 
     d = sub.add_parser("demo", help="the end-to-end demonstration")
     d.add_argument("--out", default="demo-output", help="folder for the demo's plots (default demo-output)")

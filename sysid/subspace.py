@@ -57,15 +57,17 @@ def identify(freqs_hz: np.ndarray, response: np.ndarray, order: int, *, block_ro
              uncertainty: np.ndarray | None = None, stable: bool = False) -> Identified:
     """A model of ``order`` states from ``response[f, output, input]`` at ``freqs_hz``.
 
-    ``block_rows`` (q): at least order + 1, default 2 order (more averages noise, costs
-    more). ``uncertainty``: relative standard uncertainty per point, for weighting.
+    ``block_rows`` (q): the observability matrix has q p rows and needs q p > order
+    and q >= 2; more rows average more noise and cost more. The default,
+    max(ceil(2 order / p) + 1, order / 3 + 1), found all ten steady DaISy subframe modes
+    at order 40 where q = 4 found six and q = 80 took 12x longer. ``uncertainty``: relative standard uncertainty per point, for weighting.
     ``stable``: reflect unstable poles into the stable half-plane before B and D are fitted."""
     w = 2 * np.pi * np.asarray(freqs_hz, dtype=float)
     h = np.asarray(response, dtype=complex)
     nf, p, m = h.shape
-    q = block_rows or 2 * order
-    if q <= order:
-        raise ValueError(f"block_rows = {q} must exceed the order {order}")
+    q = block_rows or max(int(np.ceil(2 * order / p)) + 1, order // 3 + 1)
+    if q < 2 or q * p <= order:
+        raise ValueError(f"block_rows = {q} with {p} outputs cannot hold {order} states (need q p > order)")
     if nf * m < order + 1:
         raise ValueError(f"{nf} frequencies x {m} inputs cannot determine {order} states")
     alpha = float(np.exp(np.mean(np.log(w[w > 0])))) if np.any(w > 0) else 1.0
@@ -158,3 +160,65 @@ def modal_parameters(model: Identified) -> list[Mode]:
         modes.append(Mode(wn / (2 * np.pi), -lam[k].real / wn if wn > 0 else np.nan,
                           shape / norm if norm > 0 else shape, np.outer(shape, left[k] @ model.b)))
     return modes
+
+
+@dataclass(frozen=True)
+class StablePole:
+    """A pole seen across orders: its frequency and damping at the highest order."""
+
+    frequency_hz: float
+    damping_ratio: float
+    orders: tuple[int, ...]       # the orders at which it appeared
+    physical: bool
+
+
+@dataclass(frozen=True)
+class Stabilization:
+    """Identified poles against model order, with the physical ones told apart."""
+
+    orders: list[int]
+    poles: list[list[Mode]]       # per order
+    models: list[Identified]
+    clusters: list[StablePole]
+
+    def physical(self) -> list[StablePole]:
+        return [c for c in self.clusters if c.physical]
+
+    def model(self, order: int) -> Identified:
+        return self.models[self.orders.index(order)]
+
+
+def mac(a: np.ndarray, b: np.ndarray) -> float:
+    """Modal assurance criterion of two complex shapes: 1 for the same shape."""
+    return float(abs(np.vdot(a, b)) ** 2 / (np.vdot(a, a).real * np.vdot(b, b).real))
+
+
+def stabilization(freqs_hz, response, orders, *, uncertainty=None, frequency_tolerance=0.01,
+                  damping_tolerance=0.5, mac_threshold=0.9, presence=0.5) -> Stabilization:
+    """Identify at each order and cluster the poles: a pole is physical when it is
+    stable (positive damping below 0.2), recurs within ``frequency_tolerance`` (and
+    its damping within ``damping_tolerance``, relative: damping estimates move more
+    than frequencies) with a shape of MAC above ``mac_threshold`` in at least
+    ``presence`` of the orders; the spurious poles every order also produces do not."""
+    orders = list(orders)
+    models = [identify(freqs_hz, response, n, uncertainty=uncertainty) for n in orders]
+    poles = [[md for md in modal_parameters(m) if md.frequency_hz > 0] for m in models]
+    clusters: list[list[tuple[int, Mode]]] = []
+    for n, modes in zip(orders, poles):
+        for md in modes:
+            for cluster in clusters:
+                last = cluster[-1][1]
+                if (cluster[-1][0] != n and abs(md.frequency_hz / last.frequency_hz - 1) < frequency_tolerance
+                        and abs(md.damping_ratio - last.damping_ratio) <= damping_tolerance * abs(last.damping_ratio)
+                        and mac(md.shape, last.shape) > mac_threshold):
+                    cluster.append((n, md))
+                    break
+            else:
+                clusters.append([(n, md)])
+    out = []
+    for cluster in clusters:
+        seen = tuple(n for n, _ in cluster)
+        last = cluster[-1][1]
+        physical = (len(seen) >= presence * len(orders) and 0 < last.damping_ratio < 0.2)
+        out.append(StablePole(last.frequency_hz, last.damping_ratio, seen, physical))
+    return Stabilization(orders, poles, models, sorted(out, key=lambda c: c.frequency_hz))

@@ -106,3 +106,32 @@ def test_measure_compare_diagnose_fit_loop(capsys, tmp_path):
     code, _, err = run(capsys, "fit", "stanford_platform", str(data), "--effect", "gain", "--out",
                        str(tmp_path / "x.toml"))
     assert code == 2 and "matches" in err
+
+
+def test_identify_from_time_series_and_from_a_measurement(capsys, tmp_path, shared):
+    daisy = shared / "data" / "daisy" / "flexible_structure_dat.mat"
+    code, out, _ = run(capsys, "identify", str(daisy), "--fs", "1024", "--inputs", "1", "2", "--outputs",
+                       *[str(c) for c in range(3, 31)], "--band", "10:500", "--orders", "10:60", "--json",
+                       "--plots", str(tmp_path))
+    doc = json.loads(out)
+    assert code == 0 and doc["order"] == 60
+    physical = [m for m in doc["modes"] if m["physical"] and 200 <= m["frequency_hz"] <= 500]
+    assert len(physical) >= 8 and {"frequency_hz", "damping_ratio", "physical"} <= set(physical[0])
+    assert (tmp_path / "stabilization.png").stat().st_size > 10_000
+
+
+def test_identify_a_simulated_measurement(capsys, tmp_path):
+    data = tmp_path / "m.h5"
+    assert run(capsys, "measure", "stanford_platform", "--out", str(data), "--band", "2:50", "--resolution",
+               "0.25", "--averages", "10", "--closed", "--seed", "2")[0] == 0
+    code, out, _ = run(capsys, "identify", str(data), "--order", "24", "--json")
+    doc = json.loads(out)
+    # closed loop, the platform modes are damped to zeta 0.2-0.5: beyond the 'lightly
+    # damped' flag of a single order, so every identified pole counts here
+    found = [m["frequency_hz"] for m in doc["modes"]]
+    import idworkbench as iw
+    truth = [f for f, d in zip(iw.build(iw.load_model("stanford_platform")).modes().frequency_hz,
+                               iw.build(iw.load_model("stanford_platform")).modes().dominant)
+             if d.startswith("platform.") and f < 50]
+    # the six closed-loop suspension modes are among the identified ones
+    assert all(min(abs(f - t) / t for f in found) < 0.02 for t in truth), (found, truth)

@@ -5,7 +5,7 @@ import pytest
 import scipy.linalg
 
 from idworkbench.freqresp import frequency_response
-from sysid.subspace import identify, modal_parameters
+from sysid.subspace import identify, modal_parameters, stabilization
 
 
 def structure(n_modes, n_in, n_out, seed, fmin=1.0, fmax=100.0):
@@ -49,3 +49,44 @@ def test_noisy_data_with_weights_gives_poles_near_the_truth():
     model = identify(f, noisy, order=6, uncertainty=sigma, stable=True)
     assert np.all(model.poles().real < 0)
     assert match(model.poles(), np.linalg.eigvals(a)) < 1e-2
+
+
+def test_stabilization_tells_physical_from_spurious_poles():
+    a, b, c, d = structure(4, 2, 3, 3)
+    f = np.geomspace(0.3, 300.0, 200)
+    h = frequency_response(a, b, c, d, f)
+    rng = np.random.default_rng(0)
+    noisy = h * (1 + 0.003 * (rng.normal(size=h.shape) + 1j * rng.normal(size=h.shape)))
+    st = stabilization(f, noisy, range(8, 25, 2), uncertainty=np.full(h.shape, 0.003))
+    true = np.sort(np.abs(np.linalg.eigvals(a)))[::2] / (2 * np.pi)
+    found = np.sort([p.frequency_hz for p in st.physical()])
+    assert len(found) == 4
+    np.testing.assert_allclose(found, true, rtol=1e-3)
+    assert sum(not p.physical for p in st.clusters) > 0          # the extra orders' poles are flagged
+
+
+def test_daisy_steel_subframe_modes_stay_put(shared):
+    """Real data (2 shakers, 28 accelerometers, 1024 Hz): the lightly damped modes
+    between 200 and 500 Hz are found consistently across orders 10-60 and told apart
+    from the spurious poles, and the same modes come out of the even and of the odd
+    frequency lines separately (independent halves of the data)."""
+    import scipy.io
+    from idworkbench.measurement import h1_estimate
+    x = scipy.io.loadmat(shared / "data" / "daisy" / "flexible_structure_dat.mat")["flexible_structure_dat"]
+    data = h1_estimate(x[None, :, :2], x[None, :, 2:], 1024.0, nperseg=1024, input_names=["u1", "u2"],
+                       output_names=[f"a{i}" for i in range(28)]).select(band_hz=(10, 500))
+    halves = []
+    for part in (slice(0, None, 2), slice(1, None, 2)):
+        st = stabilization(data.frequency_hz[part], data.response[part], range(10, 61, 5),
+                           uncertainty=data.uncertainty[part])
+        band = [p for p in st.physical() if 200 <= p.frequency_hz <= 500]
+        assert len(band) >= 8 and all(0 < p.damping_ratio < 0.05 for p in band)
+        assert sum(not p.physical for p in st.clusters) > 3 * len(st.physical())
+        halves.append(np.array([p.frequency_hz for p in band]))
+    matched = [f for f in halves[0] if np.min(np.abs(halves[1] - f)) / f < 0.005]
+    print("physical modes 200-500 Hz:", np.round(halves[0], 1), "\nmatched in the other half:", len(matched))
+    assert len(matched) >= 8
+    model = identify(data.frequency_hz, data.response, 40, uncertainty=data.uncertainty)
+    error = np.linalg.norm(model.response(data.frequency_hz) - data.response) / np.linalg.norm(data.response)
+    print(f"order 40: relative FRF error {error:.3f}")
+    assert error < 0.8          # reported; the nonlinear refinement of issue 5 is not written yet
