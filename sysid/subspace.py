@@ -60,38 +60,64 @@ def identify(freqs_hz: np.ndarray, response: np.ndarray, order: int, *, block_ro
     ``block_rows`` (q): the observability matrix has q p rows and needs q p > order
     and q >= 2; more rows average more noise and cost more. The default,
     max(ceil(2 order / p) + 1, order / 3 + 1), found all ten steady DaISy subframe modes
-    at order 40 where q = 4 found six and q = 80 took 12x longer. ``uncertainty``: relative standard uncertainty per point, for weighting.
+    at order 40 where q = 4 found six and q = 80 took 12x longer.
+    ``uncertainty``: relative standard uncertainty per point, for weighting.
     ``stable``: reflect unstable poles into the stable half-plane before B and D are fitted."""
-    w = 2 * np.pi * np.asarray(freqs_hz, dtype=float)
     h = np.asarray(response, dtype=complex)
-    nf, p, m = h.shape
-    q = block_rows or max(int(np.ceil(2 * order / p)) + 1, order // 3 + 1)
-    if q < 2 or q * p <= order:
-        raise ValueError(f"block_rows = {q} with {p} outputs cannot hold {order} states (need q p > order)")
-    if nf * m < order + 1:
-        raise ValueError(f"{nf} frequencies x {m} inputs cannot determine {order} states")
-    alpha = float(np.exp(np.mean(np.log(w[w > 0])))) if np.any(w > 0) else 1.0
-    z = (alpha + 1j * w) / (alpha - 1j * w)
-    weight = _weights(h, uncertainty)                       # one scalar per frequency
+    q = block_rows or default_block_rows(order, h.shape[1])
+    projection = Projection.of(freqs_hz, h, q, uncertainty)
+    if q * h.shape[1] <= order:
+        raise ValueError(f"block_rows = {q} with {h.shape[1]} outputs cannot hold {order} states (need q p > order)")
+    return projection.model(order, stable=stable)
 
-    # Data matrices: frequency k contributes columns [z^i H_k] and [z^i I_m], i < q.
-    powers = z[None, :] ** np.arange(q)[:, None]            # q x nf
-    g = (powers[:, None, :, None] * (weight[:, None, None] * h).transpose(1, 0, 2)[None]).reshape(q * p, nf * m)
-    wm = (powers[:, None, :, None] * (weight[:, None, None] * np.eye(m)[None, :, :]).transpose(1, 0, 2)[None]
-          ).reshape(q * m, nf * m)
-    stacked = np.vstack([np.hstack([wm.real, wm.imag]), np.hstack([g.real, g.imag])])
-    # LQ factorization: the G rows' part orthogonal to the W rows is the lower-right block
-    r = np.linalg.qr(stacked.T, mode="r").T
-    r22 = r[q * m:, q * m:]
-    u, sv, _ = np.linalg.svd(r22)
-    observability = u[:, :order]
-    c_d = observability[:p]
-    a_d = np.linalg.lstsq(observability[:-p], observability[p:], rcond=None)[0]
-    if stable:
-        a_d = _reflect_unstable(a_d)
-    b_d, d_d = _fit_b_d(a_d, c_d, z, h, uncertainty)
-    a, b, c, d = _to_continuous(a_d, b_d, c_d, d_d, alpha)
-    return Identified(a, b, c, d, sv, alpha)
+
+def default_block_rows(order: int, outputs: int) -> int:
+    return max(int(np.ceil(2 * order / outputs)) + 1, order // 3 + 1)
+
+
+@dataclass(frozen=True)
+class Projection:
+    """The data projected once: its left singular vectors hold the observability range
+    of every order up to q p, so a stabilization diagram needs only one SVD."""
+
+    z: np.ndarray
+    response: np.ndarray
+    uncertainty: np.ndarray | None
+    alpha: float
+    block_rows: int
+    left: np.ndarray               # left singular vectors of the projected G
+    singular_values: np.ndarray
+
+    @classmethod
+    def of(cls, freqs_hz, h: np.ndarray, q: int, uncertainty=None) -> "Projection":
+        w = 2 * np.pi * np.asarray(freqs_hz, dtype=float)
+        nf, p, m = h.shape
+        if q < 2:
+            raise ValueError("block_rows must be at least 2")
+        alpha = float(np.exp(np.mean(np.log(w[w > 0])))) if np.any(w > 0) else 1.0
+        z = (alpha + 1j * w) / (alpha - 1j * w)
+        weight = _weights(h, uncertainty)                   # one scalar per frequency
+        # Data matrices: frequency k contributes columns [z^i H_k] and [z^i I_m], i < q.
+        powers = z[None, :] ** np.arange(q)[:, None]        # q x nf
+        g = (powers[:, None, :, None] * (weight[:, None, None] * h).transpose(1, 0, 2)[None]).reshape(q * p, nf * m)
+        wm = (powers[:, None, :, None] * (weight[:, None, None] * np.eye(m)[None, :, :]).transpose(1, 0, 2)[None]
+              ).reshape(q * m, nf * m)
+        stacked = np.vstack([np.hstack([wm.real, wm.imag]), np.hstack([g.real, g.imag])])
+        # LQ factorization: the G rows' part orthogonal to the W rows is the lower-right block
+        r = np.linalg.qr(stacked.T, mode="r").T
+        u, sv, _ = np.linalg.svd(r[q * m:, q * m:])
+        return cls(z, h, uncertainty, alpha, q, u, sv)
+
+    def model(self, order: int, stable: bool = False) -> Identified:
+        p = self.response.shape[1]
+        observability = self.left[:, :order]
+        c_d = observability[:p]
+        a_d = np.linalg.lstsq(observability[:-p], observability[p:], rcond=None)[0]
+        if stable:
+            a_d = _reflect_unstable(a_d)
+        b_d, d_d = _fit_b_d(a_d, c_d, self.z, self.response, self.uncertainty)
+        a, b, c, d = _to_continuous(a_d, b_d, c_d, d_d, self.alpha)
+        return Identified(a, b, c, d, self.singular_values, self.alpha)
 
 
 def _weights(h: np.ndarray, uncertainty: np.ndarray | None) -> np.ndarray:
@@ -107,10 +133,11 @@ def _fit_b_d(a_d, c_d, z, h, uncertainty):
     n = a_d.shape[0]
     # rows: H_k[:, j] = C (z_k - A)^-1 b_j + d_j, stacked over k and output, real and imag
     phi = np.empty((nf, p, n + p), complex)
-    eye = np.eye(n)
-    for k in range(nf):
-        phi[k, :, :n] = c_d @ np.linalg.solve(z[k] * eye - a_d, eye)
-        phi[k, :, n:] = np.eye(p)
+    # C (z - A)^-1 = (C V) diag(1 / (z - lambda)) V^-1, for all frequencies at once
+    lam, v = np.linalg.eig(a_d)
+    cv, vinv = c_d @ v, np.linalg.inv(v)
+    phi[:, :, :n] = ((cv[None, :, :] / (z[:, None, None] - lam[None, None, :])) @ vinv)
+    phi[:, :, n:] = np.eye(p)
     rows = np.ones((nf, p, m)) if uncertainty is None else 1.0 / np.maximum(np.abs(h) * uncertainty, 1e-300)
     b_d, d_d = np.empty((n, m)), np.empty((p, m))
     for j in range(m):
@@ -201,7 +228,9 @@ def stabilization(freqs_hz, response, orders, *, uncertainty=None, frequency_tol
     than frequencies) with a shape of MAC above ``mac_threshold`` in at least
     ``presence`` of the orders; the spurious poles every order also produces do not."""
     orders = list(orders)
-    models = [identify(freqs_hz, response, n, uncertainty=uncertainty) for n in orders]
+    h = np.asarray(response, dtype=complex)
+    projection = Projection.of(freqs_hz, h, default_block_rows(max(orders), h.shape[1]), uncertainty)
+    models = [projection.model(n) for n in orders]
     poles = [[md for md in modal_parameters(m) if md.frequency_hz > 0] for m in models]
     clusters: list[list[tuple[int, Mode]]] = []
     for n, modes in zip(orders, poles):

@@ -90,3 +90,20 @@ def test_daisy_steel_subframe_modes_stay_put(shared):
     error = np.linalg.norm(model.response(data.frequency_hz) - data.response) / np.linalg.norm(data.response)
     print(f"order 40: relative FRF error {error:.3f}")
     assert error < 0.8          # reported; the nonlinear refinement of issue 5 is not written yet
+
+
+def test_identified_modes_pair_with_the_physical_model():
+    """The Stanford platform 'measured' with noise by the simulator (loops closed, so
+    the modes are well damped and resolved): the identified modes pair with the
+    model's six suspension modes by frequency and by MAC at the geophones."""
+    import idworkbench as iw
+    from idworkbench.simulate import simulate_measurement
+    from sysid.pairing import pair_modes
+    system = iw.build(iw.load_model("stanford_platform"))
+    data = simulate_measurement(system, list(system.actuators), list(system.sensors), band_hz=(2, 50),
+                                resolution_hz=0.25, averages=10, readout_noise=0.01, closed=True, seed=3)
+    model = identify(data.frequency_hz, data.response, 24, uncertainty=data.uncertainty)
+    pairs = pair_modes(system, modal_parameters(model), data.outputs, band_hz=(2, 20), closed=True)
+    print("\n".join(map(str, pairs)))
+    assert len(pairs) == 6
+    assert all(p.identified_hz is not None and abs(p.frequency_error) < 0.01 and p.mac > 0.95 for p in pairs)

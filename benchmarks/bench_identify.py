@@ -1,0 +1,55 @@
+"""Identification speed: a 28 x 2 FRF at 1000 frequencies at order 40 (goal: under 2 s),
+and a full stabilization diagram from order 10 to 60.
+
+The data are the DaISy steel subframe's (shared/data/daisy), H1-estimated at 0.5 Hz
+resolution over 10-510 Hz (1000 lines); without shared/ a synthetic 28 x 2 structure of
+20 modes stands in. Run: python benchmarks/bench_identify.py
+"""
+
+from __future__ import annotations
+
+import time
+from pathlib import Path
+
+import numpy as np
+
+from sysid.subspace import identify, stabilization
+
+DAISY = Path(__file__).resolve().parents[2] / "shared" / "data" / "daisy" / "flexible_structure_dat.mat"
+
+
+def data():
+    if DAISY.exists():
+        import scipy.io
+        from idworkbench.measurement import h1_estimate
+        x = scipy.io.loadmat(DAISY)["flexible_structure_dat"]
+        d = h1_estimate(x[None, :, :2], x[None, :, 2:], 1024.0, nperseg=2048, input_names=["u1", "u2"],
+                        output_names=[f"a{i}" for i in range(28)]).select(band_hz=(10, 510))
+        return "DaISy steel subframe", d.frequency_hz[:1000], d.response[:1000], d.uncertainty[:1000]
+    import scipy.linalg
+    from idworkbench.freqresp import frequency_response
+    rng = np.random.default_rng(0)
+    wn = 2 * np.pi * np.geomspace(20, 480, 20)
+    a = scipy.linalg.block_diag(*[np.array([[-0.01 * w, w], [-w, -0.01 * w]]) for w in wn])
+    f = np.linspace(10, 510, 1000)
+    return "synthetic 20 modes", f, frequency_response(a, rng.normal(size=(40, 2)), rng.normal(size=(28, 40)),
+                                                       np.zeros((28, 2)), f), None
+
+
+def main() -> None:
+    name, f, h, sigma = data()
+    print(f"{name}: {h.shape[1]} x {h.shape[2]} FRF at {len(f)} frequencies")
+    start = time.perf_counter()
+    model = identify(f, h, 40, uncertainty=sigma)
+    one = time.perf_counter() - start
+    error = np.linalg.norm(model.response(f) - h) / np.linalg.norm(h)
+    print(f"  order 40                   : {one:6.2f} s (goal 2 s), relative FRF error {error:.3f}")
+    start = time.perf_counter()
+    stab = stabilization(f, h, range(10, 61), uncertainty=sigma)
+    full = time.perf_counter() - start
+    print(f"  stabilization, orders 10-60: {full:6.2f} s ({len(stab.orders)} orders), "
+          f"{len(stab.physical())} physical poles, {len(stab.clusters) - len(stab.physical())} spurious clusters")
+
+
+if __name__ == "__main__":
+    main()
