@@ -107,3 +107,35 @@ def test_identified_modes_pair_with_the_physical_model():
     print("\n".join(map(str, pairs)))
     assert len(pairs) == 6
     assert all(p.identified_hz is not None and abs(p.frequency_error) < 0.01 and p.mac > 0.95 for p in pairs)
+
+
+def test_physical_parameters_are_updated_from_identified_modes():
+    """A stiffer set of springs, hidden: identified modes update k_axial back to the
+    truth. Freed as well, the mass is barely told apart from the stiffnesses by
+    frequencies (they enter nearly as k / m; only the preload's geometric stiffness
+    and the coils' damping break the tie): the sensitivity check reports it, as a
+    large condition number and uncertainties of tens of percent."""
+    import idworkbench as iw
+    from idworkbench.simulate import simulate_measurement
+    from sysid.update import update_parameters
+    nominal = iw.load_model("stanford_platform")
+    truth = nominal.with_values({"parameters.k_axial": 3.06e5})            # +2 %
+    system = iw.build(truth)
+    data = simulate_measurement(system, list(system.actuators), list(system.sensors), band_hz=(2, 50),
+                                resolution_hz=0.25, averages=10, readout_noise=0.01, seed=8)
+    modes = modal_parameters(identify(data.frequency_hz, data.response, 24, uncertainty=data.uncertainty))
+    # open loop: frequencies of the (lightly damped) suspension modes
+    updated, report = update_parameters(nominal, modes, data.outputs,
+                                        ["parameters.k_axial", "parameters.k_shear"], band_hz=(2, 20))
+    print(report)
+    assert report.identifiable == [True, True] and report.rank == 2
+    assert updated.get("parameters.k_axial") == pytest.approx(3.06e5, rel=2e-3)
+    assert updated.get("parameters.k_shear") == pytest.approx(1.0e5, rel=2e-3)
+    assert report.frequency_error_after < 0.2 * report.frequency_error_before
+    _, degenerate = update_parameters(nominal, modes, data.outputs,
+                                      ["parameters.k_axial", "parameters.k_shear", "parameters.m_platform"],
+                                      band_hz=(2, 20))
+    print(degenerate)
+    assert degenerate.condition > 100
+    assert degenerate.sigma[2] / 150.0 > 0.1 and degenerate.sigma[0] / 3.06e5 > 0.1
+    assert report.sigma[0] / 3.06e5 < 0.01
