@@ -139,3 +139,22 @@ def test_physical_parameters_are_updated_from_identified_modes():
     assert degenerate.condition > 100
     assert degenerate.sigma[2] / 150.0 > 0.1 and degenerate.sigma[0] / 3.06e5 > 0.1
     assert report.sigma[0] / 3.06e5 < 0.01
+
+
+def test_daisy_cd_player_arm(shared):
+    """The CD player arm (2 inputs, 2 outputs, normalized frequency: DaISy gives no
+    sample rate). Recurring poles are found across orders. Fitted without weights
+    the model reproduces the FRF to 0.47 at order 16; with the uncertainty weights the
+    fit is relative at every frequency, including the rolled-off band where |H| is
+    tiny, and the absolute error grows (2.7): the balance is open work of issue 5."""
+    import scipy.io
+    from idworkbench.measurement import h1_estimate
+    x = scipy.io.loadmat(shared / "data" / "daisy" / "CD_player_arm_dat.mat")["CD_player_arm_dat"]
+    d = h1_estimate(x[None, :, :2], x[None, :, 2:], 1.0, nperseg=256, input_names=["u1", "u2"],
+                    output_names=["y1", "y2"])
+    st = stabilization(d.frequency_hz, d.response, range(4, 31, 2), uncertainty=d.uncertainty)
+    assert len(st.physical()) >= 2
+    model = identify(d.frequency_hz, d.response, 16)
+    error = np.linalg.norm(model.response(d.frequency_hz) - d.response) / np.linalg.norm(d.response)
+    print(f"CD player arm, order 16, unweighted: relative FRF error {error:.3f}")
+    assert error < 0.6
