@@ -13,7 +13,8 @@ about eps * cond(V). The result is therefore checked against direct solves at pr
 frequencies, including those nearest the poles where the loss is worst, and if it
 misses the tolerance the computation falls back to the complex Schur form
 A = Z T Z^H, with one triangular solve (n^2 m) per frequency, which is backward stable,
-and if even that misses (never seen on balanced models), to a direct solve.
+and if even that misses (as on models with many identical repeated poles, whose
+eigenvalues are sensitive at the eps^(1/3) level), to a direct solve per frequency.
 """
 
 from __future__ import annotations
