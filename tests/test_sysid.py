@@ -158,3 +158,44 @@ def test_daisy_cd_player_arm(shared):
     error = np.linalg.norm(model.response(d.frequency_hz) - d.response) / np.linalg.norm(d.response)
     print(f"CD player arm, order 16, unweighted: relative FRF error {error:.3f}")
     assert error < 0.6
+
+
+def test_agrees_with_an_independent_time_domain_subspace_method():
+    """Against N4SID in the time domain (the nfoursid package) on the same records:
+    a 3-mode, 2-input, 2-output structure driven by white noise, sampled at 256 Hz
+    through a zero-order hold, 0.1 % output noise. Ours works from the H1 estimate of
+    those records; both must find the three modes, and agree with each other."""
+    nfoursid = pytest.importorskip("nfoursid.nfoursid")
+    pd = pytest.importorskip("pandas")
+    import scipy.signal
+    from idworkbench.measurement import h1_estimate
+    a, b, c, d = structure(3, 2, 2, 4, fmin=3.0, fmax=40.0)
+    d = np.zeros_like(d)
+    fs = 256.0
+    ad, bd, cd, dd, _ = scipy.signal.cont2discrete((a, b, c, d), 1 / fs, method="zoh")
+    rng = np.random.default_rng(0)
+    u = rng.standard_normal((2 ** 15, 2))
+    _, y, _ = scipy.signal.dlsim((ad, bd, cd, dd, 1 / fs), u)
+    y = y + 1e-3 * np.std(y, axis=0) * rng.standard_normal(y.shape)
+
+    frame = pd.DataFrame(np.hstack([u, y]), columns=["u1", "u2", "y1", "y2"])
+    n4 = nfoursid.NFourSID(frame, output_columns=["y1", "y2"], input_columns=["u1", "u2"], num_block_rows=10)
+    n4.subspace_identification()
+    discrete, _ = n4.system_identification(rank=6)
+    theirs = np.log(np.linalg.eigvals(discrete.a).astype(complex)) * fs      # continuous poles
+
+    # segments long enough to resolve the sharpest mode (0.1 Hz wide): leakage of a
+    # coarser Welch estimate would broaden it, a bias of the estimate, not of the method
+    data = h1_estimate(u[None], y[None], fs, nperseg=8192, input_names=["u1", "u2"], output_names=["y1", "y2"])
+    band = (data.frequency_hz > 1) & (data.frequency_hz < 80)
+    ours = identify(data.frequency_hz[band], data.response[band], 6, uncertainty=data.uncertainty[band]).poles()
+    truth = np.linalg.eigvals(a)
+    upper = lambda p: np.sort_complex(p[p.imag > 0])
+    print("truth  ", np.round(upper(truth) / (2 * np.pi), 4), "\nn4sid  ", np.round(upper(theirs) / (2 * np.pi), 4),
+          "\nours   ", np.round(upper(ours) / (2 * np.pi), 4))
+    # N4SID models the sampled system exactly; ours fits the sampled (zero-order-hold)
+    # system's FRF as if it were a continuous H(j w) through the bilinear map, which it
+    # is not quite: 0.5 % on the poles here. Identifying on z = exp(j w T) for sampled
+    # data is still to do (issue 5).
+    assert match(theirs, truth) < 1e-3
+    assert match(ours, truth) < 1e-2 and match(ours, theirs) < 1e-2
