@@ -180,7 +180,7 @@ def candidate_effects(model: Model, data: TransferData | None = None,
         f = data.frequency_hz
         for name in free:
             for fr in np.geomspace(f.min() * 1.2, f.max() / 1.2, resonance_grid):
-                effects.append(_resonance_effect(model, name, float(fr)))
+                effects.append(_resonance_effect(name, float(fr)))
     return effects
 
 
@@ -307,7 +307,7 @@ def joint(effects: Sequence[Effect]) -> Effect:
                   tuple(p for e in effects for p in e.parameters), Joint(tuple(effects)))
 
 
-def _resonance_effect(model: Model, stage: str, frequency_hz: float) -> Effect:
+def _resonance_effect(stage: str, frequency_hz: float) -> Effect:
     return Effect(f"unmodelled resonance near {frequency_hz:.3g} Hz on {stage}", "resonance",
                   (Parameter("mass fraction", (), True, 1e-3, "", lower=0.0), Parameter("frequency", (), True, 1e-2, "")),
                   Resonator(stage, frequency_hz))
@@ -337,6 +337,11 @@ def _weighted_residual(model: Model, data: TransferData, closed: bool) -> np.nda
         r = residuals(model_response(build(model), data, closed=closed), data)
     except (ModelError, EquilibriumError):
         return np.full(2 * data.response.size, PENALTY)
+    return _stacked(r)
+
+
+def _stacked(r: np.ndarray) -> np.ndarray:
+    """A complex residual array as the real vector least squares works on."""
     return np.concatenate([r.real.ravel(), r.imag.ravel()])
 
 
@@ -381,9 +386,9 @@ def diagnose(model: Model, data: TransferData, *, effects: Iterable[Effect] | No
     model = freeze_design(model)
     problem = Problem(model, data, closed)
     effects = list(effects) if effects is not None else candidate_effects(model, data)
-    r0 = problem.residual()
-    chi2_0 = float(r0 @ r0) / len(r0)
     base = compare_arrays(model_response(build(model), data, closed=closed), data)
+    r0 = _stacked(base.residual)
+    chi2_0 = float(r0 @ r0) / len(r0)
 
     pool, close = _executor(executor)
     try:
@@ -594,7 +599,6 @@ def fit_effects(model: Model, data: TransferData, effects: Sequence[Effect], *,
     effects = [e for e in find_effects(model, [n for n in dict.fromkeys(earlier) if n not in new_names], data)
                if e.kind != "resonance"] + list(effects)
     base = freeze_design(model)
-    problem = Problem(base, data, closed)
     splits = np.cumsum([len(e.parameters) for e in effects])[:-1]
     together = joint(effects)
 
@@ -604,7 +608,8 @@ def fit_effects(model: Model, data: TransferData, effects: Sequence[Effect], *,
     def residual(theta):
         return _weighted_residual(apply_all(theta), data, closed)
 
-    r0 = problem.residual()
+    before = compare_arrays(model_response(build(base), data, closed=closed), data)
+    r0 = _stacked(before.residual)
     scales = np.array([p.scale for p in together.parameters])
     lower = np.array([p.lower for p in together.parameters])
     # a first-order step from the sensitivities, then nonlinear least squares
@@ -616,7 +621,6 @@ def fit_effects(model: Model, data: TransferData, effects: Sequence[Effect], *,
     fitted = apply_all(fit.x)
     n_real = len(r0)
     sigma = _uncertainties(fit.jac) * np.sqrt(max(1.0, float(fit.fun @ fit.fun) / (n_real - len(scales))))
-    before = compare_arrays(model_response(build(base), data, closed=closed), data)
     after = compare_arrays(model_response(build(fitted), data, closed=closed), data)
     step = {"step": len(model.history) + 1 if model.history else 1, "effects": new_names,
             "chi2_before": before.chi2_per_point, "chi2_after": after.chi2_per_point,

@@ -68,8 +68,9 @@ def simulate_measurement(system: System, inputs: Sequence[str], outputs: Sequenc
                                  "readout_noise": readout_noise, "sensor_noise": sensor_noise,
                                  "excitation": "periodic random-phase multisine"})
     band = data.select(band_hz=(band_hz[0] * 0.999, band_hz[1] * 1.001))
-    units_out = {s.name: s.unit for s in system.signals()[1]}
-    units_in = {s.name: s.unit for s in system.signals()[0]}
+    signals_in, signals_out = system.signals()
+    units_out = {s.name: s.unit for s in signals_out}
+    units_in = {s.name: s.unit for s in signals_in}
     return TransferData(band.frequency_hz, band.response, band.outputs, band.inputs, band.uncertainty,
                         band.coherence, band.averages, [units_out.get(o, "") for o in outputs],
                         [units_in.get(i, "") for i in inputs], band.metadata)

@@ -65,10 +65,9 @@ def identify(freqs_hz: np.ndarray, response: np.ndarray, order: int, *, block_ro
     ``stable``: reflect unstable poles into the stable half-plane before B and D are fitted."""
     h = np.asarray(response, dtype=complex)
     q = block_rows or default_block_rows(order, h.shape[1])
-    projection = Projection.of(freqs_hz, h, q, uncertainty)
     if q * h.shape[1] <= order:
         raise ValueError(f"block_rows = {q} with {h.shape[1]} outputs cannot hold {order} states (need q p > order)")
-    return projection.model(order, stable=stable)
+    return Projection.of(freqs_hz, h, q, uncertainty).model(order, stable=stable)
 
 
 def default_block_rows(order: int, outputs: int) -> int:
