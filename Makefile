@@ -29,6 +29,8 @@ benchmark: $(VENV)/.installed
 	$(BIN)/python benchmarks/bench_freqresp.py
 	$(BIN)/python benchmarks/bench_diagnose.py
 	$(BIN)/python benchmarks/bench_identify.py
+	$(BIN)/python benchmarks/bench_synthesis.py
+	$(BIN)/python benchmarks/bench_compleib.py
 
 clean:
 	rm -rf $(VENV) build *.egg-info

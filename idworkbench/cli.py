@@ -281,6 +281,54 @@ def _time_series_transfer(args):
                        input_names=[f"col{c}" for c in args.inputs], output_names=[f"col{c}" for c in args.outputs])
 
 
+def _synthesize(args) -> int:
+    from pathlib import Path
+    from synthesis.design import synthesize
+    from synthesis.export import discretize, write_controller, write_foton
+    from synthesis.plant import load_plant
+    from synthesis.spec import builtin_spec, read_spec
+    target = Path(args.plant)
+    spec = None
+    if target.suffix in (".npz", ".json"):
+        plant = load_plant(target)
+    else:
+        model = load_model(args.plant)
+        spec_path = args.spec or builtin_spec(model.name)
+        if spec_path is None:
+            raise ModelError("a model needs a synthesis specification", file=args.plant,
+                             expected="--spec FILE (see synthesis.spec for the format)")
+        spec = read_spec(spec_path)
+        plant = spec.plant(build(model), name=model.name)
+    objective = args.objective or (spec.objective if spec else "hinf")
+    gamma_max = args.gamma_max if args.gamma_max is not None else (spec.gamma_max if spec else None)
+    design = synthesize(plant, objective, gamma_max=gamma_max,
+                        max_states=spec.max_states if spec else 30)
+    summary = design.summary()
+    if args.export:
+        if not args.out:
+            raise ModelError("--export needs --out FILE", expected="--out FILE")
+        if args.export == "foton":
+            filters = discretize(design.controller, args.fs)
+            write_foton(filters, args.out, prefix=args.prefix)
+            summary["export"] = {"format": "foton", "file": args.out, "elements": len(filters),
+                                 "max_magnitude_error": max(f.max_magnitude_error for f in filters),
+                                 "max_phase_error_deg": max(f.max_phase_error_deg for f in filters)}
+        else:
+            out = Path(args.out)
+            if out.suffix != f".{args.export}":
+                raise ModelError(f"--export {args.export} writes a .{args.export} file", file=args.out)
+            write_controller(design.controller, out, sample_rate=args.fs, summary=summary)
+            summary["export"] = {"format": args.export, "file": args.out}
+    if args.json:
+        print(json.dumps({**summary, "plant": str(plant)}, indent=1))
+    else:
+        print(plant)
+        print(design)
+        if args.export:
+            print(f"exported: {summary['export']}")
+    return 0 if design.stable else 1
+
+
 def _demo(args) -> int:
     # The best end-to-end path that exists so far: the quad's modes; its top-mass
     # damping on and off; and the loop the product exists for: a measurement with
@@ -291,10 +339,10 @@ def _demo(args) -> int:
     from .plots import error_history
     from .simulate import simulate_measurement
 
-    print("idwb demo 1/3: the built-in quad2005 model")
+    print("idwb demo 1/4: the built-in quad2005 model")
     _model_report(argparse.Namespace(model="quad2005", json=False))
     system = build(load_model("quad2005_damped"))
-    print("\nidwb demo 2/3: quad2005_damped, ground to test-mass longitudinal motion (m/m)")
+    print("\nidwb demo 2/4: quad2005_damped, ground to test-mass longitudinal motion (m/m)")
     freqs = np.array([0.44, 1.0, 2.0, 3.4, 10.0])
     on = np.abs(system.transfer("structure_x", "tst_x", freqs))
     off = np.abs(system.transfer("structure_x", "tst_x", freqs, open=list(system.loops)))
@@ -302,7 +350,7 @@ def _demo(args) -> int:
     for f, a, b in zip(freqs, on, off):
         print(f"{f:>15.3g} {a:>12.4g} {b:>12.4g}")
 
-    print("\nidwb demo 3/3: the Stanford platform measured with two hidden effects")
+    print("\nidwb demo 3/4: the Stanford platform measured with two hidden effects")
     nominal = load_model("stanford_platform")
     hidden = freeze_design(nominal).with_values({"stages.platform.com.y": 0.008, "sensors.geo_v2.gain": 290.0})
     truth = build(hidden)
@@ -321,6 +369,24 @@ def _demo(args) -> int:
     error_history(model.history, out / "error_history.png")
     print("  chi2 per point: " + " -> ".join(f"{h['chi2_after']:.3g}" for h in model.history)
           + f" (noise level ~1); plot: {out / 'error_history.png'}")
+
+    print("\nidwb demo 4/4: an H-infinity controller for the quad's top mass (L and P), exported")
+    from synthesis.design import synthesize
+    from synthesis.export import discretize, write_foton
+    from synthesis.spec import builtin_spec, read_spec
+    control_model = load_model("quad2005_control")
+    spec = read_spec(builtin_spec(control_model.name))
+    plant = spec.plant(build(control_model), name=control_model.name)
+    design = synthesize(plant)
+    print(f"  {plant}\n  " + str(design).replace("\n", "\n  "))
+    filters = discretize(design.controller)
+    foton = out / "quad_controller_foton.txt"
+    if foton.exists():
+        foton.unlink()          # the demo's own output from an earlier run
+    write_foton(filters, foton, prefix="QUAD_M0")
+    print(f"  Foton file {foton}: {len(filters)} elements at 16384 Hz, worst error up to 1638 Hz "
+          f"{100 * max(f.max_magnitude_error for f in filters):.2f} % and "
+          f"{max(f.max_phase_error_deg for f in filters):.2f} deg")
     return 0
 
 
@@ -399,6 +465,19 @@ def parser() -> argparse.ArgumentParser:
     ident.add_argument("--plots", metavar="DIR", help="write the stabilization diagram (with --orders)")
     ident.set_defaults(run=_identify)
 
+    sy = sub.add_parser("synthesize", help="design an H-infinity / H2 controller by LMIs")
+    sy.add_argument("plant", help="a generalized plant (.npz, .json) or a model (with --spec, or a "
+                                  "built-in model that has a built-in specification)")
+    sy.add_argument("--objective", choices=["hinf", "h2", "mixed"], help="default: the specification's, or hinf")
+    sy.add_argument("--gamma-max", type=float, help="H-infinity bound for --objective mixed")
+    sy.add_argument("--spec", help="synthesis specification (.toml): channels and weights")
+    sy.add_argument("--json", action="store_true")
+    sy.add_argument("--export", choices=["foton", "json", "mat", "npz"], help="export the controller")
+    sy.add_argument("--out", help="file to export to (never overwritten)")
+    sy.add_argument("--fs", type=float, default=16384.0, help="sample rate of the export, Hz (default 16384)")
+    sy.add_argument("--prefix", default="CTRL", help="Foton module name prefix")
+    sy.set_defaults(run=_synthesize)
+
     d = sub.add_parser("demo", help="the end-to-end demonstration")
     d.add_argument("--out", default="demo-output", help="folder for the demo's plots (default demo-output)")
     d.set_defaults(run=_demo)
@@ -409,7 +488,7 @@ def main(argv: list[str] | None = None) -> int:
     args = parser().parse_args(argv)
     try:
         return args.run(args)
-    except (ModelError, EquilibriumError, FileExistsError) as exc:
+    except (ModelError, EquilibriumError, FileExistsError, ValueError) as exc:
         print(f"idwb: {exc}", file=sys.stderr)
         return 2
     except BrokenPipeError:          # the reader (head, less) has gone: not an error

@@ -1,0 +1,143 @@
+"""One entry point for output-feedback design on plants of any size.
+
+:func:`synthesize` splits the plant into decoupled parts where it has them (a
+suspension's longitudinal-pitch, transverse-roll, vertical and yaw groups share no
+state, input or output: each is solved alone and the controller is block diagonal,
+which is exact for H-infinity, whose closed-loop norm is then the largest of the
+parts'), reduces each part by balanced truncation when it is larger than
+``max_states`` (error bound reported), designs by the LMI methods of
+:mod:`synthesis.lmi`, and verifies the assembled controller on the full plant.
+"""
+
+from __future__ import annotations
+
+import time
+from dataclasses import dataclass
+
+import numpy as np
+import scipy.linalg as sla
+from scipy.sparse.csgraph import connected_components
+
+from .lmi import Design, SynthesisError, h2_output_feedback, hinf_output_feedback, mixed_output_feedback
+from .plant import GeneralizedPlant
+from .reduce import balanced_truncation
+from .verify import Controller, verify
+
+MAX_STATES = 30        # above this a part is reduced before synthesis (cost ~ n^6)
+
+
+@dataclass(frozen=True)
+class Part:
+    plant: GeneralizedPlant
+    states: list[int]
+    disturbances: list[int]
+    controls: list[int]
+    performance: list[int]
+    measurements: list[int]
+
+
+def decouple(plant: GeneralizedPlant, rtol: float = 1e-12) -> list[Part]:
+    """The plant's independent parts: connected components of the graph joining states,
+    disturbances, controls, performance outputs and measurements by nonzero entries."""
+    n, nw, nu, nz, ny = plant.sizes
+    big = np.block([[plant.A, plant.B1, plant.B2],
+                    [plant.C1, plant.D11, plant.D12],
+                    [plant.C2, plant.D21, plant.D22]])
+    rows = n + nz + ny        # row nodes: states' derivatives, z, y
+    cols = n + nw + nu        # column nodes: states, w, u
+    tol = rtol * max(np.abs(big).max(), 1e-300)
+    adj = np.zeros((rows + cols, rows + cols), dtype=bool)
+    adj[:rows, rows:] = np.abs(big) > tol
+    for i in range(n):        # a state's row and column are one node
+        adj[i, rows + i] = True
+    count, label = connected_components(adj, directed=False)
+    parts = []
+    for c in range(count):
+        r_idx = np.flatnonzero(label[:rows] == c)
+        c_idx = np.flatnonzero(label[rows:] == c)
+        states = [int(i) for i in c_idx if i < n]
+        w = [int(i - n) for i in c_idx if n <= i < n + nw]
+        u = [int(i - n - nw) for i in c_idx if i >= n + nw]
+        z = [int(i - n) for i in r_idx if n <= i < n + nz]
+        y = [int(i - n - nz) for i in r_idx if i >= n + nz]
+        if not (u or y) and not (w and z):
+            continue          # nothing to control and nothing to weigh
+        sub = GeneralizedPlant(
+            plant.A[np.ix_(states, states)], plant.B1[np.ix_(states, w)], plant.B2[np.ix_(states, u)],
+            plant.C1[np.ix_(z, states)], plant.C2[np.ix_(y, states)], plant.D11[np.ix_(z, w)],
+            plant.D12[np.ix_(z, u)], plant.D21[np.ix_(y, w)], plant.D22[np.ix_(y, u)],
+            tuple(plant.disturbances[i] for i in w), tuple(plant.controls[i] for i in u),
+            tuple(plant.performance[i] for i in z), tuple(plant.measurements[i] for i in y),
+            name=f"{plant.name}[{c}]")
+        parts.append(Part(sub, states, w, u, z, y))
+    return parts
+
+
+def synthesize(plant: GeneralizedPlant, objective: str = "hinf", *, gamma_max: float | None = None,
+               max_states: int = MAX_STATES, reduce_to: int | None = None,
+               split: bool = True) -> Design:
+    """Output-feedback design ('hinf', 'h2' or 'mixed' with ``gamma_max``), verified on
+    the full plant. Parts above ``max_states`` (or every part, to ``reduce_to``) are
+    reduced by balanced truncation first."""
+    t0 = time.perf_counter()
+    parts = decouple(plant) if split else [Part(plant, *(list(range(k)) for k in plant.sizes))]
+    n, nw, nu, nz, ny = plant.sizes
+    notes = []
+    if split and len(parts) > 1:
+        notes.append(f"{len(parts)} decoupled parts of {', '.join(str(p.plant.sizes[0]) for p in parts)} states")
+    blocks, bounds, optima = [], [], []
+    for part in parts:
+        sub = part.plant
+        if not (sub.controls and sub.measurements and sub.disturbances and sub.performance):
+            # nothing to weigh, or nothing to act with: the zero controller, if it is stable
+            if np.linalg.eigvals(sub.A).real.max(initial=-1.0) >= 0:
+                raise SynthesisError(f"{sub.name}: unstable states ({', '.join(sub.performance) or 'no outputs'}) "
+                                     "that no weighted channel, control or measurement reaches")
+            continue
+        target = reduce_to if reduce_to is not None else (max_states if sub.sizes[0] > max_states else None)
+        if target is not None and target < sub.sizes[0]:
+            red = balanced_truncation(sub, target)
+            notes.append(f"{sub.name}: {red}")
+            sub = red.plant
+        d = _design_one(sub, objective, gamma_max)
+        notes += [f"{sub.name}: {x}" for x in d.notes]
+        blocks.append((part, d.controller))
+        bounds.append(d.gamma_bound)
+        optima.append(d.gamma_optimal)
+    k = _assemble(blocks, nu, ny, plant)
+    if not blocks:
+        # no part joins a control and a measurement to a weighted channel: nothing to design
+        v = verify(plant, k)
+        notes.append("no control reaches a weighted channel through a measurement: the zero controller")
+        return Design(k, objective, "none needed", v.hinf, v.hinf, [v], time.perf_counter() - t0, notes)
+    h2_like = objective in ("h2", "mixed")
+    combine = (lambda v: float(np.sqrt(np.sum(np.square(v))))) if h2_like else max
+    return Design(k, objective, "output feedback LMI" + (" by parts" if len(blocks) > 1 else ""),
+                  combine(bounds), combine(optima), [verify(plant, k)], time.perf_counter() - t0, notes)
+
+
+def _design_one(p: GeneralizedPlant, objective: str, gamma_max: float | None) -> Design:
+    if objective == "hinf":
+        return hinf_output_feedback(p)
+    if objective == "h2":
+        return h2_output_feedback(p)
+    if objective == "mixed":
+        if gamma_max is None:
+            raise SynthesisError("mixed H2 / H-infinity needs gamma_max, the H-infinity bound")
+        return mixed_output_feedback(p, gamma_max=gamma_max)
+    raise SynthesisError(f"unknown objective {objective!r} (expected hinf, h2 or mixed)")
+
+
+def _assemble(blocks: list[tuple[Part, Controller]], nu: int, ny: int, plant: GeneralizedPlant) -> Controller:
+    """Block-diagonal controller over all measurements and controls."""
+    a = sla.block_diag(*[k.A for _, k in blocks]) if blocks else np.zeros((0, 0))
+    nk = a.shape[0]
+    b, c, d = np.zeros((nk, ny)), np.zeros((nu, nk)), np.zeros((nu, ny))
+    o = 0
+    for part, k in blocks:
+        sl = slice(o, o + k.order)
+        b[sl, part.measurements] = k.B
+        c[np.ix_(part.controls, range(o, o + k.order))] = k.C
+        d[np.ix_(part.controls, part.measurements)] = k.D
+        o += k.order
+    return Controller(a, b, c, d, plant.measurements, plant.controls)

@@ -1,0 +1,618 @@
+"""H-infinity and H2 synthesis by linear matrix inequalities (cvxpy with Clarabel).
+
+Methods (all minimize the objective directly, no bisection):
+
+- :func:`hinf_state_feedback`, :func:`h2_state_feedback`: u = K x from X > 0 and W = K X;
+  given several plants they share X (quadratic stability), which makes one gain robust
+  for the whole set.
+- :func:`hinf_output_feedback`: full-order dynamic output feedback in the *elimination*
+  form of Gahinet & Apkarian (1994): only the two Lyapunov blocks R and S are variables,
+  which is what makes 50 to 100 states tractable. The controller is recovered afterwards
+  from a closed-loop Lyapunov matrix built with well-conditioned factors of I - S R,
+  by a second LMI in the controller matrices alone.
+- :func:`h2_output_feedback` and :func:`mixed_output_feedback`: the change of variables
+  of Scherer, Gahinet & Chilali (1997) (X, Y, A^, B^, C^, D^), where several objectives
+  can share one controller.
+- :func:`robust_output_feedback`: one controller for a set of plants, by alternating
+  between per-plant analysis (Lyapunov matrices) and a joint controller update
+  (V-K iteration, each step an LMI, the worst-case bound never increases), started
+  from the nominal design.
+
+Every method conditions the plant first (state balancing and a time scaling that puts
+the plant's frequencies near 1 rad/s; the H-infinity and H2 norms do not change) and
+returns a :class:`Design` whose controller is for the original plant.
+"""
+
+from __future__ import annotations
+
+import time
+from dataclasses import dataclass, field
+from typing import Sequence
+
+import cvxpy as cp
+import numpy as np
+import scipy.linalg as sla
+
+from .plant import GeneralizedPlant, balance_states, check_assumptions
+from .verify import Controller, Verification, verify
+
+SOLVER = dict(solver=cp.CLARABEL, tol_gap_abs=1e-9, tol_gap_rel=1e-9, tol_feas=1e-9,
+              tol_infeas_abs=1e-9, tol_infeas_rel=1e-9, max_iter=400,
+              direct_solve_method="faer")    # supernodal, multithreaded: 1.2x at 30-40 states
+STRICT = 1e-7           # margin on strict inequalities, relative to the conditioned plant
+RELAX = 2e-3            # the recovered controller's bound may exceed the optimum by this
+
+
+class SynthesisError(ValueError):
+    """Infeasible problem or a plant that violates an assumption, named."""
+
+
+@dataclass
+class Design:
+    """A synthesized controller with its certificate and its independent verification."""
+
+    controller: Controller
+    objective: str
+    method: str
+    gamma_bound: float            # the LMI certificate of this controller (H-inf, or H2 for 'h2')
+    gamma_optimal: float          # the LMI optimum (before recovering a controller)
+    verification: list[Verification]
+    solve_time_s: float
+    notes: list[str] = field(default_factory=list)
+
+    @property
+    def gamma_achieved(self) -> float:
+        """The worst achieved closed-loop norm over the plants, recomputed independently."""
+        key = "h2" if self.objective == "h2" else "hinf"
+        return max(getattr(v, key) for v in self.verification)
+
+    @property
+    def stable(self) -> bool:
+        return all(v.stable for v in self.verification)
+
+    def summary(self) -> dict:
+        return {"objective": self.objective, "method": self.method,
+                "gamma_bound": self.gamma_bound, "gamma_optimal": self.gamma_optimal,
+                "gamma_achieved": self.gamma_achieved, "stable": self.stable,
+                "controller_order": self.controller.order, "solve_time_s": self.solve_time_s,
+                "h2_achieved": max(v.h2 for v in self.verification),
+                "hinf_achieved": max(v.hinf for v in self.verification), "notes": self.notes}
+
+    def __str__(self) -> str:
+        lines = [f"{self.objective} design ({self.method}), controller order {self.controller.order}",
+                 f"  LMI optimum {self.gamma_optimal:.6g}, certified bound {self.gamma_bound:.6g}, "
+                 f"achieved {self.gamma_achieved:.6g}, solved in {self.solve_time_s:.2f} s"]
+        lines += [f"  plant {i}: {v}" for i, v in enumerate(self.verification)]
+        lines += [f"  note: {n}" for n in self.notes]
+        return "\n".join(lines)
+
+
+# ---------------------------------------------------------------------------------------
+# Conditioning: exact, norm-preserving changes of the plant, undone on the controller
+@dataclass(frozen=True)
+class _Conditioned:
+    """The conditioned plant is P(time_scale s_new): same H-infinity norm, H2 norm
+    divided by sqrt(time_scale)."""
+
+    plant: GeneralizedPlant
+    time_scale: float       # s_new = s / time_scale
+
+    def controller(self, k: Controller, original: GeneralizedPlant) -> Controller:
+        """Undo the time scaling (the state scaling is internal to K) and the D22 shift."""
+        a, b = k.A * self.time_scale, k.B * self.time_scale
+        return _undo_d22(Controller(a, b, k.C, k.D, original.measurements, original.controls),
+                         original.D22)
+
+
+def _condition(plant: GeneralizedPlant) -> _Conditioned:
+    balanced, _ = balance_states(plant)
+    ev = np.abs(np.linalg.eigvals(balanced.A))
+    ev = ev[ev > 0]
+    alpha = float(np.exp(np.mean(np.log(ev)))) if len(ev) else 1.0
+    alpha = 2.0 ** np.round(np.log2(alpha))
+    # s = alpha s_new: A/alpha; to keep the norm the input matrices take 1/sqrt(alpha)
+    # and the output matrices sqrt(alpha), which a further state scaling makes B/alpha, C
+    p = balanced._replace(A=balanced.A / alpha, B1=balanced.B1 / alpha, B2=balanced.B2 / alpha,
+                          D22=np.zeros_like(plant.D22))
+    return _Conditioned(p, alpha)
+
+
+def _undo_d22(k: Controller, d22: np.ndarray) -> Controller:
+    """A controller designed for D22 = 0 gives u = K y0 with y0 = y - D22 u; for the real
+    plant that is K (I + D22 K)^-1 (the loop-shifting transformation)."""
+    if not np.any(d22):
+        return k
+    m = np.linalg.inv(np.eye(d22.shape[0]) + d22 @ k.D)
+    return Controller(k.A - k.B @ d22 @ m @ k.C, k.B @ m,
+                      k.C - k.D @ d22 @ m @ k.C, k.D @ m, k.inputs, k.outputs)
+
+
+def _solve(problem: cp.Problem, what: str, plant: GeneralizedPlant, accuracy: float = 1e-9) -> None:
+    settings = {k: (accuracy if k.startswith("tol") else v) for k, v in SOLVER.items()}
+    try:
+        problem.solve(**settings)
+    except cp.error.SolverError as err:
+        raise SynthesisError(f"{plant.name}: {what}: the solver failed ({err})") from err
+    if problem.status in (cp.OPTIMAL, cp.OPTIMAL_INACCURATE):
+        return
+    failing = check_assumptions(plant).failing("all")
+    reason = "; ".join(str(a) for a in failing) if failing else \
+        "no assumption fails: the specification cannot be met (relax the bound or the weights)"
+    raise SynthesisError(f"{plant.name}: {what} is {problem.status}: {reason}")
+
+
+def _require(plant: GeneralizedPlant) -> None:
+    failing = check_assumptions(plant).failing("all")
+    if failing:
+        raise SynthesisError(f"{plant.name}: cannot be stabilized by output feedback: "
+                             + "; ".join(str(a) for a in failing))
+
+
+def _sym(m):
+    return 0.5 * (m + m.T)
+
+
+def _null(m: np.ndarray) -> np.ndarray:
+    """Orthonormal basis of the null space of m (columns)."""
+    if m.shape[0] == 0:
+        return np.eye(m.shape[1])
+    return sla.null_space(m, rcond=1e-10)
+
+
+def _pinned(a: Sequence[GeneralizedPlant]) -> list[GeneralizedPlant]:
+    plants = list(a) if isinstance(a, (list, tuple)) else [a]
+    n0 = plants[0].sizes
+    for p in plants[1:]:
+        if p.sizes != n0:
+            raise SynthesisError(f"{p.name} has sizes {p.sizes}, {plants[0].name} has {n0}: "
+                                 "a robust design needs plants of one shape")
+    return plants
+
+
+# ---------------------------------------------------------------------------------------
+# State feedback
+def _state_feedback(plants, objective: str) -> Design:
+    plants = _pinned(plants)
+    t0 = time.perf_counter()
+    # one common state basis is needed for a common X: time-scale by the first plant only
+    alpha = _condition(plants[0]).time_scale
+    scaled = [p._replace(A=p.A / alpha, B1=p.B1 / alpha, B2=p.B2 / alpha) for p in plants]
+    n, nw, nu, nz, ny = scaled[0].sizes
+    x = cp.Variable((n, n), symmetric=True)
+    w = cp.Variable((nu, n))
+    cons = [x >> STRICT * np.eye(n)]
+    if objective == "hinf":
+        g = cp.Variable()
+        for p in scaled:
+            m = cp.bmat([[p.A @ x + p.B2 @ w + (p.A @ x + p.B2 @ w).T, p.B1, (p.C1 @ x + p.D12 @ w).T],
+                         [p.B1.T, -g * np.eye(nw), p.D11.T],
+                         [p.C1 @ x + p.D12 @ w, p.D11, -g * np.eye(nz)]])
+            cons.append(_sym(m) << -STRICT * np.eye(n + nw + nz))
+        _solve(cp.Problem(cp.Minimize(g), cons), "H-infinity state feedback", plants[0])
+    else:
+        if any(np.any(p.D11) for p in scaled):
+            raise SynthesisError(f"{plants[0].name}: H2 needs D11 = 0 (a direct feedthrough "
+                                 "from w to z has infinite H2 norm)")
+        zv = cp.Variable((nz, nz), symmetric=True)
+        g2 = cp.Variable()
+        for p in scaled:
+            ax = p.A @ x + p.B2 @ w
+            cons.append(_sym(ax + ax.T + p.B1 @ p.B1.T) << -STRICT * np.eye(n))
+            cons.append(_sym(cp.bmat([[zv, p.C1 @ x + p.D12 @ w], [(p.C1 @ x + p.D12 @ w).T, x]])) >> 0)
+        cons.append(cp.trace(zv) <= g2)
+        _solve(cp.Problem(cp.Minimize(g2), cons), "H2 state feedback", plants[0])
+    kx = w.value @ np.linalg.inv(x.value)
+    # u = K x: a static controller reading the state (the measurement is x itself)
+    k = Controller(np.zeros((0, 0)), np.zeros((0, n)), np.zeros((nu, 0)), kx,
+                   tuple(f"x{i}" for i in range(n)), plants[0].controls)
+    # the H2 norm, unlike the H-infinity norm, scales with time: ||G(alpha s)||_2 = ||G||_2 / sqrt(alpha)
+    bound = float(g.value) if objective == "hinf" else float(np.sqrt(g2.value * alpha))
+    full_state = [p._replace(C2=np.eye(n), D21=np.zeros((n, nw)), D22=np.zeros((n, nu)),
+                             measurements=k.inputs) for p in plants]
+    ver = [verify(p, k) for p in full_state]
+    return Design(k, objective, f"state feedback LMI ({len(plants)} plant{'s' * (len(plants) > 1)})",
+                  bound, bound, ver, time.perf_counter() - t0)
+
+
+def hinf_state_feedback(plants: GeneralizedPlant | Sequence[GeneralizedPlant]) -> Design:
+    """u = K x minimizing the H-infinity norm from w to z (worst case over the plants)."""
+    return _state_feedback(plants, "hinf")
+
+
+def h2_state_feedback(plants: GeneralizedPlant | Sequence[GeneralizedPlant]) -> Design:
+    """u = K x minimizing the H2 norm from w to z (worst case over the plants)."""
+    return _state_feedback(plants, "h2")
+
+
+# ---------------------------------------------------------------------------------------
+# H-infinity output feedback, elimination form
+def _elimination_lmis(p: GeneralizedPlant, r, s, g, margin=STRICT):
+    n, nw, nu, nz, ny = p.sizes
+    nr = _null(np.hstack([p.B2.T, p.D12.T]))
+    ns = _null(np.hstack([p.C2, p.D21]))
+    cons = []
+    if nr.shape[1]:
+        big_r = cp.bmat([[p.A @ r + r @ p.A.T, r @ p.C1.T], [p.C1 @ r, -g * np.eye(nz)]])
+        top = nr.T @ big_r @ nr
+        side = nr.T @ np.vstack([p.B1, p.D11])
+        m = cp.bmat([[top, side], [side.T, -g * np.eye(nw)]])
+        cons.append(_sym(m) << -margin * np.eye(m.shape[0]))
+    if ns.shape[1]:
+        big_s = cp.bmat([[p.A.T @ s + s @ p.A, s @ p.B1], [p.B1.T @ s, -g * np.eye(nw)]])
+        top = ns.T @ big_s @ ns
+        side = ns.T @ np.vstack([p.C1.T, p.D11.T])
+        m = cp.bmat([[top, side], [side.T, -g * np.eye(nz)]])
+        cons.append(_sym(m) << -margin * np.eye(m.shape[0]))
+    cons.append(_sym(cp.bmat([[r, np.eye(n)], [np.eye(n), s]])) >> margin * np.eye(2 * n))
+    return cons
+
+
+def _contragredient(r: np.ndarray, s: np.ndarray) -> np.ndarray:
+    """T with T^-1 R T^-T = T' S T = diag(sigma) (R, S > 0)."""
+    lr = np.linalg.cholesky(0.5 * (r + r.T))
+    ls = np.linalg.cholesky(0.5 * (s + s.T))
+    u, sig, vt = np.linalg.svd(ls.T @ lr)
+    return lr @ vt.T / np.sqrt(sig)
+
+
+def _lyapunov_from(r: np.ndarray, s: np.ndarray) -> np.ndarray:
+    """The closed-loop Lyapunov matrix P = [[S, N], [N', *]] with P^-1 = [[R, M], [M', *]],
+    from balanced factors N M' = I - S R (SVD: each factor carries sqrt of the singular
+    values, so neither is small when the other is large)."""
+    n = r.shape[0]
+    u, sv, vt = np.linalg.svd(np.eye(n) - s @ r)
+    nn, mm = u * np.sqrt(sv), vt.T * np.sqrt(sv)
+    pi1 = np.block([[r, np.eye(n)], [mm.T, np.zeros((n, n))]])
+    pi2 = np.block([[np.eye(n), s], [np.zeros((n, n)), nn.T]])
+    p = np.linalg.solve(pi1.T, pi2.T).T
+    return 0.5 * (p + p.T)
+
+
+def _closed_loop_pieces(p: GeneralizedPlant, nk: int):
+    """The closed loop as affine in the controller Omega = [[Ak, Bk], [Ck, Dk]]:
+    Acl = A0 + Bb Om Cb, Bcl = B0 + Bb Om D21b, Ccl = C0 + D12b Om Cb, Dcl = D11 + D12b Om D21b."""
+    n, nw, nu, nz, ny = p.sizes
+    a0 = sla.block_diag(p.A, np.zeros((nk, nk)))
+    bb = np.block([[np.zeros((n, nk)), p.B2], [np.eye(nk), np.zeros((nk, nu))]])
+    cb = np.block([[np.zeros((nk, n)), np.eye(nk)], [p.C2, np.zeros((ny, nk))]])
+    b0 = np.vstack([p.B1, np.zeros((nk, nw))])
+    d21b = np.vstack([np.zeros((nk, nw)), p.D21])
+    c0 = np.hstack([p.C1, np.zeros((nz, nk))])
+    d12b = np.hstack([np.zeros((nz, nk)), p.D12])
+    return a0, bb, cb, b0, d21b, c0, d12b
+
+
+def _bounded_real(p: GeneralizedPlant, lyap: np.ndarray, nk: int, gamma: float):
+    """The bounded-real LMI of the closed loop as Theta + Gam Om Lam + (Gam Om Lam)' < 0."""
+    n, nw, nu, nz, ny = p.sizes
+    a0, bb, cb, b0, d21b, c0, d12b = _closed_loop_pieces(p, nk)
+    theta = np.block([[a0.T @ lyap + lyap @ a0, lyap @ b0, c0.T],
+                      [b0.T @ lyap, -gamma * np.eye(nw), p.D11.T],
+                      [c0, p.D11, -gamma * np.eye(nz)]])
+    gam = np.vstack([lyap @ bb, np.zeros((nw, nk + nu)), d12b])
+    lam = np.hstack([cb, d21b, np.zeros((nk + ny, nz))])
+    return theta, gam, lam
+
+
+def _controller_explicit(p: GeneralizedPlant, lyap: np.ndarray, nk: int, gamma: float) -> np.ndarray:
+    """A controller satisfying the bounded-real LMI for a fixed Lyapunov matrix, from the
+    explicit solution of Theta + Gam Om Lam + (.)' < 0 (Skelton, Iwasaki & Grigoriadis
+    1998, Thm 2.3.12, with R = I / tau and L = 0):
+    Om = -tau Gam' Phi Lam' (Lam Phi Lam')^-1, Phi = (tau Gam Gam' - Theta)^-1 > 0.
+    O(n^3), where an LMI in the controller's (n + nu)(n + ny) entries costs minutes.
+
+    It is applied after the congruence diag(P^-1, I, I), which turns the two solvability
+    conditions back into the elimination LMIs in R and S with their own margins (in
+    P's coordinates one of them shrinks by the square of P's condition number)."""
+    theta0, gam0, lam0 = _bounded_real(p, lyap, nk, gamma)
+    t = sla.block_diag(np.linalg.inv(lyap), np.eye(theta0.shape[0] - lyap.shape[0]))
+    theta, gam, lam = t @ theta0 @ t, t @ gam0, lam0 @ t
+    theta = 0.5 * (theta + theta.T)
+    gg = gam @ gam.T
+    tau = 1.0 / max(np.linalg.norm(gg, 2), 1e-300)
+    found = None
+    for _ in range(200):
+        try:
+            np.linalg.cholesky(tau * gg - theta)
+            if found is None:
+                found = tau            # the least tau (to a factor 2) with Phi > 0
+        except np.linalg.LinAlgError:
+            if found is not None:
+                break                  # rounding at large tau: stop
+        if found is not None:
+            phi = np.linalg.inv(tau * gg - theta)
+            om = -tau * gam.T @ phi @ lam.T @ np.linalg.inv(lam @ phi @ lam.T)
+            # the certificate is the LMI with P itself
+            x = gam0 @ om @ lam0
+            if np.linalg.eigvalsh(theta0 + x + x.T).max() < 0:
+                return om
+            if tau > 1e8 * found:
+                break
+        tau *= 2.0
+    raise SynthesisError(f"{p.name}: no controller found for the Lyapunov matrix at gamma "
+                         f"{gamma:.6g} (the LMI solution is too inaccurate)")
+
+
+def _controller_lmi(plants: list[GeneralizedPlant], lyap: list[np.ndarray], nk: int):
+    """The controller for fixed closed-loop Lyapunov matrices of several plants, gamma
+    minimized: an LMI in the controller alone (the V-K iteration's K step)."""
+    n, nw, nu, nz, ny = plants[0].sizes
+    om = cp.Variable((nk + nu, nk + ny))
+    g = cp.Variable()
+    cons = []
+    for p, pl in zip(plants, lyap):
+        theta, gam, lam = _bounded_real(p, pl, nk, 0.0)
+        gi = sla.block_diag(np.zeros((n + nk, n + nk)), np.eye(nw), np.eye(nz))
+        m = theta + gam @ om @ lam + (gam @ om @ lam).T - g * gi
+        cons.append(_sym(m) << -STRICT * np.eye(m.shape[0]))
+    prob = cp.Problem(cp.Minimize(g), cons)
+    return prob, om, g
+
+
+def _split(om: np.ndarray, nk: int) -> tuple[np.ndarray, ...]:
+    return om[:nk, :nk], om[:nk, nk:], om[nk:, :nk], om[nk:, nk:]
+
+
+def hinf_output_feedback(plant: GeneralizedPlant, *, relax: float = RELAX) -> Design:
+    """Full-order H-infinity output feedback, gamma minimized in the elimination form.
+
+    The recovered controller is certified for gamma_bound <= (1 + relax) gamma_optimal."""
+    _require(plant)
+    t0 = time.perf_counter()
+    cond = _condition(plant)
+    p = cond.plant
+    n = p.A.shape[0]
+    r = cp.Variable((n, n), symmetric=True)
+    s = cp.Variable((n, n), symmetric=True)
+    g = cp.Variable()
+    _solve(cp.Problem(cp.Minimize(g), _elimination_lmis(p, r, s, g)),
+           "H-infinity output feedback (elimination)", plant)
+    g_opt = float(g.value)
+    g_bound = g_opt * (1 + relax)
+    t = _contragredient(r.value, s.value)
+    p = p.similar(t)
+    ti = np.linalg.inv(t)
+    notes = []
+    # First try the optimal R, S themselves (in coordinates where they are equal and
+    # diagonal, a contragredient transformation as in balanced truncation): it saves
+    # a second SDP whenever their margin suffices for the controller formula.
+    try:
+        lyap = _lyapunov_from(ti @ r.value @ ti.T, t.T @ s.value @ t)
+        k = cond.controller(Controller(*_split(_controller_explicit(p, lyap, n, g_bound), n)), plant)
+        check = verify(plant, k)
+        if check.stable and check.hinf <= g_bound:
+            return Design(k, "hinf", "output feedback LMI, elimination form", g_bound, g_opt,
+                          [check], time.perf_counter() - t0, ["controller from the optimal R, S"])
+        notes.append(f"the optimal R, S gave a controller achieving {check.hinf:.6g}: centred")
+    except (SynthesisError, np.linalg.LinAlgError):
+        notes.append("the optimal R, S were too close to singular: centred")
+    # At the optimum the LMIs are singular: step inside, at half the allowed relaxation,
+    # to the R, S with the largest margin on every inequality within a bound on their
+    # size. The controller formula needs the margin; bounded R, S bound the gains.
+    g_mid = g_opt * (1 + relax / 2)
+    cap = 10 * max(np.linalg.norm(r.value, 2) * np.linalg.norm(s.value, 2), 1.0) ** 0.5
+    margin = cp.Variable()
+    cons = _elimination_lmis(p, r, s, g_mid, margin) + [r << cap * np.eye(n), s << cap * np.eye(n)]
+    try:
+        _solve(cp.Problem(cp.Maximize(margin), cons), "H-infinity output feedback (centering)", plant,
+               accuracy=1e-7)
+        om = _controller_explicit(p, _lyapunov_from(r.value, s.value), n, g_bound)
+    except SynthesisError:
+        # Lightly damped plants (suspensions, Q ~ 1000) can leave too little margin for
+        # the formula: then the full change of variables (X, Y and the controller's
+        # transformed matrices, n^2 more variables) recovers the controller exactly
+        notes.append("the elimination form lacked margin: solved in the full change of variables")
+        design = _hinf_full(plant, cond)
+        design.notes[:0] = notes
+        design.solve_time_s = time.perf_counter() - t0
+        return design
+    k = cond.controller(Controller(*_split(om, n)), plant)
+    return Design(k, "hinf", "output feedback LMI, elimination form", g_bound, g_opt,
+                  [verify(plant, k)], time.perf_counter() - t0, notes)
+
+
+def _hinf_full(plant: GeneralizedPlant, cond: "_Conditioned", relax: float = RELAX) -> Design:
+    """H-infinity output feedback in the change of variables of SGC (1997): gamma
+    minimized, then the variables re-centred at (1 + relax/2) gamma with the largest
+    margin (so the recovered controller's certificate does not rest on the solver's
+    last digits)."""
+    t0 = time.perf_counter()
+    p = cond.plant
+    n, nw, nu, nz, ny = p.sizes
+    v = _sgc_variables(p, strictly_proper=False)
+    g = cp.Variable()
+    big_x = _sgc_blocks(p, v, [0], [0])[4]
+    cons = _sgc_hinf(p, v, list(range(nw)), list(range(nz)), g)
+    _solve(cp.Problem(cp.Minimize(g), cons + [_sym(big_x) >> STRICT * np.eye(2 * n)]),
+           "H-infinity output feedback (full form)", plant)
+    g_opt = float(g.value)
+    g_bound = g_opt * (1 + relax / 2)
+    cap = 10 * max(np.linalg.norm(v["X"].value, 2), np.linalg.norm(v["Y"].value, 2), 1.0)
+    margin = cp.Variable()
+    cons = _sgc_hinf(p, v, list(range(nw)), list(range(nz)), g_bound, margin)
+    cons += [_sym(big_x) >> margin * np.eye(2 * n), v["X"] << cap * np.eye(n), v["Y"] << cap * np.eye(n),
+             margin <= 1.0]
+    _solve(cp.Problem(cp.Maximize(margin), cons), "H-infinity output feedback (full form, centring)",
+           plant, accuracy=1e-7)
+    k = cond.controller(_sgc_controller(p, v), plant)
+    return Design(k, "hinf", "output feedback LMI, SGC change of variables", g_bound, g_opt,
+                  [verify(plant, k)], time.perf_counter() - t0)
+
+
+# ---------------------------------------------------------------------------------------
+# H2 and mixed H2 / H-infinity output feedback: the change of variables of SGC (1997)
+def _sgc_variables(p: GeneralizedPlant, strictly_proper: bool):
+    n, nw, nu, nz, ny = p.sizes
+    v = dict(X=cp.Variable((n, n), symmetric=True), Y=cp.Variable((n, n), symmetric=True),
+             K=cp.Variable((n, n)), L=cp.Variable((n, ny)), M=cp.Variable((nu, n)))
+    v["N"] = np.zeros((nu, ny)) if strictly_proper else cp.Variable((nu, ny))
+    return v
+
+
+def _sgc_blocks(p: GeneralizedPlant, v, w_idx, z_idx):
+    """The closed loop in the new variables for the channels w_idx -> z_idx."""
+    n = p.A.shape[0]
+    x, y, k, l, m, nn = v["X"], v["Y"], v["K"], v["L"], v["M"], v["N"]
+    b1, c1 = p.B1[:, w_idx], p.C1[z_idx]
+    d11, d12, d21 = p.D11[np.ix_(z_idx, w_idx)], p.D12[z_idx], p.D21[:, w_idx]
+    big_a = cp.bmat([[p.A @ x + p.B2 @ m, p.A + p.B2 @ nn @ p.C2], [k, y @ p.A + l @ p.C2]])
+    big_b = cp.bmat([[b1 + p.B2 @ nn @ d21], [y @ b1 + l @ d21]])
+    big_c = cp.bmat([[c1 @ x + d12 @ m, c1 + d12 @ nn @ p.C2]])
+    big_d = d11 + d12 @ nn @ d21
+    big_x = cp.bmat([[x, np.eye(n)], [np.eye(n), y]])
+    return big_a, big_b, big_c, big_d, big_x
+
+
+def _sgc_hinf(p, v, w_idx, z_idx, g, margin=STRICT):
+    a, b, c, d, _ = _sgc_blocks(p, v, w_idx, z_idx)
+    nw, nz = len(w_idx), len(z_idx)
+    m = cp.bmat([[a + a.T, b, c.T], [b.T, -g * np.eye(nw), d.T], [c, d, -g * np.eye(nz)]])
+    return [_sym(m) << -margin * np.eye(m.shape[0])]
+
+
+def _sgc_h2(p, v, w_idx, z_idx, nu2):
+    a, b, c, d, big_x = _sgc_blocks(p, v, w_idx, z_idx)
+    n2, nw, nz = 2 * p.A.shape[0], len(w_idx), len(z_idx)
+    wv = cp.Variable((nz, nz), symmetric=True)
+    m1 = cp.bmat([[a + a.T, b], [b.T, -np.eye(nw)]])
+    m2 = cp.bmat([[big_x, c.T], [c, wv]])
+    cons = [_sym(m1) << -STRICT * np.eye(n2 + nw), _sym(m2) >> STRICT * np.eye(n2 + nz),
+            cp.trace(wv) <= nu2]
+    if not isinstance(d, np.ndarray):
+        cons.append(d == 0)
+    elif np.any(d):
+        raise SynthesisError(f"{p.name}: H2 needs no direct path from w to z (D11 = 0 on the "
+                             "H2 channels); weight the performance outputs with a roll-off")
+    return cons
+
+
+def _sgc_controller(p: GeneralizedPlant, v) -> Controller:
+    x, y = v["X"].value, v["Y"].value
+    k, l, m = v["K"].value, v["L"].value, v["M"].value
+    dk = v["N"] if isinstance(v["N"], np.ndarray) else v["N"].value
+    n = x.shape[0]
+    u_, sv, vt = np.linalg.svd(np.eye(n) - x @ y)        # M N' = I - X Y, balanced factors
+    mm, nn = u_ * np.sqrt(sv), vt.T * np.sqrt(sv)
+    ck = np.linalg.solve(mm, (m - dk @ p.C2 @ x).T).T
+    bk = np.linalg.solve(nn, l - y @ p.B2 @ dk)
+    rest = k - nn @ bk @ p.C2 @ x - y @ p.B2 @ ck @ mm.T - y @ (p.A + p.B2 @ dk @ p.C2) @ x
+    ak = np.linalg.solve(mm, np.linalg.solve(nn, rest).T).T
+    return Controller(ak, bk, ck, dk)
+
+
+def _channels(plant: GeneralizedPlant, w: Sequence[str] | None, z: Sequence[str] | None):
+    def idx(names, pool, what):
+        if names is None:
+            return list(range(len(pool)))
+        missing = [s for s in names if s not in pool]
+        if missing:
+            raise SynthesisError(f"{plant.name}: no {what} named {', '.join(missing)}; "
+                                 f"{what}s: {', '.join(pool)}")
+        return [pool.index(s) for s in names]
+    return idx(w, list(plant.disturbances), "disturbance"), idx(z, list(plant.performance), "performance output")
+
+
+def h2_output_feedback(plant: GeneralizedPlant) -> Design:
+    """Full-order H2-optimal output feedback (strictly proper controller)."""
+    return mixed_output_feedback(plant, gamma_max=None)
+
+
+def mixed_output_feedback(plant: GeneralizedPlant, *, gamma_max: float | None,
+                          h2_channels: tuple[Sequence[str] | None, Sequence[str] | None] = (None, None),
+                          hinf_channels: tuple[Sequence[str] | None, Sequence[str] | None] = (None, None)
+                          ) -> Design:
+    """Minimize the H2 norm on ``h2_channels`` (disturbance names, performance names;
+    None for all) subject to the H-infinity norm on ``hinf_channels`` staying below
+    ``gamma_max`` (no H-infinity constraint when None: plain H2). One Lyapunov matrix
+    for both objectives, as SGC (1997) do, so the H2 value is an upper bound."""
+    _require(plant)
+    t0 = time.perf_counter()
+    cond = _condition(plant)
+    p = cond.plant
+    v = _sgc_variables(p, strictly_proper=True)
+    nu2 = cp.Variable()
+    cons = _sgc_h2(p, v, *_channels(p, *h2_channels), nu2)
+    if gamma_max is not None:
+        cons += _sgc_hinf(p, v, *_channels(p, *hinf_channels), gamma_max)
+    what = "H2 output feedback" if gamma_max is None else f"mixed H2 / H-infinity (gamma <= {gamma_max:g})"
+    _solve(cp.Problem(cp.Minimize(nu2), cons), what, plant)
+    k = cond.controller(_sgc_controller(p, v), plant)
+    h2 = float(np.sqrt(nu2.value * cond.time_scale))      # H2 scales with time, see above
+    design = Design(k, "h2" if gamma_max is None else "mixed", "output feedback LMI, SGC change of variables",
+                    h2, h2, [verify(plant, k)], time.perf_counter() - t0)
+    if gamma_max is not None:
+        design.notes.append(f"H-infinity constraint {gamma_max:g} on {hinf_channels}")
+    return design
+
+
+# ---------------------------------------------------------------------------------------
+# Robust multi-model output feedback: V-K iteration
+def _analysis(p: GeneralizedPlant, k: Controller, gamma: float | None):
+    """Closed-loop Lyapunov matrix for a fixed controller: the least gamma (None) or, at
+    a given gamma, the matrix with the largest margin (a good start for the K step)."""
+    nk = k.order
+    om = np.block([[k.A, k.B], [k.C, k.D]])
+    a0, bb, cb, b0, d21b, c0, d12b = _closed_loop_pieces(p, nk)
+    acl, bcl = a0 + bb @ om @ cb, b0 + bb @ om @ d21b
+    ccl, dcl = c0 + d12b @ om @ cb, p.D11 + d12b @ om @ d21b
+    m = acl.shape[0]
+    n, nw, nu, nz, ny = p.sizes
+    pl = cp.Variable((m, m), symmetric=True)
+    g = cp.Variable() if gamma is None else gamma
+    margin = STRICT if gamma is None else cp.Variable()
+    brl = cp.bmat([[acl.T @ pl + pl @ acl, pl @ bcl, ccl.T],
+                   [bcl.T @ pl, -g * np.eye(nw), dcl.T], [ccl, dcl, -g * np.eye(nz)]])
+    cons = [_sym(brl) << -margin * np.eye(m + nw + nz), pl >> margin * np.eye(m)]
+    if gamma is None:
+        return cp.Problem(cp.Minimize(g), cons), pl, g
+    cons.append(pl << 1e4 * np.eye(m))
+    return cp.Problem(cp.Maximize(margin), cons), pl, g
+
+
+def robust_output_feedback(plants: Sequence[GeneralizedPlant], *, iterations: int = 8,
+                           tolerance: float = 1e-3, start: Controller | None = None) -> Design:
+    """One full-order H-infinity controller for every plant in the set (e.g. the nominal
+    model and models with the identified parameter errors), minimizing the worst
+    closed-loop norm. Started from the nominal design (or ``start``), each iteration
+    fixes the controller and finds each plant's Lyapunov matrix, then fixes those and
+    improves the controller; the certified worst-case bound never increases."""
+    plants = _pinned(plants)
+    for p in plants:
+        _require(p)
+    t0 = time.perf_counter()
+    # a common time scale and state basis for all plants (the controller is shared)
+    cond = _condition(plants[0])
+    alpha = cond.time_scale
+    scaled = [q._replace(A=q.A / alpha, B1=q.B1 / alpha, B2=q.B2 / alpha, D22=np.zeros_like(q.D22))
+              for q in plants]
+    if start is None:
+        start = hinf_output_feedback(plants[0]).controller
+    start = _undo_d22(start, -plants[0].D22)        # designed for D22 = 0
+    k = Controller(start.A / alpha, start.B / alpha, start.C, start.D)
+    nk = k.order
+    history = []
+    for it in range(iterations + 1):
+        # analysis: each plant's achieved bound, then a centred Lyapunov matrix there
+        bounds = []
+        for q in scaled:
+            prob, pl, g = _analysis(q, k, None)
+            _solve(prob, "robust design: analysis", q)
+            bounds.append(float(g.value))
+        worst = max(bounds)
+        history.append(worst)
+        if it == iterations or (it and history[-2] - worst < tolerance * worst):
+            break
+        lyaps = []
+        for q in scaled:
+            prob, pl, _ = _analysis(q, k, worst * (1 + 1e-2))
+            _solve(prob, "robust design: centring", q, accuracy=1e-7)
+            lyaps.append(pl.value)
+        prob, om, g = _controller_lmi(scaled, lyaps, nk)
+        _solve(prob, "robust design: controller step", plants[0])
+        k = Controller(*_split(om.value, nk))
+    k = _undo_d22(Controller(k.A * alpha, k.B * alpha, k.C, k.D, plants[0].measurements,
+                             plants[0].controls), plants[0].D22)
+    design = Design(k, "hinf", f"robust output feedback, V-K iteration over {len(plants)} plants",
+                    history[-1], history[-1], [verify(q, k) for q in plants], time.perf_counter() - t0)
+    design.notes.append("worst-case bound by iteration, from the nominal design: " + ", ".join(f"{h:.5g}" for h in history))
+    return design

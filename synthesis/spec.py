@@ -1,0 +1,124 @@
+"""Synthesis specifications as TOML files: which signals of a model are disturbances,
+performance outputs, measurements and controls, with their weights.
+
+::
+
+    open = ["damp_L", "damp_P"]          # the model's control laws left open (default: all)
+    measurements = ["m0_osem_L", "m0_osem_P"]
+    controls = ["m0_drive_L", "m0_drive_P"]
+
+    [disturbances]                       # name = gain, or a zpk filter (roots in Hz)
+    structure_x = 1.0
+    osem_F1_noise = { gain = 0.01 }
+
+    [performance]
+    tst_x = { gain = 1.0 }
+    m0_drive_L = { gain = 0.01, zeros_hz = [10.0], poles_hz = [1000.0] }
+
+    [synthesis]
+    objective = "hinf"                   # hinf, h2 or mixed
+    gamma_max = 2.0                      # for mixed
+    max_states = 30                      # reduce larger parts first
+"""
+
+from __future__ import annotations
+
+import tomllib
+from importlib import resources
+from dataclasses import dataclass, field
+from pathlib import Path
+
+from idworkbench.errors import ModelError
+from idworkbench.filters import Filter
+from idworkbench.signals import System
+
+from .plant import GeneralizedPlant, PlantError, from_system
+
+WEIGHT_KEYS = {"gain", "zeros_hz", "poles_hz", "resonant_zeros", "resonant_poles"}
+
+
+@dataclass(frozen=True)
+class Spec:
+    disturbances: dict[str, Filter]
+    performance: dict[str, Filter]
+    measurements: list[str]
+    controls: list[str]
+    open: list[str] | None = None           # None: every law of the model open
+    objective: str = "hinf"
+    gamma_max: float | None = None
+    max_states: int = 30
+    source: str = field(default="<spec>", compare=False)
+
+    def plant(self, system: System, name: str = "plant") -> GeneralizedPlant:
+        """The weighted generalized plant around the model's (partly) closed loop."""
+        laws = list(system.loops)
+        opened = laws if self.open is None else self.open
+        unknown = [n for n in opened if n not in laws]
+        if unknown:
+            raise ModelError(f"no control law named {', '.join(unknown)} in the model",
+                             file=self.source, key="open", expected=f"among {', '.join(laws) or 'none'}")
+        sys = system.closed_loop(open=opened)
+        try:
+            return from_system(sys, disturbances=self.disturbances, performance=self.performance,
+                               measurements=self.measurements, controls=self.controls, name=name)
+        except PlantError as err:
+            raise ModelError(str(err), file=self.source) from err
+
+
+def _weight(value, where: str, source: str) -> Filter:
+    if isinstance(value, (int, float)) and not isinstance(value, bool):
+        return Filter(float(value))
+    if isinstance(value, dict):
+        extra = set(value) - WEIGHT_KEYS
+        if extra:
+            raise ModelError(f"unknown weight key(s) {', '.join(sorted(extra))}", file=source,
+                             key=where, expected=", ".join(sorted(WEIGHT_KEYS)))
+        try:
+            return Filter(float(value.get("gain", 1.0)), tuple(value.get("zeros_hz", ())),
+                          tuple(value.get("poles_hz", ())),
+                          tuple(tuple(r) for r in value.get("resonant_zeros", ())),
+                          tuple(tuple(r) for r in value.get("resonant_poles", ())))
+        except (TypeError, ValueError) as err:
+            raise ModelError(f"bad weight: {err}", file=source, key=where,
+                             expected="numbers, and [f, Q] pairs for resonant roots") from err
+    raise ModelError(f"a weight must be a number or a table, not {type(value).__name__}",
+                     file=source, key=where, expected="gain or { gain, zeros_hz, poles_hz }")
+
+
+def read_spec(path: str | Path) -> Spec:
+    path = Path(path)
+    source = str(path)
+    try:
+        data = tomllib.loads(path.read_text())
+    except OSError as err:
+        raise ModelError(f"cannot read the specification: {err.strerror}", file=source) from err
+    except tomllib.TOMLDecodeError as err:
+        raise ModelError(f"not valid TOML: {err}", file=source) from err
+    known = {"open", "measurements", "controls", "disturbances", "performance", "synthesis"}
+    extra = set(data) - known
+    if extra:
+        raise ModelError(f"unknown section(s) {', '.join(sorted(extra))}", file=source,
+                         expected=", ".join(sorted(known)))
+    for key in ("measurements", "controls", "disturbances", "performance"):
+        if not data.get(key):
+            raise ModelError("missing or empty", file=source, key=key,
+                             expected="a list of signal names" if key in ("measurements", "controls")
+                             else "a table of signal = weight")
+    for key in ("measurements", "controls"):
+        if not (isinstance(data[key], list) and all(isinstance(x, str) for x in data[key])):
+            raise ModelError("must be a list of signal names", file=source, key=key)
+    syn = data.get("synthesis", {})
+    objective = syn.get("objective", "hinf")
+    if objective not in ("hinf", "h2", "mixed"):
+        raise ModelError(f"unknown objective {objective!r}", file=source, key="synthesis.objective",
+                         expected="hinf, h2 or mixed")
+    return Spec({k: _weight(v, f"disturbances.{k}", source) for k, v in data["disturbances"].items()},
+                {k: _weight(v, f"performance.{k}", source) for k, v in data["performance"].items()},
+                list(data["measurements"]), list(data["controls"]), data.get("open"), objective,
+                syn.get("gamma_max"), int(syn.get("max_states", 30)), source)
+
+
+def builtin_spec(model_name: str) -> Path | None:
+    """The specification shipped for a built-in model, if there is one."""
+    path = Path(str(resources.files("synthesis") / "specs" / f"{model_name}.toml"))
+    return path if path.exists() else None
