@@ -42,7 +42,7 @@ def main() -> None:
         t0 = time.perf_counter()
         try:
             d = synthesize(p)
-        except SynthesisError as err:
+        except (SynthesisError, ArithmeticError, ValueError) as err:
             print(f"{head} {'':>11} {'':>11} {'':>11} {'':>6} {time.perf_counter() - t0:>7.1f}  not solved: {err}")
             continue
         ref = REFERENCE.get(f.stem)

@@ -397,18 +397,32 @@ def hinf_output_feedback(plant: GeneralizedPlant, *, relax: float = RELAX) -> De
         _solve(cp.Problem(cp.Maximize(margin), cons), "H-infinity output feedback (centering)", plant,
                accuracy=1e-7)
         om = _controller_explicit(p, _lyapunov_from(r.value, s.value), n, g_bound)
-    except SynthesisError:
+        k = cond.controller(Controller(*_split(om, n)), plant)
+        check = verify(plant, k)
+        if not (check.stable and check.hinf <= g_bound * (1 + 1e-6)):
+            raise SynthesisError(f"the recovered controller achieves {check.hinf:.6g}")
+    except (SynthesisError, np.linalg.LinAlgError):
         # Lightly damped plants (suspensions, Q ~ 1000) can leave too little margin for
         # the formula: then the full change of variables (X, Y and the controller's
         # transformed matrices, n^2 more variables) recovers the controller exactly
         notes.append("the elimination form lacked margin: solved in the full change of variables")
-        design = _hinf_full(plant, cond)
+        # singular problems (D21 = 0 and the like) attain their infimum only with
+        # unbounded gains: step further from it until the controller is sound
+        for step in (relax, 1e-2, 5e-2):
+            design = _hinf_full(plant, cond, step)
+            if design.stable and design.gamma_achieved <= design.gamma_bound * (1 + 1e-6):
+                break
+        if step != relax:
+            notes.append(f"bound relaxed to {100 * step / 2:g} % above the optimum for a sound controller")
         design.notes[:0] = notes
         design.solve_time_s = time.perf_counter() - t0
+        if not design.stable:
+            raise SynthesisError(f"{plant.name}: the LMI solutions are too inaccurate to give a "
+                                 f"stabilizing controller (LMI optimum {g_opt:.6g}; a numerically "
+                                 "hard plant: try other weights or a reduced plant)")
         return design
-    k = cond.controller(Controller(*_split(om, n)), plant)
     return Design(k, "hinf", "output feedback LMI, elimination form", g_bound, g_opt,
-                  [verify(plant, k)], time.perf_counter() - t0, notes)
+                  [check], time.perf_counter() - t0, notes)
 
 
 def _hinf_full(plant: GeneralizedPlant, cond: "_Conditioned", relax: float = RELAX) -> Design:
