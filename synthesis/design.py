@@ -111,9 +111,13 @@ def synthesize(plant: GeneralizedPlant, objective: str = "hinf", *, gamma_max: f
         notes.append("no control reaches a weighted channel through a measurement: the zero controller")
         return Design(k, objective, "none needed", v.hinf, v.hinf, [v], time.perf_counter() - t0, notes)
     h2_like = objective in ("h2", "mixed")
+    check = verify(plant, k)
+    reduced = [n for n in notes if "balanced truncation" in n]
+    if reduced:
+        notes.append(f"verified on the full plant: achieved H-infinity {check.hinf:.6g}")
     combine = (lambda v: float(np.sqrt(np.sum(np.square(v))))) if h2_like else max
     return Design(k, objective, "output feedback LMI" + (" by parts" if len(blocks) > 1 else ""),
-                  combine(bounds), combine(optima), [verify(plant, k)], time.perf_counter() - t0, notes)
+                  combine(bounds), combine(optima), [check], time.perf_counter() - t0, notes)
 
 
 def _design_one(p: GeneralizedPlant, objective: str, gamma_max: float | None) -> Design:

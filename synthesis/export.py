@@ -31,7 +31,7 @@ from .verify import Controller
 SAMPLE_RATE = 16384.0
 SECTIONS_PER_FILTER = 10
 FILTERS_PER_MODULE = 10
-EXTRA_TAPS = 2          # FIR taps that absorb the bilinear warping far above the roots
+EXTRA_TAPS = 3          # FIR taps that absorb the bilinear warping far above the roots
 
 
 @dataclass(frozen=True)
@@ -109,13 +109,14 @@ def discretize(k: Controller, sample_rate: float = SAMPLE_RATE) -> list[Discrete
 
     Poles and zeros go through the bilinear transform, each pre-warped to its own
     frequency. The bilinear transform would put the zeros of a strictly proper element
-    (its excess poles, and zeros beyond Nyquist) near Nyquist, which costs about 3 % of
-    magnitude per excess pole at a tenth of the sample rate; instead those zeros are a
-    polynomial fitted (linear least squares on the relative error) to the continuous
-    response up to a fifth of the sample rate. The worst errors up to a tenth are reported."""
+    (its excess poles) at Nyquist, which costs about 3 % of
+    magnitude per excess pole at a tenth of the sample rate; instead those zeros, and
+    the zeros above a tenth of the sample rate, are a polynomial fitted (linear least
+    squares on the relative error) to the continuous response up to an eighth of the
+    sample rate. The worst errors up to a tenth are reported."""
     fs = sample_rate
     band = np.logspace(-2, np.log10(fs / 10), 600)
-    fit_band = np.logspace(-1, np.log10(fs / 5), 400)
+    fit_band = np.logspace(-1, np.log10(fs / 8), 400)
     cont = k.response(band)
     cont_fit = k.response(fit_band)
     names_o = k.outputs or tuple(f"u{x}" for x in range(k.C.shape[0]))
@@ -126,7 +127,9 @@ def discretize(k: Controller, sample_rate: float = SAMPLE_RATE) -> list[Discrete
             if not np.any(np.abs(cont[:, i, j]) > 0):
                 continue
             z, p, g = element_zpk(k, i, j)
-            slow = z[np.abs(z) < 2 * np.pi * 0.45 * fs]     # zeros beyond Nyquist join the fit
+            # zeros above the band join the fit: pre-warping one at a few kHz moves it by
+            # several per cent, which shows as a droop inside the band
+            slow = z[np.abs(z) < 2 * np.pi * fs / 10]
             zd, pd = _bilinear(_warp(slow, fs), fs), _bilinear(_warp(p, fs), fs)
             core = _zpk_response(zd, pd, 1.0, fit_band, fs)
             excess = len(p) - len(slow)

@@ -66,20 +66,31 @@ def test_h2_norm_from_gramians_matches_python_control():
     assert h2_norm(sys.A, sys.B, sys.C, sys.D) == pytest.approx(control.norm(sys, 2), rel=1e-8)
 
 
-@pytest.mark.parametrize("seed", range(20))
-def test_hinf_output_feedback_against_riccati(seed):
-    """20 seeded plants of 4 to 16 states meeting the Riccati assumptions (the 4 to 40
-    sweep is in benchmarks/bench_synthesis.py): the achieved norm of the LMI controller
-    is at most 0.5 % above the Riccati controller's and within 0.5 % of its own bound."""
+def check_against_riccati(n: int, seed: int) -> None:
+    """The achieved norm of the LMI controller is at most 0.5 % above the Riccati
+    controller's and within 0.5 % of its own bound (plants above 30 states are reduced
+    first; the controller is verified on the full plant)."""
     pytest.importorskip("slycot")
-    n = 4 + (seed * 12) // 19
     p = random_plant(n, seed)
     assert check_assumptions(p).riccati_ok
-    d = hinf_output_feedback(p)
+    d = synthesize(p)
     assert d.stable
     assert d.gamma_achieved <= d.gamma_bound * (1 + 1e-6)
     assert d.gamma_achieved >= d.gamma_bound * (1 - 0.005)
     assert d.gamma_achieved <= riccati_achieved(p) * 1.005
+
+
+@pytest.mark.parametrize("seed", range(20))
+def test_hinf_output_feedback_against_riccati(seed):
+    """20 seeded plants of 4 to 20 states (the default run)."""
+    check_against_riccati(4 + (seed * 16) // 19, seed)
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("seed", range(20))
+def test_hinf_output_feedback_against_riccati_to_40_states(seed):
+    """The same on 4 to 40 states (about 6 minutes on 2 cores): pytest -m slow."""
+    check_against_riccati(4 + (seed * 36) // 19, seed)
 
 
 def test_h2_output_feedback_matches_the_riccati_h2_controller():
@@ -239,13 +250,8 @@ def test_export_matches_the_continuous_design(quad_design, tmp_path):
         _, h = sig.sosfreqz(sos, worN=band, fs=16384)
         mag = np.abs(np.abs(h / cont[:, i, j]) - 1).max()
         phase = np.abs(np.degrees(np.angle(h / cont[:, i, j]))).max()
-        # the file is what was reported
-        assert mag == pytest.approx(f.max_magnitude_error, rel=0.05, abs=1e-4)
-        if f.output.endswith(f.input[-1]):      # the direct elements (L -> L, P -> P)
-            assert mag < 0.01 and phase < 1.0
-        else:
-            # KNOWN GAP: the cross elements reach 1.5 % and 1.9 degrees near 3-6 Hz
-            assert mag < 0.02 and phase < 2.0
+        assert mag < 0.01 and phase < 1.0
+        assert mag == pytest.approx(f.max_magnitude_error, rel=0.05, abs=1e-5)   # as reported
     with pytest.raises(FileExistsError):
         write_foton(filters, path)
     for ext in ("json", "mat", "npz"):
@@ -305,3 +311,26 @@ def test_cli_synthesize_json_and_export(tmp_path, capsys, shared):
     assert out.exists() and result["export"]["max_magnitude_error"] < 0.01
     assert main(["synthesize", "platform"]) == 2
     assert "needs a synthesis specification" in capsys.readouterr().err
+
+
+def test_velocity_damping_helper_damps_and_reports_margins():
+    from synthesis.loops import complementary_blend, velocity_damping
+    system = iw.build(iw.load_model("quad2005_control"))     # lossy: every mode damped a little
+    design = velocity_damping(system, "m0_osem_L", "m0_drive_L", 1.0, open=list(system.loops))
+    m = design.margins
+    # |L| = 1 at 1 Hz by design; the suspension's resonances above it put the last
+    # crossing higher (3.5 Hz, the top-mass longitudinal mode)
+    assert m.stable and m.phase_margin_deg > 20 and 1.0 <= m.unity_gain_hz < 5.0 and m.gain_margin_db > 6
+    assert design.loop.gain < 0      # damping on a displacement sensor is negative feedback
+    # closing it damps the top-mass longitudinal modes the model leaves undamped
+    from synthesis.verify import spectral_abscissa
+    from idworkbench.signals import close_loops
+    opened = system.closed_loop(open=list(system.loops))
+    closed = close_loops(opened, {"mine": design.loop})
+    modes_before = np.linalg.eigvals(opened.A)
+    modes_after = np.linalg.eigvals(closed.A)
+    assert spectral_abscissa(closed.A) < 0
+    zeta = lambda ev: (-ev.real / np.abs(ev))[(np.abs(ev) > 2 * np.pi * 0.9) & (np.abs(ev) < 2 * np.pi * 2.2)]
+    assert zeta(modes_after).max() > 0.03 and zeta(modes_before).max() < 1e-3
+    low, high, check = complementary_blend(0.5, order=2)
+    assert check.complementarity_error < 1e-12 and check.low_at_10x < 0.05 and check.high_at_tenth < 0.05
