@@ -329,6 +329,33 @@ def _synthesize(args) -> int:
     return 0 if design.stable else 1
 
 
+def _budget(args) -> int:
+    from .budget import builtin_budget, compute_budget, read_budget_spec
+    model = load_model(args.model)
+    system = build(model)
+    spec_path = args.spec or builtin_budget(model.name)
+    if spec_path is None:
+        raise ModelError("a noise budget needs a specification", file=args.model,
+                         expected="--spec FILE (see idworkbench.budget for the format)")
+    budget = compute_budget(system, read_budget_spec(spec_path, system))
+    if args.save:
+        budget.save(args.save)
+    if args.plot:
+        budget.plot(args.plot, title=f"{model.name}: noise budget at {budget.target}")
+    if args.json:
+        print(json.dumps(budget.summary(), indent=1))
+    else:
+        print(budget)
+    return 0
+
+
+def _observability(args) -> int:
+    from .observability import reachability
+    result = reachability(build(load_model(args.model)))
+    print(json.dumps(result.summary(), indent=1) if args.json else result)
+    return 0
+
+
 def _demo(args) -> int:
     # The best end-to-end path that exists so far: the quad's modes; its top-mass
     # damping on and off; and the loop the product exists for: a measurement with
@@ -477,6 +504,19 @@ def parser() -> argparse.ArgumentParser:
     sy.add_argument("--fs", type=float, default=16384.0, help="sample rate of the export, Hz (default 16384)")
     sy.add_argument("--prefix", default="CTRL", help="Foton module name prefix")
     sy.set_defaults(run=_synthesize)
+
+    bu = sub.add_parser("budget", help="noise budget: each source's ASD at a target output")
+    bu.add_argument("model", help=model_help)
+    bu.add_argument("--spec", help="budget specification (.toml; default: the model's built-in one)")
+    bu.add_argument("--plot", metavar="FILE", help="the budget plot (png, pdf, svg)")
+    bu.add_argument("--save", metavar="FILE", help="the numbers (.h5 or .txt; never overwritten)")
+    bu.add_argument("--json", action="store_true")
+    bu.set_defaults(run=_budget)
+
+    ob = sub.add_parser("observability", help="controllability and observability of every mode")
+    ob.add_argument("model", help=model_help)
+    ob.add_argument("--json", action="store_true")
+    ob.set_defaults(run=_observability)
 
     d = sub.add_parser("demo", help="the end-to-end demonstration")
     d.add_argument("--out", default="demo-output", help="folder for the demo's plots (default demo-output)")

@@ -1,0 +1,306 @@
+"""Noise budgets: each noise source's amplitude spectral density at a target output.
+
+A budget is declared in TOML (:func:`read_budget_spec`)::
+
+    target = "tst_x"                     # an output of the model (test-mass motion)
+    closed = true                        # through the closed loops (false: open loop)
+    band_hz = [0.1, 100.0]
+    points = 400
+
+    [sources.ground]                     # one term of the budget, any number of inputs
+    inputs = ["structure_x"]
+    asd = 1e-9                           # ASD model asd * sqrt(1 + (corner / f)^(2 slope))
+    corner_hz = 1.0
+    slope = 2.0
+    # file = "ground_asd.txt"            # or a measured ASD: columns frequency (Hz), ASD
+
+    [sources.osem]
+    inputs = "sensor noise"              # every sensor's noise input, each with its own model
+    [sources.coils]
+    inputs = "actuator noise"
+
+    [requirement]                        # optional: a curve, same forms as a source
+    asd = 1e-19
+    corner_hz = 10.0
+    slope = 2.0
+
+Each term is the quadrature sum of its (uncorrelated) inputs through the model; the
+total is the quadrature sum of the terms; the cumulative RMS is integrated from the
+top of the band down.
+"""
+
+from __future__ import annotations
+
+import json
+import tomllib
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+
+from .errors import ModelError
+from .signals import NoiseModel, System
+
+SOURCE_KEYS = {"inputs", "asd", "corner_hz", "slope", "file"}
+
+
+@dataclass(frozen=True)
+class Spectrum:
+    """An ASD as a model or as measured points (interpolated log-log)."""
+
+    model: NoiseModel | None = None
+    freq_hz: np.ndarray | None = None
+    asd: np.ndarray | None = None
+
+    def __call__(self, f: np.ndarray) -> np.ndarray:
+        if self.model is not None:
+            return self.model(f)
+        return np.exp(np.interp(np.log(f), np.log(self.freq_hz), np.log(self.asd)))
+
+
+@dataclass(frozen=True)
+class Source:
+    name: str
+    inputs: list[str]
+    spectrum: Spectrum | None        # None: each input's own noise model from the system
+
+
+@dataclass(frozen=True)
+class BudgetSpec:
+    target: str
+    sources: list[Source]
+    closed: bool = True
+    band_hz: tuple[float, float] = (0.1, 100.0)
+    points: int = 400
+    requirement: Spectrum | None = None
+    source_file: str = field(default="<budget>", compare=False)
+
+
+@dataclass(frozen=True)
+class Budget:
+    """Contributions at the target [ASD, target unit/rtHz], their total and its RMS."""
+
+    target: str
+    unit: str
+    freq_hz: np.ndarray
+    terms: dict[str, np.ndarray]
+    total: np.ndarray
+    cumulative_rms: np.ndarray       # RMS above each frequency
+    requirement: np.ndarray | None = None
+
+    def dominant(self) -> list[tuple[float, float, str]]:
+        """(from Hz, to Hz, term) bands where one term dominates."""
+        names = list(self.terms)
+        top = np.argmax(np.vstack([self.terms[n] for n in names]), axis=0)
+        bands, start = [], 0
+        for i in range(1, len(top) + 1):
+            if i == len(top) or top[i] != top[start]:
+                bands.append((float(self.freq_hz[start]), float(self.freq_hz[i - 1]), names[top[start]]))
+                start = i
+        return bands
+
+    def meets_requirement(self) -> bool | None:
+        return None if self.requirement is None else bool(np.all(self.total <= self.requirement))
+
+    def summary(self) -> dict:
+        return {"target": self.target, "unit": self.unit,
+                "band_hz": [float(self.freq_hz[0]), float(self.freq_hz[-1])],
+                "rms": float(self.cumulative_rms[0]),
+                "dominant": [{"from_hz": a, "to_hz": b, "term": t} for a, b, t in self.dominant()],
+                "meets_requirement": self.meets_requirement(),
+                "terms_rms": {n: float(_rms(self.freq_hz, v)[0]) for n, v in self.terms.items()}}
+
+    def __str__(self) -> str:
+        lines = [f"noise budget at {self.target} [{self.unit}/rtHz], {self.freq_hz[0]:g}-{self.freq_hz[-1]:g} Hz: "
+                 f"RMS {self.cumulative_rms[0]:.3g} {self.unit}"]
+        for a, b, t in self.dominant():
+            lines.append(f"  {a:9.3g} - {b:9.3g} Hz: {t} dominates")
+        if self.requirement is not None:
+            lines.append("  requirement " + ("met" if self.meets_requirement() else "NOT met") + " everywhere in the band")
+        return "\n".join(lines)
+
+    # -- files -------------------------------------------------------------------------
+    def save(self, path: str | Path) -> Path:
+        """HDF5 (.h5) or text (.txt, columns: frequency, total, terms..., requirement);
+        an existing file is never overwritten."""
+        path = Path(path)
+        if path.exists():
+            raise FileExistsError(f"{path} exists; choose another name")
+        names = list(self.terms)
+        if path.suffix in (".h5", ".hdf5"):
+            import h5py
+            with h5py.File(path, "w") as h5:
+                h5.attrs.update(target=self.target, unit=self.unit, terms=json.dumps(names))
+                h5["frequency_hz"] = self.freq_hz
+                h5["total"] = self.total
+                h5["cumulative_rms"] = self.cumulative_rms
+                for n in names:
+                    h5[f"terms/{n}"] = self.terms[n]
+                if self.requirement is not None:
+                    h5["requirement"] = self.requirement
+        else:
+            cols = [self.freq_hz, self.total, self.cumulative_rms] + [self.terms[n] for n in names]
+            header = ["frequency_hz", "total", "cumulative_rms"] + names
+            if self.requirement is not None:
+                cols.append(self.requirement)
+                header.append("requirement")
+            np.savetxt(path, np.column_stack(cols),
+                       header=f"noise budget at {self.target} [{self.unit}/rtHz]\n" + " ".join(header))
+        return path
+
+    @classmethod
+    def load(cls, path: str | Path) -> "Budget":
+        path = Path(path)
+        if path.suffix in (".h5", ".hdf5"):
+            import h5py
+            with h5py.File(path, "r") as h5:
+                names = json.loads(h5.attrs["terms"])
+                return cls(str(h5.attrs["target"]), str(h5.attrs["unit"]), h5["frequency_hz"][()],
+                           {n: h5[f"terms/{n}"][()] for n in names}, h5["total"][()],
+                           h5["cumulative_rms"][()], h5["requirement"][()] if "requirement" in h5 else None)
+        with open(path) as f:
+            first = f.readline()
+            header = f.readline().lstrip("# ").split()
+        target_unit = first.lstrip("# ").split(" at ", 1)[1]
+        target, unit = target_unit.split(" [", 1)
+        data = np.loadtxt(path)
+        col = {h: data[:, i] for i, h in enumerate(header)}
+        names = [h for h in header[3:] if h != "requirement"]
+        return cls(target, unit.split("/rtHz")[0], col["frequency_hz"], {n: col[n] for n in names},
+                   col["total"], col["cumulative_rms"], col.get("requirement"))
+
+    def plot(self, path: str | Path | None = None, title: str = ""):
+        """The pygwinc-style plot: total in black, each term in its colour, requirement
+        dashed, cumulative RMS dotted, log-log with units."""
+        from .plots import figure
+        fig, (ax,) = figure(1, height=4.5)
+        for n, v in self.terms.items():
+            ax.loglog(self.freq_hz, v, label=n, lw=1.5)
+        ax.loglog(self.freq_hz, self.total, color="black", lw=2.5, label="total")
+        rms = np.where(self.cumulative_rms > 0, self.cumulative_rms, np.nan)   # zero at the top
+        ax.loglog(self.freq_hz, rms, color="black", ls=":", lw=1.5, label=f"cumulative RMS [{self.unit}]")
+        if self.requirement is not None:
+            ax.loglog(self.freq_hz, self.requirement, color="black", ls="--", lw=1.5, label="requirement")
+        ax.set_xlabel("frequency [Hz]")
+        ax.set_ylabel(f"{self.target} [{self.unit}/" + r"$\sqrt{\mathrm{Hz}}$]")
+        ax.set_xlim(self.freq_hz[0], self.freq_hz[-1])
+        ax.grid(True, which="both", alpha=0.3)
+        ax.legend(loc="best", fontsize="small", ncol=2)
+        ax.set_title(title or f"noise budget: {self.target}")
+        if path is not None:
+            fig.savefig(path, dpi=150)
+        return fig
+
+
+def _rms(f: np.ndarray, asd: np.ndarray) -> np.ndarray:
+    """RMS above each frequency: sqrt of the integral of asd^2 from f to the top."""
+    seg = 0.5 * (asd[1:] ** 2 + asd[:-1] ** 2) * np.diff(f)
+    tail = np.concatenate([np.cumsum(seg[::-1])[::-1], [0.0]])
+    return np.sqrt(tail)
+
+
+def _input_noise(system: System, name: str) -> NoiseModel:
+    for group in (system.sensors, system.actuators):
+        for t in group.values():
+            if name == f"{t.name}_noise":
+                return t.noise
+    raise KeyError(name)
+
+
+def compute_budget(system: System, spec: BudgetSpec) -> Budget:
+    """Every source's ASD at the target, through the (closed-loop) model."""
+    f = np.logspace(np.log10(spec.band_hz[0]), np.log10(spec.band_hz[1]), spec.points)
+    sys = system.closed_loop() if spec.closed else system.open_loop
+    outputs = list(sys.output_labels)
+    if spec.target not in outputs:
+        raise ModelError(f"no output named {spec.target}", file=spec.source_file, key="target",
+                         expected="an output of the model (idwb signals MODEL)")
+    terms = {}
+    for src in spec.sources:
+        missing = [i for i in src.inputs if i not in sys.input_labels]
+        if missing:
+            raise ModelError(f"no input named {', '.join(missing)}", file=spec.source_file,
+                             key=f"sources.{src.name}.inputs", expected="inputs of the model")
+        h = system.transfer(src.inputs, spec.target, f, closed=spec.closed)[:, 0, :]
+        if src.spectrum is not None:
+            asd = np.tile(src.spectrum(f)[:, None], (1, len(src.inputs)))
+        else:
+            asd = np.column_stack([_input_noise(system, i)(f) for i in src.inputs])
+        terms[src.name] = np.sqrt(np.sum(np.abs(h * asd) ** 2, axis=1))
+    total = np.sqrt(np.sum([v ** 2 for v in terms.values()], axis=0))
+    unit = next((s.unit for s in system.signals()[1] if s.name == spec.target), "")
+    req = spec.requirement(f) if spec.requirement is not None else None
+    return Budget(spec.target, unit, f, terms, total, _rms(f, total), req)
+
+
+# ---------------------------------------------------------------------------------------
+def _spectrum(table: dict, key: str, source: str, folder: Path) -> Spectrum:
+    if "file" in table:
+        path = folder / table["file"]
+        try:
+            data = np.loadtxt(path, ndmin=2)
+        except (OSError, ValueError) as err:
+            raise ModelError(f"cannot read the ASD file {path}: {err}", file=source, key=f"{key}.file",
+                             expected="two columns: frequency (Hz), ASD") from err
+        if data.shape[1] < 2 or np.any(data[:, :2] <= 0):
+            raise ModelError(f"{path}: expected two positive columns", file=source, key=f"{key}.file",
+                             expected="frequency (Hz), ASD")
+        order = np.argsort(data[:, 0])
+        return Spectrum(freq_hz=data[order, 0], asd=data[order, 1])
+    try:
+        return Spectrum(NoiseModel(float(table["asd"]), float(table.get("corner_hz", 0.0)),
+                                   float(table.get("slope", 0.0))))
+    except KeyError:
+        raise ModelError("no spectrum", file=source, key=key,
+                         expected="asd (with corner_hz, slope) or file") from None
+    except (TypeError, ValueError) as err:
+        raise ModelError(f"bad spectrum: {err}", file=source, key=key, expected="numbers") from err
+
+
+def read_budget_spec(path: str | Path, system: System) -> BudgetSpec:
+    path = Path(path)
+    source = str(path)
+    try:
+        data = tomllib.loads(path.read_text())
+    except OSError as err:
+        raise ModelError(f"cannot read the budget: {err.strerror}", file=source) from err
+    except tomllib.TOMLDecodeError as err:
+        raise ModelError(f"not valid TOML: {err}", file=source) from err
+    if "target" not in data:
+        raise ModelError("missing", file=source, key="target", expected="an output name, e.g. tst_x")
+    if not data.get("sources"):
+        raise ModelError("missing or empty", file=source, key="sources", expected="[sources.NAME] tables")
+    sensor_noise = [f"{n}_noise" for n in system.sensors]
+    actuator_noise = [f"{n}_noise" for n in system.actuators]
+    sources = []
+    for name, table in data["sources"].items():
+        key = f"sources.{name}"
+        extra = set(table) - SOURCE_KEYS
+        if extra:
+            raise ModelError(f"unknown key(s) {', '.join(sorted(extra))}", file=source, key=key,
+                             expected=", ".join(sorted(SOURCE_KEYS)))
+        inputs = table.get("inputs")
+        if inputs == "sensor noise":
+            inputs = sensor_noise
+        elif inputs == "actuator noise":
+            inputs = actuator_noise
+        if not (isinstance(inputs, list) and inputs and all(isinstance(i, str) for i in inputs)):
+            raise ModelError("inputs must be a list of input names", file=source, key=f"{key}.inputs",
+                             expected='["structure_x", ...], "sensor noise" or "actuator noise"')
+        own = all(i in sensor_noise + actuator_noise for i in inputs)
+        has_spectrum = "asd" in table or "file" in table
+        if not has_spectrum and not own:
+            raise ModelError("needs a spectrum (asd or file): only sensor and actuator noise inputs "
+                             "have their own", file=source, key=key)
+        sources.append(Source(name, inputs, _spectrum(table, key, source, path.parent) if has_spectrum else None))
+    band = data.get("band_hz", [0.1, 100.0])
+    return BudgetSpec(data["target"], sources, bool(data.get("closed", True)),
+                      (float(band[0]), float(band[1])), int(data.get("points", 400)),
+                      _spectrum(data["requirement"], "requirement", source, path.parent)
+                      if "requirement" in data else None, source)
+
+
+def builtin_budget(model_name: str) -> Path | None:
+    from importlib import resources
+    p = Path(str(resources.files("idworkbench") / "budgets" / f"{model_name}.toml"))
+    return p if p.exists() else None
