@@ -4,7 +4,7 @@ PYTHON ?= python3.11
 VENV := .venv
 BIN := $(VENV)/bin
 
-.PHONY: demo test benchmark clean
+.PHONY: demo test test-slow benchmark clean
 
 $(BIN)/python:
 	$(PYTHON) -m venv $(VENV) || python3 -m venv $(VENV)
@@ -21,10 +21,17 @@ $(VENV)/.installed-test: $(VENV)/.installed
 demo: $(VENV)/.installed
 	$(BIN)/idwb demo
 
+# The report test renders HTML in Debian's Chromium: installed here when missing
+# (needs apt; without it that one test is skipped and says so).
 test: $(VENV)/.installed-test
+	@command -v chromium >/dev/null 2>&1 || (apt-get update -qq && apt-get install -y -qq chromium >/dev/null) \
+		|| echo "make test: could not install chromium; the browser test will be skipped"
 	$(BIN)/python -m pytest
 
-benchmark: $(VENV)/.installed
+test-slow: $(VENV)/.installed-test
+	$(BIN)/python -m pytest -m slow
+
+benchmark: $(VENV)/.installed-test
 	$(BIN)/python benchmarks/bench_build.py
 	$(BIN)/python benchmarks/bench_freqresp.py
 	$(BIN)/python benchmarks/bench_diagnose.py

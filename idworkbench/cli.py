@@ -356,64 +356,35 @@ def _observability(args) -> int:
     return 0
 
 
-def _demo(args) -> int:
-    # The best end-to-end path that exists so far: the quad's modes; its top-mass
-    # damping on and off; and the loop the product exists for: a measurement with
-    # hidden effects, compare, diagnose, add the effect, refit, watch the error fall.
+def _report(args) -> int:
+    """A report of one kind; the section builders live in idworkbench.report."""
     from pathlib import Path
-    from .diagnose import diagnose, fit_effects
-    from .mechanics import freeze_design
-    from .plots import error_history
-    from .simulate import simulate_measurement
-
-    print("idwb demo 1/4: the built-in quad2005 model")
-    _model_report(argparse.Namespace(model="quad2005", json=False))
-    system = build(load_model("quad2005_damped"))
-    print("\nidwb demo 2/4: quad2005_damped, ground to test-mass longitudinal motion (m/m)")
-    freqs = np.array([0.44, 1.0, 2.0, 3.4, 10.0])
-    on = np.abs(system.transfer("structure_x", "tst_x", freqs))
-    off = np.abs(system.transfer("structure_x", "tst_x", freqs, open=list(system.loops)))
-    print(f"{'frequency (Hz)':>15} {'damping on':>12} {'damping off':>12}")
-    for f, a, b in zip(freqs, on, off):
-        print(f"{f:>15.3g} {a:>12.4g} {b:>12.4g}")
-
-    print("\nidwb demo 3/4: the Stanford platform measured with two hidden effects")
-    nominal = load_model("stanford_platform")
-    hidden = freeze_design(nominal).with_values({"stages.platform.com.y": 0.008, "sensors.geo_v2.gain": 290.0})
-    truth = build(hidden)
-    data = simulate_measurement(truth, list(truth.actuators), list(truth.sensors), band_hz=(2, 50),
-                                resolution_hz=0.25, averages=10, readout_noise=0.01, seed=4)
-    print(f"  simulated: {data} (hidden: com.y = 8 mm, geo_v2 gain +5.1 %)")
-    model = nominal
-    for step in (1, 2):
-        result = diagnose(model, data, progress=_progress(f"step {step}: ranking candidates"))
-        print(f"  step {step}: {result.verdict}")
-        if result.best is None:
-            break
-        model, _ = fit_effects(model, data, [result.best.effect])
+    from .budget import builtin_budget, compute_budget, read_budget_spec
+    from .observability import reachability
+    from .report import Report, budget_section, model_section, observability_section
     out = Path(args.out)
-    out.mkdir(parents=True, exist_ok=True)
-    error_history(model.history, out / "error_history.png")
-    print("  chi2 per point: " + " -> ".join(f"{h['chi2_after']:.3g}" for h in model.history)
-          + f" (noise level ~1); plot: {out / 'error_history.png'}")
+    if out.exists():
+        raise FileExistsError(f"{out} exists; choose another name")
+    model = load_model(args.model)
+    system = build(model)
+    report = Report(f"{model.name}: {args.kind}")
+    if args.kind in ("model", "all"):
+        model_section(report, model, system, input=args.input, output=args.output)
+    if args.kind in ("budget", "all"):
+        spec = args.spec or builtin_budget(model.name)
+        if spec is None:
+            raise ModelError("a noise budget needs a specification", file=args.model, expected="--spec FILE")
+        budget_section(report, compute_budget(system, read_budget_spec(spec, system)))
+    if args.kind in ("observability", "all"):
+        observability_section(report, reachability(system))
+    print(f"report: {report.write(out).resolve()}")
+    return 0
 
-    print("\nidwb demo 4/4: an H-infinity controller for the quad's top mass (L and P), exported")
-    from synthesis.design import synthesize
-    from synthesis.export import discretize, write_foton
-    from synthesis.spec import builtin_spec, read_spec
-    control_model = load_model("quad2005_control")
-    spec = read_spec(builtin_spec(control_model.name))
-    plant = spec.plant(build(control_model), name=control_model.name)
-    design = synthesize(plant)
-    print(f"  {plant}\n  " + str(design).replace("\n", "\n  "))
-    filters = discretize(design.controller)
-    foton = out / "quad_controller_foton.txt"
-    if foton.exists():
-        foton.unlink()          # the demo's own output from an earlier run
-    write_foton(filters, foton, prefix="QUAD_M0")
-    print(f"  Foton file {foton}: {len(filters)} elements at 16384 Hz, worst error up to 1638 Hz "
-          f"{100 * max(f.max_magnitude_error for f in filters):.2f} % and "
-          f"{max(f.max_phase_error_deg for f in filters):.2f} deg")
+
+def _demo(args) -> int:
+    from pathlib import Path
+    from .demo import run
+    run(Path(args.out), progress=_progress)
     return 0
 
 
@@ -517,6 +488,15 @@ def parser() -> argparse.ArgumentParser:
     ob.add_argument("model", help=model_help)
     ob.add_argument("--json", action="store_true")
     ob.set_defaults(run=_observability)
+
+    rp = sub.add_parser("report", help="a self-contained HTML report (figures embedded, offline)")
+    rp.add_argument("kind", choices=["model", "budget", "observability", "all"])
+    rp.add_argument("model", help=model_help)
+    rp.add_argument("--out", required=True, help="HTML file to write (never overwritten)")
+    rp.add_argument("--spec", help="budget specification (kind budget; default: the built-in one)")
+    rp.add_argument("--input", help="with kind model: a transfer function to plot, from this input")
+    rp.add_argument("--output", help="... to this output")
+    rp.set_defaults(run=_report)
 
     d = sub.add_parser("demo", help="the end-to-end demonstration")
     d.add_argument("--out", default="demo-output", help="folder for the demo's plots (default demo-output)")

@@ -95,12 +95,7 @@ def synthesize(plant: GeneralizedPlant, objective: str = "hinf", *, gamma_max: f
                                      "that no weighted channel, control or measurement reaches")
             continue
         target = reduce_to if reduce_to is not None else (max_states if sub.sizes[0] > max_states else None)
-        if target is not None and target < sub.sizes[0]:
-            red = balanced_truncation(sub, target)
-            notes.append(f"{sub.name}: {red}")
-            sub = red.plant
-        d = _design_one(sub, objective, gamma_max)
-        notes += [f"{sub.name}: {x}" for x in d.notes]
+        d = _design_part(sub, objective, gamma_max, target, notes)
         blocks.append((part, d.controller))
         bounds.append(d.gamma_bound)
         optima.append(d.gamma_optimal)
@@ -118,6 +113,32 @@ def synthesize(plant: GeneralizedPlant, objective: str = "hinf", *, gamma_max: f
     combine = (lambda v: float(np.sqrt(np.sum(np.square(v))))) if h2_like else max
     return Design(k, objective, "output feedback LMI" + (" by parts" if len(blocks) > 1 else ""),
                   combine(bounds), combine(optima), [check], time.perf_counter() - t0, notes)
+
+
+def _design_part(sub: GeneralizedPlant, objective: str, gamma_max: float | None, target: int | None,
+                 notes: list[str]) -> Design:
+    """Design for one part, reduced to ``target`` states first; when the reduced design
+    does not stabilize the part itself (lightly damped modes the truncation dropped),
+    the order is raised by half, up to 2 x MAX_STATES, before the part is taken whole
+    or the failure reported."""
+    n = sub.sizes[0]
+    while target is not None and target < n:
+        red = balanced_truncation(sub, target)
+        d = _design_one(red.plant, objective, gamma_max)
+        check = verify(sub, d.controller)
+        notes.append(f"{sub.name}: {red}; on the part itself: "
+                     + ("stable" if check.stable else "NOT stable") + f", H-infinity {check.hinf:.5g}")
+        if check.stable:
+            notes += [f"{sub.name}: {x}" for x in d.notes]
+            return d
+        target = int(np.ceil(1.5 * target))
+        if target > 2 * MAX_STATES and target < n:
+            notes.append(f"{sub.name}: reduction cannot keep its lightly damped modes below "
+                         f"{2 * MAX_STATES} states; the design is not stabilizing (raise max_states)")
+            return d
+    d = _design_one(sub, objective, gamma_max)
+    notes += [f"{sub.name}: {x}" for x in d.notes]
+    return d
 
 
 def _design_one(p: GeneralizedPlant, objective: str, gamma_max: float | None) -> Design:

@@ -262,7 +262,9 @@ def _uncontrollable_modes(a: np.ndarray, b: np.ndarray, tol: float) -> list[comp
     bad = []
     scale = max(np.linalg.norm(a, 2), np.linalg.norm(b, 2), 1.0)
     for lam in np.linalg.eigvals(a):
-        if lam.real < -tol * scale:
+        # stable by its own damping, not by the plant's largest rate: a beam's lightly
+        # damped mode (zeta 1e-7) beside a fast one is still stable
+        if lam.real < -tol * max(abs(lam), 1.0):
             continue
         s = np.linalg.svd(np.hstack([a - lam * np.eye(n), b]), compute_uv=False)
         if s[-1] <= tol * scale:
