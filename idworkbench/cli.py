@@ -357,26 +357,13 @@ def _observability(args) -> int:
 
 
 def _report(args) -> int:
-    """A report of one kind; the section builders live in idworkbench.report."""
     from pathlib import Path
-    from .budget import builtin_budget, compute_budget, read_budget_spec
-    from .observability import reachability
-    from .report import Report, budget_section, model_section, observability_section
+    from .report import standard_report
     out = Path(args.out)
     if out.exists():
         raise FileExistsError(f"{out} exists; choose another name")
-    model = load_model(args.model)
-    system = build(model)
-    report = Report(f"{model.name}: {args.kind}")
-    if args.kind in ("model", "all"):
-        model_section(report, model, system, input=args.input, output=args.output)
-    if args.kind in ("budget", "all"):
-        spec = args.spec or builtin_budget(model.name)
-        if spec is None:
-            raise ModelError("a noise budget needs a specification", file=args.model, expected="--spec FILE")
-        budget_section(report, compute_budget(system, read_budget_spec(spec, system)))
-    if args.kind in ("observability", "all"):
-        observability_section(report, reachability(system))
+    report = standard_report(args.kind, args.model, data=args.data, spec=args.spec,
+                             input=args.input, output=args.output)
     print(f"report: {report.write(out).resolve()}")
     return 0
 
@@ -490,10 +477,11 @@ def parser() -> argparse.ArgumentParser:
     ob.set_defaults(run=_observability)
 
     rp = sub.add_parser("report", help="a self-contained HTML report (figures embedded, offline)")
-    rp.add_argument("kind", choices=["model", "budget", "observability", "all"])
-    rp.add_argument("model", help=model_help)
+    rp.add_argument("kind", choices=["model", "compare", "identify", "control", "budget", "observability", "all"])
+    rp.add_argument("model", help=model_help + " (for identify: any model, only the data is used)")
+    rp.add_argument("--data", help="measurement file (kinds compare and identify)")
     rp.add_argument("--out", required=True, help="HTML file to write (never overwritten)")
-    rp.add_argument("--spec", help="budget specification (kind budget; default: the built-in one)")
+    rp.add_argument("--spec", help="budget or synthesis specification (default: the model's built-in one)")
     rp.add_argument("--input", help="with kind model: a transfer function to plot, from this input")
     rp.add_argument("--output", help="... to this output")
     rp.set_defaults(run=_report)

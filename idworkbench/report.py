@@ -207,3 +207,61 @@ def _png(path: Path, caption: str) -> str:
     data = base64.b64encode(path.read_bytes()).decode("ascii")
     return (f'<figure><img alt="{html.escape(caption)}" src="data:image/png;base64,{data}">'
             f"<figcaption>{html.escape(caption)}</figcaption></figure>")
+
+
+# ---------------------------------------------------------------------------------------
+KINDS = ("model", "compare", "identify", "control", "budget", "observability", "all")
+
+
+def standard_report(kind: str, model_name: str | None, *, data: str | None = None,
+                    spec: str | None = None, input: str | None = None, output: str | None = None) -> Report:
+    """The report of one kind (or 'all' the model-only kinds) for a model and, for
+    'compare' and 'identify', a measurement file."""
+    from .budget import builtin_budget, compute_budget, read_budget_spec
+    from .errors import ModelError
+    from .modelfile import load_model
+    from .observability import reachability
+    from .signals import build
+    if kind not in KINDS:
+        raise ValueError(f"unknown report kind {kind!r} (expected {', '.join(KINDS)})")
+    report = Report(f"{model_name or data}: {kind}")
+    model = load_model(model_name) if model_name else None
+    system = build(model) if model is not None else None
+    if kind in ("compare", "identify") and not data:
+        raise ModelError(f"a {kind} report needs a measurement", expected="--data FILE")
+    if kind in ("model", "all"):
+        model_section(report, model, system, input=input, output=output)
+    if kind == "compare":
+        from .compare import compare
+        from .diagnose import diagnose
+        from .measurement import TransferData
+        measured = TransferData.load(data)
+        comparison_section(report, compare(system, measured), diagnose(model, measured), model.history or None)
+    if kind == "identify":
+        from sysid.subspace import stabilization
+        from .measurement import TransferData
+        measured = TransferData.load(data)
+        ok = np.all(np.isfinite(measured.response), axis=(1, 2))
+        f, h, s = measured.frequency_hz[ok], measured.response[ok], measured.uncertainty[ok]
+        stab = stabilization(f, h, range(8, 25, 4), uncertainty=s)
+        identification_section(report, stab, stab.model(stab.orders[-1]), f, h)
+    if kind == "control":
+        from synthesis.design import synthesize
+        from synthesis.export import discretize
+        from synthesis.spec import builtin_spec, read_spec
+        spec_path = spec or builtin_spec(model.name)
+        if spec_path is None:
+            raise ModelError("a control report needs a synthesis specification", file=model_name,
+                             expected="--spec FILE")
+        plant = read_spec(spec_path).plant(system, name=model.name)
+        design = synthesize(plant)
+        control_section(report, plant, design, None, discretize(design.controller))
+    if kind in ("budget", "all"):
+        budget_spec = spec if kind == "budget" and spec else builtin_budget(model.name)
+        if budget_spec is not None:
+            budget_section(report, compute_budget(system, read_budget_spec(budget_spec, system)))
+        elif kind == "budget":
+            raise ModelError("a noise budget needs a specification", file=model_name, expected="--spec FILE")
+    if kind in ("observability", "all"):
+        observability_section(report, reachability(system))
+    return report

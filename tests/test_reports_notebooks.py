@@ -85,3 +85,20 @@ def test_notebook_runs_and_is_stored_stripped(name):
                             resources={"metadata": {"path": str(ROOT)}}).execute()
     errors = [o for c in nb.cells if c.cell_type == "code" for o in c.outputs if o.output_type == "error"]
     assert not errors
+
+
+def test_report_kinds_with_data_and_design(tmp_path):
+    from idworkbench.report import standard_report
+    from idworkbench.simulate import simulate_measurement
+    truth = iw.build(iw.load_model("stanford_platform").with_values({"stages.platform.com.y": 0.008}))
+    data = simulate_measurement(truth, list(truth.actuators), list(truth.sensors), band_hz=(2, 50),
+                                resolution_hz=0.5, averages=10, readout_noise=0.01, seed=2)
+    path = data.save(tmp_path / "m.h5")
+    compare = standard_report("compare", "stanford_platform", data=str(path)).html()
+    assert "centre-of-mass offset of platform" in compare and compare.count("<img") >= 3
+    ident = standard_report("identify", "stanford_platform", data=str(path)).html()
+    assert "Stabilization diagram" in ident and "relative FRF error" in ident
+    control = standard_report("control", "quad2005_control").html()
+    assert "closed loop stable" in control and "max |error| (%)" in control
+    with pytest.raises(iw.ModelError, match="needs a measurement"):
+        standard_report("compare", "stanford_platform")
