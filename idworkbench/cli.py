@@ -232,7 +232,8 @@ def _identify(args) -> int:
     f, h, sigma = data.frequency_hz[finite], data.response[finite], data.uncertainty[finite]
     if args.orders:
         lo, hi = (int(x) for x in args.orders.split(":"))
-        stab = stabilization(f, h, range(lo, hi + 1, max(1, (hi - lo) // 10)), uncertainty=sigma)
+        stab = stabilization(f, h, range(lo, hi + 1, max(1, (hi - lo) // 10)), uncertainty=sigma,
+                             sample_rate=args.fs)
         order = stab.orders[-1]
         model = stab.model(order)
         # physical: the very pole a recurring cluster ended on at this order
@@ -244,20 +245,30 @@ def _identify(args) -> int:
             stabilization_diagram(stab, Path(args.plots) / "stabilization.png")
     else:
         order = args.order or 20
-        model = identify(f, h, order, uncertainty=sigma)
+        model = identify(f, h, order, uncertainty=sigma, sample_rate=args.fs)
         # one order says nothing about recurrence: physical here means stable and lightly damped
         modes = [(m, 0 < m.damping_ratio < 0.2) for m in modal_parameters(model)]
+    if args.refine:
+        from sysid.refine import refine
+        refined = refine(model, f, h, sigma)
+        model = refined.model
+        modes = [(m, 0 < m.damping_ratio < 0.2) for m in refined.modes]
     error = float(np.linalg.norm(model.response(f) - h) / np.linalg.norm(h))
     if args.json:
         print(json.dumps({"order": order, "frf_relative_error": error, "inputs": data.inputs, "outputs": data.outputs,
                           "modes": [{"frequency_hz": m.frequency_hz, "damping_ratio": m.damping_ratio,
-                                     "physical": bool(ok)} for m, ok in modes]}, indent=1))
+                                     "physical": bool(ok), "frequency_sigma_hz": _finite(m.frequency_sigma_hz),
+                                     "damping_sigma": _finite(m.damping_sigma)} for m, ok in modes]}, indent=1))
     else:
         print(f"order {order}: relative FRF error {error:.3g} over {h.size} points")
         print(f"{'frequency (Hz)':>15} {'damping':>10}  physical")
         for m, ok in modes:
             print(f"{m.frequency_hz:>15.5g} {m.damping_ratio:>10.3g}  {'yes' if ok else 'no'}")
     return 0
+
+
+def _finite(x: float) -> float | None:
+    return float(x) if np.isfinite(x) else None
 
 
 def _time_series_transfer(args):
@@ -444,10 +455,12 @@ def parser() -> argparse.ArgumentParser:
     group.add_argument("--orders", metavar="LO:HI", help="a stabilization diagram over these orders")
     ident.add_argument("--inputs", nargs="+", help="input channels (names; with --fs, 1-based columns)")
     ident.add_argument("--outputs", nargs="+", help="output channels (names; with --fs, 1-based columns)")
-    ident.add_argument("--fs", type=float, help="sample rate of time series, Hz")
+    ident.add_argument("--fs", type=float, help="sample rate of time series, Hz (identified as sampled data)")
     ident.add_argument("--band", help="LOW:HIGH in Hz")
     ident.add_argument("--json", action="store_true")
     ident.add_argument("--plots", metavar="DIR", help="write the stabilization diagram (with --orders)")
+    ident.add_argument("--refine", action="store_true",
+                       help="refine by nonlinear least squares; modes get uncertainties")
     ident.set_defaults(run=_identify)
 
     sy = sub.add_parser("synthesize", help="design an H-infinity / H2 controller by LMIs")

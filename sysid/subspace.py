@@ -36,6 +36,9 @@ class Identified:
     d: np.ndarray
     singular_values: np.ndarray    # of the projected data matrix: the order is where they drop
     alpha: float                   # the bilinear map's centre, rad/s
+    sample_rate: float | None = None         # for a model of sampled data: Hz
+    discrete: tuple | None = None            # its discrete (A, B, C, D); a, b, c, d are the
+                                             # zero-order-hold equivalent continuous model
 
     @property
     def order(self) -> int:
@@ -45,6 +48,12 @@ class Identified:
         return np.linalg.eigvals(self.a)
 
     def response(self, freqs_hz: np.ndarray) -> np.ndarray:
+        if self.discrete is not None:
+            a, b, c, d = self.discrete
+            z = np.exp(2j * np.pi * np.asarray(freqs_hz, float) / self.sample_rate)
+            lam, v = np.linalg.eig(a)
+            cv, vb = c @ v, np.linalg.solve(v, b)
+            return (cv[None] / (z[:, None, None] - lam[None, None, :])) @ vb + d[None]
         from idworkbench.freqresp import frequency_response
         return frequency_response(self.a, self.b, self.c, self.d, freqs_hz)
 
@@ -54,7 +63,8 @@ class Identified:
 
 
 def identify(freqs_hz: np.ndarray, response: np.ndarray, order: int, *, block_rows: int | None = None,
-             uncertainty: np.ndarray | None = None, stable: bool = False) -> Identified:
+             uncertainty: np.ndarray | None = None, stable: bool = False,
+             sample_rate: float | None = None) -> Identified:
     """A model of ``order`` states from ``response[f, output, input]`` at ``freqs_hz``.
 
     ``block_rows`` (q): the observability matrix has q p rows and needs q p > order
@@ -62,12 +72,16 @@ def identify(freqs_hz: np.ndarray, response: np.ndarray, order: int, *, block_ro
     max(ceil(2 order / p) + 1, order / 3 + 1), found all ten steady DaISy subframe modes
     at order 40 where q = 4 found six and q = 80 took 12x longer.
     ``uncertainty``: relative standard uncertainty per point, for weighting.
-    ``stable``: reflect unstable poles into the stable half-plane before B and D are fitted."""
+    ``stable``: reflect unstable poles into the stable half-plane before B and D are fitted.
+    ``sample_rate``: the data come from a sampled system (a digital measurement of a
+    plant behind a zero-order hold, as DaISy's): identify exactly on z = exp(j w T)
+    instead of the bilinear map, and give the continuous model through the matrix
+    logarithm (poles s = log(z) / T)."""
     h = np.asarray(response, dtype=complex)
     q = block_rows or default_block_rows(order, h.shape[1])
     if q * h.shape[1] <= order:
         raise ValueError(f"block_rows = {q} with {h.shape[1]} outputs cannot hold {order} states (need q p > order)")
-    return Projection.of(freqs_hz, h, q, uncertainty).model(order, stable=stable)
+    return Projection.of(freqs_hz, h, q, uncertainty, sample_rate).model(order, stable=stable)
 
 
 def default_block_rows(order: int, outputs: int) -> int:
@@ -86,15 +100,18 @@ class Projection:
     block_rows: int
     left: np.ndarray               # left singular vectors of the projected G
     singular_values: np.ndarray
+    sample_rate: float | None = None
 
     @classmethod
-    def of(cls, freqs_hz, h: np.ndarray, q: int, uncertainty=None) -> "Projection":
+    def of(cls, freqs_hz, h: np.ndarray, q: int, uncertainty=None, sample_rate: float | None = None) -> "Projection":
         w = 2 * np.pi * np.asarray(freqs_hz, dtype=float)
         nf, p, m = h.shape
         if q < 2:
             raise ValueError("block_rows must be at least 2")
         alpha = float(np.exp(np.mean(np.log(w[w > 0])))) if np.any(w > 0) else 1.0
-        z = (alpha + 1j * w) / (alpha - 1j * w)
+        if sample_rate is not None and np.any(w >= np.pi * sample_rate):
+            raise ValueError(f"frequencies at or above Nyquist ({sample_rate / 2:g} Hz) for sampled data")
+        z = np.exp(1j * w / sample_rate) if sample_rate else (alpha + 1j * w) / (alpha - 1j * w)
         weight = _weights(h, uncertainty)                   # one scalar per frequency
         # Data matrices: frequency k contributes columns [z^i H_k] and [z^i I_m], i < q.
         powers = z[None, :] ** np.arange(q)[:, None]        # q x nf
@@ -105,7 +122,7 @@ class Projection:
         # LQ factorization: the G rows' part orthogonal to the W rows is the lower-right block
         r = np.linalg.qr(stacked.T, mode="r").T
         u, sv, _ = np.linalg.svd(r[q * m:, q * m:])
-        return cls(z, h, uncertainty, alpha, q, u, sv)
+        return cls(z, h, uncertainty, alpha, q, u, sv, sample_rate)
 
     def model(self, order: int, stable: bool = False) -> Identified:
         p = self.response.shape[1]
@@ -115,6 +132,10 @@ class Projection:
         if stable:
             a_d = _reflect_unstable(a_d)
         b_d, d_d = _fit_b_d(a_d, c_d, self.z, self.response, self.uncertainty)
+        if self.sample_rate:
+            a, b, c, d = _zoh_continuous(a_d, b_d, c_d, d_d, self.sample_rate)
+            return Identified(a, b, c, d, self.singular_values, self.alpha, self.sample_rate,
+                              (a_d, b_d, c_d, d_d))
         a, b, c, d = _to_continuous(a_d, b_d, c_d, d_d, self.alpha)
         return Identified(a, b, c, d, self.singular_values, self.alpha)
 
@@ -164,12 +185,24 @@ def _to_continuous(a_d, b_d, c_d, d_d, alpha):
     return (alpha * (a_d - np.eye(n)) @ inv, root * inv @ b_d, root * c_d @ inv, d_d - c_d @ inv @ b_d)
 
 
+def _zoh_continuous(a_d, b_d, c_d, d_d, fs):
+    """The continuous model whose zero-order-hold sampling at fs is (A_d, B_d, C_d, D_d):
+    A = fs logm(A_d), B = (A_d - I)^-1 A B_d (a real model when no pole of A_d is on the
+    negative real axis, which a sampled physical mode below Nyquist never is)."""
+    n = a_d.shape[0]
+    a = np.real_if_close(scipy.linalg.logm(a_d) * fs, tol=1e6)
+    b = np.linalg.solve(a_d - np.eye(n), a @ b_d)
+    return np.real(a), np.real(b), c_d, d_d
+
+
 @dataclass(frozen=True)
 class Mode:
     frequency_hz: float
     damping_ratio: float
     shape: np.ndarray        # at the outputs, complex, unit norm
     residue: np.ndarray      # output x input residue matrix of the pole
+    frequency_sigma_hz: float = float("nan")     # standard uncertainties (sysid.refine)
+    damping_sigma: float = float("nan")
 
 
 def modal_parameters(model: Identified) -> list[Mode]:
@@ -220,7 +253,8 @@ def mac(a: np.ndarray, b: np.ndarray) -> float:
 
 
 def stabilization(freqs_hz, response, orders, *, uncertainty=None, frequency_tolerance=0.01,
-                  damping_tolerance=0.5, mac_threshold=0.9, presence=0.5) -> Stabilization:
+                  damping_tolerance=0.5, mac_threshold=0.9, presence=0.5,
+                  sample_rate: float | None = None) -> Stabilization:
     """Identify at each order and cluster the poles: a pole is physical when it is
     stable (positive damping below 0.2), recurs within ``frequency_tolerance`` (and
     its damping within ``damping_tolerance``, relative: damping estimates move more
@@ -228,7 +262,7 @@ def stabilization(freqs_hz, response, orders, *, uncertainty=None, frequency_tol
     ``presence`` of the orders; the spurious poles every order also produces do not."""
     orders = list(orders)
     h = np.asarray(response, dtype=complex)
-    projection = Projection.of(freqs_hz, h, default_block_rows(max(orders), h.shape[1]), uncertainty)
+    projection = Projection.of(freqs_hz, h, default_block_rows(max(orders), h.shape[1]), uncertainty, sample_rate)
     models = [projection.model(n) for n in orders]
     poles = [[md for md in modal_parameters(m) if md.frequency_hz > 0] for m in models]
     clusters: list[list[tuple[int, Mode]]] = []

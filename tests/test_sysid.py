@@ -188,14 +188,86 @@ def test_agrees_with_an_independent_time_domain_subspace_method():
     # coarser Welch estimate would broaden it, a bias of the estimate, not of the method
     data = h1_estimate(u[None], y[None], fs, nperseg=8192, input_names=["u1", "u2"], output_names=["y1", "y2"])
     band = (data.frequency_hz > 1) & (data.frequency_hz < 80)
-    ours = identify(data.frequency_hz[band], data.response[band], 6, uncertainty=data.uncertainty[band]).poles()
+    ours = identify(data.frequency_hz[band], data.response[band], 6, uncertainty=data.uncertainty[band],
+                    sample_rate=fs).poles()
     truth = np.linalg.eigvals(a)
     upper = lambda p: np.sort_complex(p[p.imag > 0])
     print("truth  ", np.round(upper(truth) / (2 * np.pi), 4), "\nn4sid  ", np.round(upper(theirs) / (2 * np.pi), 4),
           "\nours   ", np.round(upper(ours) / (2 * np.pi), 4))
-    # N4SID models the sampled system exactly; ours fits the sampled (zero-order-hold)
-    # system's FRF as if it were a continuous H(j w) through the bilinear map, which it
-    # is not quite: 0.5 % on the poles here. Identifying on z = exp(j w T) for sampled
-    # data is still to do (issue 5).
+    # both model the sampled system exactly (ours on z = exp(j w T): 0.2 % here, where
+    # the bilinear map gave 0.5 %); what remains is the H1 estimate's (its window
+    # smears the 0.1 Hz wide mode at 11.3 Hz), which N4SID on the raw records avoids
     assert match(theirs, truth) < 1e-3
-    assert match(ours, truth) < 1e-2 and match(ours, theirs) < 1e-2
+    assert match(ours, truth) < 3e-3 and match(ours, theirs) < 3e-3
+
+
+def test_sampled_data_are_identified_exactly():
+    """A zero-order-hold sampled system's FRF, identified on z = exp(j w T): poles and
+    response to 1e-8, and the continuous model is the one whose sampling gives them
+    (the bilinear map, which assumes a continuous H(j w), is off by 1.6e-3 here)."""
+    import scipy.signal
+    a, b, c, d = structure(3, 2, 2, 4, fmin=3.0, fmax=40.0)
+    fs = 256.0
+    ad, bd, cd, dd, _ = scipy.signal.cont2discrete((a, b, c, 0 * d), 1 / fs, method="zoh")
+    f = np.linspace(0.5, 120.0, 400)
+    z = np.exp(2j * np.pi * f / fs)
+    h = np.stack([cd @ np.linalg.solve(x * np.eye(6) - ad, bd) + dd for x in z])
+    model = identify(f, h, 6, sample_rate=fs)
+    assert match(model.poles(), np.linalg.eigvals(a)) < 1e-8
+    assert np.abs(model.response(f) - h).max() < 1e-8 * np.abs(h).max()
+    ad2, bd2, cd2, dd2, _ = scipy.signal.cont2discrete((model.a, model.b, model.c, model.d), 1 / fs, method="zoh")
+    h2 = np.stack([cd2 @ np.linalg.solve(x * np.eye(6) - ad2, bd2) + dd2 for x in z])
+    assert np.abs(h2 - h).max() < 1e-8 * np.abs(h).max()
+    assert match(identify(f, h, 6).poles(), np.linalg.eigvals(a)) > 1e-3
+    with pytest.raises(ValueError, match="Nyquist"):
+        identify(np.array([1.0, 200.0]), h[:2], 2, sample_rate=fs)
+
+
+def test_refinement_reaches_the_noise_and_its_uncertainties_hold():
+    """20 seeded noisy trials (1 % noise): nonlinear least squares brings the weighted
+    chi2 per point to the noise level and the poles closer to the truth; the true
+    frequencies lie within the reported standard uncertainty about 68 % of the time
+    and within two about 95 % (in most trials: the issue's criterion)."""
+    from sysid.refine import refine
+    inside1 = inside2 = total = closer = at_noise = 0
+    for seed in range(20):
+        a, b, c, d = structure(3, 1, 2, seed)
+        f = np.geomspace(0.5, 200.0, 300)
+        h = frequency_response(a, b, c, d, f)
+        rng = np.random.default_rng(100 + seed)
+        sigma = np.full(h.shape, 0.01)
+        noisy = h * (1 + sigma * (rng.normal(size=h.shape) + 1j * rng.normal(size=h.shape)) / np.sqrt(2))
+        first = identify(f, noisy, 6, uncertainty=sigma)
+        r = refine(first, f, noisy, sigma)
+        assert r.chi2_after <= r.chi2_before
+        at_noise += r.chi2_after < 1.2
+        closer += match(r.model.poles(), np.linalg.eigvals(a)) <= match(first.poles(), np.linalg.eigvals(a))
+        true = np.sort(np.abs(np.linalg.eigvals(a)))[::2] / (2 * np.pi)
+        for m in r.modes:
+            err = np.min(np.abs(true - m.frequency_hz))
+            total += 1
+            inside1 += err <= m.frequency_sigma_hz
+            inside2 += err <= 2 * m.frequency_sigma_hz
+    print(f"within 1 sigma {inside1}/{total}, within 2 sigma {inside2}/{total}, closer {closer}/20, "
+          f"at the noise level {at_noise}/20")
+    # a trial whose subspace start missed a mode stays in that local minimum
+    assert closer >= 17 and at_noise >= 18
+    assert 0.55 <= inside1 / total <= 0.85 and inside2 / total >= 0.85
+
+
+def test_cli_identify_refine_reports_uncertainties(tmp_path, capsys):
+    import json
+    import idworkbench as iw
+    from idworkbench.cli import main
+    from idworkbench.simulate import simulate_measurement
+    system = iw.build(iw.load_model("stanford_platform"))
+    data = simulate_measurement(system, list(system.actuators), list(system.sensors), band_hz=(2, 50),
+                                resolution_hz=0.25, averages=10, readout_noise=0.01, seed=1)
+    path = data.save(tmp_path / "m.h5")
+    assert main(["identify", str(path), "--order", "12", "--refine", "--json"]) == 0
+    out = json.loads(capsys.readouterr().out)
+    physical = [m for m in out["modes"] if m["physical"]]
+    # the platform's suspension modes, open loop (the x-y pair, 3 mHz apart, may merge)
+    assert len(physical) >= 5
+    assert all(m["frequency_sigma_hz"] is not None and 0 < m["frequency_sigma_hz"] < 0.05 * m["frequency_hz"]
+               for m in physical)
