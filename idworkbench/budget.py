@@ -32,13 +32,12 @@ top of the band down.
 from __future__ import annotations
 
 import json
-import tomllib
 from dataclasses import dataclass, field
 from pathlib import Path
 
 import numpy as np
 
-from .errors import ModelError
+from .errors import ModelError, read_toml
 from .signals import NoiseModel, System
 
 SOURCE_KEYS = {"inputs", "asd", "corner_hz", "slope", "file"}
@@ -260,12 +259,7 @@ def _spectrum(table: dict, key: str, source: str, folder: Path) -> Spectrum:
 def read_budget_spec(path: str | Path, system: System) -> BudgetSpec:
     path = Path(path)
     source = str(path)
-    try:
-        data = tomllib.loads(path.read_text())
-    except OSError as err:
-        raise ModelError(f"cannot read the budget: {err.strerror}", file=source) from err
-    except tomllib.TOMLDecodeError as err:
-        raise ModelError(f"not valid TOML: {err}", file=source) from err
+    data = read_toml(path, "budget")
     if "target" not in data:
         raise ModelError("missing", file=source, key="target", expected="an output name, e.g. tst_x")
     if not data.get("sources"):

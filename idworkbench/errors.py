@@ -36,3 +36,20 @@ class ModelError(ValueError):
         """The same error with location details filled in where they were missing."""
         return ModelError(self.message, key=self.key or key, file=self.file or file,
                           line=self.line or line, expected=self.expected)
+
+
+def read_toml(path, what: str) -> dict:
+    """A TOML file as a dict; unreadable or invalid files raise ModelError naming the
+    file (and the line, where TOML says it). ``what`` names the file's role."""
+    import re
+    import tomllib
+    from pathlib import Path
+    source = str(path)
+    try:
+        return tomllib.loads(Path(path).read_text())
+    except OSError as err:
+        raise ModelError(f"cannot read the {what}: {err.strerror}", file=source) from err
+    except tomllib.TOMLDecodeError as err:
+        match = re.search(r"line (\d+)", str(err))
+        raise ModelError(f"not valid TOML: {err}", file=source,
+                         line=int(match.group(1)) if match else None) from err

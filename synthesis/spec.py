@@ -23,12 +23,11 @@ performance outputs, measurements and controls, with their weights.
 
 from __future__ import annotations
 
-import tomllib
 from importlib import resources
 from dataclasses import dataclass, field
 from pathlib import Path
 
-from idworkbench.errors import ModelError
+from idworkbench.errors import ModelError, read_toml
 from idworkbench.filters import Filter
 from idworkbench.signals import System
 
@@ -88,12 +87,7 @@ def _weight(value, where: str, source: str) -> Filter:
 def read_spec(path: str | Path) -> Spec:
     path = Path(path)
     source = str(path)
-    try:
-        data = tomllib.loads(path.read_text())
-    except OSError as err:
-        raise ModelError(f"cannot read the specification: {err.strerror}", file=source) from err
-    except tomllib.TOMLDecodeError as err:
-        raise ModelError(f"not valid TOML: {err}", file=source) from err
+    data = read_toml(path, "specification")
     known = {"open", "measurements", "controls", "disturbances", "performance", "synthesis"}
     extra = set(data) - known
     if extra:
