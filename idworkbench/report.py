@@ -126,7 +126,10 @@ def model_section(report: Report, model, system, *, input: str | None = None, ou
         if system.loops:
             curves.append(system.transfer(input, output, f))
             labels.append("control laws closed")
-        s.figure(bode(f, curves, labels, title=f"{input} -> {output}"), f"Transfer function {input} to {output}.")
+        ins, outs = system.signals()
+        unit = lambda sigs, name: next((x.unit for x in sigs if x.name == name), "")
+        s.figure(bode(f, curves, labels, unit=f"{unit(outs, output)}/{unit(ins, input)}", title=f"{input} -> {output}"),
+                 f"Transfer function {input} to {output}.")
 
 
 def budget_section(report: Report, budget) -> None:
