@@ -353,11 +353,60 @@ def _split(om: np.ndarray, nk: int) -> tuple[np.ndarray, ...]:
     return om[:nk, :nk], om[:nk, nk:], om[nk:, :nk], om[nk:, nk:]
 
 
-def hinf_output_feedback(plant: GeneralizedPlant, *, relax: float = RELAX) -> Design:
+def hinf_output_feedback(plant: GeneralizedPlant, *, relax: float = RELAX,
+                         regularization: float = 1e-4) -> Design:
     """Full-order H-infinity output feedback, gamma minimized in the elimination form.
 
-    The recovered controller is certified for gamma_bound <= (1 + relax) gamma_optimal."""
+    The recovered controller is certified for gamma_bound <= (1 + relax) gamma_optimal.
+    When a singular plant defeats the solver (no noise on some measurement, an
+    unpenalized control: the infimum needs unbounded gains), the plant is regularized
+    (``regularization`` times its own scale of noise on every measurement and state, and
+    of penalty on every control and state), solved, and the controller verified on the
+    original plant: the regularized closed loop contains the original one, so its bound
+    holds for it."""
     _require(plant)
+    try:
+        return _hinf_exact(plant, relax)
+    except (SynthesisError, np.linalg.LinAlgError) as err:
+        if not regularization:
+            raise
+        first = err
+    t0 = time.perf_counter()
+    eps = regularization * max(np.linalg.norm(np.hstack([plant.C1, plant.D12]), 2),
+                               np.linalg.norm(np.vstack([plant.B1, plant.D21]), 2), 1e-300)
+    try:
+        d = _hinf_exact(_regularized(plant, eps), relax)
+    except (SynthesisError, np.linalg.LinAlgError):
+        raise first from None
+    k = Controller(d.controller.A, d.controller.B, d.controller.C, d.controller.D,
+                   plant.measurements, plant.controls)
+    check = verify(plant, k)
+    if not (check.stable and check.hinf <= d.gamma_bound * (1 + 1e-6)):
+        raise first
+    return Design(k, "hinf", d.method + ", regularized", d.gamma_bound, d.gamma_optimal, [check],
+                  time.perf_counter() - t0,
+                  [f"solved regularized with eps = {eps:.3g} (the exact problem: {first})"])
+
+
+def _regularized(p: GeneralizedPlant, eps: float) -> GeneralizedPlant:
+    """The plant with eps of noise on every measurement and state and eps of penalty on
+    every control and state: regular for every method, and its closed loop holds the
+    original one as a sub-block (so its norm bounds the original's)."""
+    n, nw, nu, nz, ny = p.sizes
+    z = np.zeros
+    b1 = np.hstack([p.B1, z((n, ny)), eps * np.eye(n)])
+    d21 = np.hstack([p.D21, eps * np.eye(ny), z((ny, n))])
+    c1 = np.vstack([p.C1, z((nu, n)), eps * np.eye(n)])
+    d12 = np.vstack([p.D12, eps * np.eye(nu), z((n, nu))])
+    d11 = np.zeros((nz + nu + n, nw + ny + n))
+    d11[:nz, :nw] = p.D11
+    return GeneralizedPlant(p.A, b1, p.B2, c1, p.C2, d11, d12, d21, p.D22,
+                            p.disturbances + tuple(f"eps_y{i}" for i in range(ny)) + tuple(f"eps_x{i}" for i in range(n)),
+                            p.controls, p.performance + tuple(f"eps_u{i}" for i in range(nu)) + tuple(f"eps_x{i}" for i in range(n)),
+                            p.measurements, name=f"{p.name}_regularized")
+
+
+def _hinf_exact(plant: GeneralizedPlant, relax: float) -> Design:
     t0 = time.perf_counter()
     cond = _condition(plant)
     p = cond.plant
@@ -420,6 +469,10 @@ def hinf_output_feedback(plant: GeneralizedPlant, *, relax: float = RELAX) -> De
             raise SynthesisError(f"{plant.name}: the LMI solutions are too inaccurate to give a "
                                  f"stabilizing controller (LMI optimum {g_opt:.6g}; a numerically "
                                  "hard plant: try other weights or a reduced plant)")
+        if design.gamma_achieved > design.gamma_bound * (1 + 1e-6):
+            raise SynthesisError(f"{plant.name}: the recovered controller achieves "
+                                 f"{design.gamma_achieved:.6g}, above its bound {design.gamma_bound:.6g} "
+                                 "(the LMI solution is inaccurate)")
         return design
     return Design(k, "hinf", "output feedback LMI, elimination form", g_bound, g_opt,
                   [check], time.perf_counter() - t0, notes)
