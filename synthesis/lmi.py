@@ -372,16 +372,20 @@ def hinf_output_feedback(plant: GeneralizedPlant, *, relax: float = RELAX,
             raise
         first = err
     t0 = time.perf_counter()
-    eps = regularization * max(np.linalg.norm(np.hstack([plant.C1, plant.D12]), 2),
-                               np.linalg.norm(np.vstack([plant.B1, plant.D21]), 2), 1e-300)
-    try:
-        d = _hinf_exact(_regularized(plant, eps), relax)
-    except (SynthesisError, np.linalg.LinAlgError):
-        raise first from None
-    k = Controller(d.controller.A, d.controller.B, d.controller.C, d.controller.D,
-                   plant.measurements, plant.controls)
-    check = verify(plant, k)
-    if not (check.stable and check.hinf <= d.gamma_bound * (1 + 1e-6)):
+    scale = max(np.linalg.norm(np.hstack([plant.C1, plant.D12]), 2),
+                np.linalg.norm(np.vstack([plant.B1, plant.D21]), 2), 1e-300)
+    # the least regularization that the solver gets through, up to a hundredfold
+    for eps in scale * regularization * np.array([1.0, 10.0, 100.0]):
+        try:
+            d = _hinf_exact(_regularized(plant, eps), relax)
+        except (SynthesisError, np.linalg.LinAlgError):
+            continue
+        k = Controller(d.controller.A, d.controller.B, d.controller.C, d.controller.D,
+                       plant.measurements, plant.controls)
+        check = verify(plant, k)
+        if check.stable and check.hinf <= d.gamma_bound * (1 + 1e-6):
+            break
+    else:
         raise first
     return Design(k, "hinf", d.method + ", regularized", d.gamma_bound, d.gamma_optimal, [check],
                   time.perf_counter() - t0,
