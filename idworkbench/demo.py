@@ -73,8 +73,7 @@ def run(out: Path, progress=None) -> Path:
         model, _ = fit_effects(model, data, [result.best.effect])
     print("  chi2 per point: " + " -> ".join(f"{h['chi2_after']:.3g}" for h in model.history) + " (noise ~1)")
     comparison_section(report, first, diagnoses[0], model.history)
-    report.sections[-1].text("Effects added: " + "; ".join(h["effects"] if isinstance(h.get("effects"), str)
-                                                          else str(h.get("effects", "")) for h in model.history))
+    report.sections[-1].text("Effects added: " + ", ".join(n for h in model.history for n in h.get("effects", [])))
 
     step(3, "a measurement model identified from the same data")
     from sysid.subspace import modal_parameters, stabilization

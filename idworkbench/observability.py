@@ -150,7 +150,7 @@ def reachability(system: System, *, rank_tol: float = RANK_TOL, weak: float = WE
         for k, r in enumerate(members):         # unit modal mass
             pos = v[:n, k]
             v[:, k] /= np.sqrt(abs(np.conj(pos) @ mech.mass @ pos))
-        w = vl[:, members] * 0
+        w = np.zeros_like(v)
         for k, r in enumerate(members):
             w[:, k] = vl[:, r] / np.conj(np.conj(vl[:, r]) @ v[:, k])     # w' v = 1
         m = len(members)

@@ -7,9 +7,12 @@ Methods (all minimize the objective directly, no bisection):
   for the whole set.
 - :func:`hinf_output_feedback`: full-order dynamic output feedback in the *elimination*
   form of Gahinet & Apkarian (1994): only the two Lyapunov blocks R and S are variables,
-  which is what makes 50 to 100 states tractable. The controller is recovered afterwards
-  from a closed-loop Lyapunov matrix built with well-conditioned factors of I - S R,
-  by a second LMI in the controller matrices alone.
+  the cheapest form (one SDP takes 43 s at 40 states with Clarabel; larger plants are
+  reduced or split by :mod:`synthesis.design`). The controller is recovered afterwards
+  from a closed-loop Lyapunov matrix built with well-conditioned factors of I - S R, by
+  the explicit formula of Skelton, Iwasaki & Grigoriadis; when the plant leaves too
+  little margin for it, the full SGC change of variables is solved instead, and a
+  singular plant the exact LMIs defeat is solved regularized.
 - :func:`h2_output_feedback` and :func:`mixed_output_feedback`: the change of variables
   of Scherer, Gahinet & Chilali (1997) (X, Y, A^, B^, C^, D^), where several objectives
   can share one controller.
@@ -18,9 +21,10 @@ Methods (all minimize the objective directly, no bisection):
   (V-K iteration, each step an LMI, the worst-case bound never increases), started
   from the nominal design.
 
-Every method conditions the plant first (state balancing and a time scaling that puts
-the plant's frequencies near 1 rad/s; the H-infinity and H2 norms do not change) and
-returns a :class:`Design` whose controller is for the original plant.
+Every method conditions the plant first (a time scaling that puts the plant's
+frequencies near 1 rad/s, and for a single plant a state balancing; the H-infinity norm
+does not change, the H2 bound is corrected) and returns a :class:`Design` whose
+controller is for the original plant.
 """
 
 from __future__ import annotations
@@ -38,7 +42,7 @@ from .verify import Controller, Verification, verify
 
 SOLVER = dict(solver=cp.CLARABEL, tol_gap_abs=1e-9, tol_gap_rel=1e-9, tol_feas=1e-9,
               tol_infeas_abs=1e-9, tol_infeas_rel=1e-9, max_iter=400,
-              direct_solve_method="faer")    # supernodal, multithreaded: 1.2x at 30-40 states
+              direct_solve_method="faer")    # supernodal, multithreaded: 1.2x faster at 30 states
 STRICT = 1e-7           # margin on strict inequalities, relative to the conditioned plant
 RELAX = 2e-3            # the recovered controller's bound may exceed the optimum by this
 
@@ -63,7 +67,7 @@ class Design:
     @property
     def gamma_achieved(self) -> float:
         """The worst achieved closed-loop norm over the plants, recomputed independently."""
-        key = "h2" if self.objective == "h2" else "hinf"
+        key = "h2" if self.objective in ("h2", "mixed") else "hinf"     # what gamma_bound bounds
         return max(getattr(v, key) for v in self.verification)
 
     @property
@@ -110,11 +114,13 @@ def _condition(plant: GeneralizedPlant) -> _Conditioned:
     ev = ev[ev > 0]
     alpha = float(np.exp(np.mean(np.log(ev)))) if len(ev) else 1.0
     alpha = 2.0 ** np.round(np.log2(alpha))
-    # s = alpha s_new: A/alpha; to keep the norm the input matrices take 1/sqrt(alpha)
-    # and the output matrices sqrt(alpha), which a further state scaling makes B/alpha, C
-    p = balanced._replace(A=balanced.A / alpha, B1=balanced.B1 / alpha, B2=balanced.B2 / alpha,
-                          D22=np.zeros_like(plant.D22))
-    return _Conditioned(p, alpha)
+    return _Conditioned(_time_scaled(balanced, alpha), alpha)
+
+
+def _time_scaled(p: GeneralizedPlant, alpha: float) -> GeneralizedPlant:
+    """P(alpha s) with D22 set to zero (the controller's D22 shift is undone afterwards):
+    A / alpha, B / alpha, C unchanged."""
+    return p._replace(A=p.A / alpha, B1=p.B1 / alpha, B2=p.B2 / alpha, D22=np.zeros_like(p.D22))
 
 
 def _undo_d22(k: Controller, d22: np.ndarray) -> Controller:
@@ -176,7 +182,7 @@ def _state_feedback(plants, objective: str) -> Design:
     t0 = time.perf_counter()
     # one common state basis is needed for a common X: time-scale by the first plant only
     alpha = _condition(plants[0]).time_scale
-    scaled = [p._replace(A=p.A / alpha, B1=p.B1 / alpha, B2=p.B2 / alpha) for p in plants]
+    scaled = [_time_scaled(p, alpha) for p in plants]
     n, nw, nu, nz, ny = scaled[0].sizes
     x = cp.Variable((n, n), symmetric=True)
     w = cp.Variable((nu, n))
@@ -654,8 +660,7 @@ def robust_output_feedback(plants: Sequence[GeneralizedPlant], *, iterations: in
     # a common time scale and state basis for all plants (the controller is shared)
     cond = _condition(plants[0])
     alpha = cond.time_scale
-    scaled = [q._replace(A=q.A / alpha, B1=q.B1 / alpha, B2=q.B2 / alpha, D22=np.zeros_like(q.D22))
-              for q in plants]
+    scaled = [_time_scaled(q, alpha) for q in plants]
     if start is None:
         start = hinf_output_feedback(plants[0]).controller
     start = _undo_d22(start, -plants[0].D22)        # designed for D22 = 0
