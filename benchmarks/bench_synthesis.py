@@ -1,21 +1,27 @@
-"""Synthesis against plant size: LMI state feedback and output feedback (ours), dkpy's
-HinfSynLmi and the Riccati method (slycot through python-control) on the same random
-plants in the same run. Achieved closed-loop norms are recomputed independently.
+"""Synthesis against plant size: LMI state feedback and output feedback (ours, full
+order and through :func:`synthesis.design.synthesize`, which reduces plants above 30
+states and verifies on the full plant), dkpy's HinfSynLmi and the Riccati method
+(slycot through python-control), on the same random plants in the same run.
 
-    python benchmarks/bench_synthesis.py [SIZES ...]      (default 4 10 20 30 40)
+    python benchmarks/bench_synthesis.py [--limit SECONDS] [--full-max N] [SIZES ...]
+
+(default sizes 10 20 30 40 50 100, limit 600 s per method and plant, full-order
+output feedback up to 40 states). Every method runs in a child process of its own,
+so its time limit can be enforced and its peak memory measured. Achieved closed-loop
+norms are recomputed independently (Hamiltonian method) on the full plant; "vs
+Riccati" is the achieved norm over the Riccati controller's achieved norm.
 """
 
 from __future__ import annotations
 
+import multiprocessing as mp
 import resource
 import sys
 import time
 import warnings
 
-import control
 import numpy as np
 
-from synthesis.lmi import hinf_output_feedback, hinf_state_feedback
 from synthesis.plant import GeneralizedPlant
 from synthesis.verify import Controller, verify
 
@@ -30,33 +36,96 @@ def random_plant(n: int, seed: int) -> GeneralizedPlant:
         D12=np.vstack([np.zeros((1, 2)), np.eye(2)]), D21=np.hstack([np.zeros((2, 1)), np.eye(2)])))
 
 
-def timed(fn):
+def _state_feedback(p):
+    from synthesis.lmi import hinf_state_feedback
+    d = hinf_state_feedback(p)
+    return d.gamma_achieved, ""
+
+
+def _output_feedback(p):
+    from synthesis.lmi import hinf_output_feedback
+    d = hinf_output_feedback(p)
+    return d.gamma_achieved, f"bound {d.gamma_bound:.6g}"
+
+
+def _design(p):
+    from synthesis.design import synthesize
+    d = synthesize(p)
+    reduced = [n.split(";")[0].split(": ", 1)[1] for n in d.notes if "balanced truncation" in n]
+    return d.gamma_achieved, f"bound {d.gamma_bound:.6g}" + (f"; {reduced[0]}" if reduced else "")
+
+
+def _riccati(p):
+    import control
+    k, *_ = control.hinfsyn(p.statespace(), p.sizes[4], p.sizes[2])
+    return verify(p, Controller(k.A, k.B, k.C, k.D)).hinf, ""
+
+
+def _dkpy(p):
+    import dkpy
+    k, *_ = dkpy.HinfSynLmi().synthesize(p.statespace(), p.sizes[4], p.sizes[2])
+    if k is None:
+        return float("nan"), "no controller returned"
+    return verify(p, Controller(k.A, k.B, k.C, k.D)).hinf, ""
+
+
+METHODS = {"LMI state feedback": _state_feedback, "LMI output feedback, full order": _output_feedback,
+           "LMI output feedback, synthesize": _design, "Riccati (slycot)": _riccati,
+           "dkpy HinfSynLmi": _dkpy}
+
+
+def _child(method: str, n: int, queue) -> None:
+    warnings.simplefilter("ignore")
+    p = random_plant(n, n)
     t0 = time.perf_counter()
-    out = fn()
-    return out, time.perf_counter() - t0
+    try:
+        achieved, note = METHODS[method](p)
+    except Exception as err:      # a peer's failure is a result of the benchmark
+        achieved, note = float("nan"), f"failed: {type(err).__name__}: {str(err)[:120]}"
+    queue.put((time.perf_counter() - t0, achieved, note,
+               resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1e6))
+
+
+def run(method: str, n: int, limit: float):
+    """(seconds, achieved norm, note, peak RSS GB) of one method on one plant."""
+    queue = mp.get_context("fork").Queue()
+    proc = mp.get_context("fork").Process(target=_child, args=(method, n, queue))
+    t0 = time.perf_counter()
+    proc.start()
+    proc.join(limit)
+    if proc.is_alive():
+        proc.kill()
+        proc.join()
+        return time.perf_counter() - t0, float("nan"), f"stopped at the {limit:g} s limit", float("nan")
+    return queue.get() if not queue.empty() else (float("nan"), float("nan"), "crashed", float("nan"))
 
 
 def main() -> None:
-    warnings.simplefilter("ignore")
-    sizes = [int(s) for s in sys.argv[1:]] or [4, 10, 20, 30, 40]
-    print(f"{'n':>4} {'SF s':>7} {'OF s':>7} {'OF achieved':>12} {'Riccati ach':>12} {'ratio':>8} "
-          f"{'Ric s':>7} {'dkpy ach':>10} {'dkpy s':>8} {'dkpy/ours':>9} {'max RSS GB':>10}")
+    args = sys.argv[1:]
+    opts = {"--limit": 600.0, "--full-max": 40}
+    for key in list(opts):
+        if key in args:
+            k = args.index(key)
+            opts[key] = type(opts[key])(args[k + 1])
+            del args[k:k + 2]
+    sizes = [int(s) for s in args] or [10, 20, 30, 40, 50, 100]
+    print(f"{'n':>4}  {'method':<33} {'time s':>8} {'achieved':>11} {'vs Riccati':>10} "
+          f"{'peak GB':>8}  notes")
     for n in sizes:
-        p = random_plant(n, n)
-        _, t_sf = timed(lambda: hinf_state_feedback(p))
-        ours, t_of = timed(lambda: hinf_output_feedback(p))
-        (k, *_), t_ric = timed(lambda: control.hinfsyn(p.statespace(), 2, 2))
-        ric = verify(p, Controller(k.A, k.B, k.C, k.D)).hinf
-        try:
-            import dkpy
-            (kd, *_), t_dk = timed(lambda: dkpy.HinfSynLmi().synthesize(p.statespace(), 2, 2))
-            dk = verify(p, Controller(kd.A, kd.B, kd.C, kd.D)).hinf if kd is not None else float("nan")
-        except ImportError:
-            dk, t_dk = float("nan"), float("nan")
-        rss = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1e6
-        print(f"{n:>4} {t_sf:>7.2f} {t_of:>7.2f} {ours.gamma_achieved:>12.6g} {ric:>12.6g} "
-              f"{ours.gamma_achieved / ric:>8.5f} {t_ric:>7.2f} {dk:>10.6g} {t_dk:>8.2f} {t_dk / t_of:>9.2f} {rss:>10.2f}",
-              flush=True)
+        rows = {}
+        for method in METHODS:
+            if method.endswith("full order") and n > opts["--full-max"]:
+                continue
+            if method.endswith("synthesize") and n <= 30:
+                continue          # the same as the full-order design
+            rows[method] = run(method, n, opts["--limit"])
+        ric = rows["Riccati (slycot)"][1]
+        ours = rows.get("LMI output feedback, full order", rows.get("LMI output feedback, synthesize"))
+        for method, (t, ach, note, rss) in rows.items():
+            if method == "dkpy HinfSynLmi" and ours is not None:
+                note = (note + "; " if note else "") + f"time / ours {t / ours[0]:.2f}"
+            print(f"{n:>4}  {method:<33} {t:>8.2f} {ach:>11.7g} {ach / ric:>10.5f} {rss:>8.2f}  {note}",
+                  flush=True)
 
 
 if __name__ == "__main__":

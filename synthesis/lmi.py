@@ -11,8 +11,10 @@ Methods (all minimize the objective directly, no bisection):
   reduced or split by :mod:`synthesis.design`). The controller is recovered afterwards
   from a closed-loop Lyapunov matrix built with well-conditioned factors of I - S R, by
   the explicit formula of Skelton, Iwasaki & Grigoriadis; when the plant leaves too
-  little margin for it, the full SGC change of variables is solved instead, and a
-  singular plant the exact LMIs defeat is solved regularized.
+  little margin for it, the full SGC change of variables is solved instead (its
+  centring stepping up to 10 % above the optimum for singular plants, whose infimum
+  needs unbounded gains); a plant that defeats this is solved again without Clarabel's
+  chordal decomposition, and then regularized.
 - :func:`h2_output_feedback` and :func:`mixed_output_feedback`: the change of variables
   of Scherer, Gahinet & Chilali (1997) (X, Y, A^, B^, C^, D^), where several objectives
   can share one controller.
@@ -43,6 +45,10 @@ from .verify import Controller, Verification, verify
 SOLVER = dict(solver=cp.CLARABEL, tol_gap_abs=1e-9, tol_gap_rel=1e-9, tol_feas=1e-9,
               tol_infeas_abs=1e-9, tol_infeas_rel=1e-9, max_iter=400,
               direct_solve_method="faer")    # supernodal, multithreaded: 1.2x faster at 30 states
+# Clarabel's chordal decomposition splits the coupling LMI [R I; I S] (1.4x faster at 30
+# states), but on some singular plants its completed solution is far off (COMPleib TF2:
+# an optimum of 735 where every controller achieves 5200): the careful retry goes without.
+CAREFUL = dict(chordal_decomposition_enable=False)
 STRICT = 1e-7           # margin on strict inequalities, relative to the conditioned plant
 RELAX = 2e-3            # the recovered controller's bound may exceed the optimum by this
 
@@ -133,8 +139,10 @@ def _undo_d22(k: Controller, d22: np.ndarray) -> Controller:
                       k.C - k.D @ d22 @ m @ k.C, k.D @ m, k.inputs, k.outputs)
 
 
-def _solve(problem: cp.Problem, what: str, plant: GeneralizedPlant, accuracy: float = 1e-9) -> None:
+def _solve(problem: cp.Problem, what: str, plant: GeneralizedPlant, accuracy: float = 1e-9,
+           careful: bool = False) -> None:
     settings = {k: (accuracy if k.startswith("tol") else v) for k, v in SOLVER.items()}
+    settings.update(CAREFUL if careful else {})
     try:
         problem.solve(**settings)
     except cp.error.SolverError as err:
@@ -363,27 +371,37 @@ def hinf_output_feedback(plant: GeneralizedPlant, *, relax: float = RELAX,
                          regularization: float = 1e-4) -> Design:
     """Full-order H-infinity output feedback, gamma minimized in the elimination form.
 
-    The recovered controller is certified for gamma_bound <= (1 + relax) gamma_optimal.
-    When a singular plant defeats the solver (no noise on some measurement, an
-    unpenalized control: the infimum needs unbounded gains), the plant is regularized
+    The recovered controller is certified for gamma_bound <= (1 + relax) gamma_optimal
+    (up to 10 % above it for singular plants, said in the notes). A plant that defeats
+    this is solved again without chordal decomposition. When a singular plant still
+    defeats the solver (no noise on some measurement, an unpenalized control: the
+    infimum needs unbounded gains), the plant is regularized
     (``regularization`` times its own scale of noise on every measurement and state, and
     of penalty on every control and state), solved, and the controller verified on the
     original plant: the regularized closed loop contains the original one, so its bound
     holds for it."""
     _require(plant)
+    t0 = time.perf_counter()
     try:
         return _hinf_exact(plant, relax)
     except (SynthesisError, np.linalg.LinAlgError) as err:
-        if not regularization:
-            raise
         first = err
-    t0 = time.perf_counter()
+    try:
+        d = _hinf_exact(plant, relax, careful=True)
+        d.notes.insert(0, f"solved without chordal decomposition (with it: {first})")
+        d.solve_time_s = time.perf_counter() - t0
+        return d
+    except (SynthesisError, np.linalg.LinAlgError):
+        if not regularization:
+            raise first
     scale = max(np.linalg.norm(np.hstack([plant.C1, plant.D12]), 2),
                 np.linalg.norm(np.vstack([plant.B1, plant.D21]), 2), 1e-300)
-    # the least regularization that the solver gets through, up to a hundredfold
-    for eps in scale * regularization * np.array([1.0, 10.0, 100.0]):
+    # the least regularization that the solver gets through, up to a hundredfold; on the
+    # measurements and controls alone first (the state terms add 2n channels: IH's
+    # largest LMI grows from 64 rows to 106)
+    for states, eps in [(st, scale * regularization * f) for st in (False, True) for f in (1.0, 10.0, 100.0)]:
         try:
-            d = _hinf_exact(_regularized(plant, eps), relax)
+            d = _hinf_exact(_regularized(plant, eps, states), relax, careful=True)
         except (SynthesisError, np.linalg.LinAlgError):
             continue
         k = Controller(d.controller.A, d.controller.B, d.controller.C, d.controller.D,
@@ -395,28 +413,31 @@ def hinf_output_feedback(plant: GeneralizedPlant, *, relax: float = RELAX,
         raise first
     return Design(k, "hinf", d.method + ", regularized", d.gamma_bound, d.gamma_optimal, [check],
                   time.perf_counter() - t0,
-                  [f"solved regularized with eps = {eps:.3g} (the exact problem: {first})"])
+                  [f"solved regularized with eps = {eps:.3g} on the measurements and controls"
+                   + " and the states" * states + f" (the exact problem: {first})"])
 
 
-def _regularized(p: GeneralizedPlant, eps: float) -> GeneralizedPlant:
-    """The plant with eps of noise on every measurement and state and eps of penalty on
-    every control and state: regular for every method, and its closed loop holds the
-    original one as a sub-block (so its norm bounds the original's)."""
+def _regularized(p: GeneralizedPlant, eps: float, states: bool) -> GeneralizedPlant:
+    """The plant with eps of noise on every measurement and eps of penalty on every
+    control (D12, D21 of full rank), and with ``states`` also on every state (no
+    imaginary-axis zeros left either); its closed loop holds the original one as a
+    sub-block, so its norm bounds the original's."""
     n, nw, nu, nz, ny = p.sizes
+    k = n if states else 0
     z = np.zeros
-    b1 = np.hstack([p.B1, z((n, ny)), eps * np.eye(n)])
-    d21 = np.hstack([p.D21, eps * np.eye(ny), z((ny, n))])
-    c1 = np.vstack([p.C1, z((nu, n)), eps * np.eye(n)])
-    d12 = np.vstack([p.D12, eps * np.eye(nu), z((n, nu))])
-    d11 = np.zeros((nz + nu + n, nw + ny + n))
+    b1 = np.hstack([p.B1, z((n, ny)), eps * np.eye(n, k)])
+    d21 = np.hstack([p.D21, eps * np.eye(ny), z((ny, k))])
+    c1 = np.vstack([p.C1, z((nu, n)), eps * np.eye(k, n)])
+    d12 = np.vstack([p.D12, eps * np.eye(nu), z((k, nu))])
+    d11 = np.zeros((nz + nu + k, nw + ny + k))
     d11[:nz, :nw] = p.D11
     return GeneralizedPlant(p.A, b1, p.B2, c1, p.C2, d11, d12, d21, p.D22,
-                            p.disturbances + tuple(f"eps_y{i}" for i in range(ny)) + tuple(f"eps_x{i}" for i in range(n)),
-                            p.controls, p.performance + tuple(f"eps_u{i}" for i in range(nu)) + tuple(f"eps_x{i}" for i in range(n)),
+                            p.disturbances + tuple(f"eps_y{i}" for i in range(ny)) + tuple(f"eps_x{i}" for i in range(k)),
+                            p.controls, p.performance + tuple(f"eps_u{i}" for i in range(nu)) + tuple(f"eps_x{i}" for i in range(k)),
                             p.measurements, name=f"{p.name}_regularized")
 
 
-def _hinf_exact(plant: GeneralizedPlant, relax: float) -> Design:
+def _hinf_exact(plant: GeneralizedPlant, relax: float, careful: bool = False) -> Design:
     t0 = time.perf_counter()
     cond = _condition(plant)
     p = cond.plant
@@ -425,7 +446,7 @@ def _hinf_exact(plant: GeneralizedPlant, relax: float) -> Design:
     s = cp.Variable((n, n), symmetric=True)
     g = cp.Variable()
     _solve(cp.Problem(cp.Minimize(g), _elimination_lmis(p, r, s, g)),
-           "H-infinity output feedback (elimination)", plant)
+           "H-infinity output feedback (elimination)", plant, careful=careful)
     g_opt = float(g.value)
     g_bound = g_opt * (1 + relax)
     t = _contragredient(r.value, s.value)
@@ -454,7 +475,7 @@ def _hinf_exact(plant: GeneralizedPlant, relax: float) -> Design:
     cons = _elimination_lmis(p, r, s, g_mid, margin) + [r << cap * np.eye(n), s << cap * np.eye(n)]
     try:
         _solve(cp.Problem(cp.Maximize(margin), cons), "H-infinity output feedback (centering)", plant,
-               accuracy=1e-7)
+               accuracy=1e-7, careful=careful)
         om = _controller_explicit(p, _lyapunov_from(r.value, s.value), n, g_bound)
         k = cond.controller(Controller(*_split(om, n)), plant)
         check = verify(plant, k)
@@ -465,14 +486,7 @@ def _hinf_exact(plant: GeneralizedPlant, relax: float) -> Design:
         # the formula: then the full change of variables (X, Y and the controller's
         # transformed matrices, n^2 more variables) recovers the controller exactly
         notes.append("the elimination form lacked margin: solved in the full change of variables")
-        # singular problems (D21 = 0 and the like) attain their infimum only with
-        # unbounded gains: step further from it until the controller is sound
-        for step in (relax, 1e-2, 5e-2):
-            design = _hinf_full(plant, cond, step)
-            if design.stable and design.gamma_achieved <= design.gamma_bound * (1 + 1e-6):
-                break
-        if step != relax:
-            notes.append(f"bound relaxed to {100 * step / 2:g} % above the optimum for a sound controller")
+        design = _hinf_full(plant, cond, relax, careful)
         design.notes[:0] = notes
         design.solve_time_s = time.perf_counter() - t0
         if not design.stable:
@@ -488,11 +502,14 @@ def _hinf_exact(plant: GeneralizedPlant, relax: float) -> Design:
                   [check], time.perf_counter() - t0, notes)
 
 
-def _hinf_full(plant: GeneralizedPlant, cond: "_Conditioned", relax: float = RELAX) -> Design:
+def _hinf_full(plant: GeneralizedPlant, cond: "_Conditioned", relax: float = RELAX,
+               careful: bool = False) -> Design:
     """H-infinity output feedback in the change of variables of SGC (1997): gamma
     minimized, then the variables re-centred at (1 + relax/2) gamma with the largest
     margin (so the recovered controller's certificate does not rest on the solver's
-    last digits)."""
+    last digits). Singular problems (D21 = 0 and the like) attain their infimum only
+    with unbounded gains: the centring steps further from it, up to 10 %, until the
+    controller is sound."""
     t0 = time.perf_counter()
     p = cond.plant
     n, nw, nu, nz, ny = p.sizes
@@ -501,19 +518,30 @@ def _hinf_full(plant: GeneralizedPlant, cond: "_Conditioned", relax: float = REL
     big_x = _sgc_blocks(p, v, [0], [0])[4]
     cons = _sgc_hinf(p, v, list(range(nw)), list(range(nz)), g)
     _solve(cp.Problem(cp.Minimize(g), cons + [_sym(big_x) >> STRICT * np.eye(2 * n)]),
-           "H-infinity output feedback (full form)", plant)
+           "H-infinity output feedback (full form)", plant, careful=careful)
     g_opt = float(g.value)
-    g_bound = g_opt * (1 + relax / 2)
     cap = 10 * max(np.linalg.norm(v["X"].value, 2), np.linalg.norm(v["Y"].value, 2), 1.0)
-    margin = cp.Variable()
-    cons = _sgc_hinf(p, v, list(range(nw)), list(range(nz)), g_bound, margin)
-    cons += [_sym(big_x) >> margin * np.eye(2 * n), v["X"] << cap * np.eye(n), v["Y"] << cap * np.eye(n),
-             margin <= 1.0]
-    _solve(cp.Problem(cp.Maximize(margin), cons), "H-infinity output feedback (full form, centring)",
-           plant, accuracy=1e-7)
-    k = cond.controller(_sgc_controller(p, v), plant)
+    for step in (relax, 1e-2, 5e-2, 0.2):
+        g_bound = g_opt * (1 + step / 2)
+        margin = cp.Variable()
+        cons = _sgc_hinf(p, v, list(range(nw)), list(range(nz)), g_bound, margin)
+        cons += [_sym(big_x) >> margin * np.eye(2 * n), v["X"] << cap * np.eye(n),
+                 v["Y"] << cap * np.eye(n), margin <= 1.0]
+        try:
+            _solve(cp.Problem(cp.Maximize(margin), cons), "H-infinity output feedback (full form, centring)",
+                   plant, accuracy=1e-7, careful=careful)
+            k = cond.controller(_sgc_controller(p, v), plant)
+        except (SynthesisError, np.linalg.LinAlgError):
+            if step == 0.2:
+                raise
+            continue
+        check = verify(plant, k)
+        if check.stable and check.hinf <= g_bound * (1 + 1e-6):
+            break
+    notes = [f"bound relaxed to {100 * step / 2:g} % above the optimum for a sound controller"] \
+        if step != relax else []
     return Design(k, "hinf", "output feedback LMI, SGC change of variables", g_bound, g_opt,
-                  [verify(plant, k)], time.perf_counter() - t0)
+                  [check], time.perf_counter() - t0, notes)
 
 
 # ---------------------------------------------------------------------------------------

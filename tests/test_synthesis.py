@@ -176,6 +176,19 @@ def test_compleib_singular_plants(shared, name):
     assert d.stable and d.gamma_achieved <= d.gamma_bound * (1 + 1e-6)
 
 
+def test_singular_plants_that_need_the_careful_fallbacks(shared):
+    """TF2 (an imaginary-axis zero of P21): with chordal decomposition Clarabel returns an
+    optimum near 750 that no controller reaches (they achieve 5200); the retry without it
+    gives a sound bound. NN3 (D12 = D21 = 0): the controller is sound only 10 % above
+    the infimum, which the bound then says."""
+    tf2 = synthesize(load_plant(shared / "data" / "compleib" / "TF2.npz"))
+    assert tf2.stable and tf2.gamma_achieved <= tf2.gamma_bound * (1 + 1e-6)
+    assert tf2.gamma_bound > 4000 and any("chordal" in n for n in tf2.notes)
+    nn3 = synthesize(load_plant(shared / "data" / "compleib" / "NN3.npz"))
+    assert nn3.stable and nn3.gamma_achieved <= nn3.gamma_bound * (1 + 1e-6)
+    assert nn3.gamma_bound <= 1.1 * nn3.gamma_optimal * (1 + 1e-9)
+
+
 def test_against_dkpy(shared):
     dkpy = pytest.importorskip("dkpy")
     plants = [load_plant(shared / "data" / "compleib" / f"{n}.npz") for n in ("HE5", "AC2", "REA1", "DIS1")]
