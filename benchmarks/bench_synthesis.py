@@ -97,7 +97,9 @@ def run(method: str, n: int, limit: float):
         proc.kill()
         proc.join()
         return time.perf_counter() - t0, float("nan"), f"stopped at the {limit:g} s limit", float("nan")
-    return queue.get() if not queue.empty() else (float("nan"), float("nan"), "crashed", float("nan"))
+    if queue.empty():         # -9 with no limit reached: the kernel's out-of-memory killer, as a rule
+        return time.perf_counter() - t0, float("nan"), f"died (exit code {proc.exitcode})", float("nan")
+    return queue.get()
 
 
 def main() -> None:

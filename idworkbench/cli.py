@@ -294,12 +294,15 @@ def _time_series_transfer(args):
 
 def _synthesize(args) -> int:
     from pathlib import Path
-    from synthesis.design import synthesize
+    from synthesis.design import synthesize, synthesize_robust
     from synthesis.export import discretize, write_controller, write_foton
+    from synthesis.lmi import SynthesisError
+    from synthesis.verify import verify
     from synthesis.plant import load_plant
     from synthesis.spec import builtin_spec, read_spec
     target = Path(args.plant)
     spec = None
+    plants = []
     if target.suffix in (".npz", ".json"):
         plant = load_plant(target)
     else:
@@ -309,12 +312,29 @@ def _synthesize(args) -> int:
             raise ModelError("a model needs a synthesis specification", file=args.plant,
                              expected="--spec FILE (see synthesis.spec for the format)")
         spec = read_spec(spec_path)
-        plant = spec.plant(build(model), name=model.name)
+        plants = spec.plants(model) if spec.robust else [spec.plant(build(model), name=model.name)]
+        plant = plants[0]
     objective = args.objective or (spec.objective if spec else "hinf")
     gamma_max = args.gamma_max if args.gamma_max is not None else (spec.gamma_max if spec else None)
-    design = synthesize(plant, objective, gamma_max=gamma_max,
-                        max_states=spec.max_states if spec else 30)
+    max_states = spec.max_states if spec else 30
+    design = synthesize(plant, objective, gamma_max=gamma_max, max_states=max_states)
+    robust_error = None
+    if len(plants) > 1:
+        if objective != "hinf":
+            raise ModelError("a [robust] specification designs for H-infinity", file=str(spec_path),
+                             key="synthesis.objective", expected='"hinf"')
+        try:
+            design = synthesize_robust(plants, max_states=max_states)
+        except SynthesisError as err:
+            # the nominal design stays, checked on every plant of the set
+            robust_error = str(err)
+            design.verification = [verify(p, design.controller) for p in plants]
+            design.notes.append(f"robust design failed ({err}): the nominal design, checked on the set")
     summary = design.summary()
+    if len(plants) > 1:
+        summary["plants"] = [{"name": p.name, "stable": v.stable, "hinf": v.hinf if v.stable else None}
+                             for p, v in zip(plants, design.verification)]
+        summary["robust_error"] = robust_error
     if args.export:
         if not args.out:
             raise ModelError("--export needs --out FILE", expected="--out FILE")
@@ -337,7 +357,7 @@ def _synthesize(args) -> int:
         print(design)
         if args.export:
             print(f"exported: {summary['export']}")
-    return 0 if design.stable else 1
+    return 0 if design.stable and robust_error is None else 1
 
 
 def _budget(args) -> int:

@@ -21,7 +21,7 @@ from __future__ import annotations
 
 from dataclasses import dataclass, field
 from functools import cached_property
-from typing import Iterable, Sequence
+from typing import Iterable, Mapping, Sequence
 
 import control
 import numpy as np
@@ -156,13 +156,20 @@ def _indices(names: list[str], labels: list[str], what: str) -> list[int]:
 
 
 # ---------------------------------------------------------------------------------------
-def build(model: Model) -> System:
-    """Mechanics, sensors, actuators, banks and blends as one open-loop plant."""
+def build(model: Model, banks: Mapping[str, BankMatrix] | None = None) -> System:
+    """Mechanics, sensors, actuators, banks and blends as one open-loop plant.
+
+    A bank's matrix comes from the model's own geometry, unless ``banks`` gives it (by
+    bank name): the real-time system applies the matrix of the geometry it believes
+    (the nominal model's, ``build(nominal).banks``) to sensors that may be placed,
+    tilted or calibrated otherwise; that mismatch is the cross-coupling error."""
     numbers = model.evaluate()
     mech = linearize(model, numbers)
     sensors = {n: _compile_sensor(n, s, mech, model) for n, s in numbers.sensors.items()}
     actuators = {n: _compile_actuator(n, a, mech, model) for n, a in numbers.actuators.items()}
-    banks = {n: _bank_matrix(n, b, sensors, actuators, mech, model) for n, b in numbers.banks.items()}
+    given = banks or {}
+    banks = {n: _given_bank(given[n], b, model) if n in given else _bank_matrix(n, b, sensors, actuators, mech, model)
+             for n, b in numbers.banks.items()}
     blends = {n: c for n, c in numbers.controls.items() if isinstance(c, Blend)}
     loops = {n: c for n, c in numbers.controls.items() if isinstance(c, Loop)}
     plant = _assemble_plant(mech, sensors, actuators, banks, blends, model)
@@ -242,6 +249,14 @@ def _bank_matrix(name, bank, sensors, actuators, mech: Mechanics, model: Model) 
 
 
 # ---------------------------------------------------------------------------------------
+def _given_bank(given: BankMatrix, bank, model: Model) -> BankMatrix:
+    if list(given.members) != list(bank.members) or given.stage != bank.stage:
+        raise model.error(f"the given matrix of bank '{given.name}' is for {given.stage}: "
+                          f"{', '.join(given.members)}", f"banks.{given.name}.members",
+                          f"{bank.stage}: {', '.join(bank.members)}")
+    return given
+
+
 def _assemble_plant(mech, sensors, actuators, banks, blends, model) -> control.StateSpace:
     mechanical = mech.statespace()
     am, bm, cm, dm = mechanical.A, mechanical.B, mechanical.C, mechanical.D

@@ -18,7 +18,8 @@ import numpy as np
 import scipy.linalg as sla
 from scipy.sparse.csgraph import connected_components
 
-from .lmi import Design, SynthesisError, h2_output_feedback, hinf_output_feedback, mixed_output_feedback
+from .lmi import (Design, SynthesisError, h2_output_feedback, hinf_output_feedback, mixed_output_feedback,
+                  robust_output_feedback)
 from .plant import GeneralizedPlant
 from .reduce import balanced_truncation
 from .verify import Controller, verify
@@ -34,6 +35,18 @@ class Part:
     controls: list[int]
     performance: list[int]
     measurements: list[int]
+
+    def of(self, plant: GeneralizedPlant, name: str) -> "Part":
+        """The same part (same indices) of another plant of the same shape."""
+        x, w, u, z, y = self.states, self.disturbances, self.controls, self.performance, self.measurements
+        sub = GeneralizedPlant(
+            plant.A[np.ix_(x, x)], plant.B1[np.ix_(x, w)], plant.B2[np.ix_(x, u)],
+            plant.C1[np.ix_(z, x)], plant.C2[np.ix_(y, x)], plant.D11[np.ix_(z, w)],
+            plant.D12[np.ix_(z, u)], plant.D21[np.ix_(y, w)], plant.D22[np.ix_(y, u)],
+            tuple(plant.disturbances[i] for i in w), tuple(plant.controls[i] for i in u),
+            tuple(plant.performance[i] for i in z), tuple(plant.measurements[i] for i in y),
+            name=name)
+        return Part(sub, x, w, u, z, y)
 
 
 def decouple(plant: GeneralizedPlant, rtol: float = 1e-12) -> list[Part]:
@@ -62,14 +75,7 @@ def decouple(plant: GeneralizedPlant, rtol: float = 1e-12) -> list[Part]:
         y = [int(i - n - nz) for i in r_idx if i >= n + nz]
         if not (u or y) and not (w and z):
             continue          # nothing to control and nothing to weigh
-        sub = GeneralizedPlant(
-            plant.A[np.ix_(states, states)], plant.B1[np.ix_(states, w)], plant.B2[np.ix_(states, u)],
-            plant.C1[np.ix_(z, states)], plant.C2[np.ix_(y, states)], plant.D11[np.ix_(z, w)],
-            plant.D12[np.ix_(z, u)], plant.D21[np.ix_(y, w)], plant.D22[np.ix_(y, u)],
-            tuple(plant.disturbances[i] for i in w), tuple(plant.controls[i] for i in u),
-            tuple(plant.performance[i] for i in z), tuple(plant.measurements[i] for i in y),
-            name=f"{plant.name}[{c}]")
-        parts.append(Part(sub, states, w, u, z, y))
+        parts.append(Part(plant, states, w, u, z, y).of(plant, f"{plant.name}[{c}]"))
     return parts
 
 
@@ -113,6 +119,50 @@ def synthesize(plant: GeneralizedPlant, objective: str = "hinf", *, gamma_max: f
     combine = (lambda v: float(np.sqrt(np.sum(np.square(v))))) if h2_like else max
     return Design(k, objective, "output feedback LMI" + (" by parts" if len(blocks) > 1 else ""),
                   combine(bounds), combine(optima), [check], time.perf_counter() - t0, notes)
+
+
+def synthesize_robust(plants: list[GeneralizedPlant], *, max_states: int = MAX_STATES,
+                      iterations: int = 6) -> Design:
+    """One H-infinity controller for every plant of the set (the nominal first), verified
+    on each full plant. The plants are split by the union of their couplings (a part
+    is independent in every plant, so the block-diagonal controller's worst norm is the
+    largest part's); a part above ``max_states`` is reduced, each plant by its own
+    balanced truncation to one order (the plants share the controller, not a state
+    basis); each part is designed by the V-K iteration from its nominal design."""
+    t0 = time.perf_counter()
+    first = plants[0]
+    if any(p.sizes[1:] != first.sizes[1:] or p.measurements != first.measurements
+           or p.controls != first.controls for p in plants):
+        raise SynthesisError("a robust design needs plants with the same channels")
+    keys = ("A", "B1", "B2", "C1", "C2", "D11", "D12", "D21", "D22")
+    union = first._replace(**{k: sum(np.abs(getattr(p, k)) for p in plants) for k in keys})
+    n, nw, nu, nz, ny = first.sizes
+    blocks, bounds, notes = [], [], []
+    for part in decouple(union):
+        subs = [part.of(p, f"{p.name}[part]").plant for p in plants]
+        sub = subs[0]
+        if not (sub.controls and sub.measurements and sub.disturbances and sub.performance):
+            if any(np.linalg.eigvals(q.A).real.max(initial=-1.0) >= 0 for q in subs):
+                raise SynthesisError(f"{sub.name}: unstable states that no weighted channel, control "
+                                     "or measurement reaches")
+            continue
+        if sub.sizes[0] > max_states:
+            reduced = [balanced_truncation(q, max_states) for q in subs]
+            notes.append(f"{len(subs)} plants of {sub.sizes[0]} states reduced to {max_states} "
+                         f"(largest error bound {max(r.error_bound for r in reduced):.3g})")
+            subs = [r.plant for r in reduced]
+        # started from the nominal plant's own design: states the other plants couple
+        # in but the nominal does not would give the start controller dead states
+        start = synthesize(subs[0], max_states=max_states).controller
+        d = robust_output_feedback(subs, iterations=iterations, start=start)
+        notes += d.notes
+        blocks.append((part, d.controller))
+        bounds.append(d.gamma_bound)
+    if not blocks:
+        raise SynthesisError("no control reaches a weighted channel through a measurement")
+    k = _assemble(blocks, nu, ny, first)
+    return Design(k, "hinf", f"robust output feedback LMI (V-K) over {len(plants)} plants", max(bounds),
+                  max(bounds), [verify(p, k) for p in plants], time.perf_counter() - t0, notes)
 
 
 def _design_part(sub: GeneralizedPlant, objective: str, gamma_max: float | None, target: int | None,

@@ -356,6 +356,11 @@ def _controller_lmi(plants: list[GeneralizedPlant], lyap: list[np.ndarray], nk: 
     cons = []
     for p, pl in zip(plants, lyap):
         theta, gam, lam = _bounded_real(p, pl, nk, 0.0)
+        # congruence by P^-1/2: the LMI's state block scaled to the identity (a lightly
+        # damped plant's P spans decades, which the solver does not get through)
+        w, v = np.linalg.eigh(0.5 * (pl + pl.T))
+        t = sla.block_diag(v / np.sqrt(w) @ v.T, np.eye(nw + nz))
+        theta, gam, lam = _sym(t @ theta @ t), t @ gam, lam @ t
         gi = sla.block_diag(np.zeros((n + nk, n + nk)), np.eye(nw), np.eye(nz))
         m = theta + gam @ om @ lam + (gam @ om @ lam).T - g * gi
         cons.append(_sym(m) << -STRICT * np.eye(m.shape[0]))
@@ -685,10 +690,10 @@ def robust_output_feedback(plants: Sequence[GeneralizedPlant], *, iterations: in
     for p in plants:
         _require(p)
     t0 = time.perf_counter()
-    # a common time scale and state basis for all plants (the controller is shared)
-    cond = _condition(plants[0])
-    alpha = cond.time_scale
-    scaled = [_time_scaled(q, alpha) for q in plants]
+    # a common time scale (the controller is shared); each plant balanced in its own
+    # state basis (each has its own Lyapunov matrix, so that costs nothing)
+    alpha = _condition(plants[0]).time_scale
+    scaled = [_time_scaled(balance_states(q)[0], alpha) for q in plants]
     if start is None:
         start = hinf_output_feedback(plants[0]).controller
     start = _undo_d22(start, -plants[0].D22)        # designed for D22 = 0

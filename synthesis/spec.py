@@ -19,6 +19,14 @@ performance outputs, measurements and controls, with their weights.
     objective = "hinf"                   # hinf, h2 or mixed
     gamma_max = 2.0                      # for mixed
     max_states = 30                      # reduce larger parts first
+
+    [robust]                             # optional: one controller for the nominal model
+    "sensors.osem_LF.gain" = { relative = 0.2 }          # and each value moved by -+ delta
+    "parameters.k_axial" = { absolute = 3e3 }            # (SI units of the value)
+
+A robust specification makes 2 p + 1 plants from p changes; their banks keep the
+nominal model's matrices (the real-time system's), so a sensor's gain, position or
+tilt error becomes a cross-coupling error, as in the seed's robust controllers.
 """
 
 from __future__ import annotations
@@ -27,13 +35,30 @@ from importlib import resources
 from dataclasses import dataclass, field
 from pathlib import Path
 
+import numpy as np
+
 from idworkbench.errors import ModelError, read_toml
 from idworkbench.filters import Filter
-from idworkbench.signals import System
+from idworkbench.model import Model
+from idworkbench.signals import System, build
 
 from .plant import GeneralizedPlant, PlantError, from_system
 
 WEIGHT_KEYS = {"gain", "zeros_hz", "poles_hz", "resonant_zeros", "resonant_poles"}
+
+
+@dataclass(frozen=True)
+class Change:
+    """One uncertain model value: moved by -delta and +delta, relative to the nominal
+    value (``relative``) or in its own SI units (``absolute``)."""
+
+    address: str
+    delta: float
+    relative: bool
+
+    def values(self, nominal: float) -> tuple[float, float]:
+        step = self.delta * abs(nominal) if self.relative else self.delta
+        return nominal - step, nominal + step
 
 
 @dataclass(frozen=True)
@@ -46,6 +71,7 @@ class Spec:
     objective: str = "hinf"
     gamma_max: float | None = None
     max_states: int = 30
+    robust: tuple[Change, ...] = ()
     source: str = field(default="<spec>", compare=False)
 
     def plant(self, system: System, name: str = "plant") -> GeneralizedPlant:
@@ -62,6 +88,25 @@ class Spec:
                                measurements=self.measurements, controls=self.controls, name=name)
         except PlantError as err:
             raise ModelError(str(err), file=self.source) from err
+
+    def plants(self, model: Model) -> list[GeneralizedPlant]:
+        """The nominal plant, then each change's plants at -delta and +delta (the banks
+        keep the nominal matrices)."""
+        nominal = build(model)
+        plants = [self.plant(nominal, name=model.name)]
+        for change in self.robust:
+            try:
+                value = model.get(change.address)
+            except ModelError as err:
+                raise ModelError(f"{err}", file=self.source, key=f"robust.{change.address}",
+                                 expected="an address of the model (idwb model MODEL lists them)") from None
+            if not np.isscalar(value):
+                raise ModelError("names a vector", file=self.source, key=f"robust.{change.address}",
+                                 expected="one component, e.g. sensors.NAME.position.z")
+            for v in change.values(float(value)):
+                system = build(model.with_values({change.address: v}), banks=nominal.banks)
+                plants.append(self.plant(system, name=f"{model.name} {change.address} = {v:.6g}"))
+        return plants
 
 
 def _weight(value, where: str, source: str) -> Filter:
@@ -88,7 +133,7 @@ def read_spec(path: str | Path) -> Spec:
     path = Path(path)
     source = str(path)
     data = read_toml(path, "specification")
-    known = {"open", "measurements", "controls", "disturbances", "performance", "synthesis"}
+    known = {"open", "measurements", "controls", "disturbances", "performance", "synthesis", "robust"}
     extra = set(data) - known
     if extra:
         raise ModelError(f"unknown section(s) {', '.join(sorted(extra))}", file=source,
@@ -109,7 +154,19 @@ def read_spec(path: str | Path) -> Spec:
     return Spec({k: _weight(v, f"disturbances.{k}", source) for k, v in data["disturbances"].items()},
                 {k: _weight(v, f"performance.{k}", source) for k, v in data["performance"].items()},
                 list(data["measurements"]), list(data["controls"]), data.get("open"), objective,
-                syn.get("gamma_max"), int(syn.get("max_states", 30)), source)
+                syn.get("gamma_max"), int(syn.get("max_states", 30)),
+                tuple(_change(a, v, source) for a, v in data.get("robust", {}).items()), source)
+
+
+def _change(address: str, value, source: str) -> Change:
+    where = f"robust.{address}"
+    if not (isinstance(value, dict) and len(value) == 1 and set(value) <= {"relative", "absolute"}):
+        raise ModelError("expected one of relative or absolute", file=source, key=where,
+                         expected='{ relative = 0.1 } or { absolute = 1e-3 }')
+    (kind, delta), = value.items()
+    if isinstance(delta, bool) or not isinstance(delta, (int, float)) or not delta > 0:
+        raise ModelError(f"{kind} must be a positive number, not {delta!r}", file=source, key=where)
+    return Change(address, float(delta), kind == "relative")
 
 
 def builtin_spec(model_name: str) -> Path | None:

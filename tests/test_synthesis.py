@@ -9,11 +9,12 @@ import warnings
 import control
 import numpy as np
 import pytest
+import scipy.linalg as sla
 import scipy.signal as sig
 
 import idworkbench as iw
 from idworkbench.cli import main
-from synthesis.design import decouple, synthesize
+from synthesis.design import decouple, synthesize, synthesize_robust
 from synthesis.export import discretize, read_foton, write_controller, write_foton
 from synthesis.lmi import (SynthesisError, h2_output_feedback, h2_state_feedback, hinf_output_feedback,
                            hinf_state_feedback, mixed_output_feedback, robust_output_feedback)
@@ -133,6 +134,30 @@ def test_robust_design_lowers_the_worst_case():
     assert robust.gamma_achieved < worst_nominal * 0.97
 
 
+def test_synthesize_robust_splits_by_the_union_of_couplings():
+    """Two independent parts, each with sensor cross-coupling errors in one variant:
+    designed part by part, one controller for the three plants, certified on each."""
+    a, b = random_plant(6, 3), random_plant(6, 4)
+    keys = ("A", "B1", "B2", "C1", "C2", "D11", "D12", "D21", "D22")
+    both = GeneralizedPlant.from_arrays({k: sla.block_diag(getattr(a, k), getattr(b, k)) for k in keys})
+    rng = np.random.default_rng(1)
+    plants = [both] + [both._replace(C2=both.C2 @ (np.eye(12) + 0.2 * _two_blocks(rng))) for _ in range(2)]
+    nominal = synthesize(both).controller
+    worst_nominal = max(verify(q, nominal).hinf for q in plants)
+    d = synthesize_robust(plants, iterations=3)
+    assert len(d.verification) == 3 and d.stable
+    assert d.gamma_achieved <= d.gamma_bound * (1 + 1e-6)
+    assert d.gamma_achieved <= worst_nominal * (1 + 1e-6)
+    assert d.controller.order == 12 and not np.any(d.controller.A[:6, 6:])     # block diagonal
+
+
+def _two_blocks(rng):
+    """A sensor-mixing error that keeps the two parts apart."""
+    e = np.zeros((12, 12))
+    e[:6, :6], e[6:, 6:] = rng.standard_normal((6, 6)), rng.standard_normal((6, 6))
+    return e
+
+
 def test_assumptions_are_named():
     p = random_plant(6, 0)
     # an unstable mode that u cannot reach
@@ -244,6 +269,37 @@ def closed_transfer(plant, k, w, z, f):
     return frequency_response(cl.A, cl.B[:, [i]], cl.C[[o]], cl.D[[o]][:, [i]], f)[:, 0, 0]
 
 
+def test_robust_spec_keeps_the_nominal_banks_and_checks_the_nominal_design(quad_design, tmp_path):
+    """The seed's cross-coupling error: a 20 % gain error of one face OSEM, read through
+    the bank matrix of the nominal geometry, couples yaw into the L reading; a bank
+    rebuilt from the erroneous geometry would hide it. The nominal controller, checked
+    on the set, loses its margin there."""
+    system, plant, d = quad_design
+    text = builtin_spec("quad2005_control").read_text()
+    path = tmp_path / "robust.toml"
+    path.write_text(text + '\n[robust]\n"sensors.osem_LF.gain" = { relative = 0.2 }\n')
+    spec = read_spec(path)
+    model = iw.load_model("quad2005_control")
+    plants = spec.plants(model)
+    assert [p.name for p in plants] == ["quad2005_control", "quad2005_control sensors.osem_LF.gain = 0.8",
+                                        "quad2005_control sensors.osem_LF.gain = 1.2"]
+    own_banks = spec.plant(iw.build(model.with_values({"sensors.osem_LF.gain": 1.2})))
+    assert np.abs(own_banks.C2 - plants[0].C2).max() < 1e-12
+    assert np.abs(plants[2].C2 - plants[0].C2).max() > 1e-3
+    checks = [verify(p, d.controller) for p in plants]
+    assert checks[0].stable and checks[0].hinf == pytest.approx(d.gamma_achieved, rel=1e-6)
+    assert not all(c.stable for c in checks[1:]) or max(c.hinf for c in checks) > 2 * checks[0].hinf
+    for entry, match in [('{ relative = -1 }', "positive"), ('{ scale = 2 }', "relative or absolute")]:
+        bad = tmp_path / f"bad{len(match)}.toml"
+        bad.write_text(text + f'\n[robust]\n"sensors.osem_LF.gain" = {entry}\n')
+        with pytest.raises(iw.ModelError, match=f"{bad.name}.*robust.sensors.osem_LF.gain.*{match}"):
+            read_spec(bad)
+    bad = tmp_path / "address.toml"
+    bad.write_text(text + '\n[robust]\n"sensors.nosuch.gain" = { relative = 0.1 }\n')
+    with pytest.raises(iw.ModelError, match="address.toml.*robust.sensors.nosuch.gain"):
+        read_spec(bad).plants(model)
+
+
 def test_export_matches_the_continuous_design(quad_design, tmp_path):
     """Every element within 1 % in magnitude and 1 degree in phase up to fs / 10, also
     read back from the Foton file; JSON, .mat and .npz written, nothing overwritten."""
@@ -324,6 +380,23 @@ def test_cli_synthesize_json_and_export(tmp_path, capsys, shared):
     assert out.exists() and result["export"]["max_magnitude_error"] < 0.01
     assert main(["synthesize", "platform"]) == 2
     assert "needs a synthesis specification" in capsys.readouterr().err
+
+
+@pytest.mark.slow
+def test_cli_synthesize_robust_spec_reports_every_plant(tmp_path, capsys):
+    path = tmp_path / "robust.toml"
+    path.write_text(builtin_spec("quad2005_control").read_text()
+                    + '\n[robust]\n"sensors.osem_LF.gain" = { relative = 0.05 }\n')
+    code = main(["synthesize", "quad2005_control", "--spec", str(path), "--json"])
+    result = json.loads(capsys.readouterr().out)
+    assert [p["name"].split(" ", 1)[-1] for p in result["plants"]][1:] == \
+        ["sensors.osem_LF.gain = 0.95", "sensors.osem_LF.gain = 1.05"]
+    if result["robust_error"] is None:
+        assert code == 0 and all(p["stable"] for p in result["plants"])
+        assert result["gamma_achieved"] == pytest.approx(max(p["hinf"] for p in result["plants"]))
+    else:       # the nominal design is kept, and the step that failed is named
+        assert code == 1 and "robust design" in result["robust_error"]
+        assert result["plants"][0]["stable"]
 
 
 def test_velocity_damping_helper_damps_and_reports_margins():
