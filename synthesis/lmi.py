@@ -356,11 +356,6 @@ def _controller_lmi(plants: list[GeneralizedPlant], lyap: list[np.ndarray], nk: 
     cons = []
     for p, pl in zip(plants, lyap):
         theta, gam, lam = _bounded_real(p, pl, nk, 0.0)
-        # congruence by P^-1/2: the LMI's state block scaled to the identity (a lightly
-        # damped plant's P spans decades, which the solver does not get through)
-        w, v = np.linalg.eigh(0.5 * (pl + pl.T))
-        t = sla.block_diag(v / np.sqrt(w) @ v.T, np.eye(nw + nz))
-        theta, gam, lam = _sym(t @ theta @ t), t @ gam, lam @ t
         gi = sla.block_diag(np.zeros((n + nk, n + nk)), np.eye(nw), np.eye(nz))
         m = theta + gam @ om @ lam + (gam @ om @ lam).T - g * gi
         cons.append(_sym(m) << -STRICT * np.eye(m.shape[0]))
@@ -381,8 +376,8 @@ def hinf_output_feedback(plant: GeneralizedPlant, *, relax: float = RELAX,
     this is solved again without chordal decomposition. When a singular plant still
     defeats the solver (no noise on some measurement, an unpenalized control: the
     infimum needs unbounded gains), the plant is regularized
-    (``regularization`` times its own scale of noise on every measurement and state, and
-    of penalty on every control and state), solved, and the controller verified on the
+    (``regularization`` times its own scale of noise on every measurement and of penalty
+    on every control, then also on every state), solved, and the controller verified on the
     original plant: the regularized closed loop contains the original one, so its bound
     holds for it."""
     _require(plant)
