@@ -40,7 +40,7 @@ def main() -> None:
     files = sorted(folder.glob("*.npz"), key=lambda f: (len(f.stem), f.stem))
     if args:
         files = [f for f in files if f.stem in args]
-    solved = 0
+    certified = stabilized = 0
     print(f"{'plant':<7} {'n':>4} {'nw':>3} {'nu':>3} {'nz':>3} {'ny':>3} {'optimum':>11} {'bound':>11} "
           f"{'achieved':>11} {'stable':>6} {'time s':>7}  notes")
     for f in files:
@@ -62,10 +62,13 @@ def main() -> None:
         ref = REFERENCE.get(f.stem)
         note = f"reference {ref}: {100 * (d.gamma_achieved / ref - 1):+.3f} %" if ref else ""
         riccati = "Riccati assumptions hold" if check_assumptions(p).riccati_ok else "singular for Riccati"
-        solved += d.stable
+        # a reduced plant's bound is not a certificate for the full plant: count apart
+        certified += d.stable and d.gamma_achieved <= d.gamma_bound * (1 + 1e-6)
+        stabilized += d.stable and d.gamma_achieved > d.gamma_bound * (1 + 1e-6)
         print(f"{head} {d.gamma_optimal:>11.5g} {d.gamma_bound:>11.5g} {d.gamma_achieved:>11.5g} "
               f"{str(d.stable):>6} {d.solve_time_s:>7.1f}  {riccati}; {note} {'; '.join(d.notes)}", flush=True)
-    print(f"\n{solved} of {len(files)} plants solved with a stabilizing, verified controller")
+    print(f"\n{certified} of {len(files)} plants solved with a stabilizing controller within its bound, "
+          f"{stabilized} more stabilized by a reduced design that exceeds the reduced plant's bound")
 
 
 if __name__ == "__main__":
