@@ -17,6 +17,14 @@ def figure(rows: int = 1, *, height: float = 3.0, sharex: bool = True):
     return fig, axes[:, 0]
 
 
+def _save_and_close(fig, path: Path) -> None:
+    """For plots written to files and not returned: an open figure would stay in
+    pyplot's registry for the life of the process."""
+    import matplotlib.pyplot as plt
+    fig.savefig(path, dpi=130)
+    plt.close(fig)
+
+
 def bode(freqs_hz: np.ndarray, responses: Sequence[np.ndarray], labels: Sequence[str], *,
          unit: str = "", title: str = "", path: str | Path | None = None):
     """Magnitude (log-log) and phase (degrees) of one or more responses on shared axes."""
@@ -71,7 +79,7 @@ def comparison_plots(comparison, folder: Path, channels: int = 4) -> list[Path]:
         mag.legend(fontsize="small")
         res.legend(fontsize="small")
         path = folder / f"bode_{k + 1}_{ch.input}_to_{ch.output}.png"
-        fig.savefig(path, dpi=130)
+        _save_and_close(fig, path)
         paths.append(path)
 
     chi2 = np.array([[np.mean(np.abs(comparison.residual[:, o, i]) ** 2 / 2)
@@ -86,7 +94,7 @@ def comparison_plots(comparison, folder: Path, channels: int = 4) -> list[Path]:
     ax.set_title("chi2 per point, model vs data")
     fig.colorbar(image, ax=ax, label="chi2 per point (1 = noise level)")
     path = folder / "error_map.png"
-    fig.savefig(path, dpi=130)
+    _save_and_close(fig, path)
     paths.append(path)
 
     fig, (ax,) = figure(1, height=3.2)
@@ -98,7 +106,7 @@ def comparison_plots(comparison, folder: Path, channels: int = 4) -> list[Path]:
     ax.grid(True, which="both", alpha=0.3)
     ax.legend(fontsize="small")
     path = folder / "error_vs_frequency.png"
-    fig.savefig(path, dpi=130)
+    _save_and_close(fig, path)
     paths.append(path)
     return paths
 
