@@ -317,8 +317,8 @@ def _synthesize(args) -> int:
     objective = args.objective or (spec.objective if spec else "hinf")
     gamma_max = args.gamma_max if args.gamma_max is not None else (spec.gamma_max if spec else None)
     max_states = spec.max_states if spec else 30
-    design = synthesize(plant, objective, gamma_max=gamma_max, max_states=max_states)
     robust_error = None
+    design = None
     if len(plants) > 1:
         if objective != "hinf":
             raise ModelError("a [robust] specification designs for H-infinity", file=str(spec_path),
@@ -326,10 +326,13 @@ def _synthesize(args) -> int:
         try:
             design = synthesize_robust(plants, max_states=max_states)
         except SynthesisError as err:
-            # the nominal design stays, checked on every plant of the set
             robust_error = str(err)
-            design.verification = [verify(p, design.controller) for p in plants]
-            design.notes.append(f"robust design failed ({err}): the nominal design, checked on the set")
+    if design is None:
+        design = synthesize(plant, objective, gamma_max=gamma_max, max_states=max_states)
+    if robust_error is not None:
+        # the nominal design instead, checked on every plant of the set
+        design.verification = [verify(p, design.controller) for p in plants]
+        design.notes.append(f"robust design failed ({robust_error}): the nominal design, checked on the set")
     summary = design.summary()
     if len(plants) > 1:
         summary["plants"] = [{"name": p.name, "stable": v.stable, "hinf": v.hinf if v.stable else None}

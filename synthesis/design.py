@@ -20,7 +20,7 @@ from scipy.sparse.csgraph import connected_components
 
 from .lmi import (Design, SynthesisError, h2_output_feedback, hinf_output_feedback, mixed_output_feedback,
                   robust_output_feedback)
-from .plant import GeneralizedPlant
+from .plant import KEYS, GeneralizedPlant
 from .reduce import balanced_truncation
 from .verify import Controller, verify
 
@@ -94,11 +94,7 @@ def synthesize(plant: GeneralizedPlant, objective: str = "hinf", *, gamma_max: f
     blocks, bounds, optima = [], [], []
     for part in parts:
         sub = part.plant
-        if not (sub.controls and sub.measurements and sub.disturbances and sub.performance):
-            # nothing to weigh, or nothing to act with: the zero controller, if it is stable
-            if np.linalg.eigvals(sub.A).real.max(initial=-1.0) >= 0:
-                raise SynthesisError(f"{sub.name}: unstable states ({', '.join(sub.performance) or 'no outputs'}) "
-                                     "that no weighted channel, control or measurement reaches")
+        if _nothing_to_design([sub]):
             continue
         target = reduce_to if reduce_to is not None else (max_states if sub.sizes[0] > max_states else None)
         d = _design_part(sub, objective, gamma_max, target, notes)
@@ -134,17 +130,12 @@ def synthesize_robust(plants: list[GeneralizedPlant], *, max_states: int = MAX_S
     if any(p.sizes[1:] != first.sizes[1:] or p.measurements != first.measurements
            or p.controls != first.controls for p in plants):
         raise SynthesisError("a robust design needs plants with the same channels")
-    keys = ("A", "B1", "B2", "C1", "C2", "D11", "D12", "D21", "D22")
-    union = first._replace(**{k: sum(np.abs(getattr(p, k)) for p in plants) for k in keys})
-    n, nw, nu, nz, ny = first.sizes
+    union = first._replace(**{k: sum(np.abs(getattr(p, k)) for p in plants) for k in KEYS})
     blocks, bounds, notes = [], [], []
     for part in decouple(union):
         subs = [part.of(p, f"{p.name}[part]").plant for p in plants]
         sub = subs[0]
-        if not (sub.controls and sub.measurements and sub.disturbances and sub.performance):
-            if any(np.linalg.eigvals(q.A).real.max(initial=-1.0) >= 0 for q in subs):
-                raise SynthesisError(f"{sub.name}: unstable states that no weighted channel, control "
-                                     "or measurement reaches")
+        if _nothing_to_design(subs):
             continue
         if sub.sizes[0] > max_states:
             reduced = [balanced_truncation(q, max_states) for q in subs]
@@ -160,9 +151,21 @@ def synthesize_robust(plants: list[GeneralizedPlant], *, max_states: int = MAX_S
         bounds.append(d.gamma_bound)
     if not blocks:
         raise SynthesisError("no control reaches a weighted channel through a measurement")
-    k = _assemble(blocks, nu, ny, first)
+    k = _assemble(blocks, first.sizes[2], first.sizes[4], first)
     return Design(k, "hinf", f"robust output feedback LMI (V-K) over {len(plants)} plants", max(bounds),
                   max(bounds), [verify(p, k) for p in plants], time.perf_counter() - t0, notes)
+
+
+def _nothing_to_design(subs: list[GeneralizedPlant]) -> bool:
+    """A part with nothing to weigh or nothing to act with gets the zero controller,
+    which must leave it stable (in every plant of the set)."""
+    sub = subs[0]
+    if sub.controls and sub.measurements and sub.disturbances and sub.performance:
+        return False
+    if any(np.linalg.eigvals(q.A).real.max(initial=-1.0) >= 0 for q in subs):
+        raise SynthesisError(f"{sub.name}: unstable states ({', '.join(sub.performance) or 'no outputs'}) "
+                             "that no weighted channel, control or measurement reaches")
+    return True
 
 
 def _design_part(sub: GeneralizedPlant, objective: str, gamma_max: float | None, target: int | None,

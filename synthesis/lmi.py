@@ -521,7 +521,8 @@ def _hinf_full(plant: GeneralizedPlant, cond: "_Conditioned", relax: float = REL
            "H-infinity output feedback (full form)", plant, careful=careful)
     g_opt = float(g.value)
     cap = 10 * max(np.linalg.norm(v["X"].value, 2), np.linalg.norm(v["Y"].value, 2), 1.0)
-    for step in (relax, 1e-2, 5e-2, 0.2):
+    steps = (relax, 1e-2, 5e-2, 0.2)
+    for step in steps:
         g_bound = g_opt * (1 + step / 2)
         margin = cp.Variable()
         cons = _sgc_hinf(p, v, list(range(nw)), list(range(nz)), g_bound, margin)
@@ -532,7 +533,7 @@ def _hinf_full(plant: GeneralizedPlant, cond: "_Conditioned", relax: float = REL
                    plant, accuracy=1e-7, careful=careful)
             k = cond.controller(_sgc_controller(p, v), plant)
         except (SynthesisError, np.linalg.LinAlgError):
-            if step == 0.2:
+            if step == steps[-1]:
                 raise
             continue
         check = verify(plant, k)

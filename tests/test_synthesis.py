@@ -382,7 +382,6 @@ def test_cli_synthesize_json_and_export(tmp_path, capsys, shared):
     assert "needs a synthesis specification" in capsys.readouterr().err
 
 
-@pytest.mark.slow
 def test_cli_synthesize_robust_spec_reports_every_plant(tmp_path, capsys):
     path = tmp_path / "robust.toml"
     path.write_text(builtin_spec("quad2005_control").read_text()
