@@ -12,9 +12,9 @@ import time
 import numpy as np
 
 import idworkbench as iw
-from idworkbench.equilibrium import solve_equilibrium, stiffness
-from idworkbench.mechanics import assemble
-from idworkbench.modelfile import builtin_path
+from idworkbench.physics.equilibrium import solve_equilibrium, stiffness
+from idworkbench.physics.assembly import assemble
+from idworkbench.model.modelfile import builtin_path
 
 
 def best_of(fn, repeats: int = 20) -> float:

@@ -16,9 +16,9 @@ from concurrent.futures import ProcessPoolExecutor
 import numpy as np
 
 import idworkbench as iw
-from idworkbench.diagnose import candidate_effects, diagnose
-from idworkbench.measurement import TransferData
-from idworkbench.simulate import simulate_measurement
+from idworkbench.fitting.diagnose import candidate_effects, diagnose
+from idworkbench.data.measurement import TransferData
+from idworkbench.data.simulate import simulate_measurement
 
 
 def main() -> None:

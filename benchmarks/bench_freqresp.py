@@ -15,7 +15,7 @@ import control
 import numpy as np
 import scipy.linalg
 
-from idworkbench.freqresp import frequency_response
+from idworkbench.system.freqresp import frequency_response
 
 
 def structure_like(n_states: int, n_in: int, n_out: int, seed: int = 0):

@@ -10,16 +10,16 @@ Start here::
     system = iw.build(model)                   # with sensors, actuators and control laws
 """
 
-from .elements import DESIGN, Blade, GeneralSpring, Stage, Wire
-from .equilibrium import Equilibrium, EquilibriumError
+from .model.elements import DESIGN, Blade, GeneralSpring, Stage, Wire
+from .physics.equilibrium import Equilibrium, EquilibriumError
 from .errors import ModelError
-from .linear import Mechanics, Signal, linearize
-from .mechanics import assemble, freeze_design
-from .model import Model
-from . import modelfile
-from .modelfile import builtin_names, load_model, read_model, save_model, write_model
-from .modes import Modes
-from .signals import System, build
+from .physics.mechanics import Mechanics, Signal, linearize
+from .physics.assembly import assemble, freeze_design
+from .model.model import Model
+from .model import modelfile
+from .model.modelfile import builtin_names, load_model, read_model, save_model, write_model
+from .physics.modes import Modes
+from .system.signals import System, build
 
 __all__ = [
     "DESIGN", "Blade", "GeneralSpring", "Stage", "Wire", "Equilibrium", "EquilibriumError",

@@ -3,7 +3,7 @@
 import sys
 from pathlib import Path
 
-from idworkbench.demo import run
+from idworkbench.app.demo import run
 
 if __name__ == "__main__":
     run(Path(sys.argv[1] if len(sys.argv) > 1 else "demo-output"))

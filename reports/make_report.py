@@ -2,7 +2,7 @@
 
 import argparse
 
-from idworkbench.report import KINDS, standard_report
+from idworkbench.app.report import KINDS, standard_report
 
 if __name__ == "__main__":
     p = argparse.ArgumentParser(description=__doc__)

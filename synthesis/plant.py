@@ -26,7 +26,6 @@ from typing import Mapping, Sequence
 import control
 import numpy as np
 
-from idworkbench.filters import Filter
 
 KEYS = ("A", "B1", "B2", "C1", "C2", "D11", "D12", "D21", "D22")
 
@@ -168,15 +167,15 @@ def save_plant(plant: GeneralizedPlant, path: str | Path) -> Path:
 
 # ---------------------------------------------------------------------------------------
 # From a model
-def from_system(sys: control.StateSpace, *, disturbances: Mapping[str, Filter | float],
-                performance: Mapping[str, Filter | float], measurements: Sequence[str],
+def from_system(sys: control.StateSpace, *, disturbances: Mapping[str, control.LTI | float],
+                performance: Mapping[str, control.LTI | float], measurements: Sequence[str],
                 controls: Sequence[str], name: str = "plant") -> GeneralizedPlant:
     """A weighted generalized plant from a named system (e.g. ``System.closed_loop()``).
 
     ``disturbances`` maps input names to weights W (w enters as W w: the weight is the
     disturbance's spectrum shape); ``performance`` maps output names, or control names
     for weighted control effort, to weights (z = W y). ``measurements`` are outputs and
-    ``controls`` inputs of ``sys``. A weight is a :class:`Filter` or a number."""
+    ``controls`` inputs of ``sys``. A weight is a SISO python-control system or a number."""
     inputs, outputs = list(sys.input_labels), list(sys.output_labels)
     for names, pool, what in ((disturbances, inputs, "input"), (controls, inputs, "input"),
                               (measurements, outputs, "output"),
@@ -216,9 +215,8 @@ def from_system(sys: control.StateSpace, *, disturbances: Mapping[str, Filter | 
                             name=name)
 
 
-def _block_weights(weights: list[Filter | float]) -> control.StateSpace:
-    blocks = [control.ss([], [], [], [[float(w)]]) if np.isscalar(w) else w.statespace()
-              for w in weights]
+def _block_weights(weights: list[control.LTI | float]) -> control.StateSpace:
+    blocks = [control.ss([], [], [], [[float(w)]]) if np.isscalar(w) else control.ss(w) for w in weights]
     return control.append(*blocks)
 
 

@@ -42,8 +42,7 @@ class Controller:
 
     def response(self, freq_hz) -> np.ndarray:
         """[f, output, input] complex response."""
-        from idworkbench.freqresp import frequency_response
-        return frequency_response(self.A, self.B, self.C, self.D, freq_hz)
+        return np.moveaxis(self.statespace().horner(2j * np.pi * np.asarray(freq_hz, dtype=float)), -1, 0)
 
     def __str__(self) -> str:
         return f"Controller: order {self.order}, {len(self.inputs) or self.B.shape[1]} in, " \

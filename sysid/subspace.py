@@ -54,8 +54,8 @@ class Identified:
             lam, v = np.linalg.eig(a)
             cv, vb = c @ v, np.linalg.solve(v, b)
             return (cv[None] / (z[:, None, None] - lam[None, None, :])) @ vb + d[None]
-        from idworkbench.freqresp import frequency_response
-        return frequency_response(self.a, self.b, self.c, self.d, freqs_hz)
+        s = 2j * np.pi * np.asarray(freqs_hz, dtype=float)
+        return np.moveaxis(self.statespace().horner(s), -1, 0)
 
     def statespace(self, inputs=None, outputs=None):
         import control

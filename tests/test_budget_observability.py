@@ -8,10 +8,10 @@ import numpy as np
 import pytest
 
 import idworkbench as iw
-from idworkbench.budget import Budget, builtin_budget, compute_budget, read_budget_spec
-from idworkbench.cli import main
-from idworkbench.freqresp import frequency_response
-from idworkbench.observability import reachability
+from idworkbench.analysis.budget import Budget, builtin_budget, compute_budget, read_budget_spec
+from idworkbench.app.cli import main
+from idworkbench.system.freqresp import frequency_response
+from idworkbench.analysis.observability import reachability
 
 
 @pytest.fixture(scope="module")

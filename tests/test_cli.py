@@ -5,7 +5,7 @@ import sys
 
 import pytest
 
-from idworkbench.cli import main
+from idworkbench.app.cli import main
 
 
 def run(capsys, *argv):
@@ -42,7 +42,7 @@ def test_transfer_function_json_and_plot(capsys, tmp_path):
     doc = json.loads(out)
     assert doc["frequency_hz"] == [1.0, 12.3, 100.0] and doc["unit"] == "V/V" and doc["closed_loop"]
     h = [complex(r, i) for r, i in zip(doc["real"], doc["imag"])]
-    from idworkbench.signals import build
+    from idworkbench.system.signals import build
     import idworkbench as iw
     ref = build(iw.load_model("stanford_platform")).transfer("vc_v1", "geo_v1", [1.0, 12.3, 100.0])
     assert max(abs(a - b) / abs(b) for a, b in zip(h, ref)) < 1e-12

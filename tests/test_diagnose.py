@@ -12,10 +12,10 @@ import numpy as np
 import pytest
 
 import idworkbench as iw
-from idworkbench.compare import compare
-from idworkbench.diagnose import Effect, candidate_effects, diagnose, find_effects, fit_effects
-from idworkbench.filters import Filter
-from idworkbench.simulate import simulate_measurement
+from idworkbench.fitting.compare import compare
+from idworkbench.fitting.diagnose import Effect, candidate_effects, diagnose, find_effects, fit_effects
+from idworkbench.model.filters import Filter
+from idworkbench.data.simulate import simulate_measurement
 
 TRIALS = 30
 MEASUREMENT = dict(band_hz=(2, 50), resolution_hz=0.25, averages=10, readout_noise=0.01)

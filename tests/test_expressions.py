@@ -3,7 +3,7 @@ import math
 import pytest
 
 from idworkbench.errors import ModelError
-from idworkbench.expressions import evaluate, evaluate_parameters, names
+from idworkbench.model.expressions import evaluate, evaluate_parameters, names
 
 
 def test_arithmetic_functions_and_constants():

@@ -1,8 +1,8 @@
 import numpy as np
 import pytest
 
-from idworkbench.filters import Filter, complementary_pair
-from idworkbench.freqresp import frequency_response
+from idworkbench.model.filters import Filter, complementary_pair
+from idworkbench.system.freqresp import frequency_response
 
 F = np.logspace(-2, 3, 300)
 

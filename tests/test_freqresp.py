@@ -4,7 +4,7 @@ import numpy as np
 import pytest
 import scipy.linalg
 
-from idworkbench.freqresp import frequency_response
+from idworkbench.system.freqresp import frequency_response
 
 
 def direct(a, b, c, d, f):
@@ -45,7 +45,7 @@ def test_accurate_on_the_builtin_closed_loops(name):
     right to 1e-15. Its A mixes 1e10 and 1e-2 entries, which is why the fast paths
     balance first (without: 2 % Schur errors at 0.01 Hz)."""
     import idworkbench as iw
-    from idworkbench.signals import build
+    from idworkbench.system.signals import build
     cl = build(iw.load_model(name)).closed_loop()
     f = np.logspace(-2, 3, 300)
     rng = np.random.default_rng(0)

@@ -4,7 +4,7 @@ import numpy as np
 import pytest
 
 import idworkbench as iw
-from idworkbench.rotations import rotation, rotation_vector
+from idworkbench.physics.rotations import rotation, rotation_vector
 
 G = 9.81
 

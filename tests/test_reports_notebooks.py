@@ -12,10 +12,10 @@ import numpy as np
 import pytest
 
 import idworkbench as iw
-from idworkbench.budget import builtin_budget, compute_budget, read_budget_spec
-from idworkbench.cli import main
-from idworkbench.observability import reachability
-from idworkbench.report import Report, budget_section, model_section, observability_section
+from idworkbench.analysis.budget import builtin_budget, compute_budget, read_budget_spec
+from idworkbench.app.cli import main
+from idworkbench.analysis.observability import reachability
+from idworkbench.app.report import Report, budget_section, model_section, observability_section
 
 ROOT = Path(__file__).resolve().parents[1]
 CHROMIUM = shutil.which("chromium") or shutil.which("chromium-browser")
@@ -88,8 +88,8 @@ def test_notebook_runs_and_is_stored_stripped(name):
 
 
 def test_report_kinds_with_data_and_design(tmp_path):
-    from idworkbench.report import standard_report
-    from idworkbench.simulate import simulate_measurement
+    from idworkbench.app.report import standard_report
+    from idworkbench.data.simulate import simulate_measurement
     truth = iw.build(iw.load_model("stanford_platform").with_values({"stages.platform.com.y": 0.008}))
     data = simulate_measurement(truth, list(truth.actuators), list(truth.sensors), band_hz=(2, 50),
                                 resolution_hz=0.5, averages=10, readout_noise=0.01, seed=2)

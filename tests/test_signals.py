@@ -5,8 +5,8 @@ import numpy as np
 import pytest
 
 import idworkbench as iw
-from idworkbench.filters import Filter
-from idworkbench.signals import build
+from idworkbench.model.filters import Filter
+from idworkbench.system.signals import build
 
 F = np.array([0.05, 0.3, 1.0, 3.0, 12.0, 40.0, 150.0])
 
@@ -86,7 +86,7 @@ def test_closed_loop_equals_python_control_interconnect(stanford):
     ours = stanford.closed_loop()
     oi = [list(ours.input_labels).index(x) for x in ["ground_z", "vc_v2"]]
     oo = [list(ours.output_labels).index(x) for x in ["geo_v1", "platform_pitch"]]
-    from idworkbench.freqresp import frequency_response
+    from idworkbench.system.freqresp import frequency_response
     h_ours = frequency_response(ours.A, ours.B[:, oi], ours.C[oo], ours.D[np.ix_(oo, oi)], F)
     h_theirs = frequency_response(theirs.A, theirs.B, theirs.C, theirs.D, F)
     np.testing.assert_allclose(h_ours, h_theirs, rtol=1e-8, atol=1e-10 * np.abs(h_theirs).max())
@@ -193,7 +193,7 @@ def test_extends_reports_errors_in_the_extending_file(tmp_path):
 def test_state_space_control_law_equals_its_zpk_twin():
     """A loop filter given as state-space matrices behaves exactly like the same filter
     given as zeros and poles, and survives a trip through the model file."""
-    from idworkbench.filters import StateSpaceFilter
+    from idworkbench.model.filters import StateSpaceFilter
     base = iw.load_model("stanford_platform")
     ss = Filter(poles_hz=(300.0,)).statespace()
     as_ss = StateSpaceFilter(*(tuple(map(tuple, m)) for m in (ss.A, ss.B, ss.C, ss.D)))

@@ -13,14 +13,14 @@ import scipy.linalg as sla
 import scipy.signal as sig
 
 import idworkbench as iw
-from idworkbench.cli import main
+from idworkbench.app.cli import main
 from synthesis.design import decouple, synthesize, synthesize_robust
 from synthesis.export import discretize, read_foton, write_controller, write_foton
 from synthesis.lmi import (SynthesisError, h2_output_feedback, h2_state_feedback, hinf_output_feedback,
                            hinf_state_feedback, mixed_output_feedback, robust_output_feedback)
 from synthesis.plant import GeneralizedPlant, check_assumptions, load_plant, save_plant
 from synthesis.reduce import balanced_truncation
-from synthesis.spec import builtin_spec, read_spec
+from idworkbench.controls.spec import builtin_spec, read_spec
 from synthesis.verify import Controller, h2_norm, hinf_norm, verify
 
 pytestmark = pytest.mark.filterwarnings("ignore:Solution may be inaccurate")
@@ -256,13 +256,13 @@ def test_quad_hinf_controller_damps_the_suspension(quad_design):
 
 
 def open_sys_transfer(sys, i, o, f):
-    from idworkbench.freqresp import frequency_response
+    from idworkbench.system.freqresp import frequency_response
     ii, oo = list(sys.input_labels).index(i), list(sys.output_labels).index(o)
     return frequency_response(sys.A, sys.B[:, [ii]], sys.C[[oo]], sys.D[[oo]][:, [ii]], f)[:, 0, 0]
 
 
 def closed_transfer(plant, k, w, z, f):
-    from idworkbench.freqresp import frequency_response
+    from idworkbench.system.freqresp import frequency_response
     from synthesis.verify import closed_loop
     cl = closed_loop(plant, k)
     i, o = plant.disturbances.index(w), plant.performance.index(z)
@@ -399,7 +399,7 @@ def test_cli_synthesize_robust_spec_reports_every_plant(tmp_path, capsys):
 
 
 def test_velocity_damping_helper_damps_and_reports_margins():
-    from synthesis.loops import complementary_blend, velocity_damping
+    from idworkbench.controls.loops import complementary_blend, velocity_damping
     system = iw.build(iw.load_model("quad2005_control"))     # lossy: every mode damped a little
     design = velocity_damping(system, "m0_osem_L", "m0_drive_L", 1.0, open=list(system.loops))
     m = design.margins
@@ -409,7 +409,7 @@ def test_velocity_damping_helper_damps_and_reports_margins():
     assert design.loop.gain < 0      # damping on a displacement sensor is negative feedback
     # closing it damps the top-mass longitudinal modes the model leaves undamped
     from synthesis.verify import spectral_abscissa
-    from idworkbench.signals import close_loops
+    from idworkbench.system.signals import close_loops
     opened = system.closed_loop(open=list(system.loops))
     closed = close_loops(opened, {"mine": design.loop})
     modes_before = np.linalg.eigvals(opened.A)

@@ -4,7 +4,7 @@ import numpy as np
 import pytest
 import scipy.linalg
 
-from idworkbench.freqresp import frequency_response
+from idworkbench.system.freqresp import frequency_response
 from sysid.subspace import identify, modal_parameters, stabilization
 
 
@@ -71,7 +71,7 @@ def test_daisy_steel_subframe_modes_stay_put(shared):
     from the spurious poles, and the same modes come out of the even and of the odd
     frequency lines separately (independent halves of the data)."""
     import scipy.io
-    from idworkbench.measurement import h1_estimate
+    from idworkbench.data.measurement import h1_estimate
     x = scipy.io.loadmat(shared / "data" / "daisy" / "flexible_structure_dat.mat")["flexible_structure_dat"]
     data = h1_estimate(x[None, :, :2], x[None, :, 2:], 1024.0, nperseg=1024, input_names=["u1", "u2"],
                        output_names=[f"a{i}" for i in range(28)]).select(band_hz=(10, 500))
@@ -97,8 +97,8 @@ def test_identified_modes_pair_with_the_physical_model():
     the modes are well damped and resolved): the identified modes pair with the
     model's six suspension modes by frequency and by MAC at the geophones."""
     import idworkbench as iw
-    from idworkbench.simulate import simulate_measurement
-    from sysid.pairing import pair_modes
+    from idworkbench.data.simulate import simulate_measurement
+    from idworkbench.fitting.pairing import pair_modes
     system = iw.build(iw.load_model("stanford_platform"))
     data = simulate_measurement(system, list(system.actuators), list(system.sensors), band_hz=(2, 50),
                                 resolution_hz=0.25, averages=10, readout_noise=0.01, closed=True, seed=3)
@@ -116,8 +116,8 @@ def test_physical_parameters_are_updated_from_identified_modes():
     and the coils' damping break the tie): the sensitivity check reports it, as a
     large condition number and uncertainties of tens of percent."""
     import idworkbench as iw
-    from idworkbench.simulate import simulate_measurement
-    from sysid.update import update_parameters
+    from idworkbench.data.simulate import simulate_measurement
+    from idworkbench.fitting.update import update_parameters
     nominal = iw.load_model("stanford_platform")
     truth = nominal.with_values({"parameters.k_axial": 3.06e5})            # +2 %
     system = iw.build(truth)
@@ -148,7 +148,7 @@ def test_daisy_cd_player_arm(shared):
     fit is relative at every frequency, including the rolled-off band where |H| is
     tiny, and the absolute error grows (2.7): the balance is open work of issue 5."""
     import scipy.io
-    from idworkbench.measurement import h1_estimate
+    from idworkbench.data.measurement import h1_estimate
     x = scipy.io.loadmat(shared / "data" / "daisy" / "CD_player_arm_dat.mat")["CD_player_arm_dat"]
     d = h1_estimate(x[None, :, :2], x[None, :, 2:], 1.0, nperseg=256, input_names=["u1", "u2"],
                     output_names=["y1", "y2"])
@@ -168,7 +168,7 @@ def test_agrees_with_an_independent_time_domain_subspace_method():
     nfoursid = pytest.importorskip("nfoursid.nfoursid")
     pd = pytest.importorskip("pandas")
     import scipy.signal
-    from idworkbench.measurement import h1_estimate
+    from idworkbench.data.measurement import h1_estimate
     a, b, c, d = structure(3, 2, 2, 4, fmin=3.0, fmax=40.0)
     d = np.zeros_like(d)
     fs = 256.0
@@ -258,8 +258,8 @@ def test_refinement_reaches_the_noise_and_its_uncertainties_hold():
 def test_cli_identify_refine_reports_uncertainties(tmp_path, capsys):
     import json
     import idworkbench as iw
-    from idworkbench.cli import main
-    from idworkbench.simulate import simulate_measurement
+    from idworkbench.app.cli import main
+    from idworkbench.data.simulate import simulate_measurement
     system = iw.build(iw.load_model("stanford_platform"))
     data = simulate_measurement(system, list(system.actuators), list(system.sensors), band_hz=(2, 50),
                                 resolution_hz=0.25, averages=10, readout_noise=0.01, seed=1)

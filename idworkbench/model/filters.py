@@ -101,8 +101,7 @@ class StateSpaceFilter:
                      ((self.a, (n, n)), (self.b, (n, 1)), (self.c, (1, n)), (self.d, (1, 1))))
 
     def response(self, freq_hz: np.ndarray) -> np.ndarray:
-        from .freqresp import frequency_response
-        return frequency_response(*self.matrices(), freq_hz)[:, 0, 0]
+        return self.statespace().horner(1j * TWO_PI * np.asarray(freq_hz, dtype=float))[0, 0]
 
 
 def _cancel(zeros: tuple, poles: tuple) -> tuple[tuple, tuple]:

@@ -15,16 +15,16 @@ from pathlib import Path
 
 import numpy as np
 
-from .budget import builtin_budget, compute_budget, read_budget_spec
-from .compare import compare
-from .diagnose import diagnose, fit_effects
-from .mechanics import freeze_design
-from .modelfile import load_model
-from .observability import reachability
+from ..analysis.budget import builtin_budget, compute_budget, read_budget_spec
+from ..fitting.compare import compare
+from ..fitting.diagnose import diagnose, fit_effects
+from ..physics.assembly import freeze_design
+from ..model.modelfile import load_model
+from ..analysis.observability import reachability
 from .report import (Report, budget_section, comparison_section, control_section, identification_section,
                      model_section, observability_section)
-from .signals import build
-from .simulate import simulate_measurement
+from ..system.signals import build
+from ..data.simulate import simulate_measurement
 
 
 def fresh(path: Path) -> Path:
@@ -91,9 +91,9 @@ def run(out: Path, progress=None) -> Path:
     step(4, "an H-infinity controller for the quad's top mass (L and P), verified and exported")
     from synthesis.design import synthesize
     from synthesis.export import discretize, write_foton
-    from synthesis.spec import builtin_spec, read_spec
+    from ..controls.spec import builtin_spec, read_spec
     from synthesis.verify import closed_loop
-    from .freqresp import frequency_response
+    from ..system.freqresp import frequency_response
     control_model = load_model("quad2005_control")
     spec = read_spec(builtin_spec(control_model.name))
     plant = spec.plant(build(control_model), name=control_model.name)

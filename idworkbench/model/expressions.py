@@ -13,7 +13,7 @@ import math
 from functools import lru_cache
 from typing import Mapping
 
-from .errors import ModelError
+from ..errors import ModelError
 
 FUNCTIONS = {
     "sqrt": math.sqrt, "sin": math.sin, "cos": math.cos, "tan": math.tan,

@@ -1,7 +1,7 @@
 """Classical loop design for the seed's local loops: velocity damping and complementary
 blends, with the gain and phase margins of the resulting loop.
 
-The loop convention is the model's (:class:`idworkbench.elements.Loop`): the drive is
+The loop convention is the model's (:class:`idworkbench.model.elements.Loop`): the drive is
 ``gain * filter`` of the sensor signal, so the negative-feedback loop gain is
 L(s) = -gain * filter(s) * G(s) with G the plant from drive to sensor.
 """
@@ -14,9 +14,9 @@ from typing import Iterable
 import control
 import numpy as np
 
-from idworkbench.elements import Loop
-from idworkbench.filters import Filter, complementary_pair
-from idworkbench.signals import System
+from ..model.elements import Loop
+from ..model.filters import Filter, complementary_pair
+from ..system.signals import System
 
 
 @dataclass(frozen=True)
@@ -50,7 +50,7 @@ def loop_margins(plant: control.StateSpace, controller: control.StateSpace,
     """Margins of the negative-feedback loop L = -K G (the model's sign convention), from
     the loop's frequency response on a dense grid (high-order transfer-function
     polynomials are not accurate enough for a suspension) and the closed loop's poles."""
-    from idworkbench.freqresp import frequency_response
+    from ..system.freqresp import frequency_response
     loop = -controller * plant
     f = np.logspace(np.log10(band_hz[0]), np.log10(band_hz[1]), 20000)
     h = frequency_response(loop.A, loop.B, loop.C, loop.D, f)[:, 0, 0]
@@ -105,7 +105,7 @@ class BlendCheck:
 
 
 def complementary_blend(crossover_hz: float, order: int = 2) -> tuple[control.StateSpace, control.StateSpace, BlendCheck]:
-    """The complementary pair of :func:`idworkbench.filters.complementary_pair`, checked."""
+    """The complementary pair of :func:`idworkbench.model.filters.complementary_pair`, checked."""
     low, high = complementary_pair(crossover_hz, order)
     f = crossover_hz * np.logspace(-3, 3, 601)
     lr, hr = low(2j * np.pi * f), high(2j * np.pi * f)

@@ -1,7 +1,7 @@
 """Rotations as rotation vectors, written so they accept complex arguments.
 
 The stiffness matrix is found by perturbing the configuration along the imaginary axis
-(the complex-step derivative, see :mod:`idworkbench.equilibrium`). That needs every
+(the complex-step derivative, see :mod:`idworkbench.physics.equilibrium`). That needs every
 function on the way to be analytic: no ``abs``, no ``np.linalg.norm``; magnitudes are
 ``sqrt(v . v)`` and small angles use Taylor series, which are analytic at zero.
 """

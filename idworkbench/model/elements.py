@@ -59,7 +59,7 @@ def _names(doc: str):
 
 def _filter(doc: str):
     """A Filter (zero-pole-gain, whose numbers may be expressions) or a StateSpaceFilter
-    (numbers), from idworkbench.filters; set as a whole."""
+    (numbers), from idworkbench.model.filters; set as a whole."""
     return field(default=None, metadata={"kind": "filter", "doc": doc})
 
 

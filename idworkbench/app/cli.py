@@ -9,11 +9,11 @@ import sys
 
 import numpy as np
 
-from .equilibrium import EquilibriumError
-from .errors import ModelError
-from .linear import linearize
-from .modelfile import builtin_names, load_model
-from .signals import build
+from ..physics.equilibrium import EquilibriumError
+from ..errors import ModelError
+from ..physics.mechanics import linearize
+from ..model.modelfile import builtin_names, load_model
+from ..system.signals import build
 
 
 def _model_report(args) -> int:
@@ -71,7 +71,7 @@ def _transfer(args) -> int:
     unit = f"{unit_out or '1'}/{unit_in or '1'}"
     loops = "open loop" if not closed else ("closed loop" + (f", opened: {', '.join(args.open)}" if args.open else ""))
     if args.plot:
-        from .plots import bode
+        from ..plots import bode
         bode(freqs, [h], [f"{args.input} -> {args.output}"], unit=unit,
              title=f"{system.model.name}: {loops}", path=args.plot)
     if args.json:
@@ -111,8 +111,8 @@ def _band(text: str) -> tuple[float, float]:
 
 def _measure(args) -> int:
     from pathlib import Path
-    from .mechanics import freeze_design
-    from .simulate import simulate_measurement
+    from ..physics.assembly import freeze_design
+    from ..data.simulate import simulate_measurement
     if Path(args.out).exists():
         raise FileExistsError(f"{args.out} exists; choose a new name (measurements are never overwritten)")
     model = load_model(args.model)
@@ -131,12 +131,12 @@ def _measure(args) -> int:
 
 
 def _load_data(path):
-    from .measurement import TransferData
+    from ..data.measurement import TransferData
     return TransferData.load(path)
 
 
 def _compare(args) -> int:
-    from .compare import compare
+    from ..fitting.compare import compare
     system = build(load_model(args.model))
     data = _load_data(args.data)
     mapping = dict(m.split("=", 1) for m in args.map or [])
@@ -166,7 +166,7 @@ def _progress(label: str):
 
 
 def _diagnose(args) -> int:
-    from .diagnose import diagnose
+    from ..fitting.diagnose import diagnose
     executor = None if args.serial else (args.scheduler or "local")
     result = diagnose(load_model(args.model), _load_data(args.data), refit=args.refit, closed=args.closed,
                       executor=executor, progress=_progress("ranking candidates"))
@@ -179,8 +179,8 @@ def _diagnose(args) -> int:
 
 def _fit(args) -> int:
     from pathlib import Path
-    from .diagnose import diagnose, find_effects, fit_effects
-    from .modelfile import save_model
+    from ..fitting.diagnose import diagnose, find_effects, fit_effects
+    from ..model.modelfile import save_model
     out = Path(args.out)
     if out.exists():
         print(f"idwb: {out} exists; fit never overwrites a file, choose a new name", file=sys.stderr)
@@ -213,7 +213,7 @@ def _fit(args) -> int:
             print(c.describe())
         print(f"chi2 per point {step['chi2_before']:.4g} -> {step['chi2_after']:.4g}; written to {out}")
     if args.plot:
-        from .plots import error_history
+        from ..plots import error_history
         error_history(fitted.history, args.plot)
     return 0
 
@@ -241,7 +241,7 @@ def _identify(args) -> int:
         modes = [(m, any(abs(m.frequency_hz / e - 1) < 1e-12 for e in ends)) for m in modal_parameters(model)]
         if args.plots:
             Path(args.plots).mkdir(parents=True, exist_ok=True)
-            from .plots import stabilization_diagram
+            from ..plots import stabilization_diagram
             stabilization_diagram(stab, Path(args.plots) / "stabilization.png")
     else:
         order = args.order or 20
@@ -274,7 +274,7 @@ def _finite(x: float) -> float | None:
 def _time_series_transfer(args):
     """Columns of a time-series matrix (.mat with one matrix, or text) -> MIMO H1."""
     import scipy.io
-    from .measurement import h1_estimate
+    from ..data.measurement import h1_estimate
     path = args.data
     if str(path).endswith(".mat"):
         mat = {k: v for k, v in scipy.io.loadmat(path).items() if not k.startswith("__")}
@@ -299,7 +299,7 @@ def _synthesize(args) -> int:
     from synthesis.lmi import SynthesisError
     from synthesis.verify import verify
     from synthesis.plant import load_plant
-    from synthesis.spec import builtin_spec, read_spec
+    from ..controls.spec import builtin_spec, read_spec
     target = Path(args.plant)
     spec = None
     plants = []
@@ -310,7 +310,7 @@ def _synthesize(args) -> int:
         spec_path = args.spec or builtin_spec(model.name)
         if spec_path is None:
             raise ModelError("a model needs a synthesis specification", file=args.plant,
-                             expected="--spec FILE (see synthesis.spec for the format)")
+                             expected="--spec FILE (see idworkbench.controls.spec for the format)")
         spec = read_spec(spec_path)
         plants = spec.plants(model) if spec.robust else [spec.plant(build(model), name=model.name)]
         plant = plants[0]
@@ -364,13 +364,13 @@ def _synthesize(args) -> int:
 
 
 def _budget(args) -> int:
-    from .budget import builtin_budget, compute_budget, read_budget_spec
+    from ..analysis.budget import builtin_budget, compute_budget, read_budget_spec
     model = load_model(args.model)
     system = build(model)
     spec_path = args.spec or builtin_budget(model.name)
     if spec_path is None:
         raise ModelError("a noise budget needs a specification", file=args.model,
-                         expected="--spec FILE (see idworkbench.budget for the format)")
+                         expected="--spec FILE (see idworkbench.analysis.budget for the format)")
     budget = compute_budget(system, read_budget_spec(spec_path, system))
     if args.save:
         budget.save(args.save)
@@ -384,7 +384,7 @@ def _budget(args) -> int:
 
 
 def _observability(args) -> int:
-    from .observability import reachability
+    from ..analysis.observability import reachability
     result = reachability(build(load_model(args.model)))
     print(json.dumps(result.summary(), indent=1) if args.json else result)
     return 0

@@ -22,7 +22,7 @@ import numpy as np
 from . import expressions
 from .elements import (DESIGN, INERTIAL_SENSORS, Actuator, Bank, Blade, Blend, GeneralSpring, Loop,
                        Sensor, Spring, Stage, Value, Wire, kind_of, value_fields)
-from .errors import ModelError
+from ..errors import ModelError
 from .filters import Filter, StateSpaceFilter
 
 SECTIONS = ("stages", "springs", "sensors", "actuators", "banks", "controls")

@@ -22,10 +22,10 @@ import control
 import numpy as np
 import scipy.linalg
 
-from .elements import DOF6
+from ..model.elements import DOF6
 from .equilibrium import Equilibrium, solve_equilibrium
-from .mechanics import Assembly, assemble, transducer_patterns
-from .model import Model, Numbers
+from .assembly import Assembly, assemble, transducer_patterns
+from ..model.model import Model, Numbers
 from .modes import Modes, modal_analysis
 
 ROTATIONS = set(DOF6[3:])

@@ -21,7 +21,7 @@ from typing import Sequence
 import numpy as np
 import scipy.signal
 
-from .errors import ModelError
+from ..errors import ModelError
 
 FORMAT = "idworkbench.TransferData/1"
 

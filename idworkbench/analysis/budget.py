@@ -37,8 +37,9 @@ from pathlib import Path
 
 import numpy as np
 
-from .errors import ModelError, read_toml
-from .signals import NoiseModel, System
+from .. import builtin
+from ..errors import ModelError, read_toml
+from ..system.signals import NoiseModel, System
 
 SOURCE_KEYS = {"inputs", "asd", "corner_hz", "slope", "file"}
 
@@ -171,7 +172,7 @@ class Budget:
     def plot(self, path: str | Path | None = None, title: str = ""):
         """The pygwinc-style plot: total in black, each term in its colour, requirement
         dashed, cumulative RMS dotted, log-log with units."""
-        from .plots import figure
+        from ..plots import figure
         fig, (ax,) = figure(1, height=4.5)
         for n, v in self.terms.items():
             ax.loglog(self.freq_hz, v, label=n, lw=1.5)
@@ -295,6 +296,4 @@ def read_budget_spec(path: str | Path, system: System) -> BudgetSpec:
 
 
 def builtin_budget(model_name: str) -> Path | None:
-    from importlib import resources
-    p = Path(str(resources.files("idworkbench") / "budgets" / f"{model_name}.toml"))
-    return p if p.exists() else None
+    return builtin.path("budgets", model_name)

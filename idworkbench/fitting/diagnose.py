@@ -14,7 +14,7 @@
 4. The verdict says it in words; when nothing explains the residual it says where the
    unexplained part is.
 
-The weighted residual is that of :mod:`idworkbench.compare`: real and imaginary parts
+The weighted residual is that of :mod:`idworkbench.fitting.compare`: real and imaginary parts
 of (H_model - H_data) / (|H_data| sigma), unit variance each for a right model.
 """
 
@@ -31,13 +31,13 @@ import scipy.optimize
 import scipy.stats
 
 from .compare import compare_arrays, model_response, residuals
-from .elements import Blade, GeneralSpring, Stage, Wire
-from .equilibrium import EquilibriumError
-from .errors import ModelError
-from .measurement import TransferData
-from .mechanics import freeze_design
-from .model import Model
-from .signals import build
+from ..model.elements import Blade, GeneralSpring, Stage, Wire
+from ..physics.equilibrium import EquilibriumError
+from ..errors import ModelError
+from ..data.measurement import TransferData
+from ..physics.assembly import freeze_design
+from ..model.model import Model
+from ..system.signals import build
 
 CONSISTENT = 1.5          # chi2 per point at which a model counts as explaining the data
 EXPLAINS = 0.95           # share of the excess chi2 a real effect removes (one of several)

@@ -31,18 +31,20 @@ tilt error becomes a cross-coupling error, as in the seed's robust controllers.
 
 from __future__ import annotations
 
-from importlib import resources
 from dataclasses import dataclass, field
 from pathlib import Path
 
 import numpy as np
 
-from idworkbench.errors import ModelError, read_toml
-from idworkbench.filters import Filter
-from idworkbench.model import Model
-from idworkbench.signals import System, build
+from synthesis.plant import GeneralizedPlant, PlantError, from_system
 
-from .plant import GeneralizedPlant, PlantError, from_system
+from .. import builtin
+from ..errors import ModelError, read_toml
+from ..model.filters import Filter
+from ..model.model import Model
+from ..physics.assembly import freeze_design
+from ..system.signals import System, build
+
 
 WEIGHT_KEYS = {"gain", "zeros_hz", "poles_hz", "resonant_zeros", "resonant_poles"}
 
@@ -84,14 +86,17 @@ class Spec:
                              file=self.source, key="open", expected=f"among {', '.join(laws) or 'none'}")
         sys = system.closed_loop(open=opened)
         try:
-            return from_system(sys, disturbances=self.disturbances, performance=self.performance,
+            return from_system(sys, disturbances={k: w.statespace() for k, w in self.disturbances.items()},
+                               performance={k: w.statespace() for k, w in self.performance.items()},
                                measurements=self.measurements, controls=self.controls, name=name)
         except PlantError as err:
             raise ModelError(str(err), file=self.source) from err
 
     def plants(self, model: Model) -> list[GeneralizedPlant]:
         """The nominal plant, then each change's plants at -delta and +delta (the banks
-        keep the nominal matrices)."""
+        keep the nominal matrices). The changes are to the built hardware: wires keep
+        the lengths cut for the nominal design, so a heavier stage sags."""
+        model = freeze_design(model)
         nominal = build(model)
         plants = [self.plant(nominal, name=model.name)]
         for change in self.robust:
@@ -171,5 +176,4 @@ def _change(address: str, value, source: str) -> Change:
 
 def builtin_spec(model_name: str) -> Path | None:
     """The specification shipped for a built-in model, if there is one."""
-    path = Path(str(resources.files("synthesis") / "specs" / f"{model_name}.toml"))
-    return path if path.exists() else None
+    return builtin.path("specs", model_name)

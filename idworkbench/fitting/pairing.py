@@ -15,10 +15,10 @@ from typing import Sequence
 
 import numpy as np
 
-from idworkbench.modes import Modes
-from idworkbench.signals import System
+from sysid.subspace import Mode
 
-from .subspace import Mode
+from ..physics.modes import Modes
+from ..system.signals import System
 
 
 @dataclass(frozen=True)

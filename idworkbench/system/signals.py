@@ -26,13 +26,13 @@ from typing import Iterable, Mapping, Sequence
 import control
 import numpy as np
 
-from .elements import DOF_LABELS, VELOCITY_SENSORS, Actuator, Blend, Loop, Sensor
-from .errors import ModelError
-from .filters import Filter, complementary_pair
+from ..model.elements import DOF_LABELS, VELOCITY_SENSORS, Actuator, Blend, Loop, Sensor
+from ..errors import ModelError
+from ..model.filters import Filter, complementary_pair
 from .freqresp import frequency_response
-from .linear import Mechanics, Signal, linearize
-from .model import Model
-from .modes import Modes, statespace_modes
+from ..physics.mechanics import Mechanics, Signal, linearize
+from ..model.model import Model
+from ..physics.modes import Modes, statespace_modes
 
 DEFAULT_NATURAL_FREQUENCY = {"geophone": 1.0, "seismometer": 1 / 120}
 DEFAULT_DAMPING_RATIO = 0.7

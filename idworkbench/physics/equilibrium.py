@@ -16,7 +16,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from .mechanics import Assembly, Configuration
+from .assembly import Assembly, Configuration
 from .rotations import rotation_vector
 
 COMPLEX_STEP = 1e-30

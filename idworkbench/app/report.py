@@ -108,8 +108,8 @@ class Report:
 # ---------------------------------------------------------------------------------------
 # Section builders
 def model_section(report: Report, model, system, *, input: str | None = None, output: str | None = None) -> None:
-    from .linear import linearize
-    from .plots import bode
+    from ..physics.mechanics import linearize
+    from ..plots import bode
     mech = linearize(model)
     s = report.section(f"Model {model.name}: equilibrium and modes")
     s.text(model.description or "")
@@ -154,7 +154,7 @@ def observability_section(report: Report, result) -> None:
 
 def comparison_section(report: Report, comparison, diagnosis=None, history=None) -> None:
     import tempfile
-    from .plots import comparison_plots, error_history
+    from ..plots import comparison_plots, error_history
     s = report.section("Comparison with the measurement")
     s.text(f"chi2 per point {comparison.chi2_per_point:.4g} over {comparison.data.response.size} points "
            "(1 is as good as the noise allows).")
@@ -176,7 +176,7 @@ def comparison_section(report: Report, comparison, diagnosis=None, history=None)
 
 def identification_section(report: Report, stab, model, freqs, response) -> None:
     from sysid.subspace import modal_parameters
-    from .plots import stabilization_diagram
+    from ..plots import stabilization_diagram
     s = report.section("Identification (frequency-domain subspace)")
     error = float(np.linalg.norm(model.response(freqs) - response) / np.linalg.norm(response))
     s.text(f"Order {model.a.shape[0]}: relative FRF error {error:.3g}.")
@@ -186,7 +186,7 @@ def identification_section(report: Report, stab, model, freqs, response) -> None
 
 
 def control_section(report: Report, plant, design, closed_open: tuple | None = None, filters=None) -> None:
-    from .plots import figure
+    from ..plots import figure
     s = report.section("Controller design")
     s.pre(f"{plant}\n{design}")
     if closed_open is not None:
@@ -220,11 +220,11 @@ def standard_report(kind: str, model_name: str | None, *, data: str | None = Non
                     spec: str | None = None, input: str | None = None, output: str | None = None) -> Report:
     """The report of one kind (or 'all' the model-only kinds) for a model and, for
     'compare' and 'identify', a measurement file."""
-    from .budget import builtin_budget, compute_budget, read_budget_spec
-    from .errors import ModelError
-    from .modelfile import load_model
-    from .observability import reachability
-    from .signals import build
+    from ..analysis.budget import builtin_budget, compute_budget, read_budget_spec
+    from ..errors import ModelError
+    from ..model.modelfile import load_model
+    from ..analysis.observability import reachability
+    from ..system.signals import build
     if kind not in KINDS:
         raise ValueError(f"unknown report kind {kind!r} (expected {', '.join(KINDS)})")
     report = Report(f"{model_name or data}: {kind}")
@@ -235,14 +235,14 @@ def standard_report(kind: str, model_name: str | None, *, data: str | None = Non
     if kind in ("model", "all"):
         model_section(report, model, system, input=input, output=output)
     if kind == "compare":
-        from .compare import compare
-        from .diagnose import diagnose
-        from .measurement import TransferData
+        from ..fitting.compare import compare
+        from ..fitting.diagnose import diagnose
+        from ..data.measurement import TransferData
         measured = TransferData.load(data)
         comparison_section(report, compare(system, measured), diagnose(model, measured), model.history or None)
     if kind == "identify":
         from sysid.subspace import stabilization
-        from .measurement import TransferData
+        from ..data.measurement import TransferData
         measured = TransferData.load(data)
         ok = np.all(np.isfinite(measured.response), axis=(1, 2))
         f, h, s = measured.frequency_hz[ok], measured.response[ok], measured.uncertainty[ok]
@@ -251,7 +251,7 @@ def standard_report(kind: str, model_name: str | None, *, data: str | None = Non
     if kind == "control":
         from synthesis.design import synthesize
         from synthesis.export import discretize
-        from synthesis.spec import builtin_spec, read_spec
+        from ..controls.spec import builtin_spec, read_spec
         spec_path = spec or builtin_spec(model.name)
         if spec_path is None:
             raise ModelError("a control report needs a synthesis specification", file=model_name,

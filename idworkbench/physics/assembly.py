@@ -9,7 +9,7 @@ a force f at a point x of body b gives (f, (x - r_b) x f) on b, and f . d on the
 that carries the point, where d is the tip's direction in the world.
 
 All functions accept leading batch dimensions and complex values, so that the
-stiffness can be found by complex-step perturbation (:mod:`idworkbench.equilibrium`).
+stiffness can be found by complex-step perturbation (:mod:`idworkbench.physics.equilibrium`).
 """
 
 from __future__ import annotations
@@ -19,8 +19,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from .elements import DESIGN, DOF6, Blade, GeneralSpring, Wire
-from .model import Model, Numbers
+from ..model.elements import DESIGN, DOF6, Blade, GeneralSpring, Wire
+from ..model.model import Model, Numbers
 from .rotations import rotation, rotation_vector
 
 

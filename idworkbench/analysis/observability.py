@@ -23,7 +23,7 @@ from dataclasses import dataclass
 import numpy as np
 import scipy.linalg
 
-from .signals import System
+from ..system.signals import System
 
 RANK_TOL = 1e-8
 WEAK = 1e-3

@@ -19,7 +19,7 @@ from typing import Sequence
 import numpy as np
 
 from .measurement import TransferData, h1_estimate
-from .signals import System
+from ..system.signals import System
 
 
 def simulate_measurement(system: System, inputs: Sequence[str], outputs: Sequence[str], *,

@@ -15,11 +15,12 @@ from typing import Sequence
 
 import numpy as np
 
-import idworkbench as iw
-from idworkbench.model import Model
+from sysid.subspace import Mode
 
+from ..model.model import Model
+from ..physics.assembly import freeze_design
+from ..system.signals import build
 from .pairing import pair_modes
-from .subspace import Mode
 
 
 @dataclass(frozen=True)
@@ -48,8 +49,8 @@ def update_parameters(model: Model, identified: Sequence[Mode], outputs: Sequenc
                       frequency_sigma: float = 1e-3, iterations: int = 4, step: float = 1e-4) -> tuple[Model, Update]:
     """The model with ``addresses`` updated so its paired modal frequencies match the
     identified ones (relative uncertainty ``frequency_sigma`` each)."""
-    base = iw.freeze_design(model)
-    system = iw.build(base)
+    base = freeze_design(model)
+    system = build(base)
     pairs = [p for p in pair_modes(system, identified, outputs, band_hz=band_hz, closed=closed)
              if p.identified_hz is not None]
     if not pairs:
@@ -61,7 +62,7 @@ def update_parameters(model: Model, identified: Sequence[Mode], outputs: Sequenc
 
     def log_frequencies(values: np.ndarray) -> np.ndarray:
         m = base.with_values(dict(zip(addresses, map(float, values))))
-        modes = iw.build(m).modes(closed=closed) if closed else iw.build(m).mechanics.modes
+        modes = build(m).modes(closed=closed) if closed else build(m).mechanics.modes
         # follow each paired mode to its nearest frequency in the changed model
         return np.log([modes.frequency_hz[np.argmin(np.abs(modes.frequency_hz - k))] for k in keys])
 

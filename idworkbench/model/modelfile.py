@@ -6,10 +6,10 @@ Layout of a model file::
                        path relative to this file: start from that model, then add or
                        replace parameters and whole elements)
     [parameters]       name = number or "expression in other parameters"
-    [stages.NAME]      fields of idworkbench.elements.Stage
+    [stages.NAME]      fields of idworkbench.model.elements.Stage
     [springs.NAME]     kind = "wire" | "blade" | "general", then that kind's fields
-    [sensors.NAME]     fields of idworkbench.elements.Sensor
-    [actuators.NAME]   fields of idworkbench.elements.Actuator
+    [sensors.NAME]     fields of idworkbench.model.elements.Sensor
+    [actuators.NAME]   fields of idworkbench.model.elements.Actuator
     [banks.NAME]       stage, members
     [controls.NAME]    kind = "loop" | "blend", then that kind's fields
 
@@ -23,15 +23,15 @@ from __future__ import annotations
 import dataclasses
 import re
 import tomllib
-from importlib import resources
 from pathlib import Path
 from typing import Any
 
 import tomli_w
 
+from .. import builtin
 from . import expressions
 from .elements import CONTROL_KINDS, DESIGN, SPRING_KINDS, Actuator, Bank, Sensor, Stage, kind_of
-from .errors import ModelError
+from ..errors import ModelError
 from .filters import Filter, StateSpaceFilter
 from .model import SECTIONS, Model, Source
 
@@ -44,12 +44,7 @@ STATESPACE_KEYS = ("a", "b", "c", "d")
 
 
 def builtin_names() -> list[str]:
-    folder = resources.files("idworkbench") / "models"
-    return sorted(p.name[:-5] for p in folder.iterdir() if p.name.endswith(".toml"))
-
-
-def builtin_path(name: str) -> Path:
-    return Path(str(resources.files("idworkbench") / "models" / f"{name}.toml"))
+    return builtin.names("models")
 
 
 def load_model(source: str | Path, *, relative_to: Path | None = None) -> Model:
@@ -58,8 +53,9 @@ def load_model(source: str | Path, *, relative_to: Path | None = None) -> Model:
     if relative_to is not None and not path.is_absolute():
         path = relative_to / path
     if not path.exists():
-        if str(source) in builtin_names():
-            path = builtin_path(str(source))
+        builtin_file = builtin.path("models", str(source))
+        if builtin_file is not None:
+            path = builtin_file
         else:
             raise ModelError(f"no model file or built-in model named '{source}'",
                              expected="a path to a .toml file or one of: " + ", ".join(builtin_names()))

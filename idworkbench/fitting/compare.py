@@ -23,8 +23,8 @@ from typing import Mapping
 import numpy as np
 import scipy.signal
 
-from .measurement import TransferData
-from .signals import System
+from ..data.measurement import TransferData
+from ..system.signals import System
 
 MAX_SIGMA = 0.5      # points less certain than this carry no weight in the error figure
 
@@ -111,7 +111,7 @@ class Comparison:
         return "\n".join(lines)
 
     def plots(self, folder: str | Path) -> list[Path]:
-        from .plots import comparison_plots
+        from ..plots import comparison_plots
         return comparison_plots(self, Path(folder))
 
 

@@ -1,0 +1,1 @@
+"""Analyses of a built system: noise budgets, controllability and observability."""
