@@ -14,7 +14,7 @@ import numpy as np
 import idworkbench as iw
 from idworkbench.physics.equilibrium import solve_equilibrium, stiffness
 from idworkbench.physics.assembly import assemble
-from idworkbench.model.modelfile import builtin_path
+from idworkbench import builtin
 
 
 def best_of(fn, repeats: int = 20) -> float:
@@ -27,7 +27,7 @@ def best_of(fn, repeats: int = 20) -> float:
 
 
 def main(name: str = "quad2005") -> None:
-    text = builtin_path(name).read_text() if name in iw.builtin_names() else open(name).read()
+    text = builtin.path("models", name).read_text() if name in iw.builtin_names() else open(name).read()
     model = iw.read_model(text)
     numbers = model.evaluate()
     assembly = assemble(numbers)
@@ -43,7 +43,7 @@ def main(name: str = "quad2005") -> None:
         ("equilibrium (Newton)", lambda: solve_equilibrium(assembly)),
         ("linearize (from model)", lambda: iw.linearize(model)),
         ("state space", mech.statespace),
-        ("modes", lambda: iw.linearize(model).modes),
+        ("modes", lambda: iw.linearize(model).modes()),
     ]
     print(f"{name}: {assembly.nbody} bodies, {len(assembly.wires.names)} wires, "
           f"{len(assembly.blades.names)} blades, {len(assembly.generals.names)} general springs; "
@@ -59,7 +59,7 @@ def main(name: str = "quad2005") -> None:
     changes = [{"parameters.m_tst": 39.6 * (1 + 1e-3 * i)} for i in range(50)]
     start = time.perf_counter()
     for change in changes:
-        iw.linearize(model.with_values(change)).modes
+        iw.linearize(model.with_values(change, recut=True)).modes()
     per = (time.perf_counter() - start) / len(changes)
     print(f"{'change one address + rebuild + modes':<38} {1e3 * per:>10.2f}")
 

@@ -15,7 +15,7 @@ import warnings
 from pathlib import Path
 
 from synthesis.design import synthesize
-from synthesis.lmi import SynthesisError
+from synthesis.errors import SynthesisError
 from synthesis.plant import check_assumptions, load_plant
 
 REFERENCE = {"AC4": 0.5573, "AC8": 1.616, "HE5": 1.765, "HE6": 2.3875}

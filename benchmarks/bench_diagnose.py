@@ -16,14 +16,15 @@ from concurrent.futures import ProcessPoolExecutor
 import numpy as np
 
 import idworkbench as iw
-from idworkbench.fitting.diagnose import candidate_effects, diagnose
+from idworkbench.fitting.diagnose import diagnose
+from idworkbench.fitting.effects import candidate_effects
 from idworkbench.data.measurement import TransferData
 from idworkbench.data.simulate import simulate_measurement
 
 
 def main() -> None:
     nominal = iw.freeze_design(iw.load_model("quad2005_damped"))
-    truth = nominal.with_values({"stages.uim.mass": float(nominal.get("stages.uim.mass")) * 1.02})
+    truth = nominal.with_values({"stages.uim.mass": float(nominal.get("stages.uim.mass")) * 1.02}, recut=True)
     system = iw.build(truth)
     inputs = list(system.actuators)
     outputs = ["osem_F1", "osem_LF"]

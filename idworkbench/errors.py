@@ -1,14 +1,19 @@
-"""The one error type a user sees for bad model input."""
+"""The errors a user can cause, located as precisely as the input allows.
+
+:class:`WorkbenchError` is the family: the command line catches it and prints its
+one-line message. :class:`ModelError` is bad model (or specification) input.
+"""
 
 from __future__ import annotations
 
 
-class ModelError(ValueError):
-    """Bad model input, located as precisely as the source allows.
+class WorkbenchError(ValueError):
+    """Bad input or a request that cannot be met, located as precisely as the source
+    allows.
 
-    ``file`` is the model file (None for a model built in Python), ``key`` the dotted
-    key path inside it (``stages.top.mass``), ``line`` the 1-based line where the
-    format has one, and ``expected`` what would have been accepted.
+    ``file`` is the file (None for input built in Python), ``key`` the dotted key path
+    inside it (``stages.top.mass``) or the argument, ``line`` the 1-based line where
+    the format has one, and ``expected`` what would have been accepted.
     """
 
     def __init__(self, message: str, *, key: str | None = None, file: str | None = None,
@@ -32,10 +37,14 @@ class ModelError(ValueError):
         return text
 
     def located(self, *, file: str | None = None, line: int | None = None,
-                key: str | None = None) -> "ModelError":
+                key: str | None = None) -> "WorkbenchError":
         """The same error with location details filled in where they were missing."""
-        return ModelError(self.message, key=self.key or key, file=self.file or file,
+        return type(self)(self.message, key=self.key or key, file=self.file or file,
                           line=self.line or line, expected=self.expected)
+
+
+class ModelError(WorkbenchError):
+    """Bad model input: a model file, a budget or a synthesis specification."""
 
 
 def read_toml(path, what: str) -> dict:

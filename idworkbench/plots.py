@@ -129,31 +129,3 @@ def error_history(history, path: str | Path | None = None):
     if path is not None:
         fig.savefig(path, dpi=130)
     return fig
-
-
-def stabilization_diagram(stab, path: str | Path | None = None, band_hz: tuple[float, float] | None = None):
-    """Poles against model order: physical ones (recurring, stable) filled, spurious
-    ones as small crosses; the singular values that suggest the order beside them."""
-    fig, (ax, sv) = figure(2, height=3.2, sharex=False)
-    physical = {(round(c.frequency_hz, 6)) for c in stab.physical()}
-    for order, modes in zip(stab.orders, stab.poles):
-        f = np.array([m.frequency_hz for m in modes])
-        if band_hz:
-            f = f[(f >= band_hz[0]) & (f <= band_hz[1])]
-        ax.plot(f, np.full(len(f), order), "x", color="0.6", ms=3)
-    for c in stab.physical():
-        ax.plot([c.frequency_hz] * len(c.orders), c.orders, "o", color="tab:blue", ms=4)
-    ax.plot([], [], "o", color="tab:blue", label="physical (recurring)")
-    ax.plot([], [], "x", color="0.6", label="spurious")
-    ax.set_xlabel("frequency [Hz]")
-    ax.set_ylabel("model order")
-    ax.legend(fontsize="small", loc="upper left")
-    ax.grid(True, alpha=0.3)
-    values = stab.models[-1].singular_values
-    sv.semilogy(np.arange(1, len(values) + 1), values / values[0], ".-", color="tab:blue")
-    sv.set_xlabel("index")
-    sv.set_ylabel("singular value (relative)")
-    sv.grid(True, which="both", alpha=0.3)
-    if path is not None:
-        fig.savefig(path, dpi=130)
-    return fig

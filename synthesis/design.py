@@ -18,7 +18,8 @@ import numpy as np
 import scipy.linalg as sla
 from scipy.sparse.csgraph import connected_components
 
-from .lmi import (Design, SynthesisError, h2_output_feedback, hinf_output_feedback, mixed_output_feedback,
+from .errors import SynthesisError
+from .lmi import (Design, h2_output_feedback, hinf_output_feedback, mixed_output_feedback,
                   robust_output_feedback)
 from .plant import KEYS, GeneralizedPlant
 from .reduce import balanced_truncation

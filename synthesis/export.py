@@ -265,3 +265,25 @@ def write_controller(k: Controller, path: str | Path, *, sample_rate: float = SA
         raise ValueError(f"{path}: unknown controller file type {path.suffix!r} "
                          "(expected .json, .mat or .npz; .txt is a Foton file, see write_foton)")
     return path
+
+
+FORMATS = ("foton", "json", "mat", "npz")
+
+
+def export_controller(k: Controller, format: str, path: str | Path, *, sample_rate: float = SAMPLE_RATE,
+                      prefix: str = "CTRL", summary: dict | None = None) -> dict:
+    """Write the controller in one of :data:`FORMATS` (never over an existing file) and
+    return what was written: the file, and for Foton the number of elements and the
+    worst magnitude and phase error of the discrete filters."""
+    if format not in FORMATS:
+        raise ValueError(f"unknown export format {format!r}; formats: {', '.join(FORMATS)}")
+    if format == "foton":
+        filters = discretize(k, sample_rate)
+        write_foton(filters, path, prefix=prefix)
+        return {"format": "foton", "file": str(path), "elements": len(filters),
+                "max_magnitude_error": max(f.max_magnitude_error for f in filters),
+                "max_phase_error_deg": max(f.max_phase_error_deg for f in filters)}
+    if Path(path).suffix != f".{format}":
+        raise ValueError(f"{path}: the {format} export writes a .{format} file")
+    write_controller(k, path, sample_rate=sample_rate, summary=summary)
+    return {"format": format, "file": str(path)}

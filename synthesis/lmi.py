@@ -31,6 +31,7 @@ controller is for the original plant.
 
 from __future__ import annotations
 
+import dataclasses
 import time
 from dataclasses import dataclass, field
 from typing import Sequence
@@ -39,6 +40,7 @@ import cvxpy as cp
 import numpy as np
 import scipy.linalg as sla
 
+from .errors import SynthesisError
 from .plant import GeneralizedPlant, balance_states, check_assumptions
 from .verify import Controller, Verification, verify
 
@@ -53,11 +55,7 @@ STRICT = 1e-7           # margin on strict inequalities, relative to the conditi
 RELAX = 2e-3            # the recovered controller's bound may exceed the optimum by this
 
 
-class SynthesisError(ValueError):
-    """Infeasible problem or a plant that violates an assumption, named."""
-
-
-@dataclass
+@dataclass(frozen=True)
 class Design:
     """A synthesized controller with its certificate and its independent verification."""
 
@@ -80,7 +78,7 @@ class Design:
     def stable(self) -> bool:
         return all(v.stable for v in self.verification)
 
-    def summary(self) -> dict:
+    def to_dict(self) -> dict:
         return {"objective": self.objective, "method": self.method,
                 "gamma_bound": self.gamma_bound, "gamma_optimal": self.gamma_optimal,
                 "gamma_achieved": self.gamma_achieved, "stable": self.stable,
@@ -389,8 +387,7 @@ def hinf_output_feedback(plant: GeneralizedPlant, *, relax: float = RELAX,
     try:
         d = _hinf_exact(plant, relax, careful=True)
         d.notes.insert(0, f"solved without chordal decomposition (with it: {first})")
-        d.solve_time_s = time.perf_counter() - t0
-        return d
+        return dataclasses.replace(d, solve_time_s=time.perf_counter() - t0)
     except (SynthesisError, np.linalg.LinAlgError):
         if not regularization:
             raise first
@@ -488,7 +485,7 @@ def _hinf_exact(plant: GeneralizedPlant, relax: float, careful: bool = False) ->
         notes.append("the elimination form lacked margin: solved in the full change of variables")
         design = _hinf_full(plant, cond, relax, careful)
         design.notes[:0] = notes
-        design.solve_time_s = time.perf_counter() - t0
+        design = dataclasses.replace(design, solve_time_s=time.perf_counter() - t0)
         if not design.stable:
             raise SynthesisError(f"{plant.name}: the LMI solutions are too inaccurate to give a "
                                  f"stabilizing controller (LMI optimum {g_opt:.6g}; a numerically "

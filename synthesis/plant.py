@@ -26,12 +26,9 @@ from typing import Mapping, Sequence
 import control
 import numpy as np
 
+from .errors import PlantError
 
 KEYS = ("A", "B1", "B2", "C1", "C2", "D11", "D12", "D21", "D22")
-
-
-class PlantError(ValueError):
-    """A plant file or a plant that cannot be used, with the file and key named."""
 
 
 @dataclass(frozen=True)

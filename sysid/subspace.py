@@ -25,27 +25,29 @@ from dataclasses import dataclass
 import numpy as np
 import scipy.linalg
 
+PHYSICAL_DAMPING = 0.2    # damping ratio below which a stable pole can be a mechanical mode
+
 
 @dataclass(frozen=True)
 class Identified:
     """A continuous-time model identified from frequency-response data."""
 
-    a: np.ndarray
-    b: np.ndarray
-    c: np.ndarray
-    d: np.ndarray
+    A: np.ndarray
+    B: np.ndarray
+    C: np.ndarray
+    D: np.ndarray
     singular_values: np.ndarray    # of the projected data matrix: the order is where they drop
     alpha: float                   # the bilinear map's centre, rad/s
     sample_rate: float | None = None         # for a model of sampled data: Hz
-    discrete: tuple | None = None            # its discrete (A, B, C, D); a, b, c, d are the
+    discrete: tuple | None = None            # its discrete (A, B, C, D); A, B, C, D are the
                                              # zero-order-hold equivalent continuous model
 
     @property
     def order(self) -> int:
-        return self.a.shape[0]
+        return self.A.shape[0]
 
     def poles(self) -> np.ndarray:
-        return np.linalg.eigvals(self.a)
+        return np.linalg.eigvals(self.A)
 
     def response(self, freqs_hz: np.ndarray) -> np.ndarray:
         if self.discrete is not None:
@@ -59,7 +61,7 @@ class Identified:
 
     def statespace(self, inputs=None, outputs=None):
         import control
-        return control.ss(self.a, self.b, self.c, self.d, inputs=inputs, outputs=outputs)
+        return control.ss(self.A, self.B, self.C, self.D, inputs=inputs, outputs=outputs)
 
 
 def identify(freqs_hz: np.ndarray, response: np.ndarray, order: int, *, block_rows: int | None = None,
@@ -207,17 +209,17 @@ class Mode:
 
 def modal_parameters(model: Identified) -> list[Mode]:
     """One mode per complex pole pair (and per real pole), sorted by frequency."""
-    lam, v = np.linalg.eig(model.a)
+    lam, v = np.linalg.eig(model.A)
     left = np.linalg.inv(v)
     modes = []
     for k in np.argsort(np.abs(lam)):
         if lam[k].imag < 0:
             continue
         wn = abs(lam[k])
-        shape = model.c @ v[:, k]
+        shape = model.C @ v[:, k]
         norm = np.linalg.norm(shape)
         modes.append(Mode(wn / (2 * np.pi), -lam[k].real / wn if wn > 0 else np.nan,
-                          shape / norm if norm > 0 else shape, np.outer(shape, left[k] @ model.b)))
+                          shape / norm if norm > 0 else shape, np.outer(shape, left[k] @ model.B)))
     return modes
 
 
@@ -246,6 +248,35 @@ class Stabilization:
     def model(self, order: int) -> Identified:
         return self.models[self.orders.index(order)]
 
+    def plot(self, path=None, band_hz: tuple[float, float] | None = None):
+        """Poles against model order: physical ones (recurring, stable) filled, spurious
+        ones as small crosses; the singular values that suggest the order beside them.
+        Returns the matplotlib figure; saved to ``path`` when one is given."""
+        from matplotlib.figure import Figure
+        fig = Figure(figsize=(7.0, 6.4), layout="constrained")
+        ax, sv = fig.subplots(2, 1)
+        for order, modes in zip(self.orders, self.poles):
+            f = np.array([m.frequency_hz for m in modes])
+            if band_hz:
+                f = f[(f >= band_hz[0]) & (f <= band_hz[1])]
+            ax.plot(f, np.full(len(f), order), "x", color="0.6", ms=3)
+        for c in self.physical():
+            ax.plot([c.frequency_hz] * len(c.orders), c.orders, "o", color="tab:blue", ms=4)
+        ax.plot([], [], "o", color="tab:blue", label="physical (recurring)")
+        ax.plot([], [], "x", color="0.6", label="spurious")
+        ax.set_xlabel("frequency [Hz]")
+        ax.set_ylabel("model order")
+        ax.legend(fontsize="small", loc="upper left")
+        ax.grid(True, alpha=0.3)
+        values = self.models[-1].singular_values
+        sv.semilogy(np.arange(1, len(values) + 1), values / values[0], ".-", color="tab:blue")
+        sv.set_xlabel("singular value index")
+        sv.set_ylabel("singular value (relative)")
+        sv.grid(True, which="both", alpha=0.3)
+        if path is not None:
+            fig.savefig(path, dpi=130)
+        return fig
+
 
 def mac(a: np.ndarray, b: np.ndarray) -> float:
     """Modal assurance criterion of two complex shapes: 1 for the same shape."""
@@ -256,7 +287,7 @@ def stabilization(freqs_hz, response, orders, *, uncertainty=None, frequency_tol
                   damping_tolerance=0.5, mac_threshold=0.9, presence=0.5,
                   sample_rate: float | None = None) -> Stabilization:
     """Identify at each order and cluster the poles: a pole is physical when it is
-    stable (positive damping below 0.2), recurs within ``frequency_tolerance`` (and
+    stable (positive damping below :data:`PHYSICAL_DAMPING`), recurs within ``frequency_tolerance`` (and
     its damping within ``damping_tolerance``, relative: damping estimates move more
     than frequencies) with a shape of MAC above ``mac_threshold`` in at least
     ``presence`` of the orders; the spurious poles every order also produces do not."""
@@ -281,6 +312,6 @@ def stabilization(freqs_hz, response, orders, *, uncertainty=None, frequency_tol
     for cluster in clusters:
         seen = tuple(n for n, _ in cluster)
         last = cluster[-1][1]
-        physical = (len(seen) >= presence * len(orders) and 0 < last.damping_ratio < 0.2)
+        physical = (len(seen) >= presence * len(orders) and 0 < last.damping_ratio < PHYSICAL_DAMPING)
         out.append(StablePole(last.frequency_hz, last.damping_ratio, seen, physical))
     return Stabilization(orders, poles, models, sorted(out, key=lambda c: c.frequency_hz))

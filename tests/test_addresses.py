@@ -24,19 +24,19 @@ def test_read_scalars_vectors_and_components(quad):
 
 
 def test_changes_return_a_new_model(quad):
-    heavier = quad.with_values({"parameters.m_top": 23.0, "stages.top.com.z": 0.002})
+    heavier = quad.with_values({"parameters.m_top": 23.0, "stages.top.com.z": 0.002}, recut=True)
     assert heavier.get("stages.top.mass") == 23.0
     assert heavier.get("stages.top.com.z") == 0.002
     assert quad.get("stages.top.mass") == 22.11 and quad.get("stages.top.com.z") == 0.0
     # the blade stiffness follows its expression in the changed parameter
     assert heavier.get("springs.blade1_py.stiffness") == pytest.approx(2369.36 * 23.0 / 22.11, rel=1e-5)
-    expr = quad.with_values({"stages.top.mass": "m_top + 1"})
+    expr = quad.with_values({"stages.top.mass": "m_top + 1"}, recut=True)
     assert expr.get("stages.top.mass") == pytest.approx(23.11)
 
 
 def test_matrix_component_of_a_general_spring():
     platform = iw.load_model("platform")
-    stiff = platform.with_values({"springs.spring1.stiffness.z.z": 4e5})
+    stiff = platform.with_values({"springs.spring1.stiffness.z.z": 4e5}, recut=True)
     assert stiff.get("springs.spring1.stiffness.z.z") == 4e5
     assert stiff.get("springs.spring1.stiffness.x.z") == 0.0
 
@@ -71,14 +71,14 @@ def test_rebuild_after_a_change_is_cheap_and_exact(quad):
     start = time.perf_counter()
     runs = 20
     for i in range(runs):
-        iw.linearize(quad.with_values({"parameters.m_tst": 39.6 * (1 + 1e-6 * (i + 1))}))
+        iw.linearize(quad.with_values({"parameters.m_tst": 39.6 * (1 + 1e-6 * (i + 1))}, recut=True))
     per_build = (time.perf_counter() - start) / runs
     assert per_build < 0.5, f"a rebuild took {per_build:.3f} s"
 
     def sensitivity(h):
-        up, down = (iw.linearize(quad.with_values({"parameters.m_tst": 39.6 * (1 + sign * h)}))
-                    .modes.frequency_hz for sign in (1, -1))
-        return (up - down) / (2 * h) / base.modes.frequency_hz
+        up, down = (iw.linearize(quad.with_values({"parameters.m_tst": 39.6 * (1 + sign * h)}, recut=True))
+                    .modes().frequency_hz for sign in (1, -1))
+        return (up - down) / (2 * h) / base.modes().frequency_hz
 
     # d ln f / d ln m from central differences at two steps: truncation error is ~h^2,
     # so they agree closely unless the rebuilt stiffness carries numerical noise:

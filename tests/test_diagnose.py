@@ -13,7 +13,8 @@ import pytest
 
 import idworkbench as iw
 from idworkbench.fitting.compare import compare
-from idworkbench.fitting.diagnose import Effect, candidate_effects, diagnose, find_effects, fit_effects
+from idworkbench.fitting.diagnose import diagnose, fit_effects
+from idworkbench.fitting.effects import Effect, candidate_effects, find_effects
 from idworkbench.model.filters import Filter
 from idworkbench.data.simulate import simulate_measurement
 
@@ -80,7 +81,7 @@ def test_hidden_effects_are_found_and_fitted_to_the_noise(nominal, pool):
 
 
 def test_two_hidden_effects_are_both_found_by_repeating_the_loop(nominal, pool):
-    truth = nominal.with_values({"stages.platform.com.y": 0.006, "actuators.vc_h2.gain": 20.0 * 1.04})
+    truth = nominal.with_values({"stages.platform.com.y": 0.006, "actuators.vc_h2.gain": 20.0 * 1.04}, recut=True)
     data = measure(truth, 101)
     model, names = nominal, []
     for _ in range(2):
@@ -123,16 +124,17 @@ def test_effect_outside_the_library_is_named_as_unexplained(nominal, pool):
 
 
 def test_effect_names_are_found_and_unknown_ones_refused(nominal):
-    effects = find_effects(nominal, ["centre-of-mass offset of platform", "gain error of geo_v1"])
+    library = candidate_effects(nominal)
+    effects = find_effects(library, ["centre-of-mass offset of platform", "gain error of geo_v1"])
     assert [e.kind for e in effects] == ["com_offset", "sensor_gain"]
-    with pytest.raises(KeyError, match="matches"):
-        find_effects(nominal, ["gain error"])
+    with pytest.raises(iw.WorkbenchError, match="matches"):
+        find_effects(library, ["gain error"])
     assert len(candidate_effects(nominal, measure(nominal, 0))) >= 40
 
 
 def test_dask_cluster_gives_the_same_ranking(nominal):
     distributed = pytest.importorskip("distributed")
-    data = measure(nominal.with_values({"sensors.geo_v3.gain": 276.0 * 1.03}), 3)
+    data = measure(nominal.with_values({"sensors.geo_v3.gain": 276.0 * 1.03}, recut=True), 3)
     effects = [e for e in candidate_effects(nominal, data) if e.kind in ("sensor_gain", "mass")]
     serial = diagnose(nominal, data, effects=effects, executor=None, refit=2)
     with distributed.LocalCluster(n_workers=2, threads_per_worker=1, dashboard_address=None) as cluster:

@@ -87,7 +87,7 @@ def test_text_and_mat_imports(tmp_path):
 def test_comparison_report_and_plots(platform, data, tmp_path):
     wrong = iw.build(iw.freeze_design(iw.load_model("stanford_platform")).with_values({"stages.platform.mass": 155.0}))
     c = compare(wrong, data)
-    doc = c.record()
+    doc = c.to_dict()
     assert {"error", "chi2_per_point", "channels"} <= set(doc)
     assert {"input", "output", "error"} <= set(doc["channels"][0])
     assert c.chi2_per_point > 100 and len(doc["channels"]) == 36

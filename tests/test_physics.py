@@ -19,7 +19,7 @@ def hanging_platform(com=(0.0, 0.0, 0.0), **changes):
         "frame": iw.Stage(fixed=True),
         "plate": iw.Stage(mass=20.0, inertia=(0.4, 0.4, 0.7), position=(0.0, 0.0, -1.05), com=com)},
         springs=springs)
-    return model.with_values(changes), corners
+    return model.with_values(changes, recut=True), corners
 
 
 def test_asymmetric_platform_moves_and_balances_forces():
@@ -81,7 +81,7 @@ def test_blade_in_series_with_its_wire():
     assert mech.stiffness[z, z] == pytest.approx(kb * kw / (kb + kw), rel=1e-12)
     x = mech.dofs.index("bob.x")
     assert mech.stiffness[x, x] == pytest.approx(m * G / 0.5, rel=1e-9)   # a pendulum: T / L
-    bounce = mech.modes.frequency_hz[mech.modes.dominant.index("bob.z")]
+    bounce = mech.modes().frequency_hz[mech.modes().dominant.index("bob.z")]
     assert bounce == pytest.approx(np.sqrt(kb * kw / (kb + kw) / m) / (2 * np.pi), rel=1e-12)
 
 
@@ -94,7 +94,7 @@ def test_loss_angle_gives_its_modal_damping():
         "bob": iw.Stage(mass=10.0, inertia=(0.1, 0.1, 0.1), position=(0.0, 0.0, -0.5))},
         springs={"wire": iw.Wire(upper_stage="frame", upper_position=(0.0, 0.0, 0.0), lower_stage="bob",
                                  lower_position=(0.0, 0.0, 0.0), stiffness=5e4, loss_angle=phi)})
-    modes = iw.linearize(model).modes
+    modes = iw.linearize(model).modes()
     zeta = dict(zip(modes.dominant, modes.damping_ratio))
     assert zeta["bob.z"] == pytest.approx(phi / 2, rel=1e-9)
     assert zeta["bob.x"] == pytest.approx(0.0, abs=1e-15)
@@ -106,7 +106,7 @@ def test_statespace_with_dampers_to_the_ground_matches_a_direct_solve():
     (K_g + i w C_g) G(w) exactly, and the ground force its reaction."""
     platform = iw.load_model("platform")
     damped = platform.with_values({f"springs.spring{i}.damping": [50.0, 60.0, 800.0, 2.0, 2.0, 3.0]
-                                   for i in (1, 2, 3)})
+                                   for i in (1, 2, 3)}, recut=True)
     mech = iw.linearize(damped)
     sys = mech.statespace()
     n = len(mech.dofs)
@@ -120,7 +120,7 @@ def test_statespace_with_dampers_to_the_ground_matches_a_direct_solve():
         np.testing.assert_allclose(h[:n, :6], x, rtol=1e-9, atol=1e-12 * np.abs(x).max())
         force = -(mech.reaction_stiffness + s * mech.reaction_damping) @ x - mech.coupling_stiffness[n:]
         np.testing.assert_allclose(h[n:, :6], force, rtol=1e-9, atol=1e-9 * np.abs(force).max())
-    zeta = iw.linearize(damped).modes.damping_ratio
+    zeta = iw.linearize(damped).modes().damping_ratio
     assert np.all(zeta > 1e-3)
 
 

@@ -35,7 +35,7 @@ def test_reference_table_is_the_shared_one(shared):
 
 
 def test_all_24_modes_match_the_independent_model(quad):
-    modes = quad.modes
+    modes = quad.modes()
     assert len(modes) == 24
     # Each mode is assigned to the family (x+pitch, y+roll, yaw, z) holding its energy;
     # the quad is symmetric, so the families decouple exactly.
@@ -136,5 +136,5 @@ def test_statespace_signals_and_static_limits(quad):
 
 
 def test_mode_table_prints(quad):
-    text = str(quad.modes)
+    text = str(quad.modes())
     assert "tst.pitch" in text and text.count("\n") == 24

@@ -90,7 +90,7 @@ def test_notebook_runs_and_is_stored_stripped(name):
 def test_report_kinds_with_data_and_design(tmp_path):
     from idworkbench.app.report import standard_report
     from idworkbench.data.simulate import simulate_measurement
-    truth = iw.build(iw.load_model("stanford_platform").with_values({"stages.platform.com.y": 0.008}))
+    truth = iw.build(iw.load_model("stanford_platform").with_values({"stages.platform.com.y": 0.008}, recut=True))
     data = simulate_measurement(truth, list(truth.actuators), list(truth.sensors), band_hz=(2, 50),
                                 resolution_hz=0.5, averages=10, readout_noise=0.01, seed=2)
     path = data.save(tmp_path / "m.h5")

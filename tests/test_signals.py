@@ -5,6 +5,7 @@ import numpy as np
 import pytest
 
 import idworkbench as iw
+from idworkbench import builtin
 from idworkbench.model.filters import Filter
 from idworkbench.system.signals import build
 
@@ -184,7 +185,7 @@ def test_extends_reports_errors_in_the_extending_file(tmp_path):
     path.write_text('[model]\nextends = "quad2005"\n\n[parameters]\nm_tst = -1.0\n')
     with pytest.raises(iw.ModelError) as err:
         iw.load_model(path)
-    base = iw.modelfile.builtin_path("quad2005")
+    base = builtin.path("models", "quad2005")
     assert err.value.file == str(base) and err.value.key == "stages.tst.mass"
     assert base.read_text().splitlines()[err.value.line - 1].strip() == 'mass = "m_tst"'
 
@@ -197,7 +198,7 @@ def test_state_space_control_law_equals_its_zpk_twin():
     base = iw.load_model("stanford_platform")
     ss = Filter(poles_hz=(300.0,)).statespace()
     as_ss = StateSpaceFilter(*(tuple(map(tuple, m)) for m in (ss.A, ss.B, ss.C, ss.D)))
-    model = base.with_values({f"controls.damp_{k}.filter": as_ss for k in ("v1", "h1", "v2", "h2", "v3", "h3")})
+    model = base.with_values({f"controls.damp_{k}.filter": as_ss for k in ("v1", "h1", "v2", "h2", "v3", "h3")}, recut=True)
     again = iw.read_model(iw.write_model(model))
     assert again == model and isinstance(again.controls["damp_v1"].filter, StateSpaceFilter)
     np.testing.assert_allclose(build(again).transfer("vc_v1", "geo_v1", F),

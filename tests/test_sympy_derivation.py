@@ -130,7 +130,7 @@ def test_equilibrium_stiffness_and_mass_term_by_term():
 def test_equilibrium_from_slack_wires():
     """Upper wires cut 16 mm too long: slack at the design position, zero stiffness
     there. The stages must drop, tilt and re-tension every wire."""
-    model = idworkbench_model().with_values({"springs.w0.length": 0.3965, "springs.w1.length": 0.3965})
+    model = idworkbench_model().with_values({"springs.w0.length": 0.3965, "springs.w1.length": 0.3965}, recut=True)
     mech = iw.linearize(model)
     eq = mech.equilibrium
     assert eq.max_residual < 1e-10 * G * 8.0

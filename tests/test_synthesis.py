@@ -16,7 +16,8 @@ import idworkbench as iw
 from idworkbench.app.cli import main
 from synthesis.design import decouple, synthesize, synthesize_robust
 from synthesis.export import discretize, read_foton, write_controller, write_foton
-from synthesis.lmi import (SynthesisError, h2_output_feedback, h2_state_feedback, hinf_output_feedback,
+from synthesis.errors import SynthesisError
+from synthesis.lmi import (h2_output_feedback, h2_state_feedback, hinf_output_feedback,
                            hinf_state_feedback, mixed_output_feedback, robust_output_feedback)
 from synthesis.plant import GeneralizedPlant, check_assumptions, load_plant, save_plant
 from synthesis.reduce import balanced_truncation
@@ -283,7 +284,7 @@ def test_robust_spec_keeps_the_nominal_banks_and_checks_the_nominal_design(quad_
     plants = spec.plants(model)
     assert [p.name for p in plants] == ["quad2005_control", "quad2005_control sensors.osem_LF.gain = 0.8",
                                         "quad2005_control sensors.osem_LF.gain = 1.2"]
-    own_banks = spec.plant(iw.build(model.with_values({"sensors.osem_LF.gain": 1.2})))
+    own_banks = spec.plant(iw.build(model.with_values({"sensors.osem_LF.gain": 1.2}, recut=True)))
     assert np.abs(own_banks.C2 - plants[0].C2).max() < 1e-12
     assert np.abs(plants[2].C2 - plants[0].C2).max() > 1e-3
     checks = [verify(p, d.controller) for p in plants]

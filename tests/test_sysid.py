@@ -119,7 +119,7 @@ def test_physical_parameters_are_updated_from_identified_modes():
     from idworkbench.data.simulate import simulate_measurement
     from idworkbench.fitting.update import update_parameters
     nominal = iw.load_model("stanford_platform")
-    truth = nominal.with_values({"parameters.k_axial": 3.06e5})            # +2 %
+    truth = nominal.with_values({"parameters.k_axial": 3.06e5}, recut=True)            # +2 %
     system = iw.build(truth)
     data = simulate_measurement(system, list(system.actuators), list(system.sensors), band_hz=(2, 50),
                                 resolution_hz=0.25, averages=10, readout_noise=0.01, seed=8)
@@ -215,7 +215,7 @@ def test_sampled_data_are_identified_exactly():
     model = identify(f, h, 6, sample_rate=fs)
     assert match(model.poles(), np.linalg.eigvals(a)) < 1e-8
     assert np.abs(model.response(f) - h).max() < 1e-8 * np.abs(h).max()
-    ad2, bd2, cd2, dd2, _ = scipy.signal.cont2discrete((model.a, model.b, model.c, model.d), 1 / fs, method="zoh")
+    ad2, bd2, cd2, dd2, _ = scipy.signal.cont2discrete((model.A, model.B, model.C, model.D), 1 / fs, method="zoh")
     h2 = np.stack([cd2 @ np.linalg.solve(x * np.eye(6) - ad2, bd2) + dd2 for x in z])
     assert np.abs(h2 - h).max() < 1e-8 * np.abs(h).max()
     assert match(identify(f, h, 6).poles(), np.linalg.eigvals(a)) > 1e-3

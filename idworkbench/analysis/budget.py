@@ -102,7 +102,7 @@ class Budget:
     def meets_requirement(self) -> bool | None:
         return None if self.requirement is None else bool(np.all(self.total <= self.requirement))
 
-    def summary(self) -> dict:
+    def to_dict(self) -> dict:
         return {"target": self.target, "unit": self.unit,
                 "band_hz": [float(self.freq_hz[0]), float(self.freq_hz[-1])],
                 "rms": float(self.cumulative_rms[0]),

@@ -76,7 +76,7 @@ class Reachability:
                     f"(each from at least one group at {self.weak:g} of its best mode or more)")
         return "not every mode is controllable and observable:\n  " + "\n  ".join(self.problems())
 
-    def summary(self) -> dict:
+    def to_dict(self) -> dict:
         return {"all_controllable_and_observable": self.all_controllable_and_observable,
                 "answer": self.answer(), "actuator_groups": self.actuator_groups,
                 "sensor_groups": self.sensor_groups,

@@ -10,7 +10,7 @@ import sys
 import numpy as np
 
 from ..physics.equilibrium import EquilibriumError
-from ..errors import ModelError
+from ..errors import ModelError, WorkbenchError
 from ..physics.mechanics import linearize
 from ..model.modelfile import builtin_names, load_model
 from ..system.signals import build
@@ -20,16 +20,12 @@ def _model_report(args) -> int:
     mech = linearize(load_model(args.model))
     eq = mech.equilibrium
     if args.json:
-        print(json.dumps({
-            "model": mech.model.name,
-            "equilibrium": {"iterations": eq.iterations, "max_residual": eq.max_residual,
-                            "history": eq.history},
-            "modes": mech.modes.records(),
-        }, indent=2))
+        print(json.dumps({"model": mech.model.name, "equilibrium": eq.to_dict(), **mech.modes().to_dict()},
+                         indent=2))
     else:
         print(mech.model.summary())
         print(eq)
-        print(mech.modes)
+        print(mech.modes())
     return 0
 
 
@@ -143,7 +139,7 @@ def _compare(args) -> int:
     result = compare(system, data, mapping, closed=args.closed)
     plots = result.plots(args.plots) if args.plots else []
     if args.json:
-        print(json.dumps({**result.record(), "plots": [str(p) for p in plots]}, indent=1))
+        print(json.dumps({**result.to_dict(), "plots": [str(p) for p in plots]}, indent=1))
     else:
         print(result)
         for p in plots:
@@ -171,7 +167,7 @@ def _diagnose(args) -> int:
     result = diagnose(load_model(args.model), _load_data(args.data), refit=args.refit, closed=args.closed,
                       executor=executor, progress=_progress("ranking candidates"))
     if args.json:
-        print(json.dumps(result.record(), indent=1, default=float))
+        print(json.dumps(result.to_dict(), indent=1, default=float))
     else:
         print(result)
     return 0
@@ -179,34 +175,19 @@ def _diagnose(args) -> int:
 
 def _fit(args) -> int:
     from pathlib import Path
-    from ..fitting.diagnose import diagnose, find_effects, fit_effects
+    from ..fitting.diagnose import fit
     from ..model.modelfile import save_model
     out = Path(args.out)
     if out.exists():
-        print(f"idwb: {out} exists; fit never overwrites a file, choose a new name", file=sys.stderr)
-        return 2
+        raise FileExistsError(f"{out} exists; fit never overwrites a file, choose a new name")
     if Path(args.model).exists() and out.resolve() == Path(args.model).resolve():
-        print("idwb: --out must differ from the input model", file=sys.stderr)
-        return 2
-    model, data = load_model(args.model), _load_data(args.data)
-    if args.effect:
-        try:
-            effects = find_effects(model, args.effect, data)
-        except KeyError as exc:
-            print(f"idwb: {exc.args[0]}", file=sys.stderr)
-            return 2
-    else:
-        best = diagnose(model, data, closed=args.closed, executor=None if args.serial else "local",
-                        progress=_progress("ranking candidates")).best
-        if best is None:
-            print("idwb: diagnose finds no significant effect to add; name one with --effect", file=sys.stderr)
-            return 2
-        effects = [best.effect]
-    fitted, candidates = fit_effects(model, data, effects, closed=args.closed)
+        raise FileExistsError("--out must differ from the input model")
+    fitted, candidates = fit(load_model(args.model), _load_data(args.data), args.effect, closed=args.closed,
+                             executor=None if args.serial else "local", progress=_progress("ranking candidates"))
     save_model(fitted, out)
     step = fitted.history[-1]
     if args.json:
-        print(json.dumps({"out": str(out), "step": step, "effects": [c.record() for c in candidates]},
+        print(json.dumps({"out": str(out), "step": step, "effects": [c.to_dict() for c in candidates]},
                          indent=1, default=float))
     else:
         for c in candidates:
@@ -219,148 +200,59 @@ def _fit(args) -> int:
 
 
 def _identify(args) -> int:
-    from pathlib import Path
-    from sysid.subspace import identify, modal_parameters, stabilization
+    from sysid.modal import identify_modes
+    from ..data.measurement import read_time_series
     if args.fs:
-        data = _time_series_transfer(args)
+        data = read_time_series(args.data, args.fs, args.inputs, args.outputs)
     else:
-        data = _load_data(args.data)
-        data = data.select(outputs=args.outputs, inputs=args.inputs)
+        data = _load_data(args.data).select(outputs=args.outputs, inputs=args.inputs)
     if args.band:
         data = data.select(band_hz=_band(args.band))
-    finite = np.all(np.isfinite(data.response), axis=(1, 2))
-    f, h, sigma = data.frequency_hz[finite], data.response[finite], data.uncertainty[finite]
+    orders = None
     if args.orders:
         lo, hi = (int(x) for x in args.orders.split(":"))
-        stab = stabilization(f, h, range(lo, hi + 1, max(1, (hi - lo) // 10)), uncertainty=sigma,
-                             sample_rate=args.fs)
-        order = stab.orders[-1]
-        model = stab.model(order)
-        # physical: the very pole a recurring cluster ended on at this order
-        ends = [c.frequency_hz for c in stab.physical() if c.orders[-1] == order]
-        modes = [(m, any(abs(m.frequency_hz / e - 1) < 1e-12 for e in ends)) for m in modal_parameters(model)]
-        if args.plots:
-            Path(args.plots).mkdir(parents=True, exist_ok=True)
-            from ..plots import stabilization_diagram
-            stabilization_diagram(stab, Path(args.plots) / "stabilization.png")
-    else:
-        order = args.order or 20
-        model = identify(f, h, order, uncertainty=sigma, sample_rate=args.fs)
-        # one order says nothing about recurrence: physical here means stable and lightly damped
-        modes = [(m, 0 < m.damping_ratio < 0.2) for m in modal_parameters(model)]
-    if args.refine:
-        from sysid.refine import refine
-        refined = refine(model, f, h, sigma)
-        model = refined.model
-        modes = [(m, 0 < m.damping_ratio < 0.2) for m in refined.modes]
-    error = float(np.linalg.norm(model.response(f) - h) / np.linalg.norm(h))
+        orders = range(lo, hi + 1, max(1, (hi - lo) // 10))
+    result = identify_modes(data.frequency_hz, data.response, data.uncertainty, order=args.order, orders=orders,
+                            refine=args.refine, sample_rate=args.fs)
+    if args.plots and result.stabilization is not None:
+        from pathlib import Path
+        Path(args.plots).mkdir(parents=True, exist_ok=True)
+        result.plot(Path(args.plots) / "stabilization.png")
     if args.json:
-        print(json.dumps({"order": order, "frf_relative_error": error, "inputs": data.inputs, "outputs": data.outputs,
-                          "modes": [{"frequency_hz": m.frequency_hz, "damping_ratio": m.damping_ratio,
-                                     "physical": bool(ok), "frequency_sigma_hz": _finite(m.frequency_sigma_hz),
-                                     "damping_sigma": _finite(m.damping_sigma)} for m, ok in modes]}, indent=1))
+        print(json.dumps({**result.to_dict(), "inputs": data.inputs, "outputs": data.outputs}, indent=1))
     else:
-        print(f"order {order}: relative FRF error {error:.3g} over {h.size} points")
-        print(f"{'frequency (Hz)':>15} {'damping':>10}  physical")
-        for m, ok in modes:
-            print(f"{m.frequency_hz:>15.5g} {m.damping_ratio:>10.3g}  {'yes' if ok else 'no'}")
+        print(result)
     return 0
-
-
-def _finite(x: float) -> float | None:
-    return float(x) if np.isfinite(x) else None
-
-
-def _time_series_transfer(args):
-    """Columns of a time-series matrix (.mat with one matrix, or text) -> MIMO H1."""
-    import scipy.io
-    from ..data.measurement import h1_estimate
-    path = args.data
-    if str(path).endswith(".mat"):
-        mat = {k: v for k, v in scipy.io.loadmat(path).items() if not k.startswith("__")}
-        if len(mat) != 1:
-            raise ModelError(f"{path} holds {len(mat)} variables", file=str(path), expected="one samples x channels matrix")
-        series = next(iter(mat.values()))
-    else:
-        series = np.loadtxt(path, ndmin=2)
-    columns = lambda items: [int(c) - 1 for c in items]          # 1-based, as data sets document them
-    if not args.inputs or not args.outputs:
-        raise SystemExit("idwb: with --fs, --inputs and --outputs name columns (1-based)")
-    u, y = series[:, columns(args.inputs)], series[:, columns(args.outputs)]
-    nperseg = min(len(series) // 8, int(args.fs))
-    return h1_estimate(u[None], y[None], args.fs, nperseg=2 ** int(np.log2(nperseg)),
-                       input_names=[f"col{c}" for c in args.inputs], output_names=[f"col{c}" for c in args.outputs])
 
 
 def _synthesize(args) -> int:
     from pathlib import Path
-    from synthesis.design import synthesize, synthesize_robust
-    from synthesis.export import discretize, write_controller, write_foton
-    from synthesis.lmi import SynthesisError
-    from synthesis.verify import verify
+    from synthesis.export import export_controller
     from synthesis.plant import load_plant
+    from ..controls.design import design_controller
     from ..controls.spec import builtin_spec, read_spec
-    target = Path(args.plant)
-    spec = None
-    plants = []
-    if target.suffix in (".npz", ".json"):
-        plant = load_plant(target)
+    if args.export and Path(args.out).exists():
+        raise FileExistsError(f"{args.out} exists; choose another name (exports are never overwritten)")
+    if Path(args.plant).suffix in (".npz", ".json"):
+        result = design_controller(load_plant(args.plant), objective=args.objective, gamma_max=args.gamma_max)
     else:
         model = load_model(args.plant)
         spec_path = args.spec or builtin_spec(model.name)
         if spec_path is None:
             raise ModelError("a model needs a synthesis specification", file=args.plant,
                              expected="--spec FILE (see idworkbench.controls.spec for the format)")
-        spec = read_spec(spec_path)
-        plants = spec.plants(model) if spec.robust else [spec.plant(build(model), name=model.name)]
-        plant = plants[0]
-    objective = args.objective or (spec.objective if spec else "hinf")
-    gamma_max = args.gamma_max if args.gamma_max is not None else (spec.gamma_max if spec else None)
-    max_states = spec.max_states if spec else 30
-    robust_error = None
-    design = None
-    if len(plants) > 1:
-        if objective != "hinf":
-            raise ModelError("a [robust] specification designs for H-infinity", file=str(spec_path),
-                             key="synthesis.objective", expected='"hinf"')
-        try:
-            design = synthesize_robust(plants, max_states=max_states)
-        except SynthesisError as err:
-            robust_error = str(err)
-    if design is None:
-        design = synthesize(plant, objective, gamma_max=gamma_max, max_states=max_states)
-    if robust_error is not None:
-        # the nominal design instead, checked on every plant of the set
-        design.verification = [verify(p, design.controller) for p in plants]
-        design.notes.append(f"robust design failed ({robust_error}): the nominal design, checked on the set")
-    summary = design.summary()
-    if len(plants) > 1:
-        summary["plants"] = [{"name": p.name, "stable": v.stable, "hinf": v.hinf if v.stable else None}
-                             for p, v in zip(plants, design.verification)]
-        summary["robust_error"] = robust_error
+        result = design_controller(model, read_spec(spec_path), objective=args.objective, gamma_max=args.gamma_max)
+    summary = result.to_dict()
     if args.export:
-        if not args.out:
-            raise ModelError("--export needs --out FILE", expected="--out FILE")
-        if args.export == "foton":
-            filters = discretize(design.controller, args.fs)
-            write_foton(filters, args.out, prefix=args.prefix)
-            summary["export"] = {"format": "foton", "file": args.out, "elements": len(filters),
-                                 "max_magnitude_error": max(f.max_magnitude_error for f in filters),
-                                 "max_phase_error_deg": max(f.max_phase_error_deg for f in filters)}
-        else:
-            out = Path(args.out)
-            if out.suffix != f".{args.export}":
-                raise ModelError(f"--export {args.export} writes a .{args.export} file", file=args.out)
-            write_controller(design.controller, out, sample_rate=args.fs, summary=summary)
-            summary["export"] = {"format": args.export, "file": args.out}
+        summary["export"] = export_controller(result.design.controller, args.export, args.out, sample_rate=args.fs,
+                                              prefix=args.prefix, summary=summary)
     if args.json:
-        print(json.dumps({**summary, "plant": str(plant)}, indent=1))
+        print(json.dumps(summary, indent=1))
     else:
-        print(plant)
-        print(design)
+        print(result)
         if args.export:
             print(f"exported: {summary['export']}")
-    return 0 if design.stable and robust_error is None else 1
+    return 0 if result.succeeded else 1
 
 
 def _budget(args) -> int:
@@ -377,7 +269,7 @@ def _budget(args) -> int:
     if args.plot:
         budget.plot(args.plot, title=f"{model.name}: noise budget at {budget.target}")
     if args.json:
-        print(json.dumps(budget.summary(), indent=1))
+        print(json.dumps(budget.to_dict(), indent=1))
     else:
         print(budget)
     return 0
@@ -386,7 +278,7 @@ def _budget(args) -> int:
 def _observability(args) -> int:
     from ..analysis.observability import reachability
     result = reachability(build(load_model(args.model)))
-    print(json.dumps(result.summary(), indent=1) if args.json else result)
+    print(json.dumps(result.to_dict(), indent=1) if args.json else result)
     return 0
 
 
@@ -529,10 +421,13 @@ def parser() -> argparse.ArgumentParser:
 
 
 def main(argv: list[str] | None = None) -> int:
-    args = parser().parse_args(argv)
+    p = parser()
+    args = p.parse_args(argv)
+    if args.command == "synthesize" and args.export and not args.out:
+        p.error("synthesize --export needs --out FILE")
     try:
         return args.run(args)
-    except (ModelError, EquilibriumError, FileExistsError, ValueError) as exc:
+    except (WorkbenchError, EquilibriumError, FileExistsError, ValueError) as exc:
         print(f"idwb: {exc}", file=sys.stderr)
         return 2
     except BrokenPipeError:          # the reader (head, less) has gone: not an error

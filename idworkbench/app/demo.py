@@ -46,7 +46,7 @@ def run(out: Path, progress=None) -> Path:
     step(1, "the built-in quad, with top-mass damping")
     quad_model = load_model("quad2005_damped")
     quad = build(quad_model)
-    print(quad.mechanics.modes)
+    print(quad.mechanics.modes())
     f = np.array([0.44, 1.0, 3.4, 10.0])
     on = np.abs(quad.transfer("structure_x", "tst_x", f))
     off = np.abs(quad.transfer("structure_x", "tst_x", f, open=list(quad.loops)))

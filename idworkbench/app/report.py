@@ -116,7 +116,7 @@ def model_section(report: Report, model, system, *, input: str | None = None, ou
     s.text(f"{len(model.stages)} stages, {len(model.springs)} springs, {len(model.sensors)} sensors, "
            f"{len(model.actuators)} actuators, {len(system.loops)} control laws. Equilibrium: "
            f"{mech.equilibrium.iterations} Newton iterations, residual {mech.equilibrium.max_residual:.2g} N.")
-    m = mech.modes
+    m = mech.modes()
     s.table(["mode", "frequency (Hz)", "damping ratio", "dominant DOF", "share"],
             [(i + 1, float(m.frequency_hz[i]), float(m.damping_ratio[i]), m.dominant[i], float(m.dominant_share[i]))
              for i in range(len(m.frequency_hz))])
@@ -138,7 +138,7 @@ def budget_section(report: Report, budget) -> None:
     s.figure(budget.plot(), f"Noise budget at {budget.target}: each term, the total (black), the requirement "
                             "(dashed) and the cumulative RMS (dotted).")
     s.table(["term", f"RMS ({budget.unit})"],
-            [(n, v) for n, v in budget.summary()["terms_rms"].items()] + [("total", float(budget.cumulative_rms[0]))])
+            [(n, v) for n, v in budget.to_dict()["terms_rms"].items()] + [("total", float(budget.cumulative_rms[0]))])
 
 
 def observability_section(report: Report, result) -> None:
@@ -176,11 +176,10 @@ def comparison_section(report: Report, comparison, diagnosis=None, history=None)
 
 def identification_section(report: Report, stab, model, freqs, response) -> None:
     from sysid.subspace import modal_parameters
-    from ..plots import stabilization_diagram
     s = report.section("Identification (frequency-domain subspace)")
     error = float(np.linalg.norm(model.response(freqs) - response) / np.linalg.norm(response))
-    s.text(f"Order {model.a.shape[0]}: relative FRF error {error:.3g}.")
-    s.figure(stabilization_diagram(stab), "Stabilization diagram: poles by order, physical ones recurring.")
+    s.text(f"Order {model.A.shape[0]}: relative FRF error {error:.3g}.")
+    s.figure(stab.plot(), "Stabilization diagram: poles by order, physical ones recurring.")
     s.table(["frequency (Hz)", "damping ratio"],
             [(float(m.frequency_hz), float(m.damping_ratio)) for m in modal_parameters(model)])
 

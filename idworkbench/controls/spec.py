@@ -36,7 +36,9 @@ from pathlib import Path
 
 import numpy as np
 
-from synthesis.plant import GeneralizedPlant, PlantError, from_system
+from synthesis.design import MAX_STATES
+from synthesis.errors import PlantError
+from synthesis.plant import GeneralizedPlant, from_system
 
 from .. import builtin
 from ..errors import ModelError, read_toml
@@ -72,7 +74,7 @@ class Spec:
     open: list[str] | None = None           # None: every law of the model open
     objective: str = "hinf"
     gamma_max: float | None = None
-    max_states: int = 30
+    max_states: int = MAX_STATES
     robust: tuple[Change, ...] = ()
     source: str = field(default="<spec>", compare=False)
 
@@ -159,7 +161,7 @@ def read_spec(path: str | Path) -> Spec:
     return Spec({k: _weight(v, f"disturbances.{k}", source) for k, v in data["disturbances"].items()},
                 {k: _weight(v, f"performance.{k}", source) for k, v in data["performance"].items()},
                 list(data["measurements"]), list(data["controls"]), data.get("open"), objective,
-                syn.get("gamma_max"), int(syn.get("max_states", 30)),
+                syn.get("gamma_max"), int(syn.get("max_states", MAX_STATES)),
                 tuple(_change(a, v, source) for a, v in data.get("robust", {}).items()), source)
 
 

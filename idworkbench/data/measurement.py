@@ -172,6 +172,30 @@ def h1_estimate(inputs: np.ndarray, outputs: np.ndarray, fs: float, *, nperseg: 
                         metadata=dict(metadata or {}, fs=fs, nperseg=nperseg))
 
 
+def read_time_series(path: str | Path, sample_rate: float, inputs: Sequence[int],
+                     outputs: Sequence[int]) -> TransferData:
+    """The MIMO H1 estimate from the columns of a time-series matrix (samples x
+    channels; a ``.mat`` file holding one matrix, or text). ``inputs`` and ``outputs``
+    are 1-based column numbers, as data sets document them; the segment length is the
+    largest power of two within one second and an eighth of the record."""
+    path = Path(path)
+    if path.suffix == ".mat":
+        import scipy.io
+        mat = {k: v for k, v in scipy.io.loadmat(path).items() if not k.startswith("__")}
+        if len(mat) != 1:
+            raise ModelError(f"holds {len(mat)} variables", file=str(path), expected="one samples x channels matrix")
+        series = np.asarray(next(iter(mat.values())))
+    else:
+        series = np.loadtxt(path, ndmin=2)
+    if not inputs or not outputs:
+        raise ModelError("time series need input and output columns", file=str(path),
+                         expected="1-based column numbers for the inputs and the outputs")
+    u, y = series[:, [int(c) - 1 for c in inputs]], series[:, [int(c) - 1 for c in outputs]]
+    nperseg = min(len(series) // 8, int(sample_rate))
+    return h1_estimate(u[None], y[None], sample_rate, nperseg=2 ** int(np.log2(nperseg)),
+                       input_names=[f"col{c}" for c in inputs], output_names=[f"col{c}" for c in outputs])
+
+
 def _mimo_h1(x: np.ndarray, y: np.ndarray, spectral: dict, response: np.ndarray, coherence: np.ndarray) -> None:
     """H1 = S_yx S_xx^-1 for inputs driven together; the coherence stored for every
     input of an output is that output's multiple coherence (S_yx S_xx^-1 S_xy / S_yy)."""

@@ -23,14 +23,17 @@ from typing import Mapping
 import numpy as np
 import scipy.signal
 
+from sysid.subspace import PHYSICAL_DAMPING
+
 from ..data.measurement import TransferData
 from ..system.signals import System
 
 MAX_SIGMA = 0.5      # points less certain than this carry no weight in the error figure
+CONSISTENT = 1.5     # chi2 per point below which a model counts as explaining the data
 
 
 @dataclass(frozen=True)
-class ChannelError:
+class ChannelFit:
     output: str
     input: str
     error: float              # weighted RMS relative error
@@ -38,12 +41,12 @@ class ChannelError:
     log_magnitude_rms: float  # weighted RMS of ln(|H_model| / |H_data|)
     phase_rms_deg: float      # weighted RMS of the phase difference
 
-    def record(self) -> dict:
+    def to_dict(self) -> dict:
         return {k: (float(v) if isinstance(v, (float, np.floating)) else v) for k, v in self.__dict__.items()}
 
 
 @dataclass(frozen=True)
-class BandError:
+class BandFit:
     low_hz: float
     high_hz: float
     error: float
@@ -79,24 +82,24 @@ class Comparison:
     residual: np.ndarray          # (F, O, I) complex, (H_model - H_data) / (|H_data| sigma)
     error: float
     chi2_per_point: float
-    channels: list[ChannelError]
-    bands: list[BandError]
+    channels: list[ChannelFit]
+    bands: list[BandFit]
     resonances: list[Resonance]
 
-    def worst_channels(self, n: int = 5) -> list[ChannelError]:
+    def worst_channels(self, n: int = 5) -> list[ChannelFit]:
         return sorted(self.channels, key=lambda c: -c.chi2_per_point)[:n]
 
-    def record(self) -> dict:
+    def to_dict(self) -> dict:
         return {"error": self.error, "chi2_per_point": self.chi2_per_point,
                 "points": int(self.residual.size),
-                "channels": [c.record() for c in self.channels],
+                "channels": [c.to_dict() for c in self.channels],
                 "bands": [b.__dict__ for b in self.bands],
                 "resonances": [r.__dict__ for r in self.resonances]}
 
     def __str__(self) -> str:
         lines = [f"model vs data: weighted relative error {self.error:.3g}, "
                  f"chi2 per point {self.chi2_per_point:.3g} over {self.residual.size} points "
-                 f"({'consistent with the noise' if self.chi2_per_point < 1.5 else 'the model fails'})",
+                 f"({'consistent with the noise' if self.chi2_per_point < CONSISTENT else 'the model fails'})",
                  "worst channels (output <- input):"]
         for c in self.worst_channels():
             lines.append(f"  {c.output:>14} <- {c.input:<14} chi2/pt {c.chi2_per_point:10.3g}  "
@@ -153,7 +156,7 @@ def compare_arrays(model: np.ndarray, data: TransferData, *, system: System | No
     def wrms(x, w):
         return float(np.sqrt(np.sum(w * x) / np.sum(w))) if np.sum(w) > 0 else float("nan")
 
-    channels = [ChannelError(o, i, wrms(rel[:, a, b], weight[:, a, b]), float(np.mean(chi2[:, a, b])),
+    channels = [ChannelFit(o, i, wrms(rel[:, a, b], weight[:, a, b]), float(np.mean(chi2[:, a, b])),
                              wrms(logmag[:, a, b], weight[:, a, b]),
                              float(np.degrees(wrms(phase[:, a, b], weight[:, a, b]))))
                 for a, o in enumerate(data.outputs) for b, i in enumerate(data.inputs)]
@@ -164,7 +167,7 @@ def compare_arrays(model: np.ndarray, data: TransferData, *, system: System | No
     for lo, hi in zip(band_edges_hz[:-1], band_edges_hz[1:]):
         m = (f >= lo) & (f < hi)
         if m.any():
-            bands.append(BandError(float(lo), float(hi), wrms(rel[m], weight[m]), float(np.mean(chi2[m])),
+            bands.append(BandFit(float(lo), float(hi), wrms(rel[m], weight[m]), float(np.mean(chi2[m])),
                                    int(m.sum())))
     resonances = compare_resonances(system, data, closed) if system is not None else []
     return Comparison(data, model, r, wrms(rel, weight), float(np.mean(chi2)), channels, bands, resonances)
@@ -198,7 +201,7 @@ def compare_resonances(system: System, data: TransferData, closed: bool = False,
     f = data.frequency_hz
     modes = system.modes(closed=closed)
     poles = [(float(fr), float(z)) for fr, z in zip(modes.frequency_hz, modes.damping_ratio)
-             if f.min() <= fr <= f.max() and np.isfinite(z) and z < 0.2]
+             if f.min() <= fr <= f.max() and np.isfinite(z) and z < PHYSICAL_DAMPING]
     peaks = data_resonances(data)
     resolution = float(np.median(np.diff(f)))
     used, out = set(), []

@@ -56,7 +56,7 @@ def pair_modes(system: System, identified: Sequence[Mode], outputs: Sequence[str
                frequency_tolerance: float = 0.1, mac_threshold: float = 0.5) -> list[Pair]:
     """For each physical mode in the band, the identified mode within
     ``frequency_tolerance`` whose shape at the outputs agrees best (MAC)."""
-    modes = system.modes(closed=closed) if closed else system.mechanics.modes
+    modes = system.modes(closed=closed) if closed else system.mechanics.modes()
     shapes = sensor_shapes(system, modes, outputs)
     pairs = []
     for r in range(len(modes)):

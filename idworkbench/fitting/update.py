@@ -62,7 +62,7 @@ def update_parameters(model: Model, identified: Sequence[Mode], outputs: Sequenc
 
     def log_frequencies(values: np.ndarray) -> np.ndarray:
         m = base.with_values(dict(zip(addresses, map(float, values))))
-        modes = build(m).modes(closed=closed) if closed else build(m).mechanics.modes
+        modes = build(m).modes(closed=closed) if closed else build(m).mechanics.modes()
         # follow each paired mode to its nearest frequency in the changed model
         return np.log([modes.frequency_hz[np.argmin(np.abs(modes.frequency_hz - k))] for k in keys])
 

@@ -107,12 +107,35 @@ class Model:
         except ModelError as exc:
             raise self._locate(exc, address) from None
 
-    def with_values(self, changes: Mapping[str, Value]) -> "Model":
-        """A copy with the values at the given addresses replaced (numbers or expressions)."""
+    def with_values(self, changes: Mapping[str, Value], *, recut: bool = False) -> "Model":
+        """A copy with the values at the given addresses replaced (numbers or expressions).
+
+        On a model with "design" zero-force lengths or preloads, a change is either to
+        the design, and then the wires are re-cut and the blades re-loaded so that the
+        stages stay at their design positions (``recut=True``), or to the built
+        hardware, whose wires keep the lengths cut for the nominal design, so that a
+        heavier stage sags: ``freeze_design(model).with_values(changes)``. The caller
+        says which; a change that leaves "design" values in place without
+        ``recut=True`` is refused."""
         model = self
         for address, value in changes.items():
             model = model._with_value(address, value)
+        left = model.design_addresses()
+        if left and not recut:
+            raise self.error(f"this model's {', '.join(left[:3])}{' ...' if len(left) > 3 else ''} "
+                             "are 'design' values: say whether the change is to the design or to the "
+                             "built hardware", left[0],
+                             "with_values(changes, recut=True) to re-cut them for the changed design, or "
+                             "freeze_design(model).with_values(changes) for the built hardware")
         return model
+
+    def design_addresses(self) -> list[str]:
+        """The addresses still written "design" (found at equilibrium)."""
+        return [f"{section}.{name}.{f.name}" for section in SECTIONS
+                for name, element in getattr(self, section).items()
+                for f in value_fields(type(element))
+                if f.metadata.get("design") and isinstance(getattr(element, f.name), str)
+                and getattr(element, f.name) == DESIGN]
 
     def _with_value(self, address: str, value: Value) -> "Model":
         section, rest = self._split(address)

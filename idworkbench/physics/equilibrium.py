@@ -16,13 +16,14 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
+from ..errors import WorkbenchError
 from .assembly import Assembly, Configuration
 from .rotations import rotation_vector
 
 COMPLEX_STEP = 1e-30
 
 
-class EquilibriumError(RuntimeError):
+class EquilibriumError(WorkbenchError):
     """The Newton iteration did not converge; the message lists the residual per stage."""
 
 
@@ -41,6 +42,9 @@ class Equilibrium:
     @property
     def max_residual(self) -> float:
         return max([*self.residual_force.values(), *self.residual_torque.values(), 0.0])
+
+    def to_dict(self) -> dict:
+        return {"iterations": self.iterations, "max_residual": self.max_residual, "history": list(self.history)}
 
     def __str__(self) -> str:
         lines = [f"equilibrium in {self.iterations} Newton iteration(s), "

@@ -63,8 +63,12 @@ class Mechanics:
     stiffness_asymmetry: float       # |K - K'| / |K|, zero at an exact equilibrium
     transducers: dict[str, np.ndarray]  # sensor / actuator patterns over free then fixed DOFs
 
-    @cached_property
     def modes(self) -> Modes:
+        """The mechanical modes (undamped, with first-order damping ratios)."""
+        return self._modes
+
+    @cached_property
+    def _modes(self) -> Modes:
         return modal_analysis(self.mass, self.stiffness, self.damping, self.dofs)
 
     def signals(self) -> tuple[list[Signal], list[Signal]]:

@@ -30,12 +30,12 @@ class Modes:
     def __len__(self) -> int:
         return len(self.frequency_hz)
 
-    def records(self) -> list[dict]:
-        """One plain dict per mode (for JSON)."""
-        return [{"frequency_hz": float(f), "damping_ratio": _finite(z), "dominant": d,
+    def to_dict(self) -> dict:
+        """``{"modes": [...]}``, one plain dict per mode (for JSON)."""
+        return {"modes": [{"frequency_hz": float(f), "damping_ratio": _finite(z), "dominant": d,
                  "dominant_share": float(s), "stable": bool(ok)}
                 for f, z, ok, d, s in zip(self.frequency_hz, self.damping_ratio, self.stable,
-                                          self.dominant, self.dominant_share)]
+                                          self.dominant, self.dominant_share)]}
 
     def __str__(self) -> str:
         rows = [f"{'mode':>4} {'frequency (Hz)':>15} {'damping':>10}  dominant DOF (energy share)"]

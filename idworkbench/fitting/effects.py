@@ -1,0 +1,244 @@
+"""The library of physical effects a model may be missing, generated from the model.
+
+An :class:`Effect` is a name a scientist recognizes ("centre-of-mass offset of top")
+and its :class:`Parameter` s, each changing one or more model addresses.
+:func:`candidate_effects` makes, from the model's own elements: a centre-of-mass
+offset, mass and inertia errors and tilted principal axes of each stage; stiffness
+errors of each group of nominally identical springs and asymmetries within it, wire
+length and break-off height errors, extra loss; gain, orientation, position errors
+and unmodelled lags of each sensor and actuator; and unmodelled resonances (an extra
+mass on a spring) on each stage.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+from dataclasses import dataclass, field
+from typing import Sequence
+
+import numpy as np
+
+from ..data.measurement import TransferData
+from ..errors import WorkbenchError
+from ..model.elements import Blade, GeneralSpring, Stage, Wire
+from ..model.model import Model
+
+
+@dataclass(frozen=True)
+class Parameter:
+    """One fitted number of an effect. Its value theta changes each target address by
+    ``coefficient * theta`` (absolute) or by a factor ``1 + coefficient * theta``."""
+
+    name: str
+    targets: tuple[tuple[str, float], ...]
+    relative: bool
+    scale: float           # a typical size of theta: the sensitivity step and fit scale
+    unit: str
+    lower: float = -np.inf  # physical bounds on theta (a lag or a loss cannot be negative)
+
+    def changes(self, model: Model, theta: float) -> dict[str, float]:
+        out = {}
+        for address, coefficient in self.targets:
+            nominal = float(model.get(address))
+            out[address] = nominal * (1 + coefficient * theta) if self.relative else nominal + coefficient * theta
+        return out
+
+
+@dataclass(frozen=True)
+class Effect:
+    """A physical effect: a name a scientist recognizes and its parameters."""
+
+    name: str
+    kind: str
+    parameters: tuple[Parameter, ...]
+    structure: "Resonator | Joint | None" = field(default=None, compare=False, repr=False)
+
+    def apply(self, model: Model, theta: Sequence[float]) -> Model:
+        """The model with this effect of size ``theta`` added."""
+        if self.structure is not None:
+            return self.structure(model, np.asarray(theta, dtype=float))
+        deltas: dict[str, float] = {}     # parameters may share an address (two tilts)
+        for p, t in zip(self.parameters, theta):
+            for address, value in p.changes(model, float(t)).items():
+                deltas[address] = deltas.get(address, 0.0) + value - float(model.get(address))
+        return model.with_values({a: float(model.get(a)) + d for a, d in deltas.items()})
+
+
+def candidate_effects(model: Model, data: TransferData | None = None,
+                      resonance_grid: int = 12) -> list[Effect]:
+    """Effects generated from the model's own stages, springs, sensors and actuators."""
+    effects: list[Effect] = []
+    free = [n for n, s in model.stages.items() if not s.fixed]
+    for name in free:
+        stage = f"stages.{name}"
+        effects.append(Effect(f"centre-of-mass offset of {name}", "com_offset", tuple(
+            Parameter(f"com.{a}", ((f"{stage}.com.{a}", 1.0),), False, 1e-3, "m") for a in "xyz")))
+        effects.append(Effect(f"mass error of {name}", "mass", (
+            Parameter("mass", ((f"{stage}.mass", 1.0),), True, 1e-3, ""),)))
+        effects.append(Effect(f"inertia errors of {name}", "inertia", tuple(
+            Parameter(f"I{a}", ((f"{stage}.inertia.{a}", 1.0),), True, 1e-3, "") for a in ("xx", "yy", "zz"))))
+        effects.append(Effect(f"tilt of the principal axes of {name}", "axes_tilt", tuple(
+            Parameter(a, ((f"{stage}.inertia_axes.{a}", 1.0),), False, 1e-2, "rad")
+            for a in ("roll", "pitch", "yaw"))))
+    for group in _identical_spring_groups(model):
+        effects.extend(_spring_effects(model, group))
+    for section, kind in (("sensors", "sensor"), ("actuators", "actuator")):
+        for name, element in getattr(model, section).items():
+            effects.extend(_transducer_effects(section, kind, name, element, model))
+    if data is not None and resonance_grid:
+        f = data.frequency_hz
+        for name in free:
+            for fr in np.geomspace(f.min() * 1.2, f.max() / 1.2, resonance_grid):
+                effects.append(_resonance_effect(name, float(fr)))
+    return effects
+
+
+def _identical_spring_groups(model: Model) -> list[list[str]]:
+    """Springs of one kind, between the same stages, with the same written stiffness."""
+    groups: dict[tuple, list[str]] = {}
+    for name, s in model.springs.items():
+        if isinstance(s, Wire):
+            key = ("wire", s.upper_stage or model.springs[s.upper_blade].stage, s.lower_stage,
+                   str(s.stiffness), str(s.youngs_modulus), str(s.radius))
+        elif isinstance(s, Blade):
+            key = ("blade", s.stage, str(s.stiffness))
+        else:
+            key = ("general", s.upper_stage, s.lower_stage, str(s.stiffness))
+        groups.setdefault(key, []).append(name)
+    return list(groups.values())
+
+
+def _stiffness_addresses(model: Model, name: str) -> list[str]:
+    s = model.springs[name]
+    if isinstance(s, Wire):
+        return [f"springs.{name}.stiffness" if s.stiffness is not None else f"springs.{name}.youngs_modulus"]
+    if isinstance(s, Blade):
+        return [f"springs.{name}.stiffness"]
+    names = ("x", "y", "z", "roll", "pitch", "yaw")
+    return [f"springs.{name}.stiffness.{a}.{b}" for i, a in enumerate(names) for j, b in enumerate(names)
+            if model.get(f"springs.{name}.stiffness.{a}.{b}") != 0]
+
+
+def _spring_effects(model: Model, group: list[str]) -> list[Effect]:
+    label = group[0] if len(group) == 1 else f"{group[0]} ... ({len(group)} alike)"
+    all_k = tuple((a, 1.0) for n in group for a in _stiffness_addresses(model, n))
+    out = [Effect(f"stiffness error of {label}", "stiffness", (Parameter("stiffness", all_k, True, 1e-3, ""),)),
+           Effect(f"extra loss in {label}", "damping", (
+               Parameter("loss_angle", tuple((f"springs.{n}.loss_angle", 1.0) for n in group), False, 1e-3, "rad",
+                         lower=0.0),))]
+    if len(group) > 1:
+        out.extend(Effect(f"asymmetry: {n} stiffer than its {len(group) - 1} siblings", "asymmetry", (
+            Parameter("stiffness", tuple((a, 1.0) for a in _stiffness_addresses(model, n)), True, 1e-3, ""),))
+            for n in group)
+    first = model.springs[group[0]]
+    if isinstance(first, Wire):
+        if not isinstance(model.raw(f"springs.{group[0]}.length"), str):
+            out.append(Effect(f"length error of {label}", "length", (
+                Parameter("length", tuple((f"springs.{n}.length", 1.0) for n in group), False, 1e-4, "m"),)))
+        out.append(Effect(f"break-off height error of {label}", "breakoff", (
+            Parameter("lower dz", tuple((f"springs.{n}.lower_position.z", 1.0) for n in group), False, 1e-4, "m"),
+            Parameter("upper dz", tuple((f"springs.{n}.upper_position.z", 1.0) for n in group), False, 1e-4, "m"))))
+    return out
+
+
+def _perpendicular(direction: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    d = direction / np.linalg.norm(direction)
+    helper = np.eye(3)[int(np.argmin(np.abs(d)))]
+    u = np.cross(d, helper)
+    u /= np.linalg.norm(u)
+    return u, np.cross(d, u)
+
+
+def _transducer_effects(section: str, kind: str, name: str, element, model: Model) -> list[Effect]:
+    key = f"{section}.{name}"
+    direction = np.asarray(model.get(f"{key}.direction"), dtype=float)
+    norm = float(np.linalg.norm(direction))
+    u, v = _perpendicular(direction)
+    tilt = tuple(Parameter(f"tilt {k}", tuple((f"{key}.direction.{a}", norm * w[i]) for i, a in enumerate("xyz")
+                                              if abs(w[i]) > 1e-12), False, 1e-2, "rad")
+                 for k, w in (("1", u), ("2", v)))
+    out = [Effect(f"{kind} gain error of {name}", f"{kind}_gain", (Parameter("gain", ((f"{key}.gain", 1.0),), True, 1e-3, ""),)),
+           Effect(f"{kind} orientation error of {name}", f"{kind}_orientation", tilt),
+           Effect(f"unmodelled pole (lag) in the {kind} chain of {name}", f"{kind}_lag",
+                  (Parameter("time constant", ((f"{key}.time_constant", 1.0),), False, 1e-4, "s", lower=0.0),))]
+    if section == "sensors":
+        out.append(Effect(f"{kind} position error of {name}", f"{kind}_position", tuple(
+            Parameter(f"d{a}", ((f"{key}.position.{a}", 1.0),), False, 1e-3, "m") for a in "xyz")))
+    return out
+
+
+@dataclass(frozen=True)
+class Resonator:
+    """An extra mass on isotropic translational (and rotational) springs tuned to
+    ``frequency_hz``, attached at a stage's centre of mass: theta[0] is that mass
+    relative to the stage's. A class, not a closure, so that it can be sent to
+    another process."""
+
+    stage: str
+    frequency_hz: float
+
+    def __call__(self, m: Model, theta: np.ndarray) -> Model:
+        mr = max(abs(float(theta[0])), 1e-9) * float(m.get(f"stages.{self.stage}.mass"))
+        inertia = mr * 1e-3
+        w2 = (2 * np.pi * self.frequency_hz * (1 + float(theta[1]))) ** 2
+        com = np.asarray(m.get(f"stages.{self.stage}.com"), dtype=float)
+        origin = np.asarray(m.get(f"stages.{self.stage}.position"), dtype=float) + com
+        name = f"resonator_{self.stage}_{int(round(self.frequency_hz * 1000))}"
+        stiffness = tuple(tuple((mr * w2 if i < 3 else inertia * w2) if i == j else 0.0 for j in range(6))
+                          for i in range(6))
+        spring = GeneralSpring(upper_stage=self.stage, lower_stage=name,
+                               upper_position=tuple(float(x) for x in com), stiffness=stiffness,
+                               # it carries the extra mass's weight: an upward push on it
+                               preload=(0.0, 0.0, mr * float(m.get("model.gravity")), 0.0, 0.0, 0.0))
+        stages = {**m.stages, name: Stage(mass=mr, inertia=(inertia,) * 3,
+                                           position=tuple(float(x) for x in origin))}
+        return dataclasses.replace(m, stages=stages, springs={**m.springs, f"{name}_spring": spring})
+
+
+@dataclass(frozen=True)
+class Joint:
+    """Several effects applied in turn, their parameters one after the other: a
+    candidate refitted together with the effects an earlier step already added."""
+
+    effects: tuple[Effect, ...]
+
+    def __call__(self, m: Model, theta: np.ndarray) -> Model:
+        splits = np.cumsum([len(e.parameters) for e in self.effects])[:-1]
+        for effect, part in zip(self.effects, np.split(theta, splits)):
+            m = effect.apply(m, part)
+        return m
+
+
+def joint(effects: Sequence[Effect]) -> Effect:
+    if len(effects) == 1:
+        return effects[0]
+    return Effect(" + ".join(e.name for e in effects), "joint",
+                  tuple(p for e in effects for p in e.parameters), Joint(tuple(effects)))
+
+
+def _resonance_effect(stage: str, frequency_hz: float) -> Effect:
+    return Effect(f"unmodelled resonance near {frequency_hz:.3g} Hz on {stage}", "resonance",
+                  (Parameter("mass fraction", (), True, 1e-3, "", lower=0.0), Parameter("frequency", (), True, 1e-2, "")),
+                  Resonator(stage, frequency_hz))
+
+
+def find_effects(library: Sequence[Effect], names: Sequence[str]) -> list[Effect]:
+    """Effects of ``library`` (from :func:`candidate_effects`) by name: exact, or a
+    unique part of a name."""
+    chosen = []
+    for name in names:
+        exact = [e for e in library if e.name == name]
+        partial = exact or [e for e in library if name.lower() in e.name.lower()]
+        if len(partial) != 1:
+            options = "; ".join(e.name for e in partial[:8]) or "none"
+            raise WorkbenchError(f"effect {name!r} matches {len(partial)} candidates ({options})", key="effect",
+                                 expected="one effect named exactly (idwb diagnose lists them)")
+        chosen.append(partial[0])
+    return chosen
+
+
+def earlier_effects(model: Model, library: Sequence[Effect]) -> tuple[Effect, ...]:
+    """The effects earlier fits added (from the model's history), but not their
+    resonators: those are in the model now as stages and springs of their own."""
+    names = list(dict.fromkeys(n for step in model.history for n in step.get("effects", [])))
+    return tuple(e for e in find_effects(library, names) if e.kind != "resonance") if names else ()
