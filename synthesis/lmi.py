@@ -42,7 +42,7 @@ import scipy.linalg as sla
 
 from .errors import SynthesisError
 from .plant import GeneralizedPlant, balance_states, check_assumptions
-from .verify import Controller, Verification, verify
+from .verify import VERIFY_SLACK, Controller, Verification, verify
 
 SOLVER = dict(solver=cp.CLARABEL, tol_gap_abs=1e-9, tol_gap_rel=1e-9, tol_feas=1e-9,
               tol_infeas_abs=1e-9, tol_infeas_rel=1e-9, max_iter=400,
@@ -404,7 +404,7 @@ def hinf_output_feedback(plant: GeneralizedPlant, *, relax: float = RELAX,
         k = Controller(d.controller.A, d.controller.B, d.controller.C, d.controller.D,
                        plant.measurements, plant.controls)
         check = verify(plant, k)
-        if check.stable and check.hinf <= d.gamma_bound * (1 + 1e-6):
+        if check.stable and check.hinf <= d.gamma_bound * (1 + VERIFY_SLACK):
             break
     else:
         raise first
@@ -476,7 +476,7 @@ def _hinf_exact(plant: GeneralizedPlant, relax: float, careful: bool = False) ->
         om = _controller_explicit(p, _lyapunov_from(r.value, s.value), n, g_bound)
         k = cond.controller(Controller(*_split(om, n)), plant)
         check = verify(plant, k)
-        if not (check.stable and check.hinf <= g_bound * (1 + 1e-6)):
+        if not (check.stable and check.hinf <= g_bound * (1 + VERIFY_SLACK)):
             raise SynthesisError(f"the recovered controller achieves {check.hinf:.6g}")
     except (SynthesisError, np.linalg.LinAlgError):
         # Lightly damped plants (suspensions, Q ~ 1000) can leave too little margin for
@@ -490,7 +490,7 @@ def _hinf_exact(plant: GeneralizedPlant, relax: float, careful: bool = False) ->
             raise SynthesisError(f"{plant.name}: the LMI solutions are too inaccurate to give a "
                                  f"stabilizing controller (LMI optimum {g_opt:.6g}; a numerically "
                                  "hard plant: try other weights or a reduced plant)")
-        if design.gamma_achieved > design.gamma_bound * (1 + 1e-6):
+        if design.gamma_achieved > design.gamma_bound * (1 + VERIFY_SLACK):
             raise SynthesisError(f"{plant.name}: the recovered controller achieves "
                                  f"{design.gamma_achieved:.6g}, above its bound {design.gamma_bound:.6g} "
                                  "(the LMI solution is inaccurate)")
@@ -534,7 +534,7 @@ def _hinf_full(plant: GeneralizedPlant, cond: "_Conditioned", relax: float = REL
                 raise
             continue
         check = verify(plant, k)
-        if check.stable and check.hinf <= g_bound * (1 + 1e-6):
+        if check.stable and check.hinf <= g_bound * (1 + VERIFY_SLACK):
             break
     notes = [f"bound relaxed to {100 * step / 2:g} % above the optimum for a sound controller"] \
         if step != relax else []

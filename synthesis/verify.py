@@ -17,6 +17,8 @@ import scipy.linalg as sla
 
 from .plant import GeneralizedPlant
 
+VERIFY_SLACK = 1e-6    # relative excess of a recomputed norm over its LMI bound still taken as within it
+
 
 @dataclass(frozen=True)
 class Controller:

@@ -30,7 +30,7 @@ def test_budget_terms_are_transfer_times_spectrum(quad):
     assert np.allclose(b.terms["ground"], np.abs(h) * ground, rtol=1e-9)
     # the OSEM term: each sensor's own noise model, in quadrature
     ins = [f"{n}_noise" for n in quad.sensors]
-    hs = quad.transfer(ins, "tst_x", f)[:, 0, :]
+    hs = quad.response(ins, "tst_x", f)[:, 0, :]
     own = np.column_stack([quad.sensors[n].noise(f) for n in quad.sensors])
     assert np.allclose(b.terms["osem"], np.sqrt(np.sum(np.abs(hs * own) ** 2, 1)), rtol=1e-9)
     assert np.allclose(b.total, np.sqrt(sum(v ** 2 for v in b.terms.values())))

@@ -44,7 +44,7 @@ def test_transfer_function_json_and_plot(capsys, tmp_path):
     h = [complex(r, i) for r, i in zip(doc["real"], doc["imag"])]
     from idworkbench.system.signals import build
     import idworkbench as iw
-    ref = build(iw.load_model("stanford_platform")).transfer("vc_v1", "geo_v1", [1.0, 12.3, 100.0])
+    ref = build(iw.load_model("stanford_platform")).response("vc_v1", "geo_v1", [1.0, 12.3, 100.0])
     assert max(abs(a - b) / abs(b) for a, b in zip(h, ref)) < 1e-12
     code, out, _ = run(capsys, "tf", "stanford_platform", "--input", "vc_v1", "--output", "geo_v1",
                        "--freqs", "12.3", "--open", "damp_v1")

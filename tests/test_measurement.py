@@ -33,6 +33,13 @@ def test_hdf5_round_trip_is_lossless_and_never_overwrites(data, tmp_path):
         data.save(path)
 
 
+def test_measurement_as_python_control_frequency_response_data(data):
+    frd = data.frd()
+    assert list(frd.output_labels) == data.outputs and list(frd.input_labels) == data.inputs
+    np.testing.assert_allclose(frd.omega, 2 * np.pi * data.frequency_hz)
+    np.testing.assert_array_equal(frd.fresp[1, 0], data.response[:, 1, 0])
+
+
 def test_simulated_data_has_the_statistics_it_claims(platform, data):
     """Against the model that made it, chi2 per point is near 1 and the normalized
     log-magnitude and phase errors of well-measured points have unit spread."""

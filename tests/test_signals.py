@@ -30,10 +30,10 @@ def double():
 def test_front_vertical_voice_coil_to_front_vertical_geophone(stanford):
     """Co-located velocity sensing: the geophone is the voice coil point's velocity
     along its axis, times the geophone's response, times the coil driver."""
-    h = stanford.transfer("vc_v1", "geo_v1", F, closed=False)
+    h = stanford.response("vc_v1", "geo_v1", F, closed=False)
     # the same point's displacement along z: the platform's z, pitch and roll at that point
     x, y, z = 0.45, 0.0, -0.05
-    motion = stanford.transfer("vc_v1", ["platform_z", "platform_roll", "platform_pitch"], F, closed=False)
+    motion = stanford.response("vc_v1", ["platform_z", "platform_roll", "platform_pitch"], F, closed=False)
     point = motion[:, 0, 0] + y * motion[:, 1, 0] - x * motion[:, 2, 0]
     s = 2j * np.pi * F
     w0 = 2 * np.pi * 1.0
@@ -47,11 +47,20 @@ def test_front_vertical_voice_coil_to_front_vertical_geophone(stanford):
     assert np.all(np.abs(phase) <= 90.0 + 1e-6)
 
 
+def test_transfer_is_python_control_frequency_response_data_with_names(stanford):
+    frd = stanford.transfer("vc_v1", ["geo_v1", "platform_z"], F, closed=False)
+    assert isinstance(frd, control.FrequencyResponseData)
+    assert list(frd.input_labels) == ["vc_v1"] and list(frd.output_labels) == ["geo_v1", "platform_z"]
+    np.testing.assert_allclose(frd.omega, 2 * np.pi * F)
+    h = stanford.response("vc_v1", ["geo_v1", "platform_z"], F, closed=False)
+    np.testing.assert_array_equal(frd.fresp, np.moveaxis(h, 0, -1))
+
+
 def test_actuator_reaction_is_felt_by_the_ground(stanford):
     # A voice coil between platform and ground is an internal force: statically the
     # springs unload by what the coil pushes, so the ground feels nothing net; far above
     # the suspension modes the platform stands still and the ground takes the reaction.
-    h = stanford.transfer("vc_v1", "ground_z_force", np.array([1e-3, 5e3]), closed=False)
+    h = stanford.response("vc_v1", "ground_z_force", np.array([1e-3, 5e3]), closed=False)
     coil = Filter(gain=20.0, poles_hz=(500.0,)).response(np.array([1e-3, 5e3]))
     assert abs(h[0]) < 1e-5 * 20.0
     assert h[1] == pytest.approx(-coil[1], rel=1e-2)
@@ -100,15 +109,15 @@ def test_sensor_bank_resolves_the_six_dofs(quad):
     # structure is fixed), at every frequency
     pairs = [("x", "L"), ("y", "T"), ("z", "V"), ("roll", "R"), ("pitch", "P"), ("yaw", "Y")]
     for dof, label in pairs:
-        h = quad.transfer(f"top_{dof}_force", [f"m0_osem_{label}", f"top_{dof}"], F, closed=False)
+        h = quad.response(f"top_{dof}_force", [f"m0_osem_{label}", f"top_{dof}"], F, closed=False)
         np.testing.assert_allclose(h[:, 0, 0], h[:, 1, 0], rtol=1e-9)
 
 
 def test_drive_bank_applies_pure_dof_forces(quad):
     outs = ["top_x", "top_pitch", "uim_yaw", "tst_z", "tst_pitch"]
     for dof, label in [("x", "L"), ("pitch", "P"), ("yaw", "Y"), ("z", "V")]:
-        via_bank = quad.transfer(f"m0_drive_{label}", outs, F, closed=False)
-        direct = quad.transfer(f"top_{dof}_force", outs, F, closed=False)
+        via_bank = quad.response(f"m0_drive_{label}", outs, F, closed=False)
+        direct = quad.response(f"top_{dof}_force", outs, F, closed=False)
         np.testing.assert_allclose(via_bank, direct, rtol=1e-9, atol=1e-12 * np.abs(direct).max())
 
 
@@ -122,8 +131,8 @@ def test_damping_on_and_off_for_the_test_mass(quad):
     assert max(z for z, d in zip(opened.damping_ratio, opened.dominant) if "." in d) < 1e-9
     # the test mass longitudinal mode (0.44 Hz): damped from the top mass, weakly
     f = np.linspace(0.40, 0.48, 400)
-    peak_open = np.max(np.abs(quad.transfer("structure_x", "tst_x", f, open=list(quad.loops))))
-    peak_closed = np.max(np.abs(quad.transfer("structure_x", "tst_x", f)))
+    peak_open = np.max(np.abs(quad.response("structure_x", "tst_x", f, open=list(quad.loops))))
+    peak_closed = np.max(np.abs(quad.response("structure_x", "tst_x", f)))
     assert peak_closed < peak_open / 10
     assert sum(1 for _, z in mech_closed if z > 0.02) >= 16
 
@@ -131,8 +140,8 @@ def test_damping_on_and_off_for_the_test_mass(quad):
 def test_double_stage_isolation_factor_at_10_hz(double):
     f = np.array([1.0, 3.0, 10.0, 30.0])
     for dof in ("x", "z"):
-        opened = np.abs(double.transfer(f"ground_{dof}", f"stage2_{dof}", f, closed=False))
-        closed = np.abs(double.transfer(f"ground_{dof}", f"stage2_{dof}", f))
+        opened = np.abs(double.response(f"ground_{dof}", f"stage2_{dof}", f, closed=False))
+        closed = np.abs(double.response(f"ground_{dof}", f"stage2_{dof}", f))
         print(dof, "open", opened, "closed", closed)
         assert closed[2] < 1e-3, "isolation factor 1000 at 10 Hz"
         assert opened[2] > 0.1                  # the stiff suspension alone barely isolates
@@ -144,7 +153,7 @@ def test_double_stage_loops_have_a_70_hz_bandwidth(double):
     for name in ("loop1_v1", "loop1_h2", "loop2_v3", "loop2_h1"):
         loop = double.loops[name]
         # the loop gain: break this loop, drive its actuator, read its blend
-        plant = double.transfer(loop.output, loop.input, f, open=[name])
+        plant = double.response(loop.output, loop.input, f, open=[name])
         gain = -plant * loop.gain * loop.filter.response(f)
         crossing = f[np.argmin(np.abs(np.abs(gain) - 1))]
         margin = 180 + np.degrees(np.angle(gain[np.argmin(np.abs(np.abs(gain) - 1))]))
@@ -201,8 +210,8 @@ def test_state_space_control_law_equals_its_zpk_twin():
     model = base.with_values({f"controls.damp_{k}.filter": as_ss for k in ("v1", "h1", "v2", "h2", "v3", "h3")}, recut=True)
     again = iw.read_model(iw.write_model(model))
     assert again == model and isinstance(again.controls["damp_v1"].filter, StateSpaceFilter)
-    np.testing.assert_allclose(build(again).transfer("vc_v1", "geo_v1", F),
-                               build(base).transfer("vc_v1", "geo_v1", F), rtol=1e-10)
+    np.testing.assert_allclose(build(again).response("vc_v1", "geo_v1", F),
+                               build(base).response("vc_v1", "geo_v1", F), rtol=1e-10)
 
 
 def test_malformed_state_space_filter_is_located():
@@ -223,5 +232,5 @@ def test_sensor_noise_model(stanford):
     np.testing.assert_allclose(noise(f), 5e-9 * np.sqrt(1 + (1.0 / f) ** 2), rtol=1e-12)
     assert "geo_v1_noise" in stanford.input_names() and "vc_v1_noise" in stanford.input_names()
     # sensor noise adds to the sensor output one for one
-    h = stanford.transfer("geo_v1_noise", "geo_v1", np.array([1e4]), closed=False)
+    h = stanford.response("geo_v1_noise", "geo_v1", np.array([1e4]), closed=False)
     assert h[0] == pytest.approx(1.0)

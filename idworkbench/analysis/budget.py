@@ -221,7 +221,7 @@ def compute_budget(system: System, spec: BudgetSpec) -> Budget:
         if missing:
             raise ModelError(f"no input named {', '.join(missing)}", file=spec.source_file,
                              key=f"sources.{src.name}.inputs", expected="inputs of the model")
-        h = system.transfer(src.inputs, spec.target, f, closed=spec.closed)[:, 0, :]
+        h = system.response(src.inputs, spec.target, f, closed=spec.closed)[:, 0, :]
         if src.spectrum is not None:
             asd = np.tile(src.spectrum(f)[:, None], (1, len(src.inputs)))
         else:

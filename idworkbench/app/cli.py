@@ -57,7 +57,7 @@ def _transfer(args) -> int:
     freqs = _frequencies(args.freqs)
     closed = not args.open_loop
     try:
-        h = system.transfer(args.input, args.output, freqs, closed=closed, open=args.open or ())
+        h = system.response(args.input, args.output, freqs, closed=closed, open=args.open or ())
     except KeyError as exc:
         print(f"idwb: {exc.args[0]}", file=sys.stderr)
         return 2

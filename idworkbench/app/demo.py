@@ -48,8 +48,8 @@ def run(out: Path, progress=None) -> Path:
     quad = build(quad_model)
     print(quad.mechanics.modes())
     f = np.array([0.44, 1.0, 3.4, 10.0])
-    on = np.abs(quad.transfer("structure_x", "tst_x", f))
-    off = np.abs(quad.transfer("structure_x", "tst_x", f, open=list(quad.loops)))
+    on = np.abs(quad.response("structure_x", "tst_x", f))
+    off = np.abs(quad.response("structure_x", "tst_x", f, open=list(quad.loops)))
     print("  ground -> test mass (m/m): " + ", ".join(f"{x:g} Hz {a:.3g} (off {b:.3g})" for x, a, b in zip(f, on, off)))
     model_section(report, quad_model, quad, input="structure_x", output="tst_x")
 

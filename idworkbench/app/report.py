@@ -122,9 +122,9 @@ def model_section(report: Report, model, system, *, input: str | None = None, ou
              for i in range(len(m.frequency_hz))])
     if input and output:
         f = np.logspace(-1, 2, 600)
-        curves, labels = [system.transfer(input, output, f, closed=False)], ["open loop"]
+        curves, labels = [system.response(input, output, f, closed=False)], ["open loop"]
         if system.loops:
-            curves.append(system.transfer(input, output, f))
+            curves.append(system.response(input, output, f))
             labels.append("control laws closed")
         ins, outs = system.signals()
         unit = lambda sigs, name: next((x.unit for x in sigs if x.name == name), "")

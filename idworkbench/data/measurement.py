@@ -18,6 +18,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Sequence
 
+import control
 import numpy as np
 import scipy.signal
 
@@ -55,6 +56,12 @@ class TransferData:
                 f"{len(f)} frequencies {f.min():.3g}-{f.max():.3g} Hz"
                 + (f", {self.averages} averages" if self.averages else "")
                 + f"; median uncertainty {np.median(self.uncertainty):.2%}")
+
+    def frd(self) -> control.FrequencyResponseData:
+        """The measured response as python-control frequency-response data with the
+        channel names (frequencies in rad/s, as python-control keeps them)."""
+        return control.FrequencyResponseData(np.moveaxis(self.response, 0, -1), 2 * np.pi * self.frequency_hz,
+                                             inputs=list(self.inputs), outputs=list(self.outputs))
 
     def channel(self, output: str, input: str) -> tuple[np.ndarray, np.ndarray]:
         """(response, uncertainty) of one output / input pair."""

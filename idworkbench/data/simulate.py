@@ -41,7 +41,7 @@ def simulate_measurement(system: System, inputs: Sequence[str], outputs: Sequenc
     lines = np.fft.rfftfreq(period, 1 / fs)
     excited = (lines >= band_hz[0] * 0.999) & (lines <= band_hz[1] * 1.001)
     noise_inputs = [f"{o}_noise" for o in outputs if o in system.sensors]
-    response = system.transfer(list(inputs), list(outputs), lines[excited], closed=closed)
+    response = system.response(list(inputs), list(outputs), lines[excited], closed=closed)
 
     samples = period * averages
     drive_records = np.zeros((len(inputs), samples, len(inputs)))
@@ -85,7 +85,7 @@ def _sensor_noise(system: System, noise_inputs: list[str], outputs: list[str], s
     if not active or level == 0:
         return total
     f = np.fft.rfftfreq(samples, 1 / fs)[1:]
-    paths = system.transfer(active, outputs, f, closed=closed)          # lines x outputs x noises
+    paths = system.response(active, outputs, f, closed=closed)          # lines x outputs x noises
     for j, name in enumerate(active):
         asd = system.sensors[name[: -len("_noise")]].noise(f)
         # white unit-variance noise has ASD sqrt(2 / fs); shape it by the ASD model

@@ -125,7 +125,7 @@ def model_response(system: System, data: TransferData, mapping: Mapping[str, str
     mapping = dict(mapping or {})
     outputs = [mapping.get(o, o) for o in data.outputs]
     inputs = [mapping.get(i, i) for i in data.inputs]
-    return system.transfer(inputs, outputs, data.frequency_hz, closed=closed)
+    return system.response(inputs, outputs, data.frequency_hz, closed=closed)
 
 
 def residuals(model: np.ndarray, data: TransferData) -> np.ndarray:

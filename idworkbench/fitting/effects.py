@@ -20,7 +20,7 @@ import numpy as np
 
 from ..data.measurement import TransferData
 from ..errors import WorkbenchError
-from ..model.elements import Blade, GeneralSpring, Stage, Wire
+from ..model.elements import DOF6, INERTIA, RPY, XYZ, Blade, GeneralSpring, Stage, Wire
 from ..model.model import Model
 
 
@@ -72,14 +72,14 @@ def candidate_effects(model: Model, data: TransferData | None = None,
     for name in free:
         stage = f"stages.{name}"
         effects.append(Effect(f"centre-of-mass offset of {name}", "com_offset", tuple(
-            Parameter(f"com.{a}", ((f"{stage}.com.{a}", 1.0),), False, 1e-3, "m") for a in "xyz")))
+            Parameter(f"com.{a}", ((f"{stage}.com.{a}", 1.0),), False, 1e-3, "m") for a in XYZ)))
         effects.append(Effect(f"mass error of {name}", "mass", (
             Parameter("mass", ((f"{stage}.mass", 1.0),), True, 1e-3, ""),)))
         effects.append(Effect(f"inertia errors of {name}", "inertia", tuple(
-            Parameter(f"I{a}", ((f"{stage}.inertia.{a}", 1.0),), True, 1e-3, "") for a in ("xx", "yy", "zz"))))
+            Parameter(f"I{a}", ((f"{stage}.inertia.{a}", 1.0),), True, 1e-3, "") for a in INERTIA)))
         effects.append(Effect(f"tilt of the principal axes of {name}", "axes_tilt", tuple(
             Parameter(a, ((f"{stage}.inertia_axes.{a}", 1.0),), False, 1e-2, "rad")
-            for a in ("roll", "pitch", "yaw"))))
+            for a in RPY)))
     for group in _identical_spring_groups(model):
         effects.extend(_spring_effects(model, group))
     for section, kind in (("sensors", "sensor"), ("actuators", "actuator")):
@@ -114,8 +114,7 @@ def _stiffness_addresses(model: Model, name: str) -> list[str]:
         return [f"springs.{name}.stiffness" if s.stiffness is not None else f"springs.{name}.youngs_modulus"]
     if isinstance(s, Blade):
         return [f"springs.{name}.stiffness"]
-    names = ("x", "y", "z", "roll", "pitch", "yaw")
-    return [f"springs.{name}.stiffness.{a}.{b}" for i, a in enumerate(names) for j, b in enumerate(names)
+    return [f"springs.{name}.stiffness.{a}.{b}" for a in DOF6 for b in DOF6
             if model.get(f"springs.{name}.stiffness.{a}.{b}") != 0]
 
 
@@ -154,7 +153,7 @@ def _transducer_effects(section: str, kind: str, name: str, element, model: Mode
     direction = np.asarray(model.get(f"{key}.direction"), dtype=float)
     norm = float(np.linalg.norm(direction))
     u, v = _perpendicular(direction)
-    tilt = tuple(Parameter(f"tilt {k}", tuple((f"{key}.direction.{a}", norm * w[i]) for i, a in enumerate("xyz")
+    tilt = tuple(Parameter(f"tilt {k}", tuple((f"{key}.direction.{a}", norm * w[i]) for i, a in enumerate(XYZ)
                                               if abs(w[i]) > 1e-12), False, 1e-2, "rad")
                  for k, w in (("1", u), ("2", v)))
     out = [Effect(f"{kind} gain error of {name}", f"{kind}_gain", (Parameter("gain", ((f"{key}.gain", 1.0),), True, 1e-3, ""),)),
@@ -163,7 +162,7 @@ def _transducer_effects(section: str, kind: str, name: str, element, model: Mode
                   (Parameter("time constant", ((f"{key}.time_constant", 1.0),), False, 1e-4, "s", lower=0.0),))]
     if section == "sensors":
         out.append(Effect(f"{kind} position error of {name}", f"{kind}_position", tuple(
-            Parameter(f"d{a}", ((f"{key}.position.{a}", 1.0),), False, 1e-3, "m") for a in "xyz")))
+            Parameter(f"d{a}", ((f"{key}.position.{a}", 1.0),), False, 1e-3, "m") for a in XYZ)))
     return out
 
 

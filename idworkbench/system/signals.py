@@ -10,7 +10,8 @@
   (``geo_v1``), sensor-bank DOFs (``top_osem_L``) and blends.
 - ``system.closed_loop()``: the same with the model's control laws closed (or some
   of them opened), plus each law's output (its control signal) as an output.
-- ``system.transfer(input, output, freqs)``: any transfer function by name.
+- ``system.transfer(input, output, freqs)``: any transfer function by name (python-control
+  frequency-response data; ``system.response`` gives the bare array).
 
 The open loop is assembled with numpy (it is rebuilt hundreds of times by
 diagnosis), but it is an ordinary named python-control system: users can interconnect
@@ -26,7 +27,7 @@ from typing import Iterable, Mapping, Sequence
 import control
 import numpy as np
 
-from ..model.elements import DOF_LABELS, VELOCITY_SENSORS, Actuator, Blend, Loop, Sensor
+from ..model.elements import DOF6, DOF_LABELS, VELOCITY_SENSORS, Actuator, Blend, Loop, Sensor
 from ..errors import ModelError
 from ..model.filters import Filter, complementary_pair
 from .freqresp import frequency_response
@@ -131,8 +132,20 @@ class System:
         return close_loops(self.open_loop, active)
 
     def transfer(self, input: str | Sequence[str], output: str | Sequence[str], freqs_hz,
+                 *, closed: bool = True, open: Iterable[str] = ()) -> control.FrequencyResponseData:
+        """The transfer functions from the named inputs to the named outputs at
+        ``freqs_hz``, as python-control frequency-response data with those names
+        (python-control keeps its frequencies in rad/s)."""
+        ins = [input] if isinstance(input, str) else list(input)
+        outs = [output] if isinstance(output, str) else list(output)
+        h = self.response(ins, outs, freqs_hz, closed=closed, open=open)
+        return control.FrequencyResponseData(np.moveaxis(h, 0, -1), 2 * np.pi * np.asarray(freqs_hz, dtype=float),
+                                             inputs=ins, outputs=outs, name=self.model.name)
+
+    def response(self, input: str | Sequence[str], output: str | Sequence[str], freqs_hz,
                  *, closed: bool = True, open: Iterable[str] = ()) -> np.ndarray:
-        """Response [f, output, input] (or [f] for one input and one output)."""
+        """The array form of :meth:`transfer`, for numerical work: the complex response
+        [f, output, input] at ``freqs_hz`` (or [f] for one input and one output)."""
         sys = self.closed_loop(open) if closed else self.open_loop
         ins = [input] if isinstance(input, str) else list(input)
         outs = [output] if isinstance(output, str) else list(output)
@@ -226,7 +239,7 @@ def _compile_actuator(name: str, a: Actuator, mech: Mechanics, model: Model) -> 
 
 def _bank_matrix(name, bank, sensors, actuators, mech: Mechanics, model: Model) -> BankMatrix:
     key = f"banks.{name}"
-    stage_dofs = [mech.dofs.index(f"{bank.stage}.{d}") for d in ("x", "y", "z", "roll", "pitch", "yaw")
+    stage_dofs = [mech.dofs.index(f"{bank.stage}.{d}") for d in DOF6
                   if f"{bank.stage}.{d}" in mech.dofs]
     if len(stage_dofs) != 6:
         raise model.error(f"stage '{bank.stage}' is fixed; a bank senses or drives a free stage", f"{key}.stage")
