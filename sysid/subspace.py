@@ -248,6 +248,11 @@ class Stabilization:
     def model(self, order: int) -> Identified:
         return self.models[self.orders.index(order)]
 
+    def to_dict(self) -> dict:
+        return {"orders": list(self.orders),
+                "poles": [{"frequency_hz": c.frequency_hz, "damping_ratio": c.damping_ratio,
+                           "orders": list(c.orders), "physical": c.physical} for c in self.clusters]}
+
     def plot(self, path=None, band_hz: tuple[float, float] | None = None):
         """Poles against model order: physical ones (recurring, stable) filled, spurious
         ones as small crosses; the singular values that suggest the order beside them.

@@ -3,16 +3,14 @@
 from __future__ import annotations
 
 import argparse
-import dataclasses
 import json
 import sys
 
 import numpy as np
 
-from ..physics.equilibrium import EquilibriumError
 from ..errors import ModelError, WorkbenchError
-from ..physics.mechanics import linearize
 from ..model.modelfile import builtin_names, load_model
+from ..physics.mechanics import linearize
 from ..system.signals import build
 
 
@@ -107,20 +105,12 @@ def _band(text: str) -> tuple[float, float]:
 
 def _measure(args) -> int:
     from pathlib import Path
-    from ..physics.assembly import freeze_design
-    from ..data.simulate import simulate_measurement
+    from ..data.simulate import measure_model
     if Path(args.out).exists():
         raise FileExistsError(f"{args.out} exists; choose a new name (measurements are never overwritten)")
-    model = load_model(args.model)
-    changes = _assignments(args.set)
-    if changes:     # the hardware was built to the nominal design, then differs from it
-        model = freeze_design(model).with_values(changes)
-    system = build(model)
-    inputs = args.inputs or list(system.actuators)
-    outputs = args.outputs or list(system.sensors)
-    data = simulate_measurement(system, inputs, outputs, band_hz=_band(args.band), resolution_hz=args.resolution,
-                                averages=args.averages, readout_noise=args.noise, closed=args.closed, seed=args.seed)
-    data = dataclasses.replace(data, metadata={**data.metadata, "set": {k: str(v) for k, v in changes.items()}})
+    data = measure_model(load_model(args.model), _assignments(args.set), inputs=args.inputs, outputs=args.outputs,
+                         band_hz=_band(args.band), resolution_hz=args.resolution, averages=args.averages,
+                         readout_noise=args.noise, closed=args.closed, seed=args.seed)
     path = data.save(args.out)
     print(f"{data}\nwritten to {path}")
     return 0
@@ -427,7 +417,7 @@ def main(argv: list[str] | None = None) -> int:
         p.error("synthesize --export needs --out FILE")
     try:
         return args.run(args)
-    except (WorkbenchError, EquilibriumError, FileExistsError, ValueError) as exc:
+    except (WorkbenchError, FileExistsError, ValueError) as exc:
         print(f"idwb: {exc}", file=sys.stderr)
         return 2
     except BrokenPipeError:          # the reader (head, less) has gone: not an error

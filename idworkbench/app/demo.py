@@ -21,7 +21,7 @@ from ..fitting.diagnose import diagnose, fit_effects
 from ..physics.assembly import freeze_design
 from ..model.modelfile import load_model
 from ..analysis.observability import reachability
-from .report import (Report, budget_section, comparison_section, control_section, identification_section,
+from .report import (IDENTIFY_ORDERS, Report, budget_section, comparison_section, control_section, identification_section,
                      model_section, observability_section)
 from ..system.signals import build
 from ..data.simulate import simulate_measurement
@@ -76,28 +76,24 @@ def run(out: Path, progress=None) -> Path:
     report.sections[-1].text("Effects added: " + ", ".join(n for h in model.history for n in h.get("effects", [])))
 
     step(3, "a measurement model identified from the same data")
-    from sysid.subspace import modal_parameters, stabilization
-    ok = np.all(np.isfinite(data.response), axis=(1, 2))
-    freqs, resp, sigma = data.frequency_hz[ok], data.response[ok], data.uncertainty[ok]
-    stab = stabilization(freqs, resp, range(8, 25, 4), uncertainty=sigma)
-    ident = stab.model(24)
-    physical = sorted(c.frequency_hz for c in stab.physical())
+    from sysid.modal import identify_modes
+    identified = identify_modes(data.frequency_hz, data.response, data.uncertainty, orders=IDENTIFY_ORDERS)
+    physical = sorted(c.frequency_hz for c in identified.stabilization.physical())
     fitted = build(model).modes(closed=False)
     print("  recurring poles (Hz): " + ", ".join(f"{x:.3f}" for x in physical))
     print("  refitted model's modes (Hz): " + ", ".join(f"{x:.3f}" for x in fitted.frequency_hz
                                                          if 2 <= x <= 50))
-    identification_section(report, stab, ident, freqs, resp)
+    identification_section(report, identified)
 
     step(4, "an H-infinity controller for the quad's top mass (L and P), verified and exported")
-    from synthesis.design import synthesize
     from synthesis.export import discretize, write_foton
-    from ..controls.spec import builtin_spec, read_spec
     from synthesis.verify import closed_loop
+    from ..controls.design import design_controller
+    from ..controls.spec import builtin_spec, read_spec
     from ..system.freqresp import frequency_response
     control_model = load_model("quad2005_control")
-    spec = read_spec(builtin_spec(control_model.name))
-    plant = spec.plant(build(control_model), name=control_model.name)
-    design = synthesize(plant)
+    result = design_controller(control_model, read_spec(builtin_spec(control_model.name)))
+    plant, design = result.plant, result.design
     print("  " + str(design).replace("\n", "\n  "))
     filters = discretize(design.controller)
     foton = write_foton(filters, fresh(out / "quad_controller_foton.txt"), prefix="QUAD_M0")

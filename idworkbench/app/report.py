@@ -174,14 +174,14 @@ def comparison_section(report: Report, comparison, diagnosis=None, history=None)
         h.figure(error_history(history), "chi2 per point after each added effect.")
 
 
-def identification_section(report: Report, stab, model, freqs, response) -> None:
-    from sysid.subspace import modal_parameters
+def identification_section(report: Report, result) -> None:
+    """A :class:`sysid.modal.ModalIdentification` over a range of orders."""
     s = report.section("Identification (frequency-domain subspace)")
-    error = float(np.linalg.norm(model.response(freqs) - response) / np.linalg.norm(response))
-    s.text(f"Order {model.A.shape[0]}: relative FRF error {error:.3g}.")
-    s.figure(stab.plot(), "Stabilization diagram: poles by order, physical ones recurring.")
-    s.table(["frequency (Hz)", "damping ratio"],
-            [(float(m.frequency_hz), float(m.damping_ratio)) for m in modal_parameters(model)])
+    s.text(f"Order {result.order}: relative FRF error {result.frf_relative_error:.3g}.")
+    s.figure(result.plot(), "Stabilization diagram: poles by order, physical ones recurring.")
+    s.table(["frequency (Hz)", "damping ratio", "physical"],
+            [(float(m.frequency_hz), float(m.damping_ratio), "yes" if ok else "no")
+             for m, ok in zip(result.modes, result.physical)])
 
 
 def control_section(report: Report, plant, design, closed_open: tuple | None = None, filters=None) -> None:
@@ -213,6 +213,7 @@ def _png(path: Path, caption: str) -> str:
 
 # ---------------------------------------------------------------------------------------
 KINDS = ("model", "compare", "identify", "control", "budget", "observability", "all")
+IDENTIFY_ORDERS = range(8, 25, 4)     # the stabilization diagram of an identify report (and the demo's)
 
 
 def standard_report(kind: str, model_name: str | None, *, data: str | None = None,
@@ -240,24 +241,21 @@ def standard_report(kind: str, model_name: str | None, *, data: str | None = Non
         measured = TransferData.load(data)
         comparison_section(report, compare(system, measured), diagnose(model, measured), model.history or None)
     if kind == "identify":
-        from sysid.subspace import stabilization
+        from sysid.modal import identify_modes
         from ..data.measurement import TransferData
         measured = TransferData.load(data)
-        ok = np.all(np.isfinite(measured.response), axis=(1, 2))
-        f, h, s = measured.frequency_hz[ok], measured.response[ok], measured.uncertainty[ok]
-        stab = stabilization(f, h, range(8, 25, 4), uncertainty=s)
-        identification_section(report, stab, stab.model(stab.orders[-1]), f, h)
+        identification_section(report, identify_modes(measured.frequency_hz, measured.response,
+                                                      measured.uncertainty, orders=IDENTIFY_ORDERS))
     if kind == "control":
-        from synthesis.design import synthesize
         from synthesis.export import discretize
+        from ..controls.design import design_controller
         from ..controls.spec import builtin_spec, read_spec
         spec_path = spec or builtin_spec(model.name)
         if spec_path is None:
             raise ModelError("a control report needs a synthesis specification", file=model_name,
                              expected="--spec FILE")
-        plant = read_spec(spec_path).plant(system, name=model.name)
-        design = synthesize(plant)
-        control_section(report, plant, design, None, discretize(design.controller))
+        result = design_controller(model, read_spec(spec_path))
+        control_section(report, result.plant, result.design, None, discretize(result.design.controller))
     if kind in ("budget", "all"):
         budget_spec = spec if kind == "budget" and spec else builtin_budget(model.name)
         if budget_spec is not None:

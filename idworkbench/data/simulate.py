@@ -9,17 +9,38 @@ distorts the response), plus each sensor's modelled noise (its noise input, shap
 its ASD model, carried through the model) and optional white readout noise, in the
 time domain. The transfer functions and coherence are then estimated from the records
 by H1 over one-period rectangular segments (no leakage), one average per period.
-Hidden-effect test data is made by changing the model first (``Model.with_values``).
+Hidden-effect test data is made by changing the built hardware first
+(:func:`measure_model`).
 """
 
 from __future__ import annotations
 
-from typing import Sequence
+import dataclasses
+from typing import Mapping, Sequence
 
 import numpy as np
 
+from ..model.elements import Value
+from ..model.model import Model
+from ..physics.assembly import freeze_design
+from ..system.signals import System, build
 from .measurement import TransferData, h1_estimate
-from ..system.signals import System
+
+
+def measure_model(model: Model, changes: Mapping[str, Value] | None = None, *,
+                  inputs: Sequence[str] | None = None, outputs: Sequence[str] | None = None,
+                  **options) -> TransferData:
+    """A simulated measurement of hardware built to ``model``'s design and then
+    differing from it by ``changes`` (the hidden effect: wires keep their nominal cut,
+    so a heavier stage sags), driving ``inputs`` (default: every actuator) and
+    recording ``outputs`` (default: every sensor). ``options`` are those of
+    :func:`simulate_measurement`; the changes are recorded in the metadata."""
+    changes = dict(changes or {})
+    if changes:
+        model = freeze_design(model).with_values(changes)
+    system = build(model)
+    data = simulate_measurement(system, list(inputs or system.actuators), list(outputs or system.sensors), **options)
+    return dataclasses.replace(data, metadata={**data.metadata, "set": {k: str(v) for k, v in changes.items()}})
 
 
 def simulate_measurement(system: System, inputs: Sequence[str], outputs: Sequence[str], *,

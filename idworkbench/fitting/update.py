@@ -35,6 +35,15 @@ class Update:
     frequency_error_before: float   # RMS relative error of the paired frequencies
     frequency_error_after: float
 
+    def to_dict(self) -> dict:
+        return {"rank": self.rank, "condition": self.condition,
+                "frequency_error_before": self.frequency_error_before,
+                "frequency_error_after": self.frequency_error_after,
+                "parameters": [{"address": a, "before": float(b), "after": float(v),
+                                "sigma": float(s) if ok else None, "identifiable": ok}
+                               for a, b, v, s, ok in zip(self.addresses, self.before, self.after, self.sigma,
+                                                         self.identifiable)]}
+
     def __str__(self) -> str:
         lines = [f"sensitivity rank {self.rank} of {len(self.addresses)}, condition {self.condition:.3g}; "
                  f"paired frequencies RMS error {self.frequency_error_before:.3g} -> {self.frequency_error_after:.3g}"]
