@@ -1,7 +1,8 @@
 """The errors a user can cause, located as precisely as the input allows.
 
 :class:`WorkbenchError` is the family: the command line catches it and prints its
-one-line message. :class:`ModelError` is bad model (or specification) input.
+one-line message. :class:`ModelError` is bad model (or specification) input,
+:class:`DataError` bad measurement input.
 """
 
 from __future__ import annotations
@@ -45,6 +46,21 @@ class WorkbenchError(ValueError):
 
 class ModelError(WorkbenchError):
     """Bad model input: a model file, a budget or a synthesis specification."""
+
+
+class DataError(WorkbenchError):
+    """Bad measurement input: a data file, a channel map, or data with nothing to judge.
+    ``point`` is the 0-based frequency point it concerns, where there is one (a reader
+    turns it into a line of its file)."""
+
+    def __init__(self, message: str, *, point: int | None = None, **where):
+        self.point = point
+        super().__init__(message, **where)
+
+    def located(self, *, file: str | None = None, line: int | None = None,
+                key: str | None = None) -> "DataError":
+        return DataError(self.message, point=self.point, key=self.key or key, file=self.file or file,
+                         line=self.line or line, expected=self.expected)
 
 
 def read_toml(path, what: str) -> dict:

@@ -37,7 +37,7 @@ def test_measurement_as_python_control_frequency_response_data(data):
     frd = data.frd()
     assert list(frd.output_labels) == data.outputs and list(frd.input_labels) == data.inputs
     np.testing.assert_allclose(frd.omega, 2 * np.pi * data.frequency_hz)
-    np.testing.assert_array_equal(frd.fresp[1, 0], data.response[:, 1, 0])
+    np.testing.assert_array_equal(frd.frdata[1, 0], data.response[:, 1, 0])
 
 
 def test_simulated_data_has_the_statistics_it_claims(platform, data):
@@ -84,9 +84,9 @@ def test_text_and_mat_imports(tmp_path):
     np.testing.assert_allclose(m.response[:, 0, 0], h)
     bad = tmp_path / "bad.txt"
     bad.write_text("1 2\n3 4\n")
-    with pytest.raises(iw.ModelError, match="has 2 columns"):
+    with pytest.raises(iw.WorkbenchError, match=r"bad.txt:1: 2 columns"):
         TransferData.load(bad)
-    with pytest.raises(iw.ModelError, match="not an idworkbench measurement|cannot read"):
+    with pytest.raises(iw.WorkbenchError, match="x.h5.*(not an idworkbench measurement|cannot read)"):
         (tmp_path / "x.h5").write_bytes(b"not hdf5")
         TransferData.load(tmp_path / "x.h5")
 
@@ -136,7 +136,7 @@ def test_dtt_xml_import(tmp_path):
     assert d.averages == 12
     np.testing.assert_allclose(d.uncertainty[:, 1, 0], np.sqrt(0.1 / (24 * 0.9)), rtol=1e-5)
     (tmp_path / "empty.xml").write_text('<?xml version="1.0"?><LIGO_LW Name="Diag"></LIGO_LW>')
-    with pytest.raises(iw.ModelError, match="no transfer-function results"):
+    with pytest.raises(iw.WorkbenchError, match="empty.xml.*no transfer-function measurement"):
         TransferData.load(tmp_path / "empty.xml")
 
 

@@ -53,7 +53,7 @@ def test_transfer_is_python_control_frequency_response_data_with_names(stanford)
     assert list(frd.input_labels) == ["vc_v1"] and list(frd.output_labels) == ["geo_v1", "platform_z"]
     np.testing.assert_allclose(frd.omega, 2 * np.pi * F)
     h = stanford.response("vc_v1", ["geo_v1", "platform_z"], F, closed=False)
-    np.testing.assert_array_equal(frd.fresp, np.moveaxis(h, 0, -1))
+    np.testing.assert_array_equal(frd.frdata, np.moveaxis(h, 0, -1))
 
 
 def test_actuator_reaction_is_felt_by_the_ground(stanford):

@@ -116,17 +116,19 @@ def _measure(args) -> int:
     return 0
 
 
-def _load_data(path):
+def _load_data(args):
+    """The measurement, through the channel map when there is one (--map)."""
+    from ..data.channelmap import channel_map
     from ..data.measurement import TransferData
-    return TransferData.load(path)
+    data = TransferData.load(args.data)
+    mapping = channel_map(args.map)
+    return mapping.apply(data) if mapping else data
 
 
 def _compare(args) -> int:
     from ..fitting.compare import compare
     system = build(load_model(args.model))
-    data = _load_data(args.data)
-    mapping = dict(m.split("=", 1) for m in args.map or [])
-    result = compare(system, data, mapping, closed=args.closed)
+    result = compare(system, _load_data(args), closed=args.closed)
     plots = result.plots(args.plots) if args.plots else []
     if args.json:
         print(json.dumps({**result.to_dict(), "plots": [str(p) for p in plots]}, indent=1))
@@ -154,7 +156,7 @@ def _progress(label: str):
 def _diagnose(args) -> int:
     from ..fitting.diagnose import diagnose
     executor = None if args.serial else (args.scheduler or "local")
-    result = diagnose(load_model(args.model), _load_data(args.data), refit=args.refit, closed=args.closed,
+    result = diagnose(load_model(args.model), _load_data(args), refit=args.refit, closed=args.closed,
                       executor=executor, progress=_progress("ranking candidates"))
     if args.json:
         print(json.dumps(result.to_dict(), indent=1, default=float))
@@ -172,7 +174,7 @@ def _fit(args) -> int:
         raise FileExistsError(f"{out} exists; fit never overwrites a file, choose a new name")
     if Path(args.model).exists() and out.resolve() == Path(args.model).resolve():
         raise FileExistsError("--out must differ from the input model")
-    fitted, candidates = fit(load_model(args.model), _load_data(args.data), args.effect, closed=args.closed,
+    fitted, candidates = fit(load_model(args.model), _load_data(args), args.effect, closed=args.closed,
                              executor=None if args.serial else "local", progress=_progress("ranking candidates"))
     save_model(fitted, out)
     step = fitted.history[-1]
@@ -195,7 +197,7 @@ def _identify(args) -> int:
     if args.fs:
         data = read_time_series(args.data, args.fs, args.inputs, args.outputs)
     else:
-        data = _load_data(args.data).select(outputs=args.outputs, inputs=args.inputs)
+        data = _load_data(args).select(outputs=args.outputs, inputs=args.inputs)
     if args.band:
         data = data.select(band_hz=_band(args.band))
     orders = None
@@ -274,11 +276,12 @@ def _observability(args) -> int:
 
 def _report(args) -> int:
     from pathlib import Path
+    from ..data.channelmap import channel_map
     from .report import standard_report
     out = Path(args.out)
     if out.exists():
         raise FileExistsError(f"{out} exists; choose another name")
-    report = standard_report(args.kind, args.model, data=args.data, spec=args.spec,
+    report = standard_report(args.kind, args.model, data=args.data, channel_map=channel_map(args.map), spec=args.spec,
                              input=args.input, output=args.output)
     print(f"report: {report.write(out).resolve()}")
     return 0
@@ -289,6 +292,10 @@ def _demo(args) -> int:
     from .demo import run
     run(Path(args.out), progress=_progress)
     return 0
+
+
+MAP_HELP = ("a channel map file (.toml: data channels to model signals, with calibrations; "
+            "see idworkbench.data.channelmap) or DATA=MODEL renames")
 
 
 def parser() -> argparse.ArgumentParser:
@@ -336,13 +343,13 @@ def parser() -> argparse.ArgumentParser:
                                    ("fit", "add effects, refit, write a new model file", _fit)):
         c = sub.add_parser(name, help=helptext)
         c.add_argument("model", help=model_help)
-        c.add_argument("data", help="measurement file (.h5 from idwb measure, .txt, .csv, .mat)")
+        c.add_argument("data", help="measurement file (.h5 from idwb measure, .txt, .csv, .mat, DTT .xml)")
+        c.add_argument("--map", nargs="+", metavar="FILE | DATA=MODEL", help=MAP_HELP)
         c.add_argument("--closed", action="store_true", help="the data was taken with the loops closed")
         c.add_argument("--json", action="store_true")
         c.set_defaults(run=runner)
         if name == "compare":
             c.add_argument("--plots", metavar="DIR", help="write Bode overlays, the error map and error vs frequency")
-            c.add_argument("--map", nargs="+", metavar="DATA=MODEL", help="data channel names that differ from the model's")
         else:
             c.add_argument("--serial", action="store_true", help="evaluate candidates in this process only")
         if name == "diagnose":
@@ -355,6 +362,7 @@ def parser() -> argparse.ArgumentParser:
 
     ident = sub.add_parser("identify", help="identify a state-space model from transfer functions or time series")
     ident.add_argument("data", help="measurement file, or with --fs a time-series matrix (.mat or text)")
+    ident.add_argument("--map", nargs="+", metavar="FILE | DATA=MODEL", help=MAP_HELP)
     group = ident.add_mutually_exclusive_group()
     group.add_argument("--order", type=int, help="model order (default 20)")
     group.add_argument("--orders", metavar="LO:HI", help="a stabilization diagram over these orders")
@@ -398,6 +406,7 @@ def parser() -> argparse.ArgumentParser:
     rp.add_argument("kind", choices=["model", "compare", "identify", "control", "budget", "observability", "all"])
     rp.add_argument("model", help=model_help + " (for identify: any model, only the data is used)")
     rp.add_argument("--data", help="measurement file (kinds compare and identify)")
+    rp.add_argument("--map", nargs="+", metavar="FILE | DATA=MODEL", help=MAP_HELP)
     rp.add_argument("--out", required=True, help="HTML file to write (never overwritten)")
     rp.add_argument("--spec", help="budget or synthesis specification (default: the model's built-in one)")
     rp.add_argument("--input", help="with kind model: a transfer function to plot, from this input")

@@ -216,10 +216,11 @@ KINDS = ("model", "compare", "identify", "control", "budget", "observability", "
 IDENTIFY_ORDERS = range(8, 25, 4)     # the stabilization diagram of an identify report (and the demo's)
 
 
-def standard_report(kind: str, model_name: str | None, *, data: str | None = None,
+def standard_report(kind: str, model_name: str | None, *, data: str | None = None, channel_map=None,
                     spec: str | None = None, input: str | None = None, output: str | None = None) -> Report:
     """The report of one kind (or 'all' the model-only kinds) for a model and, for
-    'compare' and 'identify', a measurement file."""
+    'compare' and 'identify', a measurement file (through ``channel_map``, a
+    :class:`idworkbench.data.channelmap.ChannelMap`, when given)."""
     from ..analysis.budget import builtin_budget, compute_budget, read_budget_spec
     from ..errors import ModelError
     from ..model.modelfile import load_model
@@ -239,11 +240,13 @@ def standard_report(kind: str, model_name: str | None, *, data: str | None = Non
         from ..fitting.diagnose import diagnose
         from ..data.measurement import TransferData
         measured = TransferData.load(data)
+        measured = channel_map.apply(measured) if channel_map else measured
         comparison_section(report, compare(system, measured), diagnose(model, measured), model.history or None)
     if kind == "identify":
         from sysid.modal import identify_modes
         from ..data.measurement import TransferData
         measured = TransferData.load(data)
+        measured = channel_map.apply(measured) if channel_map else measured
         identification_section(report, identify_modes(measured.frequency_hz, measured.response,
                                                       measured.uncertainty, orders=IDENTIFY_ORDERS))
     if kind == "control":

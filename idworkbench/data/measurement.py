@@ -22,9 +22,10 @@ import control
 import numpy as np
 import scipy.signal
 
-from ..errors import ModelError
+from ..errors import DataError
 
 FORMAT = "idworkbench.TransferData/1"
+COHERENCE_RESOLUTION = 1.2e-7   # of a coherence stored in single precision, as DTT stores it
 
 
 @dataclass(frozen=True)
@@ -41,14 +42,62 @@ class TransferData:
     output_units: list[str] = field(default_factory=list)
     input_units: list[str] = field(default_factory=list)
     metadata: dict = field(default_factory=dict)
+    source: str | None = field(default=None, compare=False, repr=False)   # the file it was read from
 
     def __post_init__(self):
-        f, o, i = len(self.frequency_hz), len(self.outputs), len(self.inputs)
-        if self.response.shape != (f, o, i):
-            raise ValueError(f"response has shape {self.response.shape}, expected (frequencies, outputs, "
-                             f"inputs) = {(f, o, i)}")
-        if self.uncertainty.shape != (f, o, i):
-            raise ValueError(f"uncertainty has shape {self.uncertainty.shape}, expected {(f, o, i)}")
+        """Data that cannot be judged is refused here, for every reader alike; a
+        point with a non-finite or zero response, or an infinite uncertainty, is kept
+        but unusable (:attr:`usable`)."""
+        for name in ("frequency_hz", "response", "uncertainty", "coherence"):
+            if getattr(self, name) is not None:
+                object.__setattr__(self, name, np.asarray(getattr(self, name)))
+        file = self.source or self.metadata.get("source")
+        f = self.frequency_hz.astype(float)
+        shape = (len(f), len(self.outputs), len(self.inputs))
+        for name in ("response", "uncertainty", "coherence"):
+            value = getattr(self, name)
+            if value is not None and value.shape != shape:
+                raise DataError(f"{name} has shape {value.shape}", file=file, key=name,
+                                expected=f"(frequencies, outputs, inputs) = {shape}")
+        if f.ndim != 1 or len(f) == 0:
+            raise DataError("no frequencies", file=file, key="frequency_hz", expected="at least one frequency")
+        bad = np.flatnonzero(~np.isfinite(f) | (f <= 0))
+        if len(bad):
+            raise DataError(f"frequency point {bad[0] + 1} of {len(f)} is {f[bad[0]]:g} Hz", file=file,
+                            key="frequency_hz", expected="finite, positive frequencies", point=int(bad[0]))
+        back = np.flatnonzero(np.diff(f) <= 0)
+        if len(back):
+            k = back[0]
+            raise DataError(f"frequency point {k + 2} ({f[k + 1]:g} Hz) does not follow point {k + 1} "
+                            f"({f[k]:g} Hz)", file=file, key="frequency_hz",
+                            expected="strictly increasing frequencies (sorted, no duplicates)", point=int(k + 1))
+        sigma = self.uncertainty
+        wrong = np.isnan(sigma) | (sigma <= 0)
+        if wrong.any():
+            raise DataError(f"uncertainty {sigma[wrong][0]:g} {self._at(wrong)}", file=file, key="uncertainty",
+                            expected="positive relative uncertainties (inf for an unmeasured point)",
+                            point=int(np.nonzero(wrong)[0][0]))
+        if self.coherence is not None:
+            c = self.coherence
+            wrong = (np.isfinite(c) & ((c <= 0) | (c > 1))) | (np.isnan(c) & np.isfinite(sigma)) | np.isinf(c)
+            if wrong.any():
+                raise DataError(f"coherence {c[wrong][0]:g} {self._at(wrong)}", file=file, key="coherence",
+                                expected="coherence in (0, 1] (unknown, NaN, only where a point is unmeasured)",
+                                point=int(np.nonzero(wrong)[0][0]))
+        if self.averages is not None and not self.averages >= 1:
+            raise DataError(f"{self.averages} averages", file=file, key="averages", expected="at least 1")
+
+    def _at(self, mask: np.ndarray) -> str:
+        """Where the first True of a (F, O, I) mask is, in words."""
+        k, o, i = (int(x[0]) for x in np.nonzero(mask))
+        return f"at {self.frequency_hz[k]:g} Hz (point {k + 1}), channel {self.outputs[o]} <- {self.inputs[i]}"
+
+    @property
+    def usable(self) -> np.ndarray:
+        """(F, O, I) True where a point carries information: a finite, nonzero
+        response with a finite uncertainty."""
+        h = self.response
+        return np.isfinite(h) & (h != 0) & np.isfinite(self.uncertainty)
 
     def __str__(self) -> str:
         f = self.frequency_hz
@@ -83,7 +132,7 @@ class TransferData:
         units_i = [self.input_units[k] for k in i] if self.input_units else []
         return TransferData(self.frequency_hz[keep], cut(self.response), outputs, inputs,
                             cut(self.uncertainty), cut(self.coherence), self.averages, units_o, units_i,
-                            dict(self.metadata))
+                            dict(self.metadata), self.source)
 
     # --- files -----------------------------------------------------------------------
     def save(self, path: str | Path, *, overwrite: bool = False) -> Path:
@@ -111,34 +160,47 @@ class TransferData:
         """Read a file written by :meth:`save`, or import .txt/.csv/.mat/.xml (DTT) by extension."""
         path = Path(path)
         if not path.exists():
-            raise ModelError(f"no measurement file {path}", file=str(path))
-        if path.suffix.lower() in (".txt", ".csv", ".dat"):
-            return read_text(path)
-        if path.suffix.lower() == ".mat":
-            return read_mat(path)
+            raise DataError("no such measurement file", file=str(path))
+        if path.is_dir():
+            raise DataError("is a folder", file=str(path), expected="a measurement file")
+        if path.suffix.lower() in (".txt", ".csv", ".dat", ".mat"):
+            from .readers import read_mat, read_text
+            return read_mat(path) if path.suffix.lower() == ".mat" else read_text(path)
         if path.suffix.lower() == ".xml":
+            from .dtt import read_dtt
             return read_dtt(path)
         import h5py
         try:
             with h5py.File(path, "r") as h5:
                 if h5.attrs.get("format") != FORMAT:
-                    raise ModelError(f"not an idworkbench measurement (format {h5.attrs.get('format')!r})",
+                    raise DataError(f"not an idworkbench measurement (format {h5.attrs.get('format')!r})",
                                      file=str(path), expected=FORMAT)
+                missing = [k for k in ("frequency_hz", "response", "uncertainty") if k not in h5] + \
+                          [k for k in ("outputs", "inputs", "output_units", "input_units", "metadata")
+                           if k not in h5.attrs]
+                if missing:
+                    raise DataError(f"lacks {', '.join(missing)}", file=str(path),
+                                    expected="an HDF5 file written by TransferData.save")
                 coherence = h5["coherence"][()] if "coherence" in h5 else None
                 averages = int(h5.attrs["averages"]) if "averages" in h5.attrs else None
                 names = {k: json.loads(h5.attrs[k]) for k in ("outputs", "inputs", "output_units", "input_units")}
                 return cls(h5["frequency_hz"][()], h5["response"][()], names["outputs"], names["inputs"],
                            h5["uncertainty"][()], coherence, averages, names["output_units"],
-                           names["input_units"], json.loads(h5.attrs["metadata"]))
+                           names["input_units"], json.loads(h5.attrs["metadata"]), source=str(path))
         except OSError as exc:
-            raise ModelError(f"cannot read {path} as HDF5: {exc}", file=str(path),
+            raise DataError(f"cannot read {path} as HDF5: {exc}", file=str(path),
                              expected="an HDF5 file written by TransferData.save, or .txt/.csv/.mat") from None
 
 
 def uncertainty_from_coherence(coherence: np.ndarray, averages: int) -> np.ndarray:
-    """Relative standard uncertainty of an H1 estimate (Bendat & Piersol 9.90)."""
-    gamma2 = np.clip(coherence, 1e-12, 1.0)
-    return np.sqrt((1 - gamma2) / (2 * averages * gamma2))
+    """Relative standard uncertainty of an H1 estimate (Bendat & Piersol 9.90); a
+    point without coherence (NaN or 0: nothing was excited there) is unmeasured, inf.
+    A coherence of 1 (a digital channel against its own drive) is known only to
+    :data:`COHERENCE_RESOLUTION`, which bounds the uncertainty from below."""
+    gamma2 = np.asarray(coherence, dtype=float)
+    with np.errstate(divide="ignore", invalid="ignore"):
+        sigma = np.sqrt(np.maximum(1 - gamma2, COHERENCE_RESOLUTION) / (2 * averages * gamma2))
+    return np.where(np.isfinite(gamma2) & (gamma2 > 0), sigma, np.inf)
 
 
 def h1_estimate(inputs: np.ndarray, outputs: np.ndarray, fs: float, *, nperseg: int,
@@ -174,8 +236,10 @@ def h1_estimate(inputs: np.ndarray, outputs: np.ndarray, fs: float, *, nperseg: 
                 response[:, o, i] = syx / sxx          # scipy's csd(x, y) is conj(X) Y: S_yx
                 coherence[:, o, i] = np.abs(syx) ** 2 / (sxx * syy)
     keep = f > 0
+    # an unexcited line has no coherence (0 / 0); rounding can put a perfect one above 1
+    coherence = np.where(np.isfinite(coherence) & (coherence > 0), np.minimum(coherence, 1.0), np.nan)[keep]
     return TransferData(f[keep], response[keep], list(output_names), list(input_names),
-                        uncertainty_from_coherence(coherence[keep], segments), coherence[keep], segments,
+                        uncertainty_from_coherence(coherence, segments), coherence, segments,
                         metadata=dict(metadata or {}, fs=fs, nperseg=nperseg))
 
 
@@ -190,12 +254,12 @@ def read_time_series(path: str | Path, sample_rate: float, inputs: Sequence[int]
         import scipy.io
         mat = {k: v for k, v in scipy.io.loadmat(path).items() if not k.startswith("__")}
         if len(mat) != 1:
-            raise ModelError(f"holds {len(mat)} variables", file=str(path), expected="one samples x channels matrix")
+            raise DataError(f"holds {len(mat)} variables", file=str(path), expected="one samples x channels matrix")
         series = np.asarray(next(iter(mat.values())))
     else:
         series = np.loadtxt(path, ndmin=2)
     if not inputs or not outputs:
-        raise ModelError("time series need input and output columns", file=str(path),
+        raise DataError("time series need input and output columns", file=str(path),
                          expected="1-based column numbers for the inputs and the outputs")
     u, y = series[:, [int(c) - 1 for c in inputs]], series[:, [int(c) - 1 for c in outputs]]
     nperseg = min(len(series) // 8, int(sample_rate))
@@ -217,94 +281,3 @@ def _mimo_h1(x: np.ndarray, y: np.ndarray, spectral: dict, response: np.ndarray,
     response[:] = h
     explained = np.real(np.einsum("foi,foi->fo", h, np.conj(syx)))
     coherence[:] = (explained / syy)[:, :, None]
-
-
-def read_text(path: Path, output: str | None = None, input: str | None = None) -> TransferData:
-    """A single transfer function from columns: frequency, then real and imaginary
-    parts, or magnitude and phase (degrees) if the header says 'mag' / 'phase';
-    an optional fourth column is the coherence (with '# averages: N' in the header)."""
-    text = path.read_text()
-    header = " ".join(line.lstrip("#").strip().lower() for line in text.splitlines() if line.startswith("#"))
-    try:
-        data = np.loadtxt(path, comments="#", delimiter="," if path.suffix == ".csv" else None, ndmin=2)
-    except ValueError as exc:
-        raise ModelError(f"cannot read the columns of {path}: {exc}", file=str(path),
-                         expected="numeric columns: frequency, real, imag [, coherence]") from None
-    if data.shape[1] < 3:
-        raise ModelError(f"{path} has {data.shape[1]} columns", file=str(path),
-                         expected="frequency, real, imag (or magnitude, phase) [, coherence]")
-    f = data[:, 0]
-    if "mag" in header and "phase" in header:
-        h = data[:, 1] * np.exp(1j * np.radians(data[:, 2]))
-    else:
-        h = data[:, 1] + 1j * data[:, 2]
-    averages = None
-    for token in header.split("averages:")[1:]:
-        averages = int(token.split()[0])
-    coherence = data[:, 3][:, None, None] if data.shape[1] > 3 else None
-    if coherence is not None and averages:
-        sigma = uncertainty_from_coherence(coherence, averages)
-    else:
-        sigma = np.full((len(f), 1, 1), 0.01)      # no noise information: 1 % assumed
-    return TransferData(f, h[:, None, None], [output or "out"], [input or "in"], sigma, coherence,
-                        averages, metadata={"source": str(path), "assumed_uncertainty": coherence is None})
-
-
-def read_mat(path: Path) -> TransferData:
-    """A MATLAB file with variables f (or freq), H (F x O x I, or F x 1), and optionally
-    coherence, averages, outputs, inputs."""
-    import scipy.io
-    mat = scipy.io.loadmat(path, squeeze_me=False)
-    f = next((mat[k].ravel() for k in ("f", "freq", "frequency_hz") if k in mat), None)
-    h = next((mat[k] for k in ("H", "h", "response") if k in mat), None)
-    if f is None or h is None:
-        raise ModelError(f"{path} lacks the frequency or response variable", file=str(path),
-                         expected="variables f (Hz) and H (frequencies x outputs x inputs)")
-    h = h.reshape(len(f), -1, 1) if h.ndim < 3 else h
-    outputs = [str(s).strip() for s in np.ravel(mat["outputs"])] if "outputs" in mat else \
-        [f"out{k}" for k in range(h.shape[1])]
-    inputs = [str(s).strip() for s in np.ravel(mat["inputs"])] if "inputs" in mat else \
-        [f"in{k}" for k in range(h.shape[2])]
-    coherence = mat["coherence"].reshape(h.shape) if "coherence" in mat else None
-    averages = int(np.ravel(mat["averages"])[0]) if "averages" in mat else None
-    sigma = (uncertainty_from_coherence(coherence, averages) if coherence is not None and averages
-             else np.full(h.shape, 0.01))
-    return TransferData(f, h.astype(complex), outputs, inputs, sigma, coherence, averages,
-                        metadata={"source": str(path)})
-
-
-def read_dtt(path: Path) -> TransferData:
-    """Transfer functions from a LIGO DTT (diaggui) XML export, through the dttxml
-    package: each excitation channel (DTT's channel A) is an input, each response
-    channel (B) an output; the coherence and the number of averages give the
-    uncertainty. Pairs DTT did not measure are NaN with infinite uncertainty."""
-    import dttxml
-    try:
-        raw = dttxml.dtt_read(str(path))
-    except Exception as exc:      # dttxml raises whatever the XML parser or its reader hit
-        raise ModelError(f"cannot read {path} as a DTT XML file: {exc}", file=str(path),
-                         expected="a diaggui .xml export with transfer-function results") from None
-    tfs = raw.results.get("TF", {})
-    if not tfs:
-        raise ModelError(f"{path} holds no transfer-function results", file=str(path),
-                         expected="a DTT swept-sine or broadband transfer-function measurement")
-    inputs = sorted(tfs)
-    outputs = sorted({b for tf in tfs.values() for b in tf.channelB})
-    f = np.asarray(tfs[inputs[0]].FHz, dtype=float)
-    response = np.full((len(f), len(outputs), len(inputs)), np.nan, complex)
-    coherence = np.full(response.shape, np.nan)
-    averages = min(int(tf.averages) for tf in tfs.values())
-    for i, name in enumerate(inputs):
-        tf = tfs[name]
-        if not np.allclose(tf.FHz, f):
-            raise ModelError(f"{path}: excitation {name} was measured on other frequencies", file=str(path))
-        coh = raw.results.get("COH", {}).get(name)
-        for k, out in enumerate(tf.channelB):
-            o = outputs.index(out)
-            response[:, o, i] = tf.xfer[k]
-            if coh is not None and out in coh.channelB_inv:
-                coherence[:, o, i] = coh.coherence[coh.channelB_inv[out]]
-    measured = np.isfinite(response) & np.isfinite(coherence)
-    sigma = np.where(measured, uncertainty_from_coherence(np.nan_to_num(coherence), averages), np.inf)
-    return TransferData(f, response, outputs, inputs, sigma, coherence, averages,
-                        metadata={"source": str(path), "format": "DTT XML"})

@@ -29,12 +29,12 @@ import scipy.optimize
 import scipy.stats
 
 from ..data.measurement import TransferData
-from ..errors import ModelError, WorkbenchError
+from ..errors import DataError, ModelError, WorkbenchError
 from ..model.model import Model
 from ..physics.assembly import freeze_design
 from ..physics.equilibrium import EquilibriumError
 from ..system.signals import build
-from .compare import CONSISTENT, Comparison, compare_arrays, model_response, residuals
+from .compare import CONSISTENT, Comparison, compare_arrays, json_value, model_response, residuals
 from .effects import Effect, Parameter, candidate_effects, earlier_effects, find_effects, joint
 
 EXPLAINS = 0.95           # share of the excess chi2 a real effect removes (one of several)
@@ -62,12 +62,11 @@ class Candidate:
         params = []
         if self.theta is not None:
             for p, t, s in zip(self.effect.parameters, self.theta, self.sigma):
-                params.append({"name": p.name, "value": float(t), "sigma": float(s), "unit": p.unit,
+                params.append({"name": p.name, "value": json_value(t), "sigma": json_value(s), "unit": p.unit,
                                "relative": p.relative})
-        return {"effect": self.effect.name, "kind": self.effect.kind, "parameters": params,
-                "error_before": self.error_before, "error_after": self.error_after,
-                "chi2_before": self.chi2_before, "chi2_after": self.chi2_after,
-                "predicted_chi2": self.predicted_chi2, "p_value": self.p_value,
+        numbers = {k: json_value(getattr(self, k)) for k in ("error_before", "error_after", "chi2_before",
+                                                                "chi2_after", "predicted_chi2", "p_value")}
+        return {"effect": self.effect.name, "kind": self.effect.kind, "parameters": params, **numbers,
                 "significant": self.significant, "channels": list(self.channels)}
 
     def describe(self) -> str:
@@ -91,6 +90,7 @@ class Diagnosis:
     candidates: list[Candidate]          # ranked: refitted ones first, by chi2 after
     verdict: str
     unexplained: list[str]               # where the residual remains, when nothing explains it
+    nothing_to_judge: str | None = None  # why the data cannot judge the model, if it cannot
 
     @property
     def best(self) -> Candidate | None:
@@ -100,7 +100,8 @@ class Diagnosis:
         return top if top is not None and top.significant and _explains(top, self.chi2_before) else None
 
     def to_dict(self) -> dict:
-        return {"verdict": self.verdict, "chi2_before": self.chi2_before, "error_before": self.error_before,
+        return {"verdict": self.verdict, "chi2_before": json_value(self.chi2_before),
+                "error_before": json_value(self.error_before), "nothing_to_judge": self.nothing_to_judge,
                 "candidates": [c.to_dict() for c in self.candidates], "unexplained": self.unexplained}
 
     def __str__(self) -> str:
@@ -134,13 +135,27 @@ def _weighted_residual(model: Model, data: TransferData, closed: bool) -> np.nda
     try:
         r = residuals(model_response(build(model), data, closed=closed), data)
     except (ModelError, EquilibriumError):
-        return np.full(2 * data.response.size, PENALTY)
-    return _stacked(r)
+        return np.full(2 * int(data.usable.sum()), PENALTY)
+    return _stacked(r, data)
 
 
-def _stacked(r: np.ndarray) -> np.ndarray:
-    """A complex residual array as the real vector least squares works on."""
-    return np.concatenate([r.real.ravel(), r.imag.ravel()])
+def _stacked(r: np.ndarray, data: TransferData) -> np.ndarray:
+    """A complex residual array as the real vector least squares works on: the data's
+    usable points only, so that sums per point count what was measured."""
+    use = data.usable
+    return np.concatenate([r.real[use], r.imag[use]])
+
+
+def _judgeable(comparison: Comparison) -> None:
+    """A fit needs data that can judge the model, in the model's own units."""
+    data = comparison.data
+    if comparison.nothing_to_judge:
+        raise DataError(f"nothing to judge: {comparison.nothing_to_judge}", file=data.source or data.metadata.get("source"))
+    if data.metadata.get("free_gain"):
+        raise DataError("some transfer functions are known only up to a free gain (from the channel map)",
+                        file=data.metadata.get("channel_map"),
+                        expected="a calibration (a gain or filter) for every mapped channel: a diagnosis "
+                                 "fits physical parameters, which a free gain would absorb")
 
 
 def _sensitivity(task) -> np.ndarray:
@@ -186,7 +201,11 @@ def diagnose(model: Model, data: TransferData, *, effects: Iterable[Effect] | No
     effects = list(effects) if effects is not None else library
     problem = Problem(model, data, closed)
     base = compare_arrays(model_response(build(model), data, closed=closed), data)
-    r0 = _stacked(base.residual)
+    if base.nothing_to_judge:
+        return Diagnosis(float("nan"), float("nan"), [], f"nothing to judge: {base.nothing_to_judge}", [],
+                         base.nothing_to_judge)
+    _judgeable(base)
+    r0 = _stacked(base.residual, data)
     chi2_0 = float(r0 @ r0) / len(r0)
 
     pool, close = _executor(executor)
@@ -407,7 +426,8 @@ def fit_effects(model: Model, data: TransferData, effects: Sequence[Effect], *,
         + list(effects)
     problem = Problem(base, data, closed)
     before = compare_arrays(model_response(build(base), data, closed=closed), data)
-    r0 = _stacked(before.residual)
+    _judgeable(before)
+    r0 = _stacked(before.residual, data)
     fit = _fit_jointly(problem, effects, r0)
     fitted = fit.together.apply(base, fit.theta)
     after = compare_arrays(model_response(build(fitted), data, closed=closed), data)
@@ -434,7 +454,10 @@ def fit(model: Model, data: TransferData, effect_names: Sequence[str] | None = N
     if effect_names:
         effects = find_effects(candidate_effects(freeze_design(model), data), effect_names)
     else:
-        best = diagnose(model, data, closed=closed, executor=executor, progress=progress).best
+        diagnosis = diagnose(model, data, closed=closed, executor=executor, progress=progress)
+        if diagnosis.nothing_to_judge:
+            raise DataError(diagnosis.verdict, file=data.source or data.metadata.get("source"))
+        best = diagnosis.best
         if best is None:
             raise WorkbenchError("the diagnosis finds no significant effect to add",
                                  expected="an effect named by hand (idwb fit --effect NAME)")

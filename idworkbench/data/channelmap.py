@@ -1,0 +1,203 @@
+"""Channel maps: from the names and units a measurement was recorded in to a model's
+signals, written once as a small TOML file.
+
+::
+
+    # data channel = model signal, with a calibration into the model's units
+    [channels."H1:SUS-ETMX_L1_TEST_L_EXC"]
+    signal = "uim_x_force"
+    gain = "free"                 # unknown (N per count): fitted per transfer function
+
+    [channels."H1:CAL-DELTAL_EXTERNAL_DQ"]
+    signal = "tst_x"
+    gain = 1.0                    # model units per data unit (here m per m)
+
+    [channels.out]                # a text file's channel
+    signal = "geo_v1"
+    gain = 2.5e-3                 # a number, or a filter in Hz (the model files' keys):
+    poles_hz = [0.5]              # zeros_hz, poles_hz, resonant_zeros, resonant_poles
+
+    [[rules]]                     # many channels at once: a regular expression over data
+    pattern = 'H1:SUS-ETMX_(?P<stage>M0|L1|L2|L3)_TEST_(?P<dof>[LPY])_EXC'
+    signal = "{stage}_drive_{dof}"                      # the named groups, substituted
+    rename = { stage = { M0 = "m0", L1 = "uim", L2 = "pum", L3 = "tst" } }
+    gain = 1.0
+
+A channel named in ``[channels]`` wins over the rules; the first matching rule is
+used; a channel nothing maps keeps its name. The calibration c converts data units to
+model units, so a transfer function becomes H_model = c_out / c_in H_data. A "free"
+gain marks each transfer function through that channel as known up to one real
+factor: a comparison fits it (its shape is compared), a diagnosis refuses it.
+"""
+
+from __future__ import annotations
+
+import difflib
+import re
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Mapping, Sequence
+
+import numpy as np
+
+from ..errors import DataError, read_toml
+from ..model.filters import Filter
+from .measurement import TransferData
+
+FREE = "free"
+FILTER_KEYS = ("zeros_hz", "poles_hz", "resonant_zeros", "resonant_poles")
+CHANNEL_KEYS = {"signal", "gain", *FILTER_KEYS}
+
+
+@dataclass(frozen=True)
+class Calibration:
+    """Data units to model units: a gain, a filter (Hz), or an unknown ("free") gain."""
+
+    filter: Filter = field(default_factory=Filter)
+    free: bool = False
+
+    def response(self, freq_hz: np.ndarray) -> np.ndarray:
+        return self.filter.response(freq_hz)
+
+
+@dataclass(frozen=True)
+class Rule:
+    pattern: re.Pattern
+    signal: str                          # a format string over the pattern's named groups
+    rename: Mapping[str, Mapping[str, str]]
+    calibration: Calibration
+
+    def signal_for(self, channel: str) -> str | None:
+        match = self.pattern.fullmatch(channel)
+        if match is None:
+            return None
+        groups = {k: self.rename.get(k, {}).get(v, v) for k, v in match.groupdict().items()}
+        return self.signal.format(**groups)
+
+
+@dataclass(frozen=True)
+class ChannelMap:
+    channels: Mapping[str, tuple[str, Calibration]] = field(default_factory=dict)
+    rules: tuple[Rule, ...] = ()
+    source: str = "<map>"
+
+    def lookup(self, channel: str) -> tuple[str, Calibration]:
+        """The model signal and calibration of a data channel."""
+        if channel in self.channels:
+            return self.channels[channel]
+        for rule in self.rules:
+            signal = rule.signal_for(channel)
+            if signal is not None:
+                return signal, rule.calibration
+        return channel, Calibration()
+
+    def apply(self, data: TransferData) -> TransferData:
+        """The data renamed to model signals and calibrated into model units; the
+        transfer functions through a free gain are listed in ``metadata["free_gain"]``."""
+        outs = [self.lookup(o) for o in data.outputs]
+        ins = [self.lookup(i) for i in data.inputs]
+        for names, what in (([s for s, _ in outs], "outputs"), ([s for s, _ in ins], "inputs")):
+            twice = sorted({n for n in names if names.count(n) > 1})
+            if twice:
+                raise DataError(f"several data {what} map to {', '.join(twice)}", file=self.source,
+                                expected="one data channel per model signal")
+        f = data.frequency_hz
+        scale = np.ones(data.response.shape, complex)
+        for o, (_, cal) in enumerate(outs):
+            scale[:, o, :] *= cal.response(f)[:, None]
+        for i, (_, cal) in enumerate(ins):
+            scale[:, :, i] /= cal.response(f)[:, None]
+        free = [[so, si] for so, co in outs for si, ci in ins if co.free or ci.free]
+        metadata = {**data.metadata, "channel_map": self.source,
+                    "channels": {"outputs": dict(zip(data.outputs, (s for s, _ in outs))),
+                                 "inputs": dict(zip(data.inputs, (s for s, _ in ins)))}}
+        if free:
+            metadata["free_gain"] = free
+        return TransferData(f, data.response * scale, [s for s, _ in outs], [s for s, _ in ins], data.uncertainty,
+                            data.coherence, data.averages, list(data.output_units), list(data.input_units),
+                            metadata, data.source)
+
+
+def _calibration(table: Mapping, where: str, source: str) -> Calibration:
+    gain = table.get("gain", 1.0)
+    if gain == FREE:
+        if any(k in table for k in FILTER_KEYS):
+            raise DataError("a free gain takes no filter", file=source, key=where, expected='gain = "free" alone')
+        return Calibration(free=True)
+    try:
+        fil = Filter(float(gain), *(tuple(tuple(x) if isinstance(x, list) else float(x) for x in table.get(k, ()))
+                                    for k in FILTER_KEYS))
+    except (TypeError, ValueError) as err:
+        raise DataError(f"bad calibration: {err}", file=source, key=where,
+                        expected='gain = number or "free", zeros_hz / poles_hz = [Hz, ...], '
+                                 "resonant_zeros / resonant_poles = [[Hz, Q], ...]") from None
+    if not (np.isfinite(fil.gain) and fil.gain != 0):
+        raise DataError(f"gain {gain!r}", file=source, key=f"{where}.gain", expected='a finite nonzero number or "free"')
+    return Calibration(fil)
+
+
+def read_channel_map(path: str | Path) -> ChannelMap:
+    """A channel map file (the format above); errors name the file and the key."""
+    source = str(path)
+    data = read_toml(path, "channel map")
+    unknown = set(data) - {"channels", "rules"}
+    if unknown:
+        raise DataError(f"unknown section(s) {', '.join(sorted(unknown))}", file=source, expected="channels, rules")
+    channels = {}
+    for name, table in data.get("channels", {}).items():
+        where = f"channels.{name}"
+        if not isinstance(table, dict) or not isinstance(table.get("signal"), str):
+            raise DataError("needs a model signal", file=source, key=where, expected='signal = "NAME"')
+        extra = set(table) - CHANNEL_KEYS
+        if extra:
+            raise DataError(f"unknown key(s) {', '.join(sorted(extra))}", file=source, key=where,
+                            expected=", ".join(sorted(CHANNEL_KEYS)))
+        channels[name] = (table["signal"], _calibration(table, where, source))
+    rules = []
+    for k, table in enumerate(data.get("rules", [])):
+        where = f"rules[{k}]"
+        try:
+            pattern = re.compile(table["pattern"])
+            signal = str(table["signal"])
+            signal.format(**{g: "" for g in pattern.groupindex})
+        except KeyError as err:
+            raise DataError(f"needs {err.args[0]}", file=source, key=where,
+                            expected="pattern (a regular expression with named groups) and signal") from None
+        except re.error as err:
+            raise DataError(f"not a regular expression: {err}", file=source, key=f"{where}.pattern") from None
+        except (IndexError, ValueError) as err:
+            raise DataError(f"the signal template does not fit the pattern's named groups: {err}", file=source,
+                            key=f"{where}.signal") from None
+        rename = table.get("rename", {})
+        rules.append(Rule(pattern, signal, rename,
+                          _calibration({k: v for k, v in table.items() if k not in ("pattern", "signal", "rename")},
+                                       where, source)))
+    return ChannelMap(channels, tuple(rules), source)
+
+
+def channel_map(items: Sequence[str] | None) -> ChannelMap | None:
+    """The command line's ``--map``: one map file, or DATA=MODEL renames."""
+    if not items:
+        return None
+    if len(items) == 1 and "=" not in items[0]:
+        return read_channel_map(items[0])
+    pairs = {}
+    for item in items:
+        data_name, sep, signal = item.partition("=")
+        if not sep or not data_name or not signal:
+            raise DataError(f"--map takes a map file or DATA=MODEL pairs, not {item!r}", key="--map")
+        pairs[data_name] = (signal, Calibration())
+    return ChannelMap(pairs, (), "--map")
+
+
+def check_signals(data: TransferData, inputs: Sequence[str], outputs: Sequence[str]) -> None:
+    """Every data channel must be a model signal: else an error naming the channel,
+    the file, and the model's nearest signals."""
+    for names, pool, what in ((data.outputs, outputs, "output"), (data.inputs, inputs, "input")):
+        for name in names:
+            if name not in pool:
+                near = difflib.get_close_matches(name, pool, n=4, cutoff=0.3)
+                raise DataError(f"data {what} channel {name!r} is not a model {what}",
+                                file=data.source or data.metadata.get("source"), key=name,
+                                expected=(f"one of the nearest: {', '.join(near)}; " if near else "")
+                                + "or a channel map (--map) naming its model signal")

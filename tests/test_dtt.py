@@ -1,0 +1,91 @@
+"""Real DTT files (../shared/data/dtt): every file reads, against DTT's own text
+exports where there is one, and against the raw spectra where there is none."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+import idworkbench as iw
+from idworkbench.data.dtt import null_coherence, read_dtt, read_dtt_spectrum, references
+
+SUS = "2019-01-25_H1SUSETMX_L1_iEXC2DARM_HFDynamicsTest_40-110Hz.xml"
+SWEPT = "2020-01-03_H1_DARM_OLGTF_LF_SS_5to1100Hz_15min.xml"
+SPECTRUM = "test_DTT_20_f_pts.xml"
+
+
+@pytest.fixture(scope="module")
+def dtt(shared):
+    return shared / "data" / "dtt"
+
+
+def test_swept_sine_agrees_with_dtts_text_export(dtt):
+    """DTT exported B/A = DARM1_IN1 / DARM1_IN2 at 45 of the 46 points (it left out
+    28.519 Hz); the file's own ratio agrees to the export's printed 8 digits."""
+    data = read_dtt(dtt / SWEPT, inputs=["H1:LSC-DARM1_IN2"])
+    text = np.loadtxt(dtt / "2020-01-03_H1_DARM_OLGTF_LF_SS_A_DARMIN2_B_DARMIN1_tf.txt")
+    assert data.metadata["kind"] == "swept sine" and len(data.frequency_hz) == 46
+    k = np.array([np.flatnonzero(np.isclose(data.frequency_hz, f, rtol=1e-6))[0] for f in text[:, 0]])
+    assert len(set(k)) == len(text) == 45
+    h = data.response[k, data.outputs.index("H1:LSC-DARM1_IN1"), 0]
+    np.testing.assert_allclose(h.real, text[:, 1], rtol=2e-7)
+    np.testing.assert_allclose(h.imag, text[:, 2], rtol=2e-7)
+    # every swept-sine point was excited: all measured, with DTT's coherences
+    assert data.usable.all() and data.averages == 5
+    # by default the excitation is the input, and the references are listed, not read
+    default = read_dtt(dtt / SWEPT)
+    assert default.inputs == ["H1:LSC-DARM1_EXC"] and default.outputs == ["H1:LSC-DARM1_IN1", "H1:LSC-DARM1_IN2"]
+    assert default.metadata["references"] == references(dtt / SWEPT) and len(default.metadata["references"]) == 5
+    ratio = default.response[:, 0, 0] / default.response[:, 1, 0]
+    np.testing.assert_allclose(ratio, data.response[:, data.outputs.index("H1:LSC-DARM1_IN1"), 0], rtol=1e-5)
+
+
+def test_broadband_transfer_function_is_the_cross_spectrum_over_the_drive_power(dtt):
+    """From the raw results, independently of dttxml's access layer: DTT stores the
+    drive's spectrum as an ASD and the cross spectrum conjugated, so
+    H = conj(CSD[A][B]) / ASD_A^2; only the excited band (about 50-130 Hz) is measured."""
+    import dttxml
+    data = read_dtt(dtt / SUS)
+    assert data.metadata["kind"] == "broadband" and data.inputs == ["H1:SUS-ETMX_L1_TEST_L_EXC"]
+    assert data.outputs == ["H1:CAL-DELTAL_EXTERNAL_DQ", "H1:CAL-PCALX_TX_PD_OUT_DQ", "H1:LSC-DARM_IN1_DQ",
+                            "H1:SUS-ETMX_L1_TEST_L_OUT"]
+    assert not any("(REF" in name for name in data.outputs + data.inputs)
+    assert len(data.metadata["references"]) == 12
+    raw = dttxml.dtt_read(str(dtt / SUS)).results
+    a, b = "H1:SUS-ETMX_L1_TEST_L_EXC", "H1:CAL-DELTAL_EXTERNAL_DQ"
+    csd = raw["CSD"][a].CSD[raw["CSD"][a].channelB_inv[b]][1:]
+    drive = raw["PSD"][a].PSD[0][1:]
+    coh = raw["COH"][a].coherence[raw["COH"][a].channelB_inv[b]][1:]
+    o = data.outputs.index(b)
+    np.testing.assert_allclose(data.frequency_hz, raw["CSD"][a].FHz[1:])
+    np.testing.assert_allclose(data.response[:, o, 0], np.conj(csd) / drive.astype(float) ** 2, rtol=1e-6)
+    np.testing.assert_allclose(data.coherence[:, o, 0], np.minimum(coh, 1.0), rtol=1e-7)
+    usable = data.usable[:, o, 0]
+    f = data.frequency_hz
+    assert usable.sum() > 1000
+    assert 45 < f[usable].min() and f[usable].max() < 135
+    assert usable[(f > 60) & (f < 110)].mean() > 0.95
+    # measured points are those above the coherence unrelated signals reach
+    assert np.all(data.coherence[usable, o, 0] > null_coherence(25))
+    assert null_coherence(25) == pytest.approx(1 - 0.01 ** (1 / 24))
+
+
+def test_floor_seismometer_spectrum_agrees_with_dtts_text_export(dtt):
+    spectrum = read_dtt_spectrum(dtt / SPECTRUM)
+    text = np.loadtxt(dtt / "test_DTT_20_f_pts.txt")
+    assert spectrum.channel == "H1:PEM-EX_SEIS_VEA_FLOOR_Z_DQ"
+    np.testing.assert_allclose(spectrum.frequency_hz, text[1:, 0])          # 1 Hz lines, DC left out
+    np.testing.assert_allclose(spectrum.asd, text[1:, 1], rtol=1e-7)
+    with pytest.raises(iw.WorkbenchError, match="no spectrum of NOPE.*PEM-EX_SEIS"):
+        read_dtt_spectrum(dtt / SPECTRUM, "NOPE")
+    with pytest.raises(iw.WorkbenchError, match="holds no transfer-function measurement.*PSD"):
+        read_dtt(dtt / SPECTRUM)
+
+
+def test_every_shared_dtt_file_reads(dtt):
+    for path in sorted(dtt.glob("*.xml")):
+        try:
+            data = iw.TransferData.load(path)
+            assert data.usable.any(), path.name
+        except iw.WorkbenchError:
+            assert read_dtt_spectrum(path).asd.size > 0, path.name
