@@ -71,13 +71,19 @@ def identify_modes(freqs_hz: np.ndarray, response: np.ndarray, uncertainty: np.n
                    sample_rate: float | None = None) -> ModalIdentification:
     """Identify ``response[f, output, input]`` at one ``order`` (default
     :data:`DEFAULT_ORDER`) or over ``orders`` (the model of the highest), refine it if
-    asked, and classify its modes. Non-finite points are left out."""
+    asked, and classify its modes. Frequencies at which any channel is non-finite or
+    unmeasured (infinite uncertainty) are left out."""
     if order is not None and orders is not None:
         raise ValueError("give an order or a range of orders, not both")
+    f = np.asarray(freqs_hz, dtype=float)
+    if not (np.all(np.isfinite(f)) and np.all(f > 0) and np.all(np.diff(f) > 0)):
+        raise ValueError("identification needs finite, positive, increasing frequencies (Hz)")
     h = np.asarray(response, dtype=complex)
-    finite = np.all(np.isfinite(h), axis=(1, 2))
-    f, h = np.asarray(freqs_hz, dtype=float)[finite], h[finite]
-    sigma = None if uncertainty is None else np.asarray(uncertainty, dtype=float)[finite]
+    measured = np.all(np.isfinite(h), axis=(1, 2))
+    if uncertainty is not None:
+        measured &= np.all(np.isfinite(uncertainty), axis=(1, 2))
+    f, h = f[measured], h[measured]
+    sigma = None if uncertainty is None else np.asarray(uncertainty, dtype=float)[measured]
     stab = None
     if orders is not None:
         stab = stabilization(f, h, orders, uncertainty=sigma, sample_rate=sample_rate)

@@ -48,6 +48,28 @@ def test_cumulative_rms_of_a_flat_spectrum(tmp_path, quad):
     assert b.cumulative_rms[-1] == 0 and np.all(np.diff(b.cumulative_rms) <= 0)
 
 
+def test_measured_ground_spectrum_from_a_dtt_file(tmp_path, quad, shared):
+    """The floor seismometer's DTT spectrum as ground motion: its ASD, scaled from the
+    file's units and integrated once (a velocity ASD to a displacement ASD)."""
+    import shutil
+    shutil.copy(shared / "data" / "dtt" / "test_DTT_20_f_pts.xml", tmp_path / "floor.xml")
+    (tmp_path / "b.toml").write_text('target = "tst_x"\nband_hz = [1.0, 19.0]\npoints = 200\n'
+                                     '[sources.ground]\ninputs = ["structure_x"]\nfile = "floor.xml"\n'
+                                     'scale = 1e-9\nintegrate = 1\n')
+    b = compute_budget(quad, read_budget_spec(tmp_path / "b.toml", quad))
+    text = np.loadtxt(shared / "data" / "dtt" / "test_DTT_20_f_pts.txt")[1:]      # 1..19 Hz
+    at = np.searchsorted(b.freq_hz, 5.0)
+    cl = quad.closed_loop()
+    i, o = list(cl.input_labels).index("structure_x"), list(cl.output_labels).index("tst_x")
+    h = frequency_response(cl.A, cl.B[:, [i]], cl.C[[o]], cl.D[[o]][:, [i]], b.freq_hz[[at]])[0, 0, 0]
+    asd = np.exp(np.interp(np.log(b.freq_hz[at]), np.log(text[:, 0]), np.log(1e-9 * text[:, 1] / (2 * np.pi * text[:, 0]))))
+    assert b.terms["ground"][at] == pytest.approx(abs(h) * asd, rel=1e-6)
+    (tmp_path / "c.toml").write_text('target = "tst_x"\n[sources.ground]\ninputs = ["structure_x"]\n'
+                                     'file = "floor.xml"\nchannel = "H1:NOPE"\n')
+    with pytest.raises(iw.WorkbenchError, match="floor.xml at 'channel': no spectrum of H1:NOPE"):
+        read_budget_spec(tmp_path / "c.toml", quad)
+
+
 def test_budget_files_round_trip_and_plot(tmp_path, quad):
     b = compute_budget(quad, read_budget_spec(builtin_budget("quad2005_damped"), quad))
     for name in ("b.h5", "b.txt"):

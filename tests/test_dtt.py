@@ -89,3 +89,47 @@ def test_every_shared_dtt_file_reads(dtt):
             assert data.usable.any(), path.name
         except iw.WorkbenchError:
             assert read_dtt_spectrum(path).asd.size > 0, path.name
+
+
+SUS_MAP = '''
+[channels."H1:SUS-ETMX_L1_TEST_L_EXC"]
+signal = "uim_x_force"
+gain = "free"                  # N per count: not known here
+
+[channels."H1:CAL-DELTAL_EXTERNAL_DQ"]
+signal = "tst_x"
+gain = 1.0                     # DELTAL is calibrated in metres
+'''
+
+
+def test_real_suspension_file_against_the_built_in_quad(dtt, tmp_path):
+    """The README's worked example: the end test mass's UIM length drive read out in
+    calibrated DARM, against quad2005_damped's UIM force to test-mass length, compared
+    in shape (one free real gain). What agrees and what does not, as measured."""
+    from idworkbench.data.channelmap import read_channel_map
+    (tmp_path / "sus.toml").write_text(SUS_MAP)
+    data = read_dtt(dtt / SUS).select(outputs=["H1:CAL-DELTAL_EXTERNAL_DQ"])
+    mapped = read_channel_map(tmp_path / "sus.toml").apply(data)
+    assert mapped.inputs == ["uim_x_force"] and mapped.outputs == ["tst_x"]
+    assert mapped.metadata["free_gain"] == [["tst_x", "uim_x_force"]]
+    result = iw.compare(iw.build(iw.load_model("quad2005_damped")), mapped)
+    channel = result.channels[0]
+    assert result.points == channel.points > 1000 and result.nothing_to_judge is None
+    assert np.median(mapped.coherence[mapped.usable]) > 0.98
+    use = mapped.usable[:, 0, 0]
+    f, h, model = mapped.frequency_hz[use], mapped.response[use, 0, 0], result.model_response[use, 0, 0]
+    slope = lambda x: np.polyfit(np.log(f), np.log(np.abs(x)), 1)[0]
+    # the model is three pendulum stages above their modes: f^-6; the data falls as f^-3.7
+    assert slope(model) == pytest.approx(-6.0, abs=0.02)
+    assert -4.0 < slope(h) < -3.4
+    # at the bottom of the band the shape agrees after the one gain, within 10 % and 25 deg
+    low = f < 60
+    ratio = h[low] / model[low]
+    assert abs(np.median(np.abs(ratio)) - 1) < 0.1 and abs(np.degrees(np.median(np.angle(ratio)))) < 25
+    # the phase then falls away linearly, like a delay of about 4.4 ms
+    drift = np.polyfit(f, np.degrees(np.unwrap(np.angle(h / model))), 1)[0]
+    assert -1.8 < drift < -1.4
+    assert not result.consistent and result.chi2_per_point > 1000
+    # resonances only where the data was measured: the pendulum's own are below the band
+    assert all(r.model_hz is None or r.model_hz > 45 for r in result.resonances)
+    assert any(r.status == "missing in model" and 120 < r.data_hz < 125 for r in result.resonances)

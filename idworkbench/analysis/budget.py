@@ -12,7 +12,10 @@ A budget is declared in TOML (:func:`read_budget_spec`)::
     asd = 1e-9                           # ASD model asd * sqrt(1 + (corner / f)^(2 slope))
     corner_hz = 1.0
     slope = 2.0
-    # file = "ground_asd.txt"            # or a measured ASD: columns frequency (Hz), ASD
+    # file = "ground_asd.txt"            # or a measured ASD: columns frequency (Hz), ASD,
+    # file = "floor.xml"                 # or a DTT spectrum (channel = "..." if it holds several);
+    # scale = 1e-9                       # file units to model units (e.g. nm/s to m/s)
+    # integrate = 1                      # times integrated: 1 turns a velocity ASD into a displacement
 
     [sources.osem]
     inputs = "sensor noise"              # every sensor's noise input, each with its own model
@@ -41,7 +44,7 @@ from .. import builtin
 from ..errors import ModelError, read_toml
 from ..system.signals import NoiseModel, System
 
-SOURCE_KEYS = {"inputs", "asd", "corner_hz", "slope", "file"}
+SOURCE_KEYS = {"inputs", "asd", "corner_hz", "slope", "file", "channel", "scale", "integrate"}
 
 
 @dataclass(frozen=True)
@@ -235,18 +238,30 @@ def compute_budget(system: System, spec: BudgetSpec) -> Budget:
 
 # ---------------------------------------------------------------------------------------
 def _spectrum(table: dict, key: str, source: str, folder: Path) -> Spectrum:
+    """A measured ASD is held at its end values outside its lines."""
     if "file" in table:
         path = folder / table["file"]
-        try:
-            data = np.loadtxt(path, ndmin=2)
-        except (OSError, ValueError) as err:
-            raise ModelError(f"cannot read the ASD file {path}: {err}", file=source, key=f"{key}.file",
-                             expected="two columns: frequency (Hz), ASD") from err
+        if path.suffix.lower() == ".xml":
+            from ..data.dtt import read_dtt_spectrum
+            measured = read_dtt_spectrum(path, table.get("channel"))
+            data = np.column_stack([measured.frequency_hz, measured.asd])
+        else:
+            try:
+                data = np.loadtxt(path, ndmin=2)
+            except (OSError, ValueError) as err:
+                raise ModelError(f"cannot read the ASD file {path}: {err}", file=source, key=f"{key}.file",
+                                 expected="two columns: frequency (Hz), ASD") from err
         if data.shape[1] < 2 or np.any(data[:, :2] <= 0):
             raise ModelError(f"{path}: expected two positive columns", file=source, key=f"{key}.file",
                              expected="frequency (Hz), ASD")
+        try:
+            scale, integrate = float(table.get("scale", 1.0)), int(table.get("integrate", 0))
+        except (TypeError, ValueError) as err:
+            raise ModelError(f"bad scale or integrate: {err}", file=source, key=key,
+                             expected="scale = number, integrate = 0, 1 or 2") from None
         order = np.argsort(data[:, 0])
-        return Spectrum(freq_hz=data[order, 0], asd=data[order, 1])
+        f = data[order, 0]
+        return Spectrum(freq_hz=f, asd=scale * data[order, 1] / (2 * np.pi * f) ** integrate)
     try:
         return Spectrum(NoiseModel(float(table["asd"]), float(table.get("corner_hz", 0.0)),
                                    float(table.get("slope", 0.0))))

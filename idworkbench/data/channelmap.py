@@ -156,16 +156,18 @@ def read_channel_map(path: str | Path) -> ChannelMap:
     rules = []
     for k, table in enumerate(data.get("rules", [])):
         where = f"rules[{k}]"
+        missing = [k for k in ("pattern", "signal") if k not in table]
+        if missing:
+            raise DataError(f"needs {', '.join(missing)}", file=source, key=where,
+                            expected="pattern (a regular expression with named groups) and signal")
         try:
             pattern = re.compile(table["pattern"])
-            signal = str(table["signal"])
-            signal.format(**{g: "" for g in pattern.groupindex})
-        except KeyError as err:
-            raise DataError(f"needs {err.args[0]}", file=source, key=where,
-                            expected="pattern (a regular expression with named groups) and signal") from None
         except re.error as err:
             raise DataError(f"not a regular expression: {err}", file=source, key=f"{where}.pattern") from None
-        except (IndexError, ValueError) as err:
+        signal = str(table["signal"])
+        try:
+            signal.format(**{g: "" for g in pattern.groupindex})
+        except (KeyError, IndexError, ValueError) as err:
             raise DataError(f"the signal template does not fit the pattern's named groups: {err}", file=source,
                             key=f"{where}.signal") from None
         rename = table.get("rename", {})

@@ -266,8 +266,11 @@ def data_resonances(data: TransferData, prominence: float = 0.3) -> list[tuple[f
 def compare_resonances(system: System, data: TransferData, closed: bool = False,
                        tolerance: float = 0.05) -> list[Resonance]:
     """Model poles in the data's band against the data's resonances: matched (within
-    a frequency bin), shifted (within ``tolerance``), missing in the model, not in data."""
-    f = data.frequency_hz
+    a frequency bin), shifted (within ``tolerance``), missing in the model, not in data.
+    The band is where the data was measured (its usable points)."""
+    f = data.frequency_hz[data.usable.any(axis=(1, 2))]
+    if len(f) < 2:
+        return []
     modes = system.modes(closed=closed)
     poles = [(float(fr), float(z)) for fr, z in zip(modes.frequency_hz, modes.damping_ratio)
              if f.min() <= fr <= f.max() and np.isfinite(z) and z < PHYSICAL_DAMPING]
