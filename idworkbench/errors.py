@@ -63,6 +63,15 @@ class DataError(WorkbenchError):
                          line=self.line or line, expected=self.expected)
 
 
+def unknown_name(what: str, name: str, known, *, file: str | None = None, hint: str = "") -> WorkbenchError:
+    """The error for a name that is not among ``known``, suggesting the nearest."""
+    import difflib
+    near = difflib.get_close_matches(name, list(known), n=4, cutoff=0.3)
+    expected = (f"one of the nearest: {', '.join(near)}" if near else f"one of {len(list(known))} names") + \
+        (f"; {hint}" if hint else "")
+    return WorkbenchError(f"no {what} named {name!r}", file=file, key=name, expected=expected)
+
+
 def read_toml(path, what: str) -> dict:
     """A TOML file as a dict; unreadable or invalid files raise ModelError naming the
     file (and the line, where TOML says it). ``what`` names the file's role."""

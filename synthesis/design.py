@@ -21,7 +21,7 @@ from scipy.sparse.csgraph import connected_components
 from .errors import SynthesisError
 from .lmi import (Design, h2_output_feedback, hinf_output_feedback, mixed_output_feedback,
                   robust_output_feedback)
-from .plant import KEYS, GeneralizedPlant
+from .plant import KEYS, GeneralizedPlant, require_stabilizable
 from .reduce import balanced_truncation
 from .verify import Controller, verify
 
@@ -85,8 +85,11 @@ def synthesize(plant: GeneralizedPlant, objective: str = "hinf", *, gamma_max: f
                split: bool = True) -> Design:
     """Output-feedback design ('hinf', 'h2' or 'mixed' with ``gamma_max``), verified on
     the full plant. Parts above ``max_states`` (or every part, to ``reduce_to``) are
-    reduced by balanced truncation first."""
+    reduced by balanced truncation first. A plant that no output feedback can
+    stabilize (not stabilizable or not detectable) is refused first, with the modes
+    that make it so."""
     t0 = time.perf_counter()
+    require_stabilizable(plant)
     parts = decouple(plant) if split else [Part(plant, *(list(range(k)) for k in plant.sizes))]
     n, nw, nu, nz, ny = plant.sizes
     notes = []
@@ -163,9 +166,11 @@ def _nothing_to_design(subs: list[GeneralizedPlant]) -> bool:
     sub = subs[0]
     if sub.controls and sub.measurements and sub.disturbances and sub.performance:
         return False
-    if any(np.linalg.eigvals(q.A).real.max(initial=-1.0) >= 0 for q in subs):
-        raise SynthesisError(f"{sub.name}: unstable states ({', '.join(sub.performance) or 'no outputs'}) "
-                             "that no weighted channel, control or measurement reaches")
+    unstable = [ev for q in subs for ev in np.linalg.eigvals(q.A) if ev.real >= 0]
+    if unstable:
+        modes = ", ".join(f"{ev:.4g}" for ev in unstable[:6])
+        raise SynthesisError(f"{sub.name}: unstable modes (eigenvalues {modes} 1/s) that no weighted channel, "
+                             "control or measurement reaches")
     return True
 
 

@@ -41,7 +41,7 @@ import numpy as np
 import scipy.linalg as sla
 
 from .errors import SynthesisError
-from .plant import GeneralizedPlant, balance_states, check_assumptions
+from .plant import GeneralizedPlant, balance_states, check_assumptions, require_stabilizable
 from .verify import VERIFY_SLACK, Controller, Verification, verify
 
 SOLVER = dict(solver=cp.CLARABEL, tol_gap_abs=1e-9, tol_gap_rel=1e-9, tol_feas=1e-9,
@@ -151,13 +151,6 @@ def _solve(problem: cp.Problem, what: str, plant: GeneralizedPlant, accuracy: fl
     reason = "; ".join(str(a) for a in failing) if failing else \
         "no assumption fails: the specification cannot be met (relax the bound or the weights)"
     raise SynthesisError(f"{plant.name}: {what} is {problem.status}: {reason}")
-
-
-def _require(plant: GeneralizedPlant) -> None:
-    failing = check_assumptions(plant).failing("all")
-    if failing:
-        raise SynthesisError(f"{plant.name}: cannot be stabilized by output feedback: "
-                             + "; ".join(str(a) for a in failing))
 
 
 def _sym(m):
@@ -378,7 +371,7 @@ def hinf_output_feedback(plant: GeneralizedPlant, *, relax: float = RELAX,
     on every control, then also on every state), solved, and the controller verified on the
     original plant: the regularized closed loop contains the original one, so its bound
     holds for it."""
-    _require(plant)
+    require_stabilizable(plant)
     t0 = time.perf_counter()
     try:
         return _hinf_exact(plant, relax)
@@ -628,7 +621,7 @@ def mixed_output_feedback(plant: GeneralizedPlant, *, gamma_max: float | None,
     None for all) subject to the H-infinity norm on ``hinf_channels`` staying below
     ``gamma_max`` (no H-infinity constraint when None: plain H2). One Lyapunov matrix
     for both objectives, as SGC (1997) do, so the H2 value is an upper bound."""
-    _require(plant)
+    require_stabilizable(plant)
     t0 = time.perf_counter()
     cond = _condition(plant)
     p = cond.plant
@@ -681,7 +674,7 @@ def robust_output_feedback(plants: Sequence[GeneralizedPlant], *, iterations: in
     improves the controller; the certified worst-case bound never increases."""
     plants = _pinned(plants)
     for p in plants:
-        _require(p)
+        require_stabilizable(p)
     t0 = time.perf_counter()
     # a common time scale (the controller is shared); each plant balanced in its own
     # state basis (each has its own Lyapunov matrix, so that costs nothing)

@@ -19,6 +19,7 @@ LMI methods need only the first two, the Riccati methods all of them.
 from __future__ import annotations
 
 import json
+import zipfile
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Mapping, Sequence
@@ -26,7 +27,7 @@ from typing import Mapping, Sequence
 import control
 import numpy as np
 
-from .errors import PlantError
+from .errors import PlantError, SynthesisError
 
 KEYS = ("A", "B1", "B2", "C1", "C2", "D11", "D12", "D21", "D22")
 
@@ -132,14 +133,15 @@ def load_plant(path: str | Path) -> GeneralizedPlant:
                                                  "measurements") if k in data}
         else:
             raise PlantError(f"{path}: unknown plant file type {path.suffix!r} (expected .npz or .json)")
-    except (OSError, ValueError, json.JSONDecodeError) as err:
+    except (OSError, ValueError, EOFError, zipfile.BadZipFile, json.JSONDecodeError) as err:
         if isinstance(err, PlantError):
             raise
-        raise PlantError(f"{path}: cannot read a plant: {err}") from err
-    missing = [k for k in ("A", "B1", "B2", "C1", "C2") if k not in arrays]
+        raise PlantError(f"{path}: cannot read a plant: {err or type(err).__name__}") from err
+    missing = [k for k in ("A", "B1", "B2", "C1", "C2", "D11", "D12", "D21") if k not in arrays]
     if missing:
+        # a zero D12 or D21 makes a singular problem: the file says so, no default does
         raise PlantError(f"{path}: missing key(s) {', '.join(missing)} "
-                         f"(expected A, B1, B2, C1, C2 and optionally D11, D12, D21, D22)")
+                         f"(expected A, B1, B2, C1, C2, D11, D12, D21, and D22 unless it is zero)")
     try:
         return GeneralizedPlant.from_arrays(arrays, name=path.stem, **names)
     except (PlantError, ValueError) as err:
@@ -249,6 +251,15 @@ class Assumptions:
 
     def __str__(self) -> str:
         return "\n".join(str(a) for a in self.items)
+
+
+def require_stabilizable(plant: GeneralizedPlant) -> None:
+    """Refuse a plant that no output feedback can stabilize, naming the assumption and
+    the modes that fail it."""
+    failing = check_assumptions(plant).failing("all")
+    if failing:
+        raise SynthesisError(f"{plant.name}: cannot be stabilized by output feedback: "
+                             + "; ".join(str(a) for a in failing))
 
 
 def _uncontrollable_modes(a: np.ndarray, b: np.ndarray, tol: float) -> list[complex]:

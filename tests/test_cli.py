@@ -50,7 +50,7 @@ def test_transfer_function_json_and_plot(capsys, tmp_path):
                        "--freqs", "12.3", "--open", "damp_v1")
     assert code == 0 and "opened: damp_v1" in out
     code, _, err = run(capsys, "tf", "stanford_platform", "--input", "vc_v9", "--output", "geo_v1")
-    assert code == 2 and "no input named vc_v9" in err
+    assert code == 2 and "no input named 'vc_v9'" in err
 
 
 def test_bad_model_file_is_reported_with_its_place(capsys, tmp_path):
@@ -102,7 +102,7 @@ def test_measure_compare_diagnose_fit_loop(capsys, tmp_path):
     assert json.loads(out)["chi2_per_point"] < 1.5
     before = fitted.read_text()
     code, _, err = run(capsys, "fit", "stanford_platform", str(data), "--out", str(fitted), "--serial")
-    assert code == 2 and "never overwrites" in err and fitted.read_text() == before
+    assert code == 2 and "never overwritten" in err and fitted.read_text() == before
     code, _, err = run(capsys, "fit", "stanford_platform", str(data), "--effect", "gain", "--out",
                        str(tmp_path / "x.toml"))
     assert code == 2 and "matches" in err

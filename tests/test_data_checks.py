@@ -100,11 +100,11 @@ def test_non_finite_points_are_masked_and_counted(system):
 def test_unknown_channel_names_the_channel_the_file_and_the_nearest_signals(system):
     data = iw.TransferData(F, np.ones((60, 1, 1), complex), ["geo_vl"], ["vc_v1"], np.full((60, 1, 1), 0.01),
                            source="probe.h5")
-    with pytest.raises(iw.WorkbenchError, match=r"probe.h5 at 'geo_vl': data output channel 'geo_vl' is not a "
-                                                r"model output \(expected one of the nearest: .*geo_v1.*or a channel map"):
+    with pytest.raises(iw.WorkbenchError, match=r"probe.h5 at 'geo_vl': no model output for the data channel named "
+                                                r"'geo_vl' \(expected one of the nearest: .*geo_v1.*or a channel map"):
         iw.compare(system, data)
     renamed = channel_map(["geo_vl=nosuch"]).apply(data)
-    with pytest.raises(iw.WorkbenchError, match="'nosuch' is not a model output"):
+    with pytest.raises(iw.WorkbenchError, match="no model output for the data channel named 'nosuch'"):
         iw.compare(system, renamed)
 
 
@@ -196,7 +196,7 @@ def test_diagnose_and_fit_a_text_and_a_mat_file_through_a_map(measured_text_and_
         assert record["effects"][0]["significant"]
     # without the map the data's names are not the model's: a located error, exit 2
     assert main(["diagnose", "stanford_platform", str(text), "--serial"]) == 2
-    assert "data output channel 'out' is not a model output" in capsys.readouterr().err
+    assert "no model output for the data channel named 'out'" in capsys.readouterr().err
 
 
 def test_identify_refuses_frequencies_it_cannot_use():

@@ -164,7 +164,9 @@ def test_agrees_with_an_independent_time_domain_subspace_method():
     """Against N4SID in the time domain (the nfoursid package) on the same records:
     a 3-mode, 2-input, 2-output structure driven by white noise, sampled at 256 Hz
     through a zero-order hold, 0.1 % output noise. Ours works from the H1 estimate of
-    those records; both must find the three modes, and agree with each other."""
+    those records; both must find the three modes, and agree with each other.
+    N4SID gets the first 4096 samples: its memory grows as the square of the record
+    (0.46 GB peak here; the whole 32768 took 17 GB), and it needs no more to find them."""
     nfoursid = pytest.importorskip("nfoursid.nfoursid")
     pd = pytest.importorskip("pandas")
     import scipy.signal
@@ -178,7 +180,7 @@ def test_agrees_with_an_independent_time_domain_subspace_method():
     _, y, _ = scipy.signal.dlsim((ad, bd, cd, dd, 1 / fs), u)
     y = y + 1e-3 * np.std(y, axis=0) * rng.standard_normal(y.shape)
 
-    frame = pd.DataFrame(np.hstack([u, y]), columns=["u1", "u2", "y1", "y2"])
+    frame = pd.DataFrame(np.hstack([u, y])[:4096], columns=["u1", "u2", "y1", "y2"])
     n4 = nfoursid.NFourSID(frame, output_columns=["y1", "y2"], input_columns=["u1", "u2"], num_block_rows=10)
     n4.subspace_identification()
     discrete, _ = n4.system_identification(rank=6)

@@ -38,27 +38,39 @@ def _signals(args) -> int:
     return 0
 
 
-def _frequencies(text: str | None) -> np.ndarray:
-    if text is None:
-        return np.logspace(-1, 3, 501)
+def _frequencies(text: str) -> np.ndarray:
+    """--freqs: comma-separated finite positive frequencies in Hz."""
     try:
         freqs = np.array([float(f) for f in text.split(",")])
     except ValueError:
-        raise SystemExit(f"idwb: --freqs takes comma-separated frequencies in Hz, not '{text}'") from None
-    if np.any(freqs <= 0):
-        raise SystemExit("idwb: --freqs must be positive (Hz)")
+        raise argparse.ArgumentTypeError(f"comma-separated frequencies in Hz, not {text!r}") from None
+    if not (np.all(np.isfinite(freqs)) and np.all(freqs > 0)):
+        raise argparse.ArgumentTypeError(f"frequencies must be finite and positive (Hz), not {text!r}")
     return freqs
+
+
+def _number(kind: str, low: float, inclusive: bool):
+    """An argparse type for a finite number above ``low`` (or at least, ``inclusive``)."""
+    def convert(text: str):
+        try:
+            value = int(text) if kind == "int" else float(text)
+        except ValueError:
+            raise argparse.ArgumentTypeError(f"{'a whole number' if kind == 'int' else 'a number'}, not {text!r}") \
+                from None
+        if not (np.isfinite(value) and (value >= low if inclusive else value > low)):
+            raise argparse.ArgumentTypeError(f"{text} must be {'at least' if inclusive else 'above'} {low:g}")
+        return value
+    return convert
+
+
+COUNT, POSITIVE, NONNEGATIVE = _number("int", 1, True), _number("float", 0, False), _number("float", 0, True)
 
 
 def _transfer(args) -> int:
     system = build(load_model(args.model))
-    freqs = _frequencies(args.freqs)
+    freqs = np.logspace(-1, 3, 501) if args.freqs is None else args.freqs
     closed = not args.open_loop
-    try:
-        h = system.response(args.input, args.output, freqs, closed=closed, open=args.open or ())
-    except KeyError as exc:
-        print(f"idwb: {exc.args[0]}", file=sys.stderr)
-        return 2
+    h = system.response(args.input, args.output, freqs, closed=closed, open=args.open or ())
     inputs, outputs = system.signals()
     unit_in = next((s.unit for s in inputs if s.name == args.input), "")
     unit_out = next((s.unit for s in outputs if s.name == args.output), "")
@@ -96,20 +108,32 @@ def _assignments(items: list[str] | None) -> dict[str, float | str]:
 
 
 def _band(text: str) -> tuple[float, float]:
+    """--band LOW:HIGH in Hz, 0 < LOW < HIGH."""
     try:
         lo, hi = (float(x) for x in text.split(":"))
     except ValueError:
-        raise SystemExit(f"idwb: --band takes LOW:HIGH in Hz, not '{text}'") from None
+        raise argparse.ArgumentTypeError(f"LOW:HIGH in Hz, not {text!r}") from None
+    if not (np.isfinite(lo) and np.isfinite(hi) and 0 < lo < hi):
+        raise argparse.ArgumentTypeError(f"0 < LOW < HIGH (Hz), not {text!r}")
     return lo, hi
+
+
+def _orders(text: str) -> range:
+    """--orders LO:HI, 1 <= LO < HI."""
+    try:
+        lo, hi = (int(x) for x in text.split(":"))
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"LO:HI whole numbers, not {text!r}") from None
+    if not 1 <= lo < hi:
+        raise argparse.ArgumentTypeError(f"1 <= LO < HI, not {text!r}")
+    return range(lo, hi + 1, max(1, (hi - lo) // 10))
 
 
 def _measure(args) -> int:
     from pathlib import Path
     from ..data.simulate import measure_model
-    if Path(args.out).exists():
-        raise FileExistsError(f"{args.out} exists; choose a new name (measurements are never overwritten)")
     data = measure_model(load_model(args.model), _assignments(args.set), inputs=args.inputs, outputs=args.outputs,
-                         band_hz=_band(args.band), resolution_hz=args.resolution, averages=args.averages,
+                         band_hz=args.band, resolution_hz=args.resolution, averages=args.averages,
                          readout_noise=args.noise, closed=args.closed, seed=args.seed)
     path = data.save(args.out)
     print(f"{data}\nwritten to {path}")
@@ -170,8 +194,6 @@ def _fit(args) -> int:
     from ..fitting.diagnose import fit
     from ..model.modelfile import save_model
     out = Path(args.out)
-    if out.exists():
-        raise FileExistsError(f"{out} exists; fit never overwrites a file, choose a new name")
     if Path(args.model).exists() and out.resolve() == Path(args.model).resolve():
         raise FileExistsError("--out must differ from the input model")
     fitted, candidates = fit(load_model(args.model), _load_data(args), args.effect, closed=args.closed,
@@ -199,16 +221,11 @@ def _identify(args) -> int:
     else:
         data = _load_data(args).select(outputs=args.outputs, inputs=args.inputs)
     if args.band:
-        data = data.select(band_hz=_band(args.band))
-    orders = None
-    if args.orders:
-        lo, hi = (int(x) for x in args.orders.split(":"))
-        orders = range(lo, hi + 1, max(1, (hi - lo) // 10))
-    result = identify_modes(data.frequency_hz, data.response, data.uncertainty, order=args.order, orders=orders,
+        data = data.select(band_hz=args.band)
+    result = identify_modes(data.frequency_hz, data.response, data.uncertainty, order=args.order, orders=args.orders,
                             refine=args.refine, sample_rate=args.fs)
     if args.plots and result.stabilization is not None:
         from pathlib import Path
-        Path(args.plots).mkdir(parents=True, exist_ok=True)
         result.plot(Path(args.plots) / "stabilization.png")
     if args.json:
         print(json.dumps({**result.to_dict(), "inputs": data.inputs, "outputs": data.outputs}, indent=1))
@@ -223,8 +240,6 @@ def _synthesize(args) -> int:
     from synthesis.plant import load_plant
     from ..controls.design import design_controller
     from ..controls.spec import builtin_spec, read_spec
-    if args.export and Path(args.out).exists():
-        raise FileExistsError(f"{args.out} exists; choose another name (exports are never overwritten)")
     if Path(args.plant).suffix in (".npz", ".json"):
         result = design_controller(load_plant(args.plant), objective=args.objective, gamma_max=args.gamma_max)
     else:
@@ -279,8 +294,6 @@ def _report(args) -> int:
     from ..data.channelmap import channel_map
     from .report import standard_report
     out = Path(args.out)
-    if out.exists():
-        raise FileExistsError(f"{out} exists; choose another name")
     report = standard_report(args.kind, args.model, data=args.data, channel_map=channel_map(args.map), spec=args.spec,
                              input=args.input, output=args.output)
     print(f"report: {report.write(out).resolve()}")
@@ -316,7 +329,7 @@ def parser() -> argparse.ArgumentParser:
     t.add_argument("model", help=model_help)
     t.add_argument("--input", required=True, help="input signal (see idwb signals MODEL)")
     t.add_argument("--output", required=True, help="output signal")
-    t.add_argument("--freqs", help="comma-separated frequencies in Hz (default 0.1-1000 Hz, 501 points)")
+    t.add_argument("--freqs", type=_frequencies, help="comma-separated frequencies in Hz (default 0.1-1000 Hz, 501 points)")
     t.add_argument("--open-loop", action="store_true", help="with every control law open")
     t.add_argument("--open", nargs="+", metavar="LAW", help="open these control laws only")
     t.add_argument("--json", action="store_true", help="print JSON with frequency_hz, real, imag")
@@ -328,13 +341,13 @@ def parser() -> argparse.ArgumentParser:
     ms.add_argument("--out", required=True, help="HDF5 file to write (never overwritten)")
     ms.add_argument("--set", nargs="+", metavar="ADDRESS=VALUE", help="change the model first (the hidden effect)")
     ms.add_argument("--seed", type=int, default=0)
-    ms.add_argument("--noise", type=float, default=0.01,
+    ms.add_argument("--noise", type=NONNEGATIVE, default=0.01,
                     help="white readout noise at each output, as a fraction of its RMS (default 0.01)")
     ms.add_argument("--inputs", nargs="+", help="drives to excite (default: every actuator)")
     ms.add_argument("--outputs", nargs="+", help="signals to record (default: every sensor)")
-    ms.add_argument("--band", default="1:100", help="LOW:HIGH in Hz (default 1:100)")
-    ms.add_argument("--resolution", type=float, help="frequency resolution in Hz (default: LOW)")
-    ms.add_argument("--averages", type=int, default=20)
+    ms.add_argument("--band", type=_band, default=(1.0, 100.0), help="LOW:HIGH in Hz (default 1:100)")
+    ms.add_argument("--resolution", type=POSITIVE, help="frequency resolution in Hz (default: LOW)")
+    ms.add_argument("--averages", type=COUNT, default=20)
     ms.add_argument("--closed", action="store_true", help="measure with the control laws closed")
     ms.set_defaults(run=_measure)
 
@@ -364,12 +377,12 @@ def parser() -> argparse.ArgumentParser:
     ident.add_argument("data", help="measurement file, or with --fs a time-series matrix (.mat or text)")
     ident.add_argument("--map", nargs="+", metavar="FILE | DATA=MODEL", help=MAP_HELP)
     group = ident.add_mutually_exclusive_group()
-    group.add_argument("--order", type=int, help="model order (default 20)")
-    group.add_argument("--orders", metavar="LO:HI", help="a stabilization diagram over these orders")
+    group.add_argument("--order", type=COUNT, help="model order (default 20)")
+    group.add_argument("--orders", type=_orders, metavar="LO:HI", help="a stabilization diagram over these orders")
     ident.add_argument("--inputs", nargs="+", help="input channels (names; with --fs, 1-based columns)")
     ident.add_argument("--outputs", nargs="+", help="output channels (names; with --fs, 1-based columns)")
-    ident.add_argument("--fs", type=float, help="sample rate of time series, Hz (identified as sampled data)")
-    ident.add_argument("--band", help="LOW:HIGH in Hz")
+    ident.add_argument("--fs", type=POSITIVE, help="sample rate of time series, Hz (identified as sampled data)")
+    ident.add_argument("--band", type=_band, help="LOW:HIGH in Hz")
     ident.add_argument("--json", action="store_true")
     ident.add_argument("--plots", metavar="DIR", help="write the stabilization diagram (with --orders)")
     ident.add_argument("--refine", action="store_true",
@@ -416,7 +429,41 @@ def parser() -> argparse.ArgumentParser:
     d = sub.add_parser("demo", help="the end-to-end demonstration")
     d.add_argument("--out", default="demo-output", help="folder for the demo's plots (default demo-output)")
     d.set_defaults(run=_demo)
+    for command in sub.choices.values():
+        command.add_argument("--debug", action="store_true", help="show the traceback of an error")
+        if any(a.dest in ("plot", "plots") for a in command._actions):
+            command.add_argument("--force", action="store_true", help="overwrite existing figures")
     return p
+
+
+# Files each command writes, by argument: never overwritten (figures: unless --force)
+WRITES = {"measure": ("out",), "fit": ("out",), "report": ("out",), "synthesize": ("out",), "budget": ("save",)}
+
+
+def _preflight(args) -> None:
+    """Every output checked before any work: its folder exists and is writable, and
+    nothing there is overwritten (figures only with --force)."""
+    import os
+    from pathlib import Path
+    files = [getattr(args, k) for k in WRITES.get(args.command, ()) if getattr(args, k, None)]
+    figures = [args.plot] if getattr(args, "plot", None) else []
+    for path in map(Path, files + figures):
+        folder = path.parent if str(path.parent) else Path(".")
+        if not folder.is_dir() or not os.access(folder, os.W_OK):
+            raise WorkbenchError("cannot write here: the folder does not exist or is not writable", file=str(path),
+                                 expected="an existing, writable folder")
+        if path.exists() and (str(path) in files or not args.force):
+            raise FileExistsError(f"{path} exists; choose another name "
+                                  + ("(files are never overwritten)" if str(path) in files
+                                     else "(or --force to overwrite a figure)"))
+    plots = getattr(args, "plots", None)
+    if plots:
+        folder = Path(plots)
+        if not (folder.parent if str(folder.parent) else Path(".")).is_dir():
+            raise WorkbenchError("the folder for the figures cannot be made: its parent does not exist", file=str(folder))
+        if folder.is_dir() and any(folder.iterdir()) and not args.force:
+            raise FileExistsError(f"{folder} holds files already; choose another folder (or --force to overwrite figures)")
+        folder.mkdir(exist_ok=True)
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -425,8 +472,11 @@ def main(argv: list[str] | None = None) -> int:
     if args.command == "synthesize" and args.export and not args.out:
         p.error("synthesize --export needs --out FILE")
     try:
+        _preflight(args)
         return args.run(args)
-    except (WorkbenchError, FileExistsError, ValueError) as exc:
+    except (WorkbenchError, FileExistsError, ValueError) as exc:      # synthesis errors are ValueErrors too
+        if args.debug:
+            raise
         print(f"idwb: {exc}", file=sys.stderr)
         return 2
     except BrokenPipeError:          # the reader (head, less) has gone: not an error

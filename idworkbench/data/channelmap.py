@@ -32,7 +32,6 @@ factor: a comparison fits it (its shape is compared), a diagnosis refuses it.
 
 from __future__ import annotations
 
-import difflib
 import re
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -40,7 +39,7 @@ from typing import Mapping, Sequence
 
 import numpy as np
 
-from ..errors import DataError, read_toml
+from ..errors import DataError, read_toml, unknown_name
 from ..model.filters import Filter
 from .measurement import TransferData
 
@@ -198,8 +197,6 @@ def check_signals(data: TransferData, inputs: Sequence[str], outputs: Sequence[s
     for names, pool, what in ((data.outputs, outputs, "output"), (data.inputs, inputs, "input")):
         for name in names:
             if name not in pool:
-                near = difflib.get_close_matches(name, pool, n=4, cutoff=0.3)
-                raise DataError(f"data {what} channel {name!r} is not a model {what}",
-                                file=data.source or data.metadata.get("source"), key=name,
-                                expected=(f"one of the nearest: {', '.join(near)}; " if near else "")
-                                + "or a channel map (--map) naming its model signal")
+                raise unknown_name(f"model {what} for the data channel", name, pool,
+                                   file=data.source or data.metadata.get("source"),
+                                   hint="or a channel map (--map) naming its model signal")

@@ -23,6 +23,8 @@ FUNCTIONS = {
     "radians": math.radians, "degrees": math.degrees,
 }
 CONSTANTS = {"pi": math.pi, "e": math.e}
+MAX_LENGTH = 1000      # characters: a model's expressions are short; a long one is a mistake
+MAX_DEPTH = 50         # nesting of operations and calls
 
 _BINARY = {
     ast.Add: lambda a, b: a + b, ast.Sub: lambda a, b: a - b,
@@ -34,12 +36,22 @@ _UNARY = {ast.USub: lambda a: -a, ast.UAdd: lambda a: a}
 
 @lru_cache(maxsize=4096)
 def parse(text: str) -> ast.Expression:
-    """Parse and check an expression once; rebuilding a model re-uses the tree."""
+    """Parse and check an expression once; rebuilding a model re-uses the tree.
+    What an expression may cost is bounded: its length, its nesting, and (numbers
+    being floats) the size of a power."""
+    if len(text) > MAX_LENGTH:
+        raise ModelError(f"expression of {len(text)} characters '{text[:40]}...'",
+                         expected=f"at most {MAX_LENGTH} characters")
     try:
         tree = ast.parse(text.strip(), mode="eval")
     except SyntaxError as exc:
         raise ModelError(f"cannot parse expression '{text}': {exc.msg}",
                          expected="an arithmetic expression of numbers and parameter names") from None
+    except (RecursionError, MemoryError):
+        raise ModelError(f"expression '{text[:40]}...' is nested too deeply",
+                         expected=f"at most {MAX_DEPTH} levels") from None
+    if _depth(tree) > MAX_DEPTH:
+        raise ModelError(f"expression '{text[:40]}...' is nested more than {MAX_DEPTH} levels deep")
     for node in ast.walk(tree):
         allowed = (ast.Expression, ast.BinOp, ast.UnaryOp, ast.Constant, ast.Name, ast.Load,
                    ast.Call, *_BINARY, *_UNARY)
@@ -54,6 +66,14 @@ def parse(text: str) -> ast.Expression:
                 raise ModelError(f"expression '{text}' calls something that is not an allowed function",
                                  expected=", ".join(sorted(FUNCTIONS)))
     return tree
+
+
+def _depth(node: ast.AST) -> int:
+    depth, level = 0, [node]
+    while level:                      # breadth first: no recursion on a deep tree
+        depth += 1
+        level = [child for n in level for child in ast.iter_child_nodes(n)]
+    return depth
 
 
 @lru_cache(maxsize=4096)
@@ -71,7 +91,7 @@ def evaluate(text: str, scope: Mapping[str, float]) -> float:
         if isinstance(node, ast.Expression):
             return walk(node.body)
         if isinstance(node, ast.Constant):
-            return node.value
+            return float(node.value)      # floats throughout: 10**10**10 overflows at once
         if isinstance(node, ast.Name):
             if node.id in scope:
                 return scope[node.id]
@@ -88,11 +108,25 @@ def evaluate(text: str, scope: Mapping[str, float]) -> float:
         raise AssertionError("parse() admitted a node it should have refused")
 
     try:
-        return float(walk(parse(text)))
+        value = float(walk(parse(text)))
     except (ZeroDivisionError, ValueError, OverflowError, TypeError) as exc:
         if isinstance(exc, ModelError):
             raise
         raise ModelError(f"expression '{text}' cannot be evaluated: {exc}") from None
+    if not math.isfinite(value):
+        raise ModelError(f"expression '{text}' is {value}", expected="a finite number")
+    return value
+
+
+def _number(raw) -> float:
+    """A number written in a model file, as a finite float."""
+    try:
+        value = float(raw)
+    except (OverflowError, TypeError, ValueError) as exc:
+        raise ModelError(f"{str(raw)[:40]!r} is not a usable number: {exc}", expected="a finite number") from None
+    if not math.isfinite(value):
+        raise ModelError(f"{value} is not finite", expected="a finite number")
+    return value
 
 
 def evaluate_parameters(parameters: Mapping[str, float | str]) -> dict[str, float]:
@@ -121,7 +155,7 @@ def evaluate_parameters(parameters: Mapping[str, float | str]) -> dict[str, floa
                     value_of(dep)
                 values[name] = evaluate(raw, values)
             else:
-                values[name] = float(raw)
+                values[name] = _number(raw)
         except ModelError as exc:
             raise exc.located(key=f"parameters.{name}") from None
         finally:

@@ -259,6 +259,11 @@ class Model:
                 f"actuators, {len(self.banks)} banks, {len(self.controls)} control laws")
 
 
+# The largest magnitude a number of each unit may have in a model of a real system.
+MAGNITUDE_LIMITS = {"m": 1e4, "kg": 1e8, "kg m^2": 1e8, "N/m": 1e13, "Pa": 1e13, "N s/m": 1e13, "N": 1e10,
+                    "N, N m": 1e10, "rad": 1e3, "Hz": 1e8, "s": 1e6, "m/s^2": 1e3}
+
+
 @dataclass(frozen=True)
 class Numbers:
     """A model with every value evaluated: floats, numpy arrays, or 'design'."""
@@ -275,6 +280,11 @@ class Numbers:
 
     def check(self) -> None:
         err = self.model.error
+        if not (np.isfinite(self.gravity) and 0 <= self.gravity <= MAGNITUDE_LIMITS["m/s^2"]):
+            raise err(f"gravity {self.gravity} m/s^2", "model.gravity", "a finite value in [0, 1e3] m/s^2")
+        for section in SECTIONS:
+            for name, element in getattr(self, section).items():
+                self._check_magnitudes(section, name, element)
         if not any(not s.fixed for s in self.stages.values()):
             raise err("the model has no free stage", "stages", "at least one stage with fixed = false")
         for name, stage in self.stages.items():
@@ -299,6 +309,22 @@ class Numbers:
                 self._check_transducer(section, name, element)
         for name, bank in self.banks.items():
             self._check_bank(name, bank)
+
+    def _check_magnitudes(self, section: str, name: str, element) -> None:
+        """Every number finite, and within what its unit allows a real suspension (a
+        stage 1e40 m away, or a wire of radius 1e300 m, is a typing error)."""
+        for f in value_fields(type(element)):
+            value = getattr(element, f.name)
+            if value is None or (isinstance(value, str) and value == DESIGN):
+                continue
+            numbers = np.asarray(value, dtype=float)
+            key = f"{section}.{name}.{f.name}"
+            if not np.all(np.isfinite(numbers)):
+                raise self.model.error(f"{f.name} is not finite: {numbers.tolist()}", key, "finite numbers")
+            limit = MAGNITUDE_LIMITS.get(f.metadata.get("unit"))
+            if limit is not None and np.max(np.abs(numbers), initial=0.0) > limit:
+                raise self.model.error(f"{f.name} {np.max(np.abs(numbers)):.3g} {f.metadata['unit']} is out of range",
+                                       key, f"magnitudes up to {limit:g} {f.metadata['unit']}")
 
     def _check_transducer(self, section: str, name: str, e: Sensor | Actuator) -> None:
         key = f"{section}.{name}"
@@ -381,6 +407,11 @@ class Numbers:
             stage_ref("lower_stage", spring.lower_stage)
             if spring.upper_stage == spring.lower_stage:
                 raise err("connects a stage to itself", f"{key}.lower_stage", "two different stages")
+            diagonal = np.diag(np.asarray(spring.stiffness, dtype=float).reshape(6, 6) if np.size(spring.stiffness) == 36
+                               else np.diag(np.asarray(spring.stiffness, dtype=float)))
+            if np.any(diagonal < 0):
+                raise err(f"negative stiffness on the diagonal: {diagonal.tolist()}", f"{key}.stiffness",
+                          "a stiffness matrix with a non-negative diagonal")
 
 
 def _evaluate_value(raw: Any, scope: Mapping[str, float]) -> Any:

@@ -47,8 +47,9 @@ def builtin_names() -> list[str]:
     return builtin.names("models")
 
 
-def load_model(source: str | Path, *, relative_to: Path | None = None) -> Model:
-    """A model from a file path, or from the name of a built-in model (``quad2005``)."""
+def load_model(source: str | Path, *, relative_to: Path | None = None, extending: tuple[str, ...] = ()) -> Model:
+    """A model from a file path, or from the name of a built-in model (``quad2005``).
+    ``extending``: the files whose ``extends`` led here, to find a cycle."""
     path = Path(source)
     if relative_to is not None and not path.is_absolute():
         path = relative_to / path
@@ -59,11 +60,21 @@ def load_model(source: str | Path, *, relative_to: Path | None = None) -> Model:
         else:
             raise ModelError(f"no model file or built-in model named '{source}'",
                              expected="a path to a .toml file or one of: " + ", ".join(builtin_names()))
-    text = path.read_text()
-    return read_model(text, str(path))
+    if path.is_dir():
+        raise ModelError("is a folder", file=str(path), expected="a model file (.toml) or a built-in model name")
+    resolved = str(path.resolve())
+    if resolved in extending:
+        cycle = " -> ".join(Path(p).name for p in extending[extending.index(resolved):] + (resolved,))
+        raise ModelError(f"extends forms a cycle: {cycle}", file=str(path), key="model.extends",
+                         expected="a chain of models that ends in one without extends")
+    try:
+        text = path.read_text()
+    except (OSError, UnicodeDecodeError) as err:
+        raise ModelError(f"cannot read the model file: {err}", file=str(path)) from None
+    return read_model(text, str(path), extending=extending + (resolved,))
 
 
-def read_model(text: str, file: str | None = None) -> Model:
+def read_model(text: str, file: str | None = None, *, extending: tuple[str, ...] = ()) -> Model:
     """Parse model text; ``file`` names the source in errors and anchors ``extends``."""
     lines = _key_lines(text)
 
@@ -85,7 +96,7 @@ def read_model(text: str, file: str | None = None) -> Model:
         if not isinstance(head["extends"], str):
             raise fail("extends is not a name", "model.extends", "a built-in model name or a file path")
         try:
-            base = load_model(head["extends"], relative_to=Path(file).parent if file else None)
+            base = load_model(head["extends"], relative_to=Path(file).parent if file else None, extending=extending)
         except ModelError as exc:
             raise exc.located(file=file, key="model.extends", line=lines.get("model.extends")) from None
     source = Source(file, lines, base.source if base else None)
@@ -108,7 +119,7 @@ def read_model(text: str, file: str | None = None) -> Model:
             if section in KINDED:
                 kinds = KINDED[section]
                 kind = table.pop("kind", None)
-                if kind not in kinds:
+                if not isinstance(kind, str) or kind not in kinds:
                     raise fail(f"{section[:-1]} kind {kind!r} is not known", f"{key}.kind" if kind else key,
                                "kind = " + " | ".join(f'"{k}"' for k in kinds))
                 cls = kinds[kind]
@@ -286,7 +297,11 @@ def _value(raw, key: str, shape: tuple, design: bool, fail):
             except ModelError as exc:
                 raise fail(exc.message, key, exc.expected) from None
             return raw
-        return float(raw)
+        try:
+            return float(raw)
+        except OverflowError:
+            raise fail(f"the number {str(raw)[:20]}... ({len(str(raw))} digits) is too large", key,
+                       "a number within the range of a float (1.8e308)") from None
     if not isinstance(raw, list):
         raise fail(f"{raw!r} is not an array", key, _shape_text(shape))
     if shape == (6, 6) and len(raw) == 6 and not any(isinstance(r, list) for r in raw):

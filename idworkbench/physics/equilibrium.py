@@ -21,6 +21,7 @@ from .assembly import Assembly, Configuration
 from .rotations import rotation_vector
 
 COMPLEX_STEP = 1e-30
+ROUNDING_LIMIT = 1e-6    # of the weight: a rounding floor above it cannot tell equilibrium apart
 
 
 class EquilibriumError(WorkbenchError):
@@ -87,7 +88,12 @@ def solve_equilibrium(assembly: Assembly, *, max_iterations: int = 30,
         forces = assembly.forces(c)
         residual = forces[unknown]
         k_taut = stiffness(assembly, c, taut=True)
-        limit = max(tolerance * weight, 10 * np.finfo(float).eps * np.max(np.abs(k_taut)) * size)
+        floor = 10 * np.finfo(float).eps * np.max(np.abs(k_taut)) * size
+        if floor > ROUNDING_LIMIT * weight:
+            raise EquilibriumError(f"the forces cannot be resolved: their rounding ({floor:.3g} N) exceeds "
+                                   f"{ROUNDING_LIMIT:g} of the weight ({weight:.3g} N); stiffnesses or positions "
+                                   "are out of scale")
+        limit = max(tolerance * weight, floor)
         history.append(_largest_residual(assembly, forces))
         if history[-1] <= limit:
             return _report(assembly, c, iteration, history, stiffness(assembly, c))

@@ -28,7 +28,7 @@ import control
 import numpy as np
 
 from ..model.elements import DOF6, DOF_LABELS, VELOCITY_SENSORS, Actuator, Blend, Loop, Sensor
-from ..errors import ModelError
+from ..errors import ModelError, unknown_name
 from ..model.filters import Filter, complementary_pair
 from .freqresp import frequency_response
 from ..physics.mechanics import Mechanics, Signal, linearize
@@ -127,7 +127,7 @@ class System:
         opened = set(open)
         unknown = opened - set(self.loops)
         if unknown:
-            raise KeyError(f"no control law named {', '.join(sorted(unknown))}; laws: {', '.join(self.loops)}")
+            raise unknown_name("control law", sorted(unknown)[0], self.loops, file=self.model.source.file)
         active = {n: l for n, l in self.loops.items() if l.enabled and n not in opened}
         return close_loops(self.open_loop, active)
 
@@ -164,7 +164,7 @@ class System:
 def _indices(names: list[str], labels: list[str], what: str) -> list[int]:
     missing = [n for n in names if n not in labels]
     if missing:
-        raise KeyError(f"no {what} named {', '.join(missing)}; {what}s: {', '.join(labels)}")
+        raise unknown_name(what, missing[0], labels, hint="idwb signals MODEL lists them")
     return [labels.index(n) for n in names]
 
 
