@@ -24,6 +24,7 @@ from dataclasses import dataclass
 
 import numpy as np
 import scipy.linalg
+from threadpoolctl import threadpool_limits
 
 PHYSICAL_DAMPING = 0.2    # damping ratio below which a stable pole can be a mechanical mode
 
@@ -83,11 +84,22 @@ def identify(freqs_hz: np.ndarray, response: np.ndarray, order: int, *, block_ro
     q = block_rows or default_block_rows(order, h.shape[1])
     if q * h.shape[1] <= order:
         raise ValueError(f"block_rows = {q} with {h.shape[1]} outputs cannot hold {order} states (need q p > order)")
+    _check_support(order, q, len(freqs_hz))
     return Projection.of(freqs_hz, h, q, uncertainty, sample_rate).model(order, stable=stable)
 
 
 def default_block_rows(order: int, outputs: int) -> int:
     return max(int(np.ceil(2 * order / outputs)) + 1, order // 3 + 1)
+
+
+def _check_support(order: int, block_rows: int, frequencies: int) -> None:
+    """The projection needs more frequencies (each a complex equation) than block
+    rows; an order the data cannot support is refused before any work."""
+    if order < 1:
+        raise ValueError(f"order {order}: a model needs at least one state")
+    if block_rows >= frequencies:
+        raise ValueError(f"order {order} needs {block_rows} block rows, more than the data's {frequencies} "
+                         "frequencies support (fewer states, or more frequencies)")
 
 
 @dataclass(frozen=True)
@@ -295,10 +307,21 @@ def stabilization(freqs_hz, response, orders, *, uncertainty=None, frequency_tol
     stable (positive damping below :data:`PHYSICAL_DAMPING`), recurs within ``frequency_tolerance`` (and
     its damping within ``damping_tolerance``, relative: damping estimates move more
     than frequencies) with a shape of MAC above ``mac_threshold`` in at least
-    ``presence`` of the orders; the spurious poles every order also produces do not."""
-    orders = list(orders)
+    ``presence`` of the orders; the spurious poles every order also produces do not.
+
+    The many small problems run with one BLAS thread: a threaded BLAS slows them
+    10-20x on a shared machine (88 s against 4.2 s for orders 10-60 on 2 cores)."""
+    with threadpool_limits(limits=1, user_api="blas"):
+        return _stabilization(freqs_hz, response, list(orders), uncertainty, frequency_tolerance, damping_tolerance,
+                              mac_threshold, presence, sample_rate)
+
+
+def _stabilization(freqs_hz, response, orders, uncertainty, frequency_tolerance, damping_tolerance,
+                   mac_threshold, presence, sample_rate) -> Stabilization:
     h = np.asarray(response, dtype=complex)
-    projection = Projection.of(freqs_hz, h, default_block_rows(max(orders), h.shape[1]), uncertainty, sample_rate)
+    q = default_block_rows(max(orders), h.shape[1])
+    _check_support(max(orders), q, len(freqs_hz))
+    projection = Projection.of(freqs_hz, h, q, uncertainty, sample_rate)
     models = [projection.model(n) for n in orders]
     poles = [[md for md in modal_parameters(m) if md.frequency_hz > 0] for m in models]
     clusters: list[list[tuple[int, Mode]]] = []

@@ -250,17 +250,32 @@ def read_time_series(path: str | Path, sample_rate: float, inputs: Sequence[int]
     are 1-based column numbers, as data sets document them; the segment length is the
     largest power of two within one second and an eighth of the record."""
     path = Path(path)
+    if not path.is_file():
+        raise DataError("no such time-series file", file=str(path))
     if path.suffix == ".mat":
         import scipy.io
-        mat = {k: v for k, v in scipy.io.loadmat(path).items() if not k.startswith("__")}
+        from scipy.io.matlab import MatReadError
+        try:
+            mat = {k: v for k, v in scipy.io.loadmat(path).items() if not k.startswith("__")}
+        except (ValueError, MatReadError) as err:
+            raise DataError(f"cannot read it as a MATLAB file: {err}", file=str(path)) from None
         if len(mat) != 1:
             raise DataError(f"holds {len(mat)} variables", file=str(path), expected="one samples x channels matrix")
         series = np.asarray(next(iter(mat.values())))
     else:
-        series = np.loadtxt(path, ndmin=2)
+        try:
+            series = np.loadtxt(path, ndmin=2)
+        except ValueError as err:
+            raise DataError(f"cannot read the columns: {err}", file=str(path), expected="numeric columns") from None
     if not inputs or not outputs:
         raise DataError("time series need input and output columns", file=str(path),
                          expected="1-based column numbers for the inputs and the outputs")
+    bad = [c for c in list(inputs) + list(outputs) if not 1 <= int(c) <= series.shape[1]]
+    if bad:
+        raise DataError(f"no column {bad[0]}: the file has {series.shape[1]} columns", file=str(path), key="columns",
+                        expected=f"1-based columns from 1 to {series.shape[1]}")
+    if len(series) < 64:
+        raise DataError(f"{len(series)} samples", file=str(path), expected="at least 64 samples per channel")
     u, y = series[:, [int(c) - 1 for c in inputs]], series[:, [int(c) - 1 for c in outputs]]
     nperseg = min(len(series) // 8, int(sample_rate))
     return h1_estimate(u[None], y[None], sample_rate, nperseg=2 ** int(np.log2(nperseg)),

@@ -27,6 +27,7 @@ from typing import Callable, Iterable, Sequence
 import numpy as np
 import scipy.optimize
 import scipy.stats
+from threadpoolctl import threadpool_limits
 
 from ..data.measurement import TransferData
 from ..errors import DataError, ModelError, WorkbenchError
@@ -262,13 +263,19 @@ def _executor(executor) -> tuple[Executor | None, Callable[[], None]]:
         workers = os.cpu_count() or 1
         if workers == 1:
             return None, lambda: None
-        pool = ProcessPoolExecutor(workers)
+        pool = ProcessPoolExecutor(workers, initializer=_one_blas_thread)
         return pool, pool.shutdown
     if isinstance(executor, str) and executor.startswith("tcp://"):
         from distributed import Client      # dask.distributed: work that outgrows one machine
         client = Client(executor)
         return client.get_executor(), client.close
     raise ValueError(f"executor {executor!r}: expected 'local', None, 'tcp://host:port' or an Executor")
+
+
+def _one_blas_thread() -> None:
+    """A pool worker's problems are small: a BLAS thread pool in every worker would
+    only compete with the others for the cores."""
+    threadpool_limits(limits=1, user_api="blas")
 
 
 def _refit_task(task) -> Candidate:

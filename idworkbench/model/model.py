@@ -230,6 +230,8 @@ class Model:
                 try:
                     changes[f.name] = (_evaluate_filter(raw, scope) if kind == "filter"
                                        else _evaluate_value(raw, scope))
+                    if kind == "filter" and isinstance(changes[f.name], Filter):
+                        changes[f.name].polynomials()       # its roots are checked here, located
                 except (ModelError, ValueError) as exc:
                     if not isinstance(exc, ModelError):
                         exc = ModelError(str(exc))
@@ -348,6 +350,12 @@ class Numbers:
         for f in ("time_constant", "noise_asd", "noise_corner_hz"):
             if getattr(e, f) < 0:
                 raise err(f"{f} is negative", f"{key}.{f}", ">= 0")
+        if isinstance(e, Sensor):
+            if e.natural_frequency is not None and not e.natural_frequency >= 1e-6:
+                raise err(f"natural frequency {e.natural_frequency} Hz", f"{key}.natural_frequency",
+                          "at least 1e-6 Hz")
+            if e.damping_ratio is not None and not e.damping_ratio >= 0:
+                raise err(f"damping ratio {e.damping_ratio} is negative", f"{key}.damping_ratio", ">= 0")
 
     def _check_bank(self, name: str, bank: Bank) -> None:
         key = f"banks.{name}"
@@ -394,6 +402,8 @@ class Numbers:
             k = spring.stiffness if spring.stiffness is not None else spring.youngs_modulus
             if not k > 0:
                 raise err("the axial stiffness is not positive", f"{key}.stiffness", "> 0")
+            if spring.stiffness is None and not spring.radius > 0:
+                raise err(f"radius {spring.radius} m is not positive", f"{key}.radius", "> 0 m")
             if spring.length != DESIGN and not spring.length > 0:
                 raise err(f"zero-force length {spring.length} m is not positive", f"{key}.length")
         elif isinstance(spring, Blade):

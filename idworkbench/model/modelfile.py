@@ -53,8 +53,12 @@ def load_model(source: str | Path, *, relative_to: Path | None = None, extending
     path = Path(source)
     if relative_to is not None and not path.is_absolute():
         path = relative_to / path
-    if not path.exists():
-        builtin_file = builtin.path("models", str(source))
+    try:
+        exists = path.exists()
+    except OSError:                # a name too long for the file system is no file
+        exists = False
+    if not exists:
+        builtin_file = builtin.path("models", str(source)) if re.fullmatch(r"\w+", str(source)) else None
         if builtin_file is not None:
             path = builtin_file
         else:
@@ -134,6 +138,9 @@ def read_model(text: str, file: str | None = None, *, extending: tuple[str, ...]
     history = head.get("history", list(default.history))
     if not isinstance(history, list) or not all(isinstance(h, dict) for h in history):
         raise fail("history is not a list of tables", "model.history", "[{ step = 1, ... }, ...]")
+    for key in ("name", "description"):
+        if key in head and not isinstance(head[key], str):
+            raise fail(f"{key} is not text", f"model.{key}", f'{key} = "..."')
     model = Model(name=head.get("name", Path(file).stem if file else default.name),
                   description=head.get("description", default.description),
                   gravity=_value(head.get("gravity", default.gravity), "model.gravity", (), False, fail),

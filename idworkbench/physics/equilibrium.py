@@ -99,7 +99,11 @@ def solve_equilibrium(assembly: Assembly, *, max_iterations: int = 30,
             return _report(assembly, c, iteration, history, stiffness(assembly, c))
         if iteration == max_iterations:
             break
-        step, *_ = np.linalg.lstsq(k_taut[np.ix_(unknown, unknown)], residual, rcond=1e-13)
+        try:
+            step, *_ = np.linalg.lstsq(k_taut[np.ix_(unknown, unknown)], residual, rcond=1e-13)
+        except np.linalg.LinAlgError as err:
+            raise EquilibriumError(f"the Newton step cannot be solved ({err}) at iteration {iteration}: "
+                                   "the stiffness is not finite") from None
         dq = np.zeros(assembly.ndof)
         dq[unknown] = step
         c = _line_search(assembly, c, dq, residual, unknown)

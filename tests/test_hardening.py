@@ -1,0 +1,143 @@
+"""Bad input of every kind the independent check tried: a located error and exit 2,
+never a traceback, a hang or a silent wrong result."""
+
+from __future__ import annotations
+
+import re
+
+import numpy as np
+import pytest
+
+import idworkbench as iw
+from idworkbench.app.cli import main
+
+
+@pytest.fixture
+def files(tmp_path):
+    (tmp_path / "ok.toml").write_text('[model]\nextends = "stanford_platform"\n')
+    data = tmp_path / "data.h5"
+    assert main(["measure", "stanford_platform", "--out", str(data), "--inputs", "vc_v1", "--outputs", "geo_v1",
+                 "--band", "2:20", "--averages", "4"]) == 0
+    return tmp_path, data
+
+
+def run(capsys, *argv):
+    code = main(list(argv))
+    err = capsys.readouterr().err
+    assert "Traceback" not in err
+    return code, err
+
+
+@pytest.mark.parametrize("args, said", [
+    (["measure", "stanford_platform", "--out", "{t}/x.h5", "--band", "0:10"], "0 < LOW < HIGH"),
+    (["measure", "stanford_platform", "--out", "{t}/x.h5", "--averages", "0"], "must be at least 1"),
+    (["measure", "stanford_platform", "--out", "{t}/x.h5", "--resolution", "0"], "must be above 0"),
+    (["measure", "stanford_platform", "--out", "/nonexistent/x.h5"], "/nonexistent/x.h5: cannot write here"),
+    (["measure", "stanford_platform", "--out", "{t}/x.h5", "--inputs", "nope"], "no input named 'nope'"),
+    (["tf", "stanford_platform", "--input", "vc_v1", "--output", "geo_v1", "--freqs", "nan"], "finite and positive"),
+    (["tf", "stanford_platform", "--input", "vc_v1", "--output", "geo_v1", "--plot", "{t}/no/b.png"], "cannot write here"),
+    (["compare", "stanford_platform", "{d}", "--plots", "{t}/no/such"], "cannot be made"),
+    (["compare", "stanford_platform", "{d}", "--map", "geo_v1=nosuch"], "no model output for the data channel named 'nosuch'"),
+    (["identify", "{d}", "--order", "100000"], "more than the data's"),
+    (["identify", "{d}", "--order", "0"], "must be at least 1"),
+    (["identify", "{t}/none.txt", "--fs", "256", "--inputs", "1", "--outputs", "2"], "none.txt: no such time-series file"),
+    (["model", "{t}"], "is a folder"),
+    (["synthesize", "{t}/empty.npz"], "empty.npz: cannot read a plant"),
+])
+def test_bad_arguments_are_refused_before_any_work(files, capsys, args, said):
+    tmp, data = files
+    (tmp / "empty.npz").write_bytes(b"")
+    argv = [a.replace("{t}", str(tmp)).replace("{d}", str(data)) for a in args]
+    try:
+        code, err = run(capsys, *argv)
+    except SystemExit as exit_:          # argparse refuses a malformed value itself
+        code, err = exit_.code, capsys.readouterr().err
+    assert code == 2 and said in err, err
+
+
+def test_identify_columns_are_checked(files, capsys):
+    tmp, _ = files
+    series = tmp / "series.txt"
+    np.savetxt(series, np.random.default_rng(0).standard_normal((512, 3)))
+    code, err = run(capsys, "identify", str(series), "--fs", "256", "--inputs", "1", "--outputs", "99")
+    assert code == 2 and "series.txt at 'columns': no column 99: the file has 3 columns" in err
+
+
+def test_figures_are_never_overwritten_without_force(files, capsys):
+    tmp, data = files
+    plot = tmp / "b.png"
+    plot.write_bytes(b"mine")
+    argv = ["tf", "stanford_platform", "--input", "vc_v1", "--output", "geo_v1", "--freqs", "1,10", "--plot", str(plot)]
+    code, err = run(capsys, *argv)
+    assert code == 2 and "--force" in err and plot.read_bytes() == b"mine"
+    assert main(argv + ["--force"]) == 0 and plot.read_bytes() != b"mine"
+
+
+def test_debug_shows_the_traceback(capsys):
+    with pytest.raises(iw.WorkbenchError):
+        main(["model", "no_such_model", "--debug"])
+
+
+def test_synthesize_stops_on_a_plant_no_controller_can_stabilize(tmp_path, capsys):
+    from synthesis.plant import GeneralizedPlant, save_plant
+    one = np.ones((1, 1))
+    plant = GeneralizedPlant(np.array([[1.0]]), one, 0 * one, one, 0 * one, 0 * one, one, one, 0 * one, name="bad")
+    path = save_plant(plant, tmp_path / "bad.npz")
+    code, err = run(capsys, "synthesize", str(path))
+    assert code == 2 and "cannot be stabilized by output feedback" in err and "stabilizable (A, B2)" in err \
+        and "detectable (C2, A)" in err
+    np.savez(tmp_path / "nod21.npz", **{k: getattr(plant, k) for k in ("A", "B1", "B2", "C1", "C2", "D11", "D12")})
+    code, err = run(capsys, "synthesize", str(tmp_path / "nod21.npz"))
+    assert code == 2 and "missing key(s) D21" in err
+
+
+@pytest.mark.parametrize("line, said", [
+    ('[parameters]\nm_tst = "10**10**10"\n', "cannot be evaluated"),
+    ('[parameters]\nm_tst = "9**9**9**9"\n', "cannot be evaluated"),
+    ('[parameters]\nm_tst = "' + "-" * 100000 + '1"\n', "at most 1000 characters"),
+    ('[parameters]\nm_tst = ' + "9" * 400 + "\n", "too large"),
+    ('[parameters]\nr_wire3 = 1e300\n', "radius 1e+300 m is out of range"),
+    ('[springs.w]\nkind = ["wire"]\n', "spring kind ['wire'] is not known"),
+    ('[stages.tst]\nmass = "m_tst"\ninertia = [1, 1, 1]\nposition = [1e40, 0, 0]\n', "position 1e+40 m is out of range"),
+    ('[parameters]\nm_tst = nan\n', "not finite"),
+])
+def test_model_values_that_cannot_be_are_located(tmp_path, line, said):
+    path = tmp_path / "bad.toml"
+    path.write_text('[model]\nextends = "quad2005"\n' + line)
+    with pytest.raises(iw.ModelError, match=re.escape(said)) as err:
+        iw.load_model(path)
+    assert re.search(r"\.toml:\d+ at '", str(err.value))          # the file, the line and the key
+
+
+def test_extends_cycles_are_found_and_named(tmp_path):
+    (tmp_path / "a.toml").write_text('[model]\nextends = "b.toml"\n')
+    (tmp_path / "b.toml").write_text('[model]\nextends = "a.toml"\n')
+    (tmp_path / "self.toml").write_text('[model]\nextends = "self.toml"\n')
+    with pytest.raises(iw.ModelError, match=r"a.toml:2 at 'model.extends'.*cycle: a.toml -> b.toml -> a.toml"):
+        iw.load_model(tmp_path / "a.toml")
+    with pytest.raises(iw.ModelError, match="cycle: self.toml -> self.toml"):
+        iw.load_model(tmp_path / "self.toml")
+
+
+def test_general_spring_stiffness_and_gravity_are_checked(tmp_path):
+    path = tmp_path / "g.toml"
+    path.write_text('[model]\nextends = "platform"\ngravity = nan\n')
+    with pytest.raises(iw.ModelError, match="at 'model.gravity'"):
+        iw.load_model(path)
+    text = iw.builtin.path("models", "platform").read_text()
+    assert "stiffness" in text
+    path.write_text(text.replace('stiffness = "', 'stiffness_was = "', 0) + '\n[springs.extra]\nkind = "general"\n'
+                    'upper_stage = "ground"\nlower_stage = "platform"\nstiffness = [-1, 1, 1, 1, 1, 1]\n')
+    with pytest.raises(iw.ModelError, match="springs.extra.stiffness': negative stiffness on the diagonal"):
+        iw.load_model(path)
+
+
+def test_equilibrium_that_cannot_be_resolved_is_refused():
+    """A model whose forces round to more than a millionth of its weight has no
+    resolvable equilibrium: refused, not 'found in 0 iterations'."""
+    from idworkbench.physics.assembly import assemble
+    from idworkbench.physics.equilibrium import solve_equilibrium
+    model = iw.load_model("platform")
+    stiff = model.with_values({"model.gravity": 1e-12}, recut=True)
+    with pytest.raises(iw.EquilibriumError, match="cannot be resolved"):
+        solve_equilibrium(assemble(stiff))
