@@ -87,3 +87,11 @@ def read_toml(path, what: str) -> dict:
         match = re.search(r"line (\d+)", str(err))
         raise ModelError(f"not valid TOML: {err}", file=source,
                          line=int(match.group(1)) if match else None) from err
+
+
+def user_errors() -> tuple[type[Exception], ...]:
+    """Every error a user can cause, across the three packages: what the command line
+    reports in one line (any other exception is a bug, and shows its traceback)."""
+    from synthesis.errors import SynthesisError
+    from sysid.errors import IdentificationError
+    return WorkbenchError, SynthesisError, IdentificationError, FileExistsError

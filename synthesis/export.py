@@ -26,6 +26,7 @@ import scipy.io
 import scipy.linalg as sla
 import scipy.signal as sig
 
+from .errors import SynthesisError
 from .verify import Controller
 
 SAMPLE_RATE = 16384.0
@@ -187,7 +188,7 @@ def write_foton(filters: list[DiscreteFilter], path: str | Path, prefix: str = "
     if path.exists():
         raise FileExistsError(f"{path} exists; choose another name")
     if not filters:
-        raise ValueError("nothing to write: the controller has no nonzero element")
+        raise SynthesisError("nothing to write: the controller has no nonzero element")
     fs = filters[0].sample_rate
     blocks, modules = [], []
     for f in filters:
@@ -262,7 +263,7 @@ def write_controller(k: Controller, path: str | Path, *, sample_rate: float = SA
         else:
             np.savez(path, **arrays)
     else:
-        raise ValueError(f"{path}: unknown controller file type {path.suffix!r} "
+        raise SynthesisError(f"{path}: unknown controller file type {path.suffix!r} "
                          "(expected .json, .mat or .npz; .txt is a Foton file, see write_foton)")
     return path
 
@@ -276,7 +277,7 @@ def export_controller(k: Controller, format: str, path: str | Path, *, sample_ra
     return what was written: the file, and for Foton the number of elements and the
     worst magnitude and phase error of the discrete filters."""
     if format not in FORMATS:
-        raise ValueError(f"unknown export format {format!r}; formats: {', '.join(FORMATS)}")
+        raise SynthesisError(f"unknown export format {format!r}; formats: {', '.join(FORMATS)}")
     if format == "foton":
         filters = discretize(k, sample_rate)
         write_foton(filters, path, prefix=prefix)
@@ -284,6 +285,6 @@ def export_controller(k: Controller, format: str, path: str | Path, *, sample_ra
                 "max_magnitude_error": max(f.max_magnitude_error for f in filters),
                 "max_phase_error_deg": max(f.max_phase_error_deg for f in filters)}
     if Path(path).suffix != f".{format}":
-        raise ValueError(f"{path}: the {format} export writes a .{format} file")
+        raise SynthesisError(f"{path}: the {format} export writes a .{format} file")
     write_controller(k, path, sample_rate=sample_rate, summary=summary)
     return {"format": format, "file": str(path)}

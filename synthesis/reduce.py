@@ -14,6 +14,7 @@ from dataclasses import dataclass
 import numpy as np
 import scipy.linalg as sla
 
+from .errors import SynthesisError
 from .plant import GeneralizedPlant
 
 
@@ -68,7 +69,7 @@ def balanced_truncation(plant: GeneralizedPlant, order: int | None = None, *,
     elif tolerance is not None:
         r = next(i for i in range(nonzero + 1) if tails[i] <= tolerance)
     else:
-        raise ValueError("give an order or a tolerance")
+        raise SynthesisError("give an order or a tolerance")
     sr = np.sqrt(hsv[:r])
     tr = lc @ vt[:r].T / sr                 # stable coordinates -> kept balanced states
     tri = (u[:, :r] / sr).T @ lo.T

@@ -15,6 +15,7 @@ from dataclasses import dataclass
 import numpy as np
 import scipy.linalg as sla
 
+from .errors import SynthesisError
 from .plant import GeneralizedPlant
 
 VERIFY_SLACK = 1e-6    # relative excess of a recomputed norm over its LMI bound still taken as within it
@@ -67,7 +68,7 @@ def closed_loop(plant: GeneralizedPlant, k: Controller) -> ClosedLoop:
     try:
         mi = np.linalg.inv(m)
     except np.linalg.LinAlgError as err:
-        raise ValueError("the loop is not well posed: I - Dk D22 is singular") from err
+        raise SynthesisError("the loop is not well posed: I - Dk D22 is singular") from err
     # u = mi (Ck xk + Dk (C2 x + D21 w)); y = C2 x + D21 w + D22 u
     u_x, u_k, u_w = mi @ k.D @ plant.C2, mi @ k.C, mi @ k.D @ plant.D21
     y_x, y_k, y_w = plant.C2 + plant.D22 @ u_x, plant.D22 @ u_k, plant.D21 + plant.D22 @ u_w

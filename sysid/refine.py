@@ -9,6 +9,11 @@ gives the covariance of the poles, hence of each mode's frequency and damping ra
 not make the uncertainties wrong). The refined state-space model keeps the order:
 each mode's residue matrix enters through its dominant rank-one part (a physical
 mode's residue is its shape times its participation), then B and D are refitted.
+
+A model of sampled data (``sample_rate``) is refined in z = exp(j w T), on the poles
+of its discrete model, as it was identified. The refined model is returned only when
+its weighted error is lower than the start's; otherwise the start is kept, and the
+result says so.
 """
 
 from __future__ import annotations
@@ -16,9 +21,13 @@ from __future__ import annotations
 from dataclasses import dataclass, replace
 
 import numpy as np
+from scipy.linalg import block_diag
 from scipy.optimize import least_squares
 
-from .subspace import Identified, Mode, modal_parameters
+from .subspace import Identified, Mode, zoh_continuous, modal_parameters
+
+
+REALIZATION_SWEEPS = 3    # alternating C and B refits after the rank-one start
 
 
 @dataclass(frozen=True)
@@ -26,45 +35,50 @@ class Refinement:
     model: Identified
     modes: list[Mode]                 # with frequency_sigma_hz and damping_sigma
     chi2_before: float                # weighted, per point
-    chi2_after: float
+    chi2_after: float                 # of the model returned
     iterations: int
+    improved: bool = True             # False: the fit did not lower the error, the start is kept
+    note: str = ""
 
 
-def _basis(s: np.ndarray, pairs: np.ndarray, reals: np.ndarray) -> np.ndarray:
-    """Real basis of the partial fractions: per complex pair two columns
-    (1/(s-l) + 1/(s-l*), j(1/(s-l) - 1/(s-l*))), per real pole one, then the constant."""
+def _basis(x: np.ndarray, pairs: np.ndarray, reals: np.ndarray) -> np.ndarray:
+    """Real basis of the partial fractions in x (s, or z for sampled data): per complex
+    pair two columns (1/(x-l) + 1/(x-l*), j(1/(x-l) - 1/(x-l*))), whose coefficients
+    x1, x2 make the residue of 1/(x - l) equal to x1 + j x2; per real pole one; then
+    the constant."""
     cols = []
     for lam in pairs:
-        a, b = 1 / (s - lam), 1 / (s - np.conj(lam))
+        a, b = 1 / (x - lam), 1 / (x - np.conj(lam))
         cols += [a + b, 1j * (a - b)]
-    cols += [1 / (s - r) for r in reals]
-    cols.append(np.ones_like(s))
+    cols += [1 / (x - r) for r in reals]
+    cols.append(np.ones_like(x))
     return np.stack(cols, axis=1)
 
 
-def _solve_linear(phi, h, w):
-    """Per channel: coefficients minimizing |w (phi x - h)|, and the weighted residual."""
+def _solve_linear(phi: np.ndarray, h: np.ndarray, w: np.ndarray):
+    """Per channel, all at once: coefficients minimizing |w (phi c - h)|, and the
+    weighted residual (a batched QR: one Python loop less per function evaluation)."""
     nf, p, m = h.shape
-    coef = np.empty((phi.shape[1], p, m))
-    res = np.empty((nf, p, m), complex)
-    for o in range(p):
-        for i in range(m):
-            a = phi * w[:, o, i, None]
-            y = h[:, o, i] * w[:, o, i]
-            x = np.linalg.lstsq(np.vstack([a.real, a.imag]), np.concatenate([y.real, y.imag]), rcond=None)[0]
-            coef[:, o, i] = x
-            res[:, o, i] = a @ x - y
-    return coef, res
+    a = phi[None, :, :] * w.reshape(nf, p * m).T[:, :, None]                      # (pm, nf, k)
+    y = (h * w).reshape(nf, p * m).T                                              # (pm, nf)
+    a_real = np.concatenate([a.real, a.imag], axis=1)
+    y_real = np.concatenate([y.real, y.imag], axis=1)
+    q, r = np.linalg.qr(a_real)
+    coef = np.linalg.solve(r, np.einsum("cnk,cn->ck", q, y_real)[..., None])[..., 0]   # (pm, k)
+    res = np.einsum("cnk,ck->cn", a, coef) - y
+    return coef.T.reshape(-1, p, m), res.T.reshape(nf, p, m)
 
 
 def refine(model: Identified, freqs_hz: np.ndarray, response: np.ndarray,
            uncertainty: np.ndarray | None = None, *, max_iterations: int = 50) -> Refinement:
     """Refine ``model`` (from :func:`sysid.subspace.identify`) on the data it came from."""
     h = np.asarray(response, complex)
-    s = 2j * np.pi * np.asarray(freqs_hz, float)
+    w_rad = 2 * np.pi * np.asarray(freqs_hz, float)
+    sampled = model.discrete is not None
+    x = np.exp(1j * w_rad / model.sample_rate) if sampled else 1j * w_rad
     sigma = np.ones(h.shape) if uncertainty is None else uncertainty
     w = 1.0 / np.maximum(np.abs(h) * sigma, 1e-300)
-    lam = model.poles()
+    lam = np.linalg.eigvals(model.discrete[0]) if sampled else model.poles()
     pairs = lam[lam.imag > 1e-9 * np.abs(lam)]
     reals = lam[np.abs(lam.imag) <= 1e-9 * np.abs(lam)].real
     npair = len(pairs)
@@ -74,33 +88,39 @@ def refine(model: Identified, freqs_hz: np.ndarray, response: np.ndarray,
 
     def residual(theta):
         pr, rr = unpack(theta)
-        _, res = _solve_linear(_basis(s, pr, rr), h, w)
+        _, res = _solve_linear(_basis(x, pr, rr), h, w)
         return np.concatenate([res.real.ravel(), res.imag.ravel()])
 
     theta0 = np.concatenate([pairs.real, pairs.imag, reals])
-    r0 = residual(theta0)
     fit = least_squares(residual, theta0, method="lm", max_nfev=max_iterations * (len(theta0) + 1),
                         x_scale=np.abs(theta0) + 1e-12)
     dof = max(len(fit.fun) - len(theta0) - h.shape[1] * h.shape[2] * (2 * npair + len(reals) + 1), 1)
-    scale = float(fit.fun @ fit.fun) / dof
-    cov = np.linalg.pinv(fit.jac.T @ fit.jac) * scale
+    cov = np.linalg.pinv(fit.jac.T @ fit.jac) * float(fit.fun @ fit.fun) / dof
     pr, rr = unpack(fit.x)
-    coef, _ = _solve_linear(_basis(s, pr, rr), h, w)
-    refined = _realize(pr, rr, coef, s, h, w)
-    modes = _modes_with_uncertainty(refined, pr, cov, npair)
+    coef, _ = _solve_linear(_basis(x, pr, rr), h, w)
+    refined = _realize(pr, rr, coef, x, h, w, model.sample_rate if sampled else None)
     n_points = h.size
-    return Refinement(refined, modes, float(r0 @ r0) / n_points, float(fit.fun @ fit.fun) / n_points, fit.nfev)
+    chi2 = lambda m: float(np.sum(np.abs((m.response(freqs_hz) - h) * w) ** 2)) / n_points
+    before, after = chi2(model), chi2(refined)
+    if not after < before:
+        return Refinement(model, modal_parameters(model), before, before, fit.nfev, False,
+                          f"the refinement did not lower the weighted error ({before:.4g} -> {after:.4g}): "
+                          "the identified model is kept, without uncertainties")
+    return Refinement(refined, _modes_with_uncertainty(refined, pr, cov, npair, model.sample_rate if sampled else None),
+                      before, after, fit.nfev)
 
 
-def _realize(pairs, reals, coef, s, h, w) -> Identified:
+def _realize(pairs, reals, coef, x, h, w, sample_rate: float | None) -> Identified:
     """A real state-space model of the same order: per pair a 2 x 2 modal block with
-    the residue's dominant rank-one factors, then B and D refitted by least squares."""
+    the residue's dominant rank-one factors, then B and D refitted by least squares
+    (in z for sampled data, and the continuous model from it as identification does)."""
     p, m = h.shape[1], h.shape[2]
     blocks, cols = [], []
     for k, lam in enumerate(pairs):
-        residue = 0.5 * (coef[2 * k] - 1j * coef[2 * k + 1])          # R of 1/(s - lam)
+        residue = coef[2 * k] + 1j * coef[2 * k + 1]          # R of 1/(x - lam), see _basis
         u, sv, vh = np.linalg.svd(residue)
         phi = u[:, 0] * np.sqrt(sv[0])
+        # eigenvector [1, j] of the block for lam: C [1, j] = phi, the mode's shape
         blocks.append(np.array([[lam.real, lam.imag], [-lam.imag, lam.real]]))
         cols.append(np.column_stack([phi.real, phi.imag]))
     for j, r in enumerate(reals):
@@ -108,39 +128,61 @@ def _realize(pairs, reals, coef, s, h, w) -> Identified:
         u, sv, vh = np.linalg.svd(residue)
         blocks.append(np.array([[r]]))
         cols.append((u[:, 0] * np.sqrt(sv[0]))[:, None])
-    from scipy.linalg import block_diag
     a = block_diag(*blocks)
     c = np.hstack(cols)
-    n = a.shape[0]
-    # B and D: linear in H = C (sI - A)^-1 B + D, each row weighted
+    # H = C (xI - A)^-1 B + D is linear in (B, D) for a given C, and in (C, D) for a
+    # given B: alternate, so that the rank-one start of C does not limit the fit
     lam_a, v = np.linalg.eig(a)
-    cv, vinv = c @ v, np.linalg.inv(v)
-    phi = np.concatenate([((cv[None] / (s[:, None, None] - lam_a[None, None, :])) @ vinv),
-                          np.broadcast_to(np.eye(p), (len(s), p, p))], axis=2)
-    b, d = np.empty((n, m)), np.empty((p, m))
+    vinv = np.linalg.inv(v)
+    resolvent = 1 / (x[:, None] - lam_a[None, :])                       # (nf, n) in the modal basis
+    b, d = _fit_linear(c @ v, resolvent, vinv, h, w)
+    for _ in range(REALIZATION_SWEEPS):
+        # transposed, H^T = B^T V^-T diag(r) V^T C^T + D^T has the same form in C^T
+        ct, dt = _fit_linear((vinv @ b).T, resolvent, v.T, h.transpose(0, 2, 1), w.transpose(0, 2, 1))
+        c = ct.T
+        b, d = _fit_linear(c @ v, resolvent, vinv, h, w)
+    if sample_rate is None:
+        return Identified(a, b, c, d, np.zeros(0), 0.0)
+    return Identified(*zoh_continuous(a, b, c, d, sample_rate), np.zeros(0), 0.0, sample_rate, (a, b, c, d))
+
+
+def _fit_linear(left: np.ndarray, resolvent: np.ndarray, right: np.ndarray, h: np.ndarray, w: np.ndarray):
+    """Real X and D minimizing the weighted misfit of H_k = left diag(resolvent_k)
+    right X + D, input column by input column (X, D real)."""
+    nf, p, m = h.shape
+    n = right.shape[1]
+    phi = np.concatenate([(left[None] * resolvent[:, None, :]) @ right, np.broadcast_to(np.eye(p), (nf, p, p))],
+                         axis=2)
+    x, d = np.empty((n, m)), np.empty((p, m))
     for i in range(m):
         wk = w[:, :, i].reshape(-1)
         lhs = phi.reshape(-1, n + p) * wk[:, None]
         rhs = h[:, :, i].reshape(-1) * wk
-        x = np.linalg.lstsq(np.vstack([lhs.real, lhs.imag]), np.concatenate([rhs.real, rhs.imag]), rcond=None)[0]
-        b[:, i], d[:, i] = x[:n], x[n:]
-    return Identified(a, b, c, d, np.zeros(0), 0.0)
+        sol = np.linalg.lstsq(np.vstack([lhs.real, lhs.imag]), np.concatenate([rhs.real, rhs.imag]), rcond=None)[0]
+        x[:, i], d[:, i] = sol[:n], sol[n:]
+    return x, d
 
 
-def _modes_with_uncertainty(model: Identified, pairs, cov, npair) -> list[Mode]:
+def _modes_with_uncertainty(model: Identified, pairs, cov, npair, sample_rate: float | None) -> list[Mode]:
     out = []
     sig = {}
-    for k, lam in enumerate(pairs):
-        x, y = lam.real, lam.imag
+    continuous = pairs if sample_rate is None else np.log(pairs) * sample_rate
+    for k, lam in enumerate(continuous):
+        c2 = cov[np.ix_([k, npair + k], [k, npair + k])]
+        if sample_rate is not None:
+            # lam = fs log(mu): d lam = (fs / mu) d mu, a complex factor as a 2 x 2 real map
+            g = sample_rate / pairs[k]
+            jac = np.array([[g.real, -g.imag], [g.imag, g.real]])
+            c2 = jac @ c2 @ jac.T
+        xr, yi = lam.real, lam.imag
         r = abs(lam)
         # f = |lam| / 2 pi, zeta = -x / |lam|: gradients in (x, y)
-        gf = np.array([x, y]) / (2 * np.pi * r)
-        gz = np.array([-1 / r + x ** 2 / r ** 3, x * y / r ** 3])
-        c2 = cov[np.ix_([k, npair + k], [k, npair + k])]
+        gf = np.array([xr, yi]) / (2 * np.pi * r)
+        gz = np.array([-1 / r + xr ** 2 / r ** 3, xr * yi / r ** 3])
         sig[k] = (float(np.sqrt(max(gf @ c2 @ gf, 0))), float(np.sqrt(max(gz @ c2 @ gz, 0))))
     for mode in modal_parameters(model):
-        k = int(np.argmin([abs(abs(l) / (2 * np.pi) - mode.frequency_hz) for l in pairs])) if len(pairs) else None
-        if k is not None and abs(abs(pairs[k]) / (2 * np.pi) / mode.frequency_hz - 1) < 1e-9:
+        k = int(np.argmin([abs(abs(l) / (2 * np.pi) - mode.frequency_hz) for l in continuous])) if npair else None
+        if k is not None and abs(abs(continuous[k]) / (2 * np.pi) / mode.frequency_hz - 1) < 1e-6:
             mode = replace(mode, frequency_sigma_hz=sig[k][0], damping_sigma=sig[k][1])
         out.append(mode)
     return out

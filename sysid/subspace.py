@@ -26,6 +26,8 @@ import numpy as np
 import scipy.linalg
 from threadpoolctl import threadpool_limits
 
+from .errors import IdentificationError
+
 PHYSICAL_DAMPING = 0.2    # damping ratio below which a stable pole can be a mechanical mode
 
 
@@ -83,7 +85,7 @@ def identify(freqs_hz: np.ndarray, response: np.ndarray, order: int, *, block_ro
     h = np.asarray(response, dtype=complex)
     q = block_rows or default_block_rows(order, h.shape[1])
     if q * h.shape[1] <= order:
-        raise ValueError(f"block_rows = {q} with {h.shape[1]} outputs cannot hold {order} states (need q p > order)")
+        raise IdentificationError(f"block_rows = {q} with {h.shape[1]} outputs cannot hold {order} states (need q p > order)")
     _check_support(order, q, len(freqs_hz))
     return Projection.of(freqs_hz, h, q, uncertainty, sample_rate).model(order, stable=stable)
 
@@ -96,9 +98,9 @@ def _check_support(order: int, block_rows: int, frequencies: int) -> None:
     """The projection needs more frequencies (each a complex equation) than block
     rows; an order the data cannot support is refused before any work."""
     if order < 1:
-        raise ValueError(f"order {order}: a model needs at least one state")
+        raise IdentificationError(f"order {order}: a model needs at least one state")
     if block_rows >= frequencies:
-        raise ValueError(f"order {order} needs {block_rows} block rows, more than the data's {frequencies} "
+        raise IdentificationError(f"order {order} needs {block_rows} block rows, more than the data's {frequencies} "
                          "frequencies support (fewer states, or more frequencies)")
 
 
@@ -121,10 +123,10 @@ class Projection:
         w = 2 * np.pi * np.asarray(freqs_hz, dtype=float)
         nf, p, m = h.shape
         if q < 2:
-            raise ValueError("block_rows must be at least 2")
+            raise IdentificationError("block_rows must be at least 2")
         alpha = float(np.exp(np.mean(np.log(w[w > 0])))) if np.any(w > 0) else 1.0
         if sample_rate is not None and np.any(w >= np.pi * sample_rate):
-            raise ValueError(f"frequencies at or above Nyquist ({sample_rate / 2:g} Hz) for sampled data")
+            raise IdentificationError(f"frequencies at or above Nyquist ({sample_rate / 2:g} Hz) for sampled data")
         z = np.exp(1j * w / sample_rate) if sample_rate else (alpha + 1j * w) / (alpha - 1j * w)
         weight = _weights(h, uncertainty)                   # one scalar per frequency
         # Data matrices: frequency k contributes columns [z^i H_k] and [z^i I_m], i < q.
@@ -147,7 +149,7 @@ class Projection:
             a_d = _reflect_unstable(a_d)
         b_d, d_d = _fit_b_d(a_d, c_d, self.z, self.response, self.uncertainty)
         if self.sample_rate:
-            a, b, c, d = _zoh_continuous(a_d, b_d, c_d, d_d, self.sample_rate)
+            a, b, c, d = zoh_continuous(a_d, b_d, c_d, d_d, self.sample_rate)
             return Identified(a, b, c, d, self.singular_values, self.alpha, self.sample_rate,
                               (a_d, b_d, c_d, d_d))
         a, b, c, d = _to_continuous(a_d, b_d, c_d, d_d, self.alpha)
@@ -199,7 +201,7 @@ def _to_continuous(a_d, b_d, c_d, d_d, alpha):
     return (alpha * (a_d - np.eye(n)) @ inv, root * inv @ b_d, root * c_d @ inv, d_d - c_d @ inv @ b_d)
 
 
-def _zoh_continuous(a_d, b_d, c_d, d_d, fs):
+def zoh_continuous(a_d, b_d, c_d, d_d, fs):
     """The continuous model whose zero-order-hold sampling at fs is (A_d, B_d, C_d, D_d):
     A = fs logm(A_d), B = (A_d - I)^-1 A B_d (a real model when no pole of A_d is on the
     negative real axis, which a sampled physical mode below Nyquist never is)."""
@@ -304,7 +306,7 @@ def stabilization(freqs_hz, response, orders, *, uncertainty=None, frequency_tol
                   damping_tolerance=0.5, mac_threshold=0.9, presence=0.5,
                   sample_rate: float | None = None) -> Stabilization:
     """Identify at each order and cluster the poles: a pole is physical when it is
-    stable (positive damping below :data:`PHYSICAL_DAMPING`), recurs within ``frequency_tolerance`` (and
+    in the data's band, stable (positive damping below :data:`PHYSICAL_DAMPING`), recurs within ``frequency_tolerance`` (and
     its damping within ``damping_tolerance``, relative: damping estimates move more
     than frequencies) with a shape of MAC above ``mac_threshold`` in at least
     ``presence`` of the orders; the spurious poles every order also produces do not.
@@ -319,6 +321,7 @@ def stabilization(freqs_hz, response, orders, *, uncertainty=None, frequency_tol
 def _stabilization(freqs_hz, response, orders, uncertainty, frequency_tolerance, damping_tolerance,
                    mac_threshold, presence, sample_rate) -> Stabilization:
     h = np.asarray(response, dtype=complex)
+    band = (float(np.min(freqs_hz)), float(np.max(freqs_hz)))      # a pole outside it is not physical
     q = default_block_rows(max(orders), h.shape[1])
     _check_support(max(orders), q, len(freqs_hz))
     projection = Projection.of(freqs_hz, h, q, uncertainty, sample_rate)
@@ -340,6 +343,7 @@ def _stabilization(freqs_hz, response, orders, uncertainty, frequency_tolerance,
     for cluster in clusters:
         seen = tuple(n for n, _ in cluster)
         last = cluster[-1][1]
-        physical = (len(seen) >= presence * len(orders) and 0 < last.damping_ratio < PHYSICAL_DAMPING)
+        physical = (len(seen) >= presence * len(orders) and 0 < last.damping_ratio < PHYSICAL_DAMPING
+                    and band[0] <= last.frequency_hz <= band[1])
         out.append(StablePole(last.frequency_hz, last.damping_ratio, seen, physical))
     return Stabilization(orders, poles, models, sorted(out, key=lambda c: c.frequency_hz))

@@ -8,7 +8,7 @@ import sys
 
 import numpy as np
 
-from ..errors import ModelError, WorkbenchError
+from ..errors import ModelError, WorkbenchError, user_errors
 from ..model.modelfile import builtin_names, load_model
 from ..physics.mechanics import linearize
 from ..system.signals import build
@@ -474,7 +474,7 @@ def main(argv: list[str] | None = None) -> int:
     try:
         _preflight(args)
         return args.run(args)
-    except (WorkbenchError, FileExistsError, ValueError) as exc:      # synthesis errors are ValueErrors too
+    except user_errors() as exc:
         if args.debug:
             raise
         print(f"idwb: {exc}", file=sys.stderr)

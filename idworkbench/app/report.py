@@ -20,6 +20,8 @@ from typing import Sequence
 
 import numpy as np
 
+from ..errors import WorkbenchError
+
 STYLE = """
 body { font-family: sans-serif; max-width: 1000px; margin: 2em auto; color: #222; line-height: 1.4; }
 h1 { border-bottom: 2px solid #444; } h2 { border-bottom: 1px solid #aaa; margin-top: 2em; }
@@ -227,7 +229,7 @@ def standard_report(kind: str, model_name: str | None, *, data: str | None = Non
     from ..analysis.observability import reachability
     from ..system.signals import build
     if kind not in KINDS:
-        raise ValueError(f"unknown report kind {kind!r} (expected {', '.join(KINDS)})")
+        raise WorkbenchError(f"unknown report kind {kind!r} (expected {', '.join(KINDS)})")
     report = Report(f"{model_name or data}: {kind}")
     model = load_model(model_name) if model_name else None
     system = build(model) if model is not None else None

@@ -14,6 +14,7 @@ from typing import Iterable
 import control
 import numpy as np
 
+from ..errors import WorkbenchError
 from ..model.elements import Loop
 from ..model.filters import Filter, complementary_pair
 from ..system.signals import System
@@ -90,7 +91,7 @@ def velocity_damping(system: System, sensor: str, drive: str, unity_gain_hz: flo
         if m.stable and (best is None or m.phase_margin_deg > best.margins.phase_margin_deg):
             best = LoopDesign(Loop(sensor, drive, gain, shape), m)
     if best is None:
-        raise ValueError(f"no damping gain for {sensor} -> {drive} at {unity_gain_hz} Hz gives a "
+        raise WorkbenchError(f"no damping gain for {sensor} -> {drive} at {unity_gain_hz} Hz gives a "
                          "stable loop (try another unity-gain frequency or roll-off)")
     return best
 

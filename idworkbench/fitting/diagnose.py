@@ -269,7 +269,7 @@ def _executor(executor) -> tuple[Executor | None, Callable[[], None]]:
         from distributed import Client      # dask.distributed: work that outgrows one machine
         client = Client(executor)
         return client.get_executor(), client.close
-    raise ValueError(f"executor {executor!r}: expected 'local', None, 'tcp://host:port' or an Executor")
+    raise WorkbenchError(f"executor {executor!r}: expected 'local', None, 'tcp://host:port' or an Executor")
 
 
 def _one_blas_thread() -> None:

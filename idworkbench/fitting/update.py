@@ -17,6 +17,7 @@ import numpy as np
 
 from sysid.subspace import Mode
 
+from ..errors import WorkbenchError
 from ..model.model import Model
 from ..physics.assembly import freeze_design
 from ..system.signals import build
@@ -63,7 +64,7 @@ def update_parameters(model: Model, identified: Sequence[Mode], outputs: Sequenc
     pairs = [p for p in pair_modes(system, identified, outputs, band_hz=band_hz, closed=closed)
              if p.identified_hz is not None]
     if not pairs:
-        raise ValueError("no physical mode pairs with an identified one: nothing to update from")
+        raise WorkbenchError("no physical mode pairs with an identified one: nothing to update from")
     target = np.log([p.identified_hz for p in pairs])
     keys = [p.model_hz for p in pairs]
     nominal = np.array([float(base.get(a)) for a in addresses])

@@ -18,6 +18,8 @@ from dataclasses import dataclass, field
 import control
 import numpy as np
 
+from ..errors import ModelError
+
 TWO_PI = 2 * np.pi
 
 
@@ -73,7 +75,7 @@ class Filter:
         """(A, B, C, D) of :meth:`statespace`, without building a python-control object
         (models are rebuilt hundreds of times in a fit)."""
         if self.relative_degree < 0:
-            raise ValueError(f"filter {self} is improper (more zeros than poles)")
+            raise ModelError(f"filter {self} is improper (more zeros than poles)")
         num, den = self.polynomials()
         return _canonical(num, den)
 
@@ -117,14 +119,14 @@ def _cancel(zeros: tuple, poles: tuple) -> tuple[tuple, tuple]:
 
 def _real_factor(f: float) -> np.ndarray:
     if f < 0:
-        raise ValueError(f"root frequency {f} Hz is negative; use a positive frequency for a "
+        raise ModelError(f"root frequency {f} Hz is negative; use a positive frequency for a "
                          "left-half-plane root")
     return np.array([1 / TWO_PI, 0.0]) if f == 0 else np.array([1 / (TWO_PI * f), 1.0])
 
 
 def _resonant_factor(f: float, q: float) -> np.ndarray:
     if not (f > 0 and q > 0):
-        raise ValueError(f"resonance (f={f} Hz, Q={q}) needs f > 0 and Q > 0")
+        raise ModelError(f"resonance (f={f} Hz, Q={q}) needs f > 0 and Q > 0")
     w = TWO_PI * f
     return np.array([1 / w ** 2, 1 / (w * q), 1.0])
 
@@ -159,7 +161,7 @@ def complementary_pair(crossover_hz: float, order: int = 2) -> tuple[control.Sta
     above the crossover, and H = 1 - L starts as s^k (k = ``order``).
     Used to blend a low-frequency position sensor with a high-frequency inertial one."""
     if order < 1:
-        raise ValueError("blend order must be at least 1")
+        raise ModelError("blend order must be at least 1")
     w = TWO_PI * crossover_hz
     n = 2 * order - 1
     full = np.poly1d([1 / w, 1.0]) ** n                      # (1 + s/w)^n
