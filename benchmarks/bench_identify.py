@@ -1,5 +1,5 @@
 """Identification speed: a 28 x 2 FRF at 1000 frequencies at order 40 (goal: under 2 s),
-and a full stabilization diagram from order 10 to 60.
+its refinement (goal: under 30 s), and a full stabilization diagram from order 10 to 60.
 
 The data are the DaISy steel subframe's (shared/data/daisy), H1-estimated at 0.5 Hz
 resolution over 10-510 Hz (1000 lines); without shared/ a synthetic 28 x 2 structure of
@@ -13,6 +13,7 @@ from pathlib import Path
 
 import numpy as np
 
+from sysid.refine import refine
 from sysid.subspace import identify, stabilization
 
 DAISY = Path(__file__).resolve().parents[2] / "shared" / "data" / "daisy" / "flexible_structure_dat.mat"
@@ -44,6 +45,12 @@ def main() -> None:
     one = time.perf_counter() - start
     error = np.linalg.norm(model.response(f) - h) / np.linalg.norm(h)
     print(f"  order 40                   : {one:6.2f} s (goal 2 s), relative FRF error {error:.3f}")
+    start = time.perf_counter()
+    refined = refine(model, f, h, sigma)
+    took = time.perf_counter() - start
+    error = np.linalg.norm(refined.model.response(f) - h) / np.linalg.norm(h)
+    print(f"  refined                    : {took:6.2f} s (goal 30 s), relative FRF error {error:.3f}"
+          + ("" if refined.improved else f" ({refined.note})"))
     start = time.perf_counter()
     stab = stabilization(f, h, range(10, 61), uncertainty=sigma)
     full = time.perf_counter() - start

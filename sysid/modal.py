@@ -4,13 +4,15 @@ Identification at one order (:func:`sysid.subspace.identify`) or over a range of
 orders (:func:`sysid.subspace.stabilization`), optionally refined
 (:func:`sysid.refine.refine`), and each mode told physical or spurious:
 
-- over a range of orders, a mode is physical when it is the very pole a recurring
-  cluster of the stabilization diagram ended on at the highest order;
-- at a single order recurrence cannot be seen, so the test is the one part of the
-  diagram's that one order allows: stable and lightly damped
-  (:data:`sysid.subspace.PHYSICAL_DAMPING`);
-- either way, a pole outside the band of the data is not physical: the data cannot
-  tell it from a term that fits the band's edges.
+- a mode is physical when it is the very pole a recurring cluster of the
+  stabilization diagram ended on at the highest order (in the band, stable, lightly
+  damped, recurring with a consistent shape: :func:`sysid.subspace.stabilization`);
+- one order alone cannot show recurrence, so the modes of a single-order model are
+  classified by the same diagram over that order and :data:`NEIGHBOURS` orders above it
+  in steps of 2 (below it, the modes that need every state are missing): a mode is
+  physical when it lies within 1 % of a physical cluster that the order itself joined;
+- a refined mode is physical when the unrefined mode it came from (within 1 % in
+  frequency) was.
 """
 
 from __future__ import annotations
@@ -21,9 +23,10 @@ import numpy as np
 
 from .errors import IdentificationError
 from .refine import refine as refine_model
-from .subspace import PHYSICAL_DAMPING, Identified, Mode, Stabilization, identify, modal_parameters, stabilization
+from .subspace import Identified, Mode, Stabilization, identify, modal_parameters, stabilization
 
 DEFAULT_ORDER = 20
+NEIGHBOURS = 2          # orders above a single one that classify its modes (steps of 2)
 
 
 @dataclass(frozen=True)
@@ -67,8 +70,19 @@ def _finite(x: float) -> float | None:
     return float(x) if np.isfinite(x) else None
 
 
-def _lightly_damped(mode: Mode, band: tuple[float, float]) -> bool:
-    return bool(0 < mode.damping_ratio < PHYSICAL_DAMPING and band[0] <= mode.frequency_hz <= band[1])
+def _recurring(modes, stab: Stabilization, order: int, tolerance: float) -> list[bool]:
+    """Modes of the model of ``order`` that belong to a physical cluster it joined."""
+    seen = [c.frequency_hz for c in stab.physical() if order in c.orders]
+    return [any(abs(m.frequency_hz / e - 1) < tolerance for e in seen) for m in modes]
+
+
+def _inherited(modes, before, physical_before) -> list[bool]:
+    """A refined mode is physical when the unrefined one it came from was."""
+    out = []
+    for m in modes:
+        near = [ok for b, ok in zip(before, physical_before) if abs(m.frequency_hz / b.frequency_hz - 1) < 0.01]
+        out.append(bool(near) and any(near))
+    return out
 
 
 def identify_modes(freqs_hz: np.ndarray, response: np.ndarray, uncertainty: np.ndarray | None = None, *,
@@ -89,28 +103,27 @@ def identify_modes(freqs_hz: np.ndarray, response: np.ndarray, uncertainty: np.n
         measured &= np.all(np.isfinite(uncertainty), axis=(1, 2))
     f, h = f[measured], h[measured]
     sigma = None if uncertainty is None else np.asarray(uncertainty, dtype=float)[measured]
-    band = (float(f.min()), float(f.max()))
-    stab = None
-    if orders is not None:
+    explicit = orders is not None
+    if explicit:
         stab = stabilization(f, h, orders, uncertainty=sigma, sample_rate=sample_rate)
         chosen = stab.orders[-1]
         model = stab.model(chosen)
-        ends = [c.frequency_hz for c in stab.physical() if c.orders[-1] == chosen]
         modes = modal_parameters(model)
-        physical = [any(abs(m.frequency_hz / e - 1) < 1e-12 for e in ends) and band[0] <= m.frequency_hz <= band[1]
-                    for m in modes]
+        physical = _recurring(modes, stab, chosen, 1e-12)          # the very pole the cluster ended on
     else:
-        chosen = order if order is not None else DEFAULT_ORDER
+        chosen = order or DEFAULT_ORDER
         model = identify(f, h, chosen, uncertainty=sigma, sample_rate=sample_rate)
         modes = modal_parameters(model)
-        physical = [_lightly_damped(m, band) for m in modes]
+        around = stabilization(f, h, range(chosen, chosen + 2 * NEIGHBOURS + 1, 2), uncertainty=sigma,
+                               sample_rate=sample_rate)
+        physical = _recurring(modes, around, chosen, 0.01)
     note = ""
     if refine:
         refined = refine_model(model, f, h, sigma)
         note = refined.note
         if refined.improved:
+            physical = _inherited(refined.modes, modes, physical)
             model, modes = refined.model, refined.modes
-            physical = [_lightly_damped(m, band) for m in modes]
     error = float(np.linalg.norm(model.response(f) - h) / np.linalg.norm(h))
-    return ModalIdentification(model, chosen, tuple(modes), tuple(physical), error, h.size, stab,
-                               refine and refined.improved, note)
+    return ModalIdentification(model, chosen, tuple(modes), tuple(physical), error, h.size,
+                               stab if explicit else None, refine and refined.improved, note)

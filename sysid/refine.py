@@ -55,9 +55,10 @@ def _basis(x: np.ndarray, pairs: np.ndarray, reals: np.ndarray) -> np.ndarray:
     return np.stack(cols, axis=1)
 
 
-def _solve_linear(phi: np.ndarray, h: np.ndarray, w: np.ndarray):
+def _solve_linear(phi: np.ndarray, h: np.ndarray, w: np.ndarray, with_q: bool = False):
     """Per channel, all at once: coefficients minimizing |w (phi c - h)|, and the
-    weighted residual (a batched QR: one Python loop less per function evaluation)."""
+    weighted residual (a batched QR: one Python loop less per function evaluation);
+    with ``with_q`` also the per-channel orthonormal bases of the weighted columns."""
     nf, p, m = h.shape
     a = phi[None, :, :] * w.reshape(nf, p * m).T[:, :, None]                      # (pm, nf, k)
     y = (h * w).reshape(nf, p * m).T                                              # (pm, nf)
@@ -66,7 +67,30 @@ def _solve_linear(phi: np.ndarray, h: np.ndarray, w: np.ndarray):
     q, r = np.linalg.qr(a_real)
     coef = np.linalg.solve(r, np.einsum("cnk,cn->ck", q, y_real)[..., None])[..., 0]   # (pm, k)
     res = np.einsum("cnk,ck->cn", a, coef) - y
-    return coef.T.reshape(-1, p, m), res.T.reshape(nf, p, m)
+    out = coef.T.reshape(-1, p, m), res.T.reshape(nf, p, m)
+    return out + (q, coef) if with_q else out
+
+
+def _jacobian(x: np.ndarray, pairs: np.ndarray, reals: np.ndarray, q: np.ndarray, coef: np.ndarray,
+              w: np.ndarray) -> np.ndarray:
+    """Kaufman's variable-projection Jacobian: d r / d theta = P_perp (d Phi / d theta) c,
+    one projection for all parameters (a finite-difference Jacobian costs one full
+    solve per parameter). theta = (Re pairs, Im pairs, real poles); the rows are
+    ordered as the residual's: real parts of (f, output, input), then imaginary."""
+    npair = len(pairs)
+    pm = coef.shape[0]
+    nf = len(x)
+    a, b = 1 / (x[:, None] - pairs[None]), 1 / (x[:, None] - np.conj(pairs)[None])
+    plus, minus = (a ** 2 + b ** 2)[None], (a ** 2 - b ** 2)[None]               # d a / d lam = a^2
+    c1, c2 = coef[:, 0:2 * npair:2][:, None, :], coef[:, 1:2 * npair:2][:, None, :]
+    d_re = plus * c1 + 1j * minus * c2                   # d (Phi c) / d Re(lam)
+    d_im = 1j * minus * c1 - plus * c2                   # d (Phi c) / d Im(lam)
+    d_real = (1 / (x[:, None] - reals[None])) ** 2 * coef[:, None, 2 * npair:2 * npair + len(reals)]
+    d = np.concatenate([d_re, d_im, d_real], axis=2) * w.reshape(nf, pm).T[:, :, None]       # (pm, nf, P)
+    stacked = np.concatenate([d.real, d.imag], axis=1)                                       # (pm, 2nf, P)
+    projected = stacked - q @ (np.swapaxes(q, 1, 2) @ stacked)
+    return np.concatenate([projected[:, :nf].transpose(1, 0, 2).reshape(nf * pm, -1),
+                           projected[:, nf:].transpose(1, 0, 2).reshape(nf * pm, -1)])
 
 
 def refine(model: Identified, freqs_hz: np.ndarray, response: np.ndarray,
@@ -91,8 +115,13 @@ def refine(model: Identified, freqs_hz: np.ndarray, response: np.ndarray,
         _, res = _solve_linear(_basis(x, pr, rr), h, w)
         return np.concatenate([res.real.ravel(), res.imag.ravel()])
 
+    def jacobian(theta):
+        pr, rr = unpack(theta)
+        _, _, q, coef = _solve_linear(_basis(x, pr, rr), h, w, with_q=True)
+        return _jacobian(x, pr, rr, q, coef, w)
+
     theta0 = np.concatenate([pairs.real, pairs.imag, reals])
-    fit = least_squares(residual, theta0, method="lm", max_nfev=max_iterations * (len(theta0) + 1),
+    fit = least_squares(residual, theta0, jac=jacobian, method="lm", max_nfev=max_iterations,
                         x_scale=np.abs(theta0) + 1e-12)
     dof = max(len(fit.fun) - len(theta0) - h.shape[1] * h.shape[2] * (2 * npair + len(reals) + 1), 1)
     cov = np.linalg.pinv(fit.jac.T @ fit.jac) * float(fit.fun @ fit.fun) / dof

@@ -93,6 +93,23 @@ def test_daisy_steel_subframe_modes_stay_put(shared):
     assert error < 0.8          # reported; the nonlinear refinement of issue 5 is not written yet
 
 
+def test_daisy_subframe_refined_without_poles_outside_its_band(shared):
+    """The refinement on the real subframe lowers the FRF error of the order-40 model
+    (0.625 -> 0.488) and calls no pole outside the 10-500 Hz data physical."""
+    import scipy.io
+    from idworkbench.data.measurement import h1_estimate
+    from sysid.modal import identify_modes
+    x = scipy.io.loadmat(shared / "data" / "daisy" / "flexible_structure_dat.mat")["flexible_structure_dat"]
+    data = h1_estimate(x[None, :, :2], x[None, :, 2:], 1024.0, nperseg=1024, input_names=["u1", "u2"],
+                       output_names=[f"a{i}" for i in range(28)]).select(band_hz=(10, 500))
+    plain = identify_modes(data.frequency_hz, data.response, data.uncertainty, order=40)
+    refined = identify_modes(data.frequency_hz, data.response, data.uncertainty, order=40, refine=True)
+    assert refined.refined and refined.frf_relative_error < 0.85 * plain.frf_relative_error
+    physical = [m.frequency_hz for m, ok in zip(refined.modes, refined.physical) if ok]
+    assert len(physical) >= 10 and all(10 <= f <= 500 for f in physical)
+    assert any(m.frequency_hz > 500 for m in refined.modes)          # there are poles outside, not physical
+
+
 def test_identified_modes_pair_with_the_physical_model():
     """The Stanford platform 'measured' with noise by the simulator (loops closed, so
     the modes are well damped and resolved): the identified modes pair with the
@@ -270,8 +287,11 @@ def test_cli_identify_refine_reports_uncertainties(tmp_path, capsys):
     assert main(["identify", str(path), "--order", "12", "--refine", "--json"]) == 0
     out = json.loads(capsys.readouterr().out)
     physical = [m for m in out["modes"] if m["physical"]]
-    # the platform's suspension modes, open loop (the x-y pair, 3 mHz apart, may merge)
-    assert len(physical) >= 5
+    # the platform's suspension modes, open loop (its two near-degenerate pairs, 3 and
+    # 16 mHz apart, may each merge into one); the spare states are not called physical
+    truth = system.modes(closed=False).frequency_hz
+    assert len(physical) >= 4
+    assert all(np.min(np.abs(truth / m["frequency_hz"] - 1)) < 0.01 for m in physical)
     assert all(m["frequency_sigma_hz"] is not None and 0 < m["frequency_sigma_hz"] < 0.05 * m["frequency_hz"]
                for m in physical)
 
