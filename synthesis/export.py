@@ -278,13 +278,15 @@ def export_controller(k: Controller, format: str, path: str | Path, *, sample_ra
     worst magnitude and phase error of the discrete filters."""
     if format not in FORMATS:
         raise SynthesisError(f"unknown export format {format!r}; formats: {', '.join(FORMATS)}")
+    warning = ({"warning": f"the controller itself has {k.unstable_poles} unstable pole(s): it diverges whenever "
+                           "a loop is opened or saturates"} if k.unstable_poles else {})
     if format == "foton":
         filters = discretize(k, sample_rate)
         write_foton(filters, path, prefix=prefix)
         return {"format": "foton", "file": str(path), "elements": len(filters),
                 "max_magnitude_error": max(f.max_magnitude_error for f in filters),
-                "max_phase_error_deg": max(f.max_phase_error_deg for f in filters)}
+                "max_phase_error_deg": max(f.max_phase_error_deg for f in filters), **warning}
     if Path(path).suffix != f".{format}":
         raise SynthesisError(f"{path}: the {format} export writes a .{format} file")
     write_controller(k, path, sample_rate=sample_rate, summary=summary)
-    return {"format": format, "file": str(path)}
+    return {"format": format, "file": str(path), **warning}

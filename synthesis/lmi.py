@@ -79,15 +79,29 @@ class Design:
         return all(v.stable for v in self.verification)
 
     def to_dict(self) -> dict:
-        return {"objective": self.objective, "method": self.method,
-                "gamma_bound": self.gamma_bound, "gamma_optimal": self.gamma_optimal,
-                "gamma_achieved": self.gamma_achieved, "stable": self.stable,
-                "controller_order": self.controller.order, "solve_time_s": self.solve_time_s,
-                "h2_achieved": max(v.h2 for v in self.verification),
-                "hinf_achieved": max(v.hinf for v in self.verification), "notes": self.notes}
+        """Strict JSON: a norm that is infinite is null, with the reason beside it."""
+        h2 = max(v.h2 for v in self.verification)
+        hinf = max(v.hinf for v in self.verification)
+        out = {"objective": self.objective, "method": self.method,
+               "gamma_bound": self.gamma_bound, "gamma_optimal": self.gamma_optimal,
+               "gamma_achieved": self.gamma_achieved if np.isfinite(self.gamma_achieved) else None,
+               "stable": self.stable, "controller_order": self.controller.order,
+               "controller_unstable_poles": self.controller.unstable_poles, "solve_time_s": self.solve_time_s,
+               "h2_achieved": h2 if np.isfinite(h2) else None,
+               "hinf_achieved": hinf if np.isfinite(hinf) else None, "notes": self.notes}
+        if not np.isfinite(h2):
+            out["h2_achieved_reason"] = ("the closed loop is unstable" if not self.stable else
+                                         "infinite: the closed loop feeds disturbances through to the performance "
+                                         "outputs directly (D of w -> z is not zero)")
+        if not np.isfinite(hinf):
+            out["hinf_achieved_reason"] = "the closed loop is unstable"
+        return out
 
     def __str__(self) -> str:
-        lines = [f"{self.objective} design ({self.method}), controller order {self.controller.order}",
+        unstable = self.controller.unstable_poles
+        lines = [f"{self.objective} design ({self.method}), controller order {self.controller.order}"
+                 + (f", the controller itself has {unstable} unstable pole(s)" if unstable else
+                    ", the controller itself is stable"),
                  f"  LMI optimum {self.gamma_optimal:.6g}, certified bound {self.gamma_bound:.6g}, "
                  f"achieved {self.gamma_achieved:.6g}, solved in {self.solve_time_s:.2f} s"]
         lines += [f"  plant {i}: {v}" for i, v in enumerate(self.verification)]

@@ -38,6 +38,12 @@ class Controller:
     def order(self) -> int:
         return self.A.shape[0]
 
+    @property
+    def unstable_poles(self) -> int:
+        """Poles of the controller alone with Re >= 0: it runs open loop whenever a loop
+        is switched off or saturates, so a real-time system wants none."""
+        return int(np.sum(np.linalg.eigvals(self.A).real >= 0)) if self.order else 0
+
     def statespace(self):
         import control
         return control.ss(self.A, self.B, self.C, self.D, inputs=list(self.inputs) or None,

@@ -4,6 +4,7 @@ verification, assumptions, reduction, export and the command line."""
 from __future__ import annotations
 
 import json
+from pathlib import Path
 import warnings
 
 import control
@@ -369,13 +370,38 @@ def test_spec_errors_name_file_and_key(tmp_path):
         read_spec(f).plant(iw.build(iw.load_model("quad2005_damped")))
 
 
+def strict_json(text: str):
+    """JSON as a strict parser reads it: NaN and Infinity are errors."""
+    def refuse(name):
+        raise ValueError(f"not JSON: {name}")
+    return json.loads(text, parse_constant=refuse)
+
+
+def test_controller_stability_is_reported_and_json_is_strict(quad_design):
+    """The quad's L/P controller has unstable poles of its own: said in the design,
+    in its JSON, and on export; and an infinite H2 norm is null with its reason."""
+    _, _, d = quad_design
+    unstable = int(np.sum(np.linalg.eigvals(d.controller.A).real >= 0))
+    record = d.to_dict()
+    assert record["controller_unstable_poles"] == unstable == d.controller.unstable_poles
+    assert (f"{unstable} unstable pole" in str(d)) if unstable else ("the controller itself is stable" in str(d))
+    strict_json(json.dumps(record))
+    if record["h2_achieved"] is None:
+        assert "h2_achieved_reason" in record
+    from synthesis.export import export_controller
+    import tempfile
+    with tempfile.TemporaryDirectory() as tmp:
+        exported = export_controller(d.controller, "json", Path(tmp) / "k.json")
+    assert ("warning" in exported) == (unstable > 0)
+
+
 def test_cli_synthesize_json_and_export(tmp_path, capsys, shared):
     out = tmp_path / "ac4.txt"
     code = main(["synthesize", str(shared / "data" / "compleib" / "AC4.npz"), "--json",
                  "--export", "foton", "--out", str(out)])
-    result = json.loads(capsys.readouterr().out)
+    result = strict_json(capsys.readouterr().out)
     assert code == 0
-    for key in ("gamma_bound", "gamma_achieved", "stable", "solve_time_s"):
+    for key in ("gamma_bound", "gamma_achieved", "stable", "solve_time_s", "controller_unstable_poles"):
         assert key in result
     assert result["stable"] and result["gamma_achieved"] == pytest.approx(0.5573, rel=0.005)
     assert out.exists() and result["export"]["max_magnitude_error"] < 0.01

@@ -14,12 +14,28 @@ from ..physics.mechanics import linearize
 from ..system.signals import build
 
 
+def _print_json(record) -> None:
+    """Strict JSON (no NaN or Infinity, which strict parsers reject): null instead."""
+    def plain(x):
+        if isinstance(x, dict):
+            return {k: plain(v) for k, v in x.items()}
+        if isinstance(x, (list, tuple)):
+            return [plain(v) for v in x]
+        if isinstance(x, (float, np.floating)):
+            return float(x) if np.isfinite(x) else None
+        if isinstance(x, np.integer):
+            return int(x)
+        if isinstance(x, np.bool_):
+            return bool(x)
+        return x
+    print(json.dumps(plain(record), indent=1, allow_nan=False))
+
+
 def _model_report(args) -> int:
     mech = linearize(load_model(args.model))
     eq = mech.equilibrium
     if args.json:
-        print(json.dumps({"model": mech.model.name, "equilibrium": eq.to_dict(), **mech.modes().to_dict()},
-                         indent=2))
+        _print_json({"model": mech.model.name, "equilibrium": eq.to_dict(), **mech.modes().to_dict()})
     else:
         print(mech.model.summary())
         print(eq)
@@ -81,11 +97,10 @@ def _transfer(args) -> int:
         bode(freqs, [h], [f"{args.input} -> {args.output}"], unit=unit,
              title=f"{system.model.name}: {loops}", path=args.plot)
     if args.json:
-        print(json.dumps({"model": system.model.name, "input": args.input, "output": args.output,
-                          "unit": unit, "closed_loop": closed, "opened": args.open or [],
-                          "frequency_hz": freqs.tolist(), "real": h.real.tolist(), "imag": h.imag.tolist(),
-                          "magnitude": np.abs(h).tolist(), "phase_deg": np.degrees(np.angle(h)).tolist()},
-                         indent=1))
+        _print_json({"model": system.model.name, "input": args.input, "output": args.output,
+                     "unit": unit, "closed_loop": closed, "opened": args.open or [],
+                     "frequency_hz": freqs.tolist(), "real": h.real.tolist(), "imag": h.imag.tolist(),
+                     "magnitude": np.abs(h).tolist(), "phase_deg": np.degrees(np.angle(h)).tolist()})
     else:
         print(f"{system.model.name}: {args.input} -> {args.output} [{unit}], {loops}")
         print(f"{'frequency (Hz)':>15} {'magnitude':>13} {'phase (deg)':>12}")
@@ -155,7 +170,7 @@ def _compare(args) -> int:
     result = compare(system, _load_data(args), closed=args.closed)
     plots = result.plots(args.plots) if args.plots else []
     if args.json:
-        print(json.dumps({**result.to_dict(), "plots": [str(p) for p in plots]}, indent=1))
+        _print_json({**result.to_dict(), "plots": [str(p) for p in plots]})
     else:
         print(result)
         for p in plots:
@@ -183,7 +198,7 @@ def _diagnose(args) -> int:
     result = diagnose(load_model(args.model), _load_data(args), refit=args.refit, closed=args.closed,
                       executor=executor, progress=_progress("ranking candidates"))
     if args.json:
-        print(json.dumps(result.to_dict(), indent=1, default=float))
+        _print_json(result.to_dict())
     else:
         print(result)
     return 0
@@ -201,8 +216,7 @@ def _fit(args) -> int:
     save_model(fitted, out)
     step = fitted.history[-1]
     if args.json:
-        print(json.dumps({"out": str(out), "step": step, "effects": [c.to_dict() for c in candidates]},
-                         indent=1, default=float))
+        _print_json({"out": str(out), "step": step, "effects": [c.to_dict() for c in candidates]})
     else:
         for c in candidates:
             print(c.describe())
@@ -228,7 +242,7 @@ def _identify(args) -> int:
         from pathlib import Path
         result.plot(Path(args.plots) / "stabilization.png")
     if args.json:
-        print(json.dumps({**result.to_dict(), "inputs": data.inputs, "outputs": data.outputs}, indent=1))
+        _print_json({**result.to_dict(), "inputs": data.inputs, "outputs": data.outputs})
     else:
         print(result)
     return 0
@@ -254,11 +268,13 @@ def _synthesize(args) -> int:
         summary["export"] = export_controller(result.design.controller, args.export, args.out, sample_rate=args.fs,
                                               prefix=args.prefix, summary=summary)
     if args.json:
-        print(json.dumps(summary, indent=1))
+        _print_json(summary)
     else:
         print(result)
         if args.export:
             print(f"exported: {summary['export']}")
+    if args.export and "warning" in summary["export"]:
+        print(f"idwb: warning: {summary['export']['warning']}", file=sys.stderr)
     return 0 if result.succeeded else 1
 
 
@@ -276,7 +292,7 @@ def _budget(args) -> int:
     if args.plot:
         budget.plot(args.plot, title=f"{model.name}: noise budget at {budget.target}")
     if args.json:
-        print(json.dumps(budget.to_dict(), indent=1))
+        _print_json(budget.to_dict())
     else:
         print(budget)
     return 0
@@ -285,7 +301,7 @@ def _budget(args) -> int:
 def _observability(args) -> int:
     from ..analysis.observability import reachability
     result = reachability(build(load_model(args.model)))
-    print(json.dumps(result.to_dict(), indent=1) if args.json else result)
+    _print_json(result.to_dict()) if args.json else print(result)
     return 0
 
 
