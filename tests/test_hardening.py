@@ -141,3 +141,39 @@ def test_equilibrium_that_cannot_be_resolved_is_refused():
     stiff = model.with_values({"model.gravity": 1e-12}, recut=True)
     with pytest.raises(iw.EquilibriumError, match="cannot be resolved"):
         solve_equilibrium(assemble(stiff))
+
+
+def test_bad_measurement_files_are_located(tmp_path, capsys):
+    import h5py
+    bad = tmp_path / "no_response.h5"
+    with h5py.File(bad, "w") as h5:
+        h5.attrs["format"] = "idworkbench.TransferData/1"
+        h5["frequency_hz"] = [1.0, 2.0]
+    with pytest.raises(iw.WorkbenchError, match="no_response.h5: lacks response, uncertainty"):
+        iw.TransferData.load(bad)
+    (tmp_path / "empty.mat").write_bytes(b"")
+    with pytest.raises(iw.WorkbenchError, match="empty.mat: cannot read it as a MATLAB file"):
+        iw.TransferData.load(tmp_path / "empty.mat")
+    with pytest.raises(iw.WorkbenchError, match="is a folder"):
+        iw.TransferData.load(tmp_path)
+    with pytest.raises(iw.WorkbenchError, match="frequency point 2 of 2 is inf Hz"):
+        iw.TransferData(np.array([1.0, np.inf]), np.ones((2, 1, 1), complex), ["geo_v1"], ["vc_v1"],
+                        np.full((2, 1, 1), 0.01))
+
+
+def test_infinite_mass_is_located(tmp_path):
+    path = tmp_path / "m.toml"
+    path.write_text('[model]\nextends = "quad2005"\n[parameters]\nm_tst = inf\n')
+    with pytest.raises(iw.ModelError, match=r"m.toml:4 at 'parameters.m_tst': inf is not finite"):
+        iw.load_model(path)
+
+
+def test_unreachable_unstable_states_are_named_by_their_eigenvalues():
+    from synthesis.design import synthesize
+    from synthesis.errors import SynthesisError
+    from synthesis.plant import GeneralizedPlant
+    z = np.zeros((1, 1))
+    # an unstable state that nothing reaches or sees: its own part, nothing to design
+    plant = GeneralizedPlant(np.array([[2.0]]), z, z, z, z, np.eye(1), z, z, z, name="lone")
+    with pytest.raises(SynthesisError, match=r"(unstable modes not reachable from u: 2|eigenvalues 2)"):
+        synthesize(plant)

@@ -221,17 +221,24 @@ def test_agrees_with_an_independent_time_domain_subspace_method():
     assert match(ours, truth) < 3e-3 and match(ours, theirs) < 3e-3
 
 
-def test_sampled_data_are_identified_exactly():
-    """A zero-order-hold sampled system's FRF, identified on z = exp(j w T): poles and
-    response to 1e-8, and the continuous model is the one whose sampling gives them
-    (the bilinear map, which assumes a continuous H(j w), is off by 1.6e-3 here)."""
+def sampled_structure():
+    """A 3-mode, 2 x 2 structure sampled at 256 Hz through a zero-order hold: its
+    continuous A, the sample rate, and its exact FRF on z = exp(j w T) at 400 lines."""
     import scipy.signal
     a, b, c, d = structure(3, 2, 2, 4, fmin=3.0, fmax=40.0)
     fs = 256.0
     ad, bd, cd, dd, _ = scipy.signal.cont2discrete((a, b, c, 0 * d), 1 / fs, method="zoh")
     f = np.linspace(0.5, 120.0, 400)
     z = np.exp(2j * np.pi * f / fs)
-    h = np.stack([cd @ np.linalg.solve(x * np.eye(6) - ad, bd) + dd for x in z])
+    return a, fs, f, z, np.stack([cd @ np.linalg.solve(x * np.eye(6) - ad, bd) + dd for x in z])
+
+
+def test_sampled_data_are_identified_exactly():
+    """A zero-order-hold sampled system's FRF, identified on z = exp(j w T): poles and
+    response to 1e-8, and the continuous model is the one whose sampling gives them
+    (the bilinear map, which assumes a continuous H(j w), is off by 1.6e-3 here)."""
+    import scipy.signal
+    a, fs, f, z, h = sampled_structure()
     model = identify(f, h, 6, sample_rate=fs)
     assert match(model.poles(), np.linalg.eigvals(a)) < 1e-8
     assert np.abs(model.response(f) - h).max() < 1e-8 * np.abs(h).max()
@@ -336,13 +343,7 @@ def test_refinement_keeps_complex_mode_shapes(seed):
 def test_refinement_of_sampled_data_stays_in_z():
     """A zero-order-hold sampled system, 1 % noise, identified on z = exp(j w T): the
     refinement fits the same partial fractions in z, and keeps a discrete model."""
-    import scipy.signal
-    a, b, c, d = structure(3, 2, 2, 4, fmin=3.0, fmax=40.0)
-    fs = 256.0
-    ad, bd, cd, dd, _ = scipy.signal.cont2discrete((a, b, c, 0 * d), 1 / fs, method="zoh")
-    f = np.linspace(0.5, 120.0, 400)
-    z = np.exp(2j * np.pi * f / fs)
-    truth = np.stack([cd @ np.linalg.solve(x * np.eye(6) - ad, bd) + dd for x in z])
+    a, fs, f, _, truth = sampled_structure()
     rng = np.random.default_rng(5)
     noisy = truth * (1 + 0.01 * (rng.standard_normal(truth.shape) + 1j * rng.standard_normal(truth.shape)) / np.sqrt(2))
     sigma = np.full(truth.shape, 0.01)
