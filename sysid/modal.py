@@ -87,7 +87,7 @@ def _inherited(modes, before, physical_before) -> list[bool]:
 
 def identify_modes(freqs_hz: np.ndarray, response: np.ndarray, uncertainty: np.ndarray | None = None, *,
                    order: int | None = None, orders: range | None = None, refine: bool = False,
-                   sample_rate: float | None = None) -> ModalIdentification:
+                   sample_rate: float | None = None, weighting: str = "covariance") -> ModalIdentification:
     """Identify ``response[f, output, input]`` at one ``order`` (default
     :data:`DEFAULT_ORDER`) or over ``orders`` (the model of the highest), refine it if
     asked, and classify its modes. Frequencies at which any channel is non-finite or
@@ -105,17 +105,17 @@ def identify_modes(freqs_hz: np.ndarray, response: np.ndarray, uncertainty: np.n
     sigma = None if uncertainty is None else np.asarray(uncertainty, dtype=float)[measured]
     explicit = orders is not None
     if explicit:
-        stab = stabilization(f, h, orders, uncertainty=sigma, sample_rate=sample_rate)
+        stab = stabilization(f, h, orders, uncertainty=sigma, sample_rate=sample_rate, weighting=weighting)
         chosen = stab.orders[-1]
         model = stab.model(chosen)
         modes = modal_parameters(model)
         physical = _recurring(modes, stab, chosen, 1e-12)          # the very pole the cluster ended on
     else:
         chosen = order or DEFAULT_ORDER
-        model = identify(f, h, chosen, uncertainty=sigma, sample_rate=sample_rate)
+        model = identify(f, h, chosen, uncertainty=sigma, sample_rate=sample_rate, weighting=weighting)
         modes = modal_parameters(model)
         around = stabilization(f, h, range(chosen, chosen + 2 * NEIGHBOURS + 1, 2), uncertainty=sigma,
-                               sample_rate=sample_rate)
+                               sample_rate=sample_rate, weighting=weighting)
         physical = _recurring(modes, around, chosen, 0.01)
     note = ""
     if refine:

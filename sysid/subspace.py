@@ -11,7 +11,8 @@ continuous-time state-space model (A, B, C, D) of a chosen order n:
    are formed, their real and imaginary parts side by side; the component of G
    orthogonal to W (from an LQ factorization) has the extended observability matrix
    as its dominant left singular subspace (McKelvey, Akcay & Ljung 1996; Liu,
-   Jacques & Miller 1994).
+   Jacques & Miller 1994); with uncertainties, the SVD is of L^-1 G_perp, L L^T the
+   noise covariance of G's rows (McKelvey's weighted subspace).
 3. C is its first block row, A_d solves the shift equation in least squares.
 4. B_d and D_d follow from linear least squares on H_k = D + C (z_k I - A_d)^-1 B, each
    row weighted by 1 / (|H_k| sigma_k) when uncertainties are given.
@@ -69,14 +70,16 @@ class Identified:
 
 def identify(freqs_hz: np.ndarray, response: np.ndarray, order: int, *, block_rows: int | None = None,
              uncertainty: np.ndarray | None = None, stable: bool = False,
-             sample_rate: float | None = None) -> Identified:
+             sample_rate: float | None = None, weighting: str = "covariance") -> Identified:
     """A model of ``order`` states from ``response[f, output, input]`` at ``freqs_hz``.
 
     ``block_rows`` (q): the observability matrix has q p rows and needs q p > order
     and q >= 2; more rows average more noise and cost more. The default,
     max(ceil(2 order / p) + 1, order / 3 + 1), found all ten steady DaISy subframe modes
     at order 40 where q = 4 found six and q = 80 took 12x longer.
-    ``uncertainty``: relative standard uncertainty per point, for weighting.
+    ``uncertainty``: relative standard uncertainty per point, for weighting; ``weighting``:
+    'covariance' (the default: each output's noise counts apart, McKelvey's weighted
+    subspace) or 'scalar' (one weight per frequency), see :meth:`Projection.of`.
     ``stable``: reflect unstable poles into the stable half-plane before B and D are fitted.
     ``sample_rate``: the data come from a sampled system (a digital measurement of a
     plant behind a zero-order hold, as DaISy's): identify exactly on z = exp(j w T)
@@ -87,7 +90,7 @@ def identify(freqs_hz: np.ndarray, response: np.ndarray, order: int, *, block_ro
     if q * h.shape[1] <= order:
         raise IdentificationError(f"block_rows = {q} with {h.shape[1]} outputs cannot hold {order} states (need q p > order)")
     _check_support(order, q, len(freqs_hz))
-    return Projection.of(freqs_hz, h, q, uncertainty, sample_rate).model(order, stable=stable)
+    return Projection.of(freqs_hz, h, q, uncertainty, sample_rate, weighting).model(order, stable=stable)
 
 
 def default_block_rows(order: int, outputs: int) -> int:
@@ -119,7 +122,13 @@ class Projection:
     sample_rate: float | None = None
 
     @classmethod
-    def of(cls, freqs_hz, h: np.ndarray, q: int, uncertainty=None, sample_rate: float | None = None) -> "Projection":
+    def of(cls, freqs_hz, h: np.ndarray, q: int, uncertainty=None, sample_rate: float | None = None,
+           weighting: str = "covariance") -> "Projection":
+        """``weighting``: how the uncertainties weigh the projection: 'scalar' (one
+        weight per frequency, the RMS absolute uncertainty over the channels), or
+        'covariance' (also the noise covariance of G's rows, McKelvey's weighted
+        subspace: the SVD of L^-1 G_perp with L L^T that covariance, each output's
+        noise level then counting apart)."""
         w = 2 * np.pi * np.asarray(freqs_hz, dtype=float)
         nf, p, m = h.shape
         if q < 2:
@@ -137,7 +146,15 @@ class Projection:
         stacked = np.vstack([np.hstack([wm.real, wm.imag]), np.hstack([g.real, g.imag])])
         # LQ factorization: the G rows' part orthogonal to the W rows is the lower-right block
         r = np.linalg.qr(stacked.T, mode="r").T
-        u, sv, _ = np.linalg.svd(r[q * m:, q * m:])
+        projected = r[q * m:, q * m:]
+        if weighting == "covariance" and uncertainty is not None:
+            chol = np.linalg.cholesky(_row_covariance(h, uncertainty, weight, powers))
+            u, sv, _ = np.linalg.svd(scipy.linalg.solve_triangular(chol, projected, lower=True))
+            u = np.linalg.qr(chol @ u)[0]                  # an orthonormal basis of the same ranges
+        elif weighting in ("scalar", "covariance"):
+            u, sv, _ = np.linalg.svd(projected)
+        else:
+            raise IdentificationError(f"unknown weighting {weighting!r}: 'scalar' or 'covariance'")
         return cls(z, h, uncertainty, alpha, q, u, sv, sample_rate)
 
     def model(self, order: int, stable: bool = False) -> Identified:
@@ -154,6 +171,23 @@ class Projection:
                               (a_d, b_d, c_d, d_d))
         a, b, c, d = _to_continuous(a_d, b_d, c_d, d_d, self.alpha)
         return Identified(a, b, c, d, self.singular_values, self.alpha)
+
+
+def _row_covariance(h: np.ndarray, uncertainty: np.ndarray, weight: np.ndarray, powers: np.ndarray) -> np.ndarray:
+    """The real part of the noise covariance of G's q p rows (power-major), for
+    independent noise of standard deviation |H| sigma on every point, under the scalar
+    column weights: row (i, o) and row (i', o) share sum_k w_k^2 v_ko z_k^i conj(z_k^i'),
+    different outputs nothing."""
+    nf, p, m = h.shape
+    q = powers.shape[0]
+    with np.errstate(invalid="ignore"):
+        var = np.nan_to_num(weight[:, None] ** 2 * np.sum((np.abs(h) * uncertainty) ** 2, axis=2), posinf=0.0)
+    per_output = np.einsum("ik,ko,jk->oij", powers, var, powers.conj()).real            # (p, q, q)
+    full = np.zeros((q, p, q, p))
+    for o in range(p):
+        full[:, o, :, o] = per_output[o]
+    full = full.reshape(q * p, q * p)
+    return full + 1e-12 * np.trace(full) / len(full) * np.eye(len(full))
 
 
 def _weights(h: np.ndarray, uncertainty: np.ndarray | None) -> np.ndarray:
@@ -304,7 +338,7 @@ def mac(a: np.ndarray, b: np.ndarray) -> float:
 
 def stabilization(freqs_hz, response, orders, *, uncertainty=None, frequency_tolerance=0.01,
                   damping_tolerance=0.5, mac_threshold=0.9, presence=0.5,
-                  sample_rate: float | None = None) -> Stabilization:
+                  sample_rate: float | None = None, weighting: str = "covariance") -> Stabilization:
     """Identify at each order and cluster the poles: a pole is physical when it is
     in the data's band, stable (positive damping below :data:`PHYSICAL_DAMPING`), recurs within ``frequency_tolerance`` (and
     its damping within ``damping_tolerance``, relative: damping estimates move more
@@ -315,16 +349,16 @@ def stabilization(freqs_hz, response, orders, *, uncertainty=None, frequency_tol
     10-20x on a shared machine (88 s against 4.2 s for orders 10-60 on 2 cores)."""
     with threadpool_limits(limits=1, user_api="blas"):
         return _stabilization(freqs_hz, response, list(orders), uncertainty, frequency_tolerance, damping_tolerance,
-                              mac_threshold, presence, sample_rate)
+                              mac_threshold, presence, sample_rate, weighting)
 
 
 def _stabilization(freqs_hz, response, orders, uncertainty, frequency_tolerance, damping_tolerance,
-                   mac_threshold, presence, sample_rate) -> Stabilization:
+                   mac_threshold, presence, sample_rate, weighting) -> Stabilization:
     h = np.asarray(response, dtype=complex)
     band = (float(np.min(freqs_hz)), float(np.max(freqs_hz)))      # a pole outside it is not physical
     q = default_block_rows(max(orders), h.shape[1])
     _check_support(max(orders), q, len(freqs_hz))
-    projection = Projection.of(freqs_hz, h, q, uncertainty, sample_rate)
+    projection = Projection.of(freqs_hz, h, q, uncertainty, sample_rate, weighting)
     models = [projection.model(n) for n in orders]
     poles = [[md for md in modal_parameters(m) if md.frequency_hz > 0] for m in models]
     clusters: list[list[tuple[int, Mode]]] = []

@@ -87,15 +87,22 @@ def test_daisy_steel_subframe_modes_stay_put(shared):
     matched = [f for f in halves[0] if np.min(np.abs(halves[1] - f)) / f < 0.005]
     print("physical modes 200-500 Hz:", np.round(halves[0], 1), "\nmatched in the other half:", len(matched))
     assert len(matched) >= 8
-    model = identify(data.frequency_hz, data.response, 40, uncertainty=data.uncertainty)
-    error = np.linalg.norm(model.response(data.frequency_hz) - data.response) / np.linalg.norm(data.response)
-    print(f"order 40: relative FRF error {error:.3f}")
-    assert error < 0.8          # reported; the nonlinear refinement of issue 5 is not written yet
+    # the noise covariance of the projection against one weight per frequency: both
+    # figures better (measured: FRF error 0.625 -> 0.604, chi2 per point 237 -> 203)
+    figures = {}
+    for weighting in ("scalar", "covariance"):
+        model = identify(data.frequency_hz, data.response, 40, uncertainty=data.uncertainty, weighting=weighting)
+        r = model.response(data.frequency_hz)
+        figures[weighting] = (np.linalg.norm(r - data.response) / np.linalg.norm(data.response),
+                              np.mean(np.abs((r - data.response) / (np.abs(data.response) * data.uncertainty)) ** 2) / 2)
+    print(f"order 40: relative FRF error and chi2 per point {figures}")
+    assert figures["covariance"][0] < figures["scalar"][0] < 0.8
+    assert figures["covariance"][1] < figures["scalar"][1]
 
 
 def test_daisy_subframe_refined_without_poles_outside_its_band(shared):
     """The refinement on the real subframe lowers the FRF error of the order-40 model
-    (0.625 -> 0.488) and calls no pole outside the 10-500 Hz data physical."""
+    (0.604 -> 0.487) and calls no pole outside the 10-500 Hz data physical."""
     import scipy.io
     from idworkbench.data.measurement import h1_estimate
     from sysid.modal import identify_modes
@@ -162,9 +169,10 @@ def test_physical_parameters_are_updated_from_identified_modes():
 def test_daisy_cd_player_arm(shared):
     """The CD player arm (2 inputs, 2 outputs, normalized frequency: DaISy gives no
     sample rate). Recurring poles are found across orders. Fitted without weights
-    the model reproduces the FRF to 0.47 at order 16; with the uncertainty weights the
-    fit is relative at every frequency, including the rolled-off band where |H| is
-    tiny, and the absolute error grows (2.7): the balance is open work of issue 5."""
+    the model reproduces the FRF to 0.47 at order 16; weighted by the uncertainties
+    it fits every point to its noise (chi2 per point 1.5e6 -> 585), where the
+    projection's noise covariance (McKelvey) keeps the FRF error at 0.97 and one
+    weight per frequency let it grow to 2.66."""
     import scipy.io
     from idworkbench.data.measurement import h1_estimate
     x = scipy.io.loadmat(shared / "data" / "daisy" / "CD_player_arm_dat.mat")["CD_player_arm_dat"]
@@ -176,6 +184,12 @@ def test_daisy_cd_player_arm(shared):
     error = np.linalg.norm(model.response(d.frequency_hz) - d.response) / np.linalg.norm(d.response)
     print(f"CD player arm, order 16, unweighted: relative FRF error {error:.3f}")
     assert error < 0.6
+    relative = {}
+    for weighting in ("scalar", "covariance"):
+        m = identify(d.frequency_hz, d.response, 16, uncertainty=d.uncertainty, weighting=weighting)
+        relative[weighting] = np.linalg.norm(m.response(d.frequency_hz) - d.response) / np.linalg.norm(d.response)
+    print(f"weighted, relative FRF error: {relative}")
+    assert relative["covariance"] < 0.5 * relative["scalar"] and relative["covariance"] < 1.2
 
 
 def test_agrees_with_an_independent_time_domain_subspace_method():
