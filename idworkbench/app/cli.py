@@ -114,7 +114,7 @@ def _assignments(items: list[str] | None) -> dict[str, float | str]:
     for item in items or []:
         address, sep, value = item.partition("=")
         if not sep:
-            raise SystemExit(f"idwb: --set takes ADDRESS=VALUE, not '{item}'")
+            raise WorkbenchError(f"--set takes ADDRESS=VALUE, not {item!r}", key="--set")
         try:
             out[address.strip()] = float(value)
         except ValueError:
@@ -208,9 +208,7 @@ def _fit(args) -> int:
     from pathlib import Path
     from ..fitting.diagnose import fit
     from ..model.modelfile import save_model
-    out = Path(args.out)
-    if Path(args.model).exists() and out.resolve() == Path(args.model).resolve():
-        raise FileExistsError("--out must differ from the input model")
+    out = Path(args.out)          # checked before any work: new, in a writable folder
     fitted, candidates = fit(load_model(args.model), _load_data(args), args.effect, closed=args.closed,
                              executor=None if args.serial else "local", progress=_progress("ranking candidates"))
     save_model(fitted, out)
