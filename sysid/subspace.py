@@ -345,8 +345,9 @@ def stabilization(freqs_hz, response, orders, *, uncertainty=None, frequency_tol
     than frequencies) with a shape of MAC above ``mac_threshold`` in at least
     ``presence`` of the orders; the spurious poles every order also produces do not.
 
-    The many small problems run with one BLAS thread: a threaded BLAS slows them
-    10-20x on a shared machine (88 s against 4.2 s for orders 10-60 on 2 cores)."""
+    The many small problems run with one BLAS thread: a threaded BLAS slows them on a
+    shared machine (the DaISy subframe, orders 10-60, 2 cores with a test run beside
+    it: 17.2 s with one thread, 64.8 s with two)."""
     with threadpool_limits(limits=1, user_api="blas"):
         return _stabilization(freqs_hz, response, list(orders), uncertainty, frequency_tolerance, damping_tolerance,
                               mac_threshold, presence, sample_rate, weighting)
