@@ -1,8 +1,12 @@
-"""Fast MIMO frequency response against python-control, measured in the same run.
+"""MIMO frequency response against python-control on the models users have, in one run.
 
-The issue's case: 100 states, 47 inputs, 55 outputs, 2000 frequencies (python-control's
-frequency_response took 30 s for that on the machine the issue was written on). Reports
-both times, their ratio, and the accuracy of each against direct LU solves.
+The set: the built-in damped quad with every signal, open and closed loop; the double
+active stage closed loop; and, for comparison only, a random well-conditioned
+100-state structure (the easy case: it says nothing about suspensions). Each at 2000
+frequencies, 0.01-1000 Hz. Accuracy against direct LU solves at 60 frequencies (the
+12 nearest the least damped poles among them): per channel (relative to the channel's
+largest value over those frequencies, for every channel above 1e-12 of the largest
+channel) and element-wise (relative to each element's own magnitude).
 Run: python benchmarks/bench_freqresp.py [--repeat N]
 """
 
@@ -15,6 +19,7 @@ import control
 import numpy as np
 import scipy.linalg
 
+import idworkbench as iw
 from idworkbench.system.freqresp import frequency_response
 
 
@@ -30,35 +35,53 @@ def structure_like(n_states: int, n_in: int, n_out: int, seed: int = 0):
         rng.normal(size=(n_out, n_in))
 
 
+def models():
+    quad = iw.build(iw.load_model("quad2005_damped"))
+    double = iw.build(iw.load_model("double_stage"))
+    for name, sys in (("quad2005_damped, open loop", quad.open_loop),
+                      ("quad2005_damped, closed loop", quad.closed_loop()),
+                      ("double_stage, closed loop", double.closed_loop())):
+        yield name, (np.asarray(sys.A), np.asarray(sys.B), np.asarray(sys.C), np.asarray(sys.D))
+    yield "random 100 states (easy)", structure_like(100, 47, 55)
+
+
+def errors(h: np.ndarray, ref: np.ndarray) -> tuple[float, float]:
+    """(worst per-channel error, worst element-wise error) against the reference."""
+    scale = np.max(np.abs(ref), axis=0)                          # (out, in): each channel's largest
+    kept = scale > 1e-12 * scale.max()
+    per_channel = np.max(np.abs(h - ref), axis=0)[kept] / scale[kept]
+    with np.errstate(divide="ignore", invalid="ignore"):
+        element = np.abs(h - ref) / np.abs(ref)
+    element = element[:, kept][np.abs(ref[:, kept]) > 0]
+    return float(per_channel.max()), float(element.max())
+
+
 def main(repeat: int = 3) -> None:
-    a, b, c, d = structure_like(100, 47, 55)
     freqs = np.logspace(-2, 3, 2000)
-    sys = control.ss(a, b, c, d)
-
-    def best(fn):
-        times = []
-        for _ in range(repeat):
-            start = time.perf_counter()
-            out = fn()
-            times.append(time.perf_counter() - start)
-        return min(times), out
-
-    t_ours, (h, info) = best(lambda: frequency_response(a, b, c, d, freqs, report=True))
-    t_pc, resp = best(lambda: control.frequency_response(sys, 2 * np.pi * freqs))
-    h_pc = np.moveaxis(resp.complex, -1, 0)           # python-control: (out, in, freq)
-
-    sample = np.linspace(0, len(freqs) - 1, 50).astype(int)
-    eye = np.eye(len(a))
-    ref = np.stack([c @ np.linalg.solve(2j * np.pi * freqs[k] * eye - a, b) + d for k in sample])
-
-    def err(x):
-        return float(np.max(np.linalg.norm(x[sample] - ref, axis=(1, 2)) / np.linalg.norm(ref, axis=(1, 2))))
-
-    print("100 states, 47 inputs, 55 outputs, 2000 frequencies (best of %d)" % repeat)
-    print(f"  idworkbench.frequency_response : {t_ours:8.3f} s  method {info.method}, "
-          f"max relative error {err(h):.1e} (50 direct solves)")
-    print(f"  control.frequency_response     : {t_pc:8.3f} s  max relative error {err(h_pc):.1e}")
-    print(f"  ratio                          : {t_pc / t_ours:8.1f} x faster (goal: 50 x)")
+    print(f"{'model':32} {'n':>4} {'in':>3} {'out':>3}  {'ours (s)':>9} {'method':>7} {'channel':>8} {'element':>8}"
+          f"  {'control (s)':>11} {'channel':>8} {'element':>8}  {'control / ours':>14}")
+    for name, (a, b, c, d) in models():
+        def best(fn):
+            times, out = [], None
+            for _ in range(repeat):
+                start = time.perf_counter()
+                out = fn()
+                times.append(time.perf_counter() - start)
+            return min(times), out
+        t_ours, (h, info) = best(lambda: frequency_response(a, b, c, d, freqs, report=True))
+        sys = control.ss(a, b, c, d)
+        t_pc, resp = best(lambda: control.frequency_response(sys, 2 * np.pi * freqs))
+        h_pc = np.moveaxis(resp.complex, -1, 0)
+        lam = np.linalg.eigvals(a)
+        s = 2j * np.pi * freqs
+        near = np.argmin(np.abs(s[:, None] - 1j * np.abs(lam)[None, :]), axis=0)
+        damping = np.abs(lam.real) / np.maximum(np.abs(lam), 1e-300)
+        sample = np.unique(np.concatenate([np.linspace(0, len(freqs) - 1, 48).astype(int),
+                                           near[np.argsort(damping)[:12]]]))
+        ref = frequency_response(a, b, c, d, freqs[sample], method="direct")
+        ours, theirs = errors(h[sample], ref), errors(h_pc[sample], ref)
+        print(f"{name:32} {a.shape[0]:4d} {b.shape[1]:3d} {c.shape[0]:3d}  {t_ours:9.3f} {info.method:>7} "
+              f"{ours[0]:8.1e} {ours[1]:8.1e}  {t_pc:11.3f} {theirs[0]:8.1e} {theirs[1]:8.1e}  {t_pc / t_ours:14.1f}")
 
 
 if __name__ == "__main__":

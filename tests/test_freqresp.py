@@ -40,10 +40,9 @@ def test_accurate_at_every_frequency_including_the_resonances(seed):
 def test_accurate_on_the_builtin_closed_loops(name):
     """Real models. The double stage's twelve identical geophone calibrations and blends
     give 12-fold Jordan blocks (36 poles at 0.01 Hz): no eigenvector basis, and an
-    eigenvalue sensitivity of eps^(1/3) that even the Schur path only meets to ~5e-8,
-    so auto must notice and end on per-frequency LU, which a 30-digit reference showed
-    right to 1e-15. Its A mixes 1e10 and 1e-2 entries, which is why the fast paths
-    balance first (without: 2 % Schur errors at 0.01 Hz)."""
+    eigenvalue sensitivity of eps^(1/3), so auto must notice and end on per-frequency
+    LU, which a 30-digit reference showed right to 1e-15. Its A mixes 1e10 and 1e-2
+    entries, which is why the modal path balances first."""
     import idworkbench as iw
     from idworkbench.system.signals import build
     cl = build(iw.load_model(name)).closed_loop()
@@ -54,13 +53,13 @@ def test_accurate_on_the_builtin_closed_loops(name):
     a, b, c, d = cl.A, cl.B[:, i], cl.C[o], cl.D[np.ix_(o, i)]
     h, info = frequency_response(a, b, c, d, f, report=True)
     if name == "double_stage":
-        assert info.method in ("schur", "direct")
+        assert info.method == "direct"
     else:
         assert info.method == "modal"
     assert relative_error(h, direct(a, b, c, d, f)) < 1e-9
 
 
-def test_defective_matrix_falls_back_to_schur():
+def test_defective_matrix_falls_back_to_direct_solves():
     # a chain of identical poles (a Jordan block): no eigenvector basis exists
     n = 12
     a = -2.0 * np.eye(n) + np.diag(np.ones(n - 1), 1)
@@ -70,8 +69,8 @@ def test_defective_matrix_falls_back_to_schur():
     b, c, d = rng.normal(size=(n, 3)), rng.normal(size=(4, n)), np.zeros((4, 3))
     f = np.logspace(-3, 2, 200)
     h, info = frequency_response(a, b, c, d, f, report=True)
-    assert info.method == "schur"
-    assert relative_error(h, direct(a, b, c, d, f)) < 1e-9
+    assert info.method == "direct"
+    assert relative_error(h, direct(a, b, c, d, f)) < 1e-12
     # the modal sum alone is visibly wrong here: that is why the check exists
     modal = frequency_response(a, b, c, d, f, method="modal")
     assert relative_error(modal, direct(a, b, c, d, f)) > 1e-7

@@ -11,10 +11,11 @@ the answer has. The eigenvector basis can be ill-conditioned (nearly
 defective A, e.g. repeated poles of a filter bank); then the modal sum loses digits,
 about eps * cond(V). The result is therefore checked against direct solves at probe
 frequencies, including those nearest the poles where the loss is worst, and if it
-misses the tolerance the computation falls back to the complex Schur form
-A = Z T Z^H, with one triangular solve (n^2 m) per frequency, which is backward stable,
-and if even that misses (as on models with many identical repeated poles, whose
-eigenvalues are sensitive at the eps^(1/3) level), to a direct solve per frequency.
+misses the tolerance the computation falls back to a direct solve per frequency,
+which is exact. (A complex-Schur path with one triangular solve per frequency was
+backward stable too, but its Python-level loop made it slower than the LU solves it
+was to save: 20.9 s against 2.8 s on the double stage's 168 states at 2000
+frequencies.)
 """
 
 from __future__ import annotations
@@ -29,7 +30,7 @@ CHUNK = 512          # frequencies per batch: bounds memory at CHUNK * p * m com
 
 @dataclass(frozen=True)
 class ResponseReport:
-    """How a response was computed: 'modal' or 'schur', and the checked error."""
+    """How a response was computed: 'modal' or 'direct', and the checked error."""
 
     method: str
     checked_error: float       # max over probes of |H - H_direct| / |H_direct| (Frobenius)
@@ -40,8 +41,8 @@ def frequency_response(a, b, c, d, freqs_hz, *, tolerance: float = 1e-10,
                        method: str = "auto", report: bool = False):
     """Complex response H[f, output, input] at ``freqs_hz`` (Hz).
 
-    ``method``: 'auto' (modal, checked, Schur if the check fails), 'modal', 'schur',
-    or 'direct' (a solve per frequency; the reference). With ``report=True`` returns
+    ``method``: 'auto' (modal, checked, direct solves if the check fails), 'modal', or
+    'direct' (a solve per frequency; the reference). With ``report=True`` returns
     (H, ResponseReport)."""
     a, b, c, d = (np.atleast_2d(np.asarray(x, dtype=float)) for x in (a, b, c, d))
     s = 2j * np.pi * np.asarray(freqs_hz, dtype=float).ravel()
@@ -57,21 +58,17 @@ def frequency_response(a, b, c, d, freqs_hz, *, tolerance: float = 1e-10,
     # accurate and would smear eps |A| over the small entries (seen: 2 % errors).
     _, (scale, _) = scipy.linalg.matrix_balance(a, permute=False, separate=True)
     a_bal, b_bal, c_bal = a / scale[:, None] * scale[None, :], b / scale[:, None], c * scale[None, :]
-    if method in ("auto", "modal"):
-        lam, v = scipy.linalg.eig(a_bal)
-        cond = float(np.linalg.cond(v))
-        if np.isfinite(cond):
-            h = _modal(lam, v, a_bal, b_bal, c_bal, d, s)
-            error = _check(a, b, c, d, s, lam, h) if method == "auto" else np.nan
-            if method == "modal" or error <= tolerance:
-                return (h, ResponseReport("modal", error, cond)) if report else h
-    h, poles = _schur(a_bal, b_bal, c_bal, d, s)
-    error = _check(a, b, c, d, s, poles, h) if method == "auto" else np.nan
-    if method == "auto" and error > tolerance:
-        # last resort, slow but right: one LU solve per frequency
-        h = _direct(a, b, c, d, s)
-        return (h, ResponseReport("direct", 0.0, np.nan)) if report else h
-    return (h, ResponseReport("schur", error, np.nan)) if report else h
+    if method not in ("auto", "modal"):
+        raise ValueError(f"unknown method {method!r}: 'auto', 'modal' or 'direct'")
+    lam, v = scipy.linalg.eig(a_bal)
+    cond = float(np.linalg.cond(v))
+    if np.isfinite(cond):
+        h = _modal(lam, v, a_bal, b_bal, c_bal, d, s)
+        error = _check(a, b, c, d, s, lam, h) if method == "auto" else np.nan
+        if method == "modal" or error <= tolerance:
+            return (h, ResponseReport("modal", error, cond)) if report else h
+    h = _direct(a, b, c, d, s)           # slower, but right: one LU solve per frequency
+    return (h, ResponseReport("direct", 0.0, cond)) if report else h
 
 
 def _direct(a, b, c, d, s):
@@ -112,23 +109,6 @@ def _modal(lam, v, a, b, c, d, s):
         weights = (s0 - chunk) / ((chunk - lam) * (s0 - lam))                 # F x n
         out[start:start + CHUNK] = weights @ residues + exact[near]
     return out.reshape(len(s), p, m)
-
-
-def _schur(a, b, c, d, s):
-    """Complex Schur form, anchored like the modal sum: X = (sI - T)^-1 (s0 - s) Y0
-    with Y0 = (s0 I - T)^-1 Z^H B, and H(s) = H(s0) + C Z X."""
-    t, z = scipy.linalg.schur(a, output="complex")
-    bz = z.conj().T @ b
-    cz = c @ z
-    eye = np.eye(a.shape[0])
-    anchors, nearest = _anchors(s, np.diag(t))
-    exact = _direct(a, b, c, d, anchors)
-    y0 = [scipy.linalg.solve_triangular(s0 * eye - t, bz) for s0 in anchors]
-    out = np.empty((len(s), c.shape[0], b.shape[1]), dtype=complex)
-    for i, (si, k) in enumerate(zip(s, nearest)):
-        x = scipy.linalg.solve_triangular(si * eye - t, (anchors[k] - si) * y0[k])
-        out[i] = cz @ x + exact[k]
-    return out, np.diag(t)
 
 
 def _check(a, b, c, d, s, lam: np.ndarray, h) -> float:
