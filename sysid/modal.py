@@ -23,7 +23,8 @@ import numpy as np
 
 from .errors import IdentificationError
 from .refine import refine as refine_model
-from .subspace import Identified, Mode, Stabilization, identify, modal_parameters, stabilization
+from .subspace import (Identified, Mode, Stabilization, default_block_rows, identify, modal_parameters,
+                       stabilization)
 
 DEFAULT_ORDER = 20
 NEIGHBOURS = 2          # orders above a single one that classify its modes (steps of 2)
@@ -114,7 +115,11 @@ def identify_modes(freqs_hz: np.ndarray, response: np.ndarray, uncertainty: np.n
         chosen = order or DEFAULT_ORDER
         model = identify(f, h, chosen, uncertainty=sigma, sample_rate=sample_rate, weighting=weighting)
         modes = modal_parameters(model)
-        around = stabilization(f, h, range(chosen, chosen + 2 * NEIGHBOURS + 1, 2), uncertainty=sigma,
+        # the orders above, as far as the data supports them (the order itself it does)
+        top = chosen + 2 * NEIGHBOURS
+        while top > chosen and default_block_rows(top, h.shape[1]) >= len(f):
+            top -= 2
+        around = stabilization(f, h, range(chosen, top + 1, 2), uncertainty=sigma,
                                sample_rate=sample_rate, weighting=weighting)
         physical = _recurring(modes, around, chosen, 0.01)
     note = ""

@@ -143,7 +143,6 @@ def _realize(pairs, reals, coef, x, h, w, sample_rate: float | None) -> Identifi
     """A real state-space model of the same order: per pair a 2 x 2 modal block with
     the residue's dominant rank-one factors, then B and D refitted by least squares
     (in z for sampled data, and the continuous model from it as identification does)."""
-    p, m = h.shape[1], h.shape[2]
     blocks, cols = [], []
     for k, lam in enumerate(pairs):
         residue = coef[2 * k] + 1j * coef[2 * k + 1]          # R of 1/(x - lam), see _basis

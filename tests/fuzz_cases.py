@@ -13,8 +13,6 @@ import tempfile
 import traceback
 from pathlib import Path
 
-import numpy as np
-
 import idworkbench as iw
 from idworkbench import builtin
 
@@ -116,7 +114,6 @@ def main(seed: int, models: int, datas: int) -> None:
                                   "message": str(exc)[:300], "where": traceback.format_exc(limit=-2)[-600:]}))
             finally:
                 signal.alarm(0)
-        latest = sorted(folder.iterdir())
     print(json.dumps({"done": models + datas}))
 
 

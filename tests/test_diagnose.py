@@ -14,7 +14,7 @@ import pytest
 import idworkbench as iw
 from idworkbench.fitting.compare import compare
 from idworkbench.fitting.diagnose import diagnose, fit_effects
-from idworkbench.fitting.effects import Effect, candidate_effects, find_effects
+from idworkbench.fitting.effects import candidate_effects, find_effects
 from idworkbench.model.filters import Filter
 from idworkbench.data.simulate import simulate_measurement
 

@@ -373,17 +373,32 @@ def test_refinement_of_sampled_data_stays_in_z():
     assert all(np.isfinite(m.frequency_sigma_hz) for m in result.modes if m.frequency_hz > 1)
 
 
-def test_a_refinement_that_does_not_help_is_not_kept():
-    """Refining the exact model of noise-free data cannot lower the error: the start
-    is returned, and the result says why."""
+def test_a_refinement_that_does_not_help_is_not_kept(monkeypatch):
+    """When the refined model fits worse than the start (here its realization is
+    spoiled on purpose), the start is returned, and the result says why."""
+    import dataclasses
+    import sysid.refine as refinement
     response, _ = complex_shaped(1, modes=3, outputs=2, inputs=2)
     f = np.linspace(1.0, 50.0, 200)
     h = response(f)
     model = identify(f, h, 6)
+    realize = refinement._realize
+    monkeypatch.setattr(refinement, "_realize", lambda *args: dataclasses.replace(realize(*args), D=realize(*args).D + 1.0))
     result = refine(model, f, h)
-    if not result.improved:
-        assert result.model is model and "kept" in result.note
-    assert result.chi2_after <= result.chi2_before
+    assert not result.improved and result.model is model and "kept" in result.note
+    assert result.chi2_after == result.chi2_before
+
+
+def test_a_single_order_near_the_datas_limit_is_still_classified():
+    """The classification looks at the orders above a single one only as far as the
+    data supports them: an order the data just supports is identified, not refused."""
+    from sysid.modal import identify_modes
+    from sysid.subspace import default_block_rows
+    response, _ = complex_shaped(2, modes=3, outputs=2, inputs=2)
+    f = np.linspace(1.0, 50.0, 12)
+    order = max(n for n in range(2, 40, 2) if default_block_rows(n, 2) < len(f))
+    result = identify_modes(f, response(f), order=order)
+    assert result.order == order and len(result.physical) == len(result.modes)
 
 
 def test_poles_outside_the_band_are_not_physical():

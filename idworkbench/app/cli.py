@@ -145,7 +145,6 @@ def _orders(text: str) -> range:
 
 
 def _measure(args) -> int:
-    from pathlib import Path
     from ..data.simulate import measure_model
     data = measure_model(load_model(args.model), _assignments(args.set), inputs=args.inputs, outputs=args.outputs,
                          band_hz=args.band, resolution_hz=args.resolution, averages=args.averages,

@@ -21,14 +21,13 @@ it with their own controllers by signal name (``control.interconnect``).
 from __future__ import annotations
 
 from dataclasses import dataclass, field
-from functools import cached_property
 from typing import Iterable, Mapping, Sequence
 
 import control
 import numpy as np
 
 from ..model.elements import DOF6, DOF_LABELS, VELOCITY_SENSORS, Actuator, Blend, Loop, Sensor
-from ..errors import ModelError, unknown_name
+from ..errors import unknown_name
 from ..model.filters import Filter, complementary_pair
 from .freqresp import frequency_response
 from ..physics.mechanics import Mechanics, Signal, linearize
