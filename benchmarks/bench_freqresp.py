@@ -1,12 +1,13 @@
 """MIMO frequency response against python-control on the models users have, in one run.
 
-The set: the built-in damped quad with every signal, open and closed loop; the double
-active stage closed loop; and, for comparison only, a random well-conditioned
-100-state structure (the easy case: it says nothing about suspensions). Each at 2000
-frequencies, 0.01-1000 Hz. Accuracy against direct LU solves at 60 frequencies (the
-12 nearest the least damped poles among them): per channel (relative to the channel's
-largest value over those frequencies, for every channel above 1e-12 of the largest
-channel) and element-wise (relative to each element's own magnitude).
+The set: the built-in damped quad with every signal, open and closed loop; the quad
+with damping loops on all four stages (quad2005_local: 102 states, eigenvector
+condition 1.8e6); the double active stage closed loop (Jordan chains of identical
+filters); and, for comparison only, a random well-conditioned 100-state structure (the
+easy case: it says nothing about suspensions). Each at 2000 frequencies, 0.01-1000 Hz.
+Accuracy against direct LU solves at every one of them: per channel (relative to the
+channel's largest value, for every channel above 1e-12 of the largest channel) and
+element-wise (relative to each element's own magnitude).
 Run: python benchmarks/bench_freqresp.py [--repeat N]
 """
 
@@ -38,8 +39,10 @@ def structure_like(n_states: int, n_in: int, n_out: int, seed: int = 0):
 def models():
     quad = iw.build(iw.load_model("quad2005_damped"))
     double = iw.build(iw.load_model("double_stage"))
+    local = iw.build(iw.load_model("quad2005_local"))
     for name, sys in (("quad2005_damped, open loop", quad.open_loop),
                       ("quad2005_damped, closed loop", quad.closed_loop()),
+                      ("quad2005_local, closed loop", local.closed_loop()),
                       ("double_stage, closed loop", double.closed_loop())):
         yield name, (np.asarray(sys.A), np.asarray(sys.B), np.asarray(sys.C), np.asarray(sys.D))
     yield "random 100 states (easy)", structure_like(100, 47, 55)
@@ -72,14 +75,8 @@ def main(repeat: int = 3) -> None:
         sys = control.ss(a, b, c, d)
         t_pc, resp = best(lambda: control.frequency_response(sys, 2 * np.pi * freqs))
         h_pc = np.moveaxis(resp.complex, -1, 0)
-        lam = np.linalg.eigvals(a)
-        s = 2j * np.pi * freqs
-        near = np.argmin(np.abs(s[:, None] - 1j * np.abs(lam)[None, :]), axis=0)
-        damping = np.abs(lam.real) / np.maximum(np.abs(lam), 1e-300)
-        sample = np.unique(np.concatenate([np.linspace(0, len(freqs) - 1, 48).astype(int),
-                                           near[np.argsort(damping)[:12]]]))
-        ref = frequency_response(a, b, c, d, freqs[sample], method="direct")
-        ours, theirs = errors(h[sample], ref), errors(h_pc[sample], ref)
+        ref = frequency_response(a, b, c, d, freqs, method="direct")
+        ours, theirs = errors(h, ref), errors(h_pc, ref)
         print(f"{name:32} {a.shape[0]:4d} {b.shape[1]:3d} {c.shape[0]:3d}  {t_ours:9.3f} {info.method:>7} "
               f"{ours[0]:8.1e} {ours[1]:8.1e}  {t_pc:11.3f} {theirs[0]:8.1e} {theirs[1]:8.1e}  {t_pc / t_ours:14.1f}")
 

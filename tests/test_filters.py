@@ -8,7 +8,8 @@ F = np.logspace(-2, 3, 300)
 
 
 def response(sys, f):
-    return frequency_response(sys.A, sys.B, sys.C, sys.D, f)[:, 0, 0]
+    # LU solves: these tests judge the realization element by element, not the fast path
+    return frequency_response(sys.A, sys.B, sys.C, sys.D, f, method="direct")[:, 0, 0]
 
 
 def test_normalization_dc_gain_and_resonance():

@@ -28,21 +28,31 @@ def relative_error(h, ref):
     return np.max(np.linalg.norm(h - ref, axis=(1, 2)) / np.linalg.norm(ref, axis=(1, 2)))
 
 
+def per_channel_error(h, ref):
+    """Worst error of each channel relative to that channel's largest value (channels
+    above 1e-12 of the largest): the accuracy promised, channel by channel."""
+    scale = np.max(np.abs(ref), axis=0)
+    kept = scale > 1e-12 * scale.max()
+    return float(np.max(np.max(np.abs(h - ref), axis=0)[kept] / scale[kept]))
+
+
 @pytest.mark.parametrize("seed", range(5))
 def test_accurate_at_every_frequency_including_the_resonances(seed):
     a, b, c, d = lightly_damped(30, 7, 9, seed)
     f = np.sort(np.concatenate([np.logspace(-2, 3, 400), np.abs(np.linalg.eigvals(a).imag) / (2 * np.pi)]))
     h = frequency_response(a, b, c, d, f)
-    assert relative_error(h, direct(a, b, c, d, f)) < 1e-9
+    assert per_channel_error(h, direct(a, b, c, d, f)) < 1e-9
 
 
-@pytest.mark.parametrize("name", ["quad2005", "quad2005_damped", "stanford_platform", "double_stage"])
-def test_accurate_on_the_builtin_closed_loops(name):
-    """Real models. The double stage's twelve identical geophone calibrations and blends
-    give 12-fold Jordan blocks (36 poles at 0.01 Hz): no eigenvector basis, and an
-    eigenvalue sensitivity of eps^(1/3), so auto must notice and end on per-frequency
-    LU, which a 30-digit reference showed right to 1e-15. Its A mixes 1e10 and 1e-2
-    entries, which is why the modal path balances first."""
+@pytest.mark.parametrize("name", ["quad2005", "quad2005_damped", "quad2005_local", "stanford_platform",
+                                  "double_stage"])
+def test_accurate_per_channel_on_the_builtin_closed_loops(name):
+    """Real models, every channel of a random 8 x 8 selection to 1e-9 of its largest
+    value. The double stage's twelve identical geophone calibrations and blends give
+    Jordan chains: no eigenvector basis, so auto must notice and end on per-frequency
+    LU, which a 30-digit reference showed right to 1e-15. quad2005_local (damping on
+    all four stages) is the hard one: its modal sums are right to 1e-8 per channel,
+    not 1e-9, on some bands."""
     import idworkbench as iw
     from idworkbench.system.signals import build
     cl = build(iw.load_model(name)).closed_loop()
@@ -54,9 +64,21 @@ def test_accurate_on_the_builtin_closed_loops(name):
     h, info = frequency_response(a, b, c, d, f, report=True)
     if name == "double_stage":
         assert info.method == "direct"
-    else:
+    elif name != "quad2005_local":
         assert info.method == "modal"
-    assert relative_error(h, direct(a, b, c, d, f)) < 1e-9
+    assert per_channel_error(h, direct(a, b, c, d, f)) < 1e-9
+
+
+def test_shifted_bands_resolve_the_pendulum_modes_under_stiff_wires():
+    """The damped quad's closed loop with every signal: one eigenvector basis of A is
+    accurate to eps |A| (wires near 1e4 rad/s), 2.3e-9 per channel at the pendulum
+    modes; the bands' shifted inverses resolve them to 1e-9 or better unchecked."""
+    import idworkbench as iw
+    from idworkbench.system.signals import build
+    cl = build(iw.load_model("quad2005_damped")).closed_loop()
+    f = np.logspace(-2, 3, 400)
+    h = frequency_response(cl.A, cl.B, cl.C, cl.D, f, method="modal")
+    assert per_channel_error(h, direct(cl.A, cl.B, cl.C, cl.D, f)) < 1e-9
 
 
 def test_defective_matrix_falls_back_to_direct_solves():

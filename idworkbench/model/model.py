@@ -117,6 +117,8 @@ class Model:
         heavier stage sags: ``freeze_design(model).with_values(changes)``. The caller
         says which; a change that leaves "design" values in place without
         ``recut=True`` is refused."""
+        if not changes:
+            return self
         model = self
         for address, value in changes.items():
             model = model._with_value(address, value)
