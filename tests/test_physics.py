@@ -157,3 +157,34 @@ def test_rotations_are_inverse_and_complex_safe():
     h = 1e-30
     d = rotation(np.array([1j * h, 0.0, 0.0])).imag / h
     np.testing.assert_allclose(d, [[0, 0, 0], [0, 0, -1], [0, 1, 0]], atol=1e-15)
+
+
+def test_a_wire_of_e_and_r_follows_its_own_length():
+    """A bob on one steel wire: the tension E A ln(L / L0) has the stiffness E A / L at
+    the loaded length, so on the built hardware a wire cut 0.5 % shorter is stiffer, and
+    a clamp moved 1 mm (the same wire) is not (it was: the stiffness used to be E A over
+    the design distance between the clamps)."""
+    e, r, m, drop = 2.0e11, 3e-4, 10.0, 0.5
+    rigidity = e * np.pi * r ** 2
+
+    def bounce(model):
+        mech = iw.linearize(model)
+        return mech.modes().frequency_hz[mech.modes().dominant.index("bob.z")]
+
+    model = iw.Model(name="bob", gravity=G, stages={
+        "frame": iw.Stage(fixed=True),
+        "bob": iw.Stage(mass=m, inertia=(0.1, 0.1, 0.1), position=(0.0, 0.0, -drop))},
+        springs={"wire": iw.Wire(upper_stage="frame", upper_position=(0.0, 0.0, 0.0), lower_stage="bob",
+                                 lower_position=(0.0, 0.0, 0.0), youngs_modulus=e, radius=r)})
+    built = iw.freeze_design(model)
+    cut = built.get("springs.wire.length")
+    assert cut == pytest.approx(drop * np.exp(-m * G / rigidity), rel=1e-12)
+    assert bounce(built) == pytest.approx(np.sqrt(rigidity / drop / m) / (2 * np.pi), rel=1e-9)
+
+    shorter = built.with_values({"springs.wire.length": 0.995 * cut})
+    loaded = 0.995 * cut * np.exp(m * G / rigidity)
+    assert bounce(shorter) == pytest.approx(np.sqrt(rigidity / loaded / m) / (2 * np.pi), rel=1e-9)
+    assert bounce(shorter) / bounce(built) - 1 == pytest.approx(0.0025, rel=0.01)
+
+    moved = built.with_values({"stages.bob.position.z": -drop - 1e-3})   # clamp 1 mm lower on the bob
+    assert bounce(moved) == pytest.approx(bounce(built), rel=1e-9)

@@ -87,8 +87,10 @@ class Wire:
     """An extensible wire (tension only) between two attachment points.
 
     Either end may hang from a blade tip instead of a stage point (``upper_blade``).
-    The axial stiffness is ``stiffness`` or E*pi*r^2/L with L the design distance between
-    the attachment points (the convention of the reference suspension models).
+    The tension is ``stiffness`` times the stretch, or, given E and r, E A ln(L / L0)
+    (Hooke's law in true strain, A = pi r^2): its axial stiffness E A / L is that of the
+    reference suspension models at the loaded length L, and it follows the wire's own
+    zero-force length L0, so a wire cut shorter is stiffer wherever its ends are.
     """
 
     upper_position: tuple[Value, ...] = _q("m", "attachment point on the upper body, its body frame",

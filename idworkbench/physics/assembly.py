@@ -57,6 +57,7 @@ class WireSet:
     length: np.ndarray        # (n,) zero-force length, m
     damping: np.ndarray       # (n,) N s/m
     loss_angle: np.ndarray    # (n,) rad
+    rigidity: np.ndarray      # (n,) E A (N) of a wire given by E and r; nan where stiffness is given
 
 
 @dataclass(frozen=True)
@@ -143,8 +144,12 @@ class Assembly:
         The forces are minus its gradient (for general springs to first order in their
         rotation); the equilibrium search uses it to judge its steps."""
         _, _, _, length = self._wire_geometry(c)
-        stretch = np.maximum(length - self.wires.length, 0.0)
-        wires = 0.5 * np.sum(self.wires.stiffness * stretch ** 2, axis=-1)
+        w = self.wires
+        stretch = np.maximum(length - w.length, 0.0)
+        strained = np.maximum(length, w.length)
+        wires = np.sum(np.where(np.isnan(w.rigidity), 0.5 * w.stiffness * stretch ** 2,
+                                np.nan_to_num(w.rigidity) * (strained * np.log(strained / w.length) - stretch)),
+                       axis=-1)
         blades = np.sum(0.5 * self.blades.stiffness * c.s ** 2 - self.blades.preload * c.s, axis=-1)
         _, _, motion = self._general_geometry(c)
         g = self.generals
@@ -230,7 +235,12 @@ class Assembly:
 
     def _wire_tension(self, c: Configuration, taut: bool = False) -> np.ndarray:
         _, _, _, length = self._wire_geometry(c)
-        tension = self.wires.stiffness * (length - self.wires.length)
+        w = self.wires
+        # A wire of E and r: E A ln(L / L0), Hooke's law in true strain, whose tangent
+        # E A / L is the reference models' E A over the loaded length, and which follows
+        # the wire's own zero-force length L0 wherever its ends are.
+        tension = np.where(np.isnan(w.rigidity), w.stiffness * (length - w.length),
+                           np.nan_to_num(w.rigidity) * np.log(length / w.length))
         slack = 1j * tension.imag if taut else 0.0
         return np.where(tension.real > 0, tension, slack)   # tension only
 
@@ -283,7 +293,8 @@ class Assembly:
                     + np.einsum("n,ni,nj->ij", blade_coef, tip, tip)
                     + np.einsum("nai,nab,nbj->ij", gg, general_matrix, gg))
 
-        loss = total(w.loss_angle * w.stiffness, b.loss_angle * b.stiffness,
+        axial = np.where(np.isnan(w.rigidity), w.stiffness, np.nan_to_num(w.rigidity) / self._wire_geometry(c)[3])
+        loss = total(w.loss_angle * axial, b.loss_angle * b.stiffness,
                      g.loss_angle[:, None, None] * g.stiffness)
         return loss, total(w.damping, b.damping, g.damping)
 
@@ -365,13 +376,15 @@ def _assemble(n: Numbers) -> Assembly:
     upper, lower = ends(wires_, "upper"), ends(wires_, "lower")
     design_length = np.linalg.norm(
         (design_com[lower.body] + lower.point) - (design_com[upper.body] + upper.point), axis=-1)
-    stiffness = np.array([w.stiffness if w.stiffness is not None
-                          else w.youngs_modulus * np.pi * w.radius ** 2 / design_length[i]
+    # A wire of E and r has the stiffness E A / L of its own length (see _wire_tension);
+    # the field holds E A / L0 for a cut wire, E A / d for a "design" one at distance d.
+    rigidity = np.array([np.nan if w.stiffness is not None else w.youngs_modulus * np.pi * w.radius ** 2
+                         for w in wires_])
+    length = np.array([design_length[i] if w.length == DESIGN else w.length for i, w in enumerate(wires_)])
+    stiffness = np.array([w.stiffness if w.stiffness is not None else rigidity[i] / length[i]
                           for i, w in enumerate(wires_)])
-    wires = WireSet(wire_names, upper, lower, stiffness,
-                    np.array([design_length[i] if w.length == DESIGN else w.length
-                              for i, w in enumerate(wires_)]),
-                    _arr(wires_, "damping"), _arr(wires_, "loss_angle"))
+    wires = WireSet(wire_names, upper, lower, stiffness, length,
+                    _arr(wires_, "damping"), _arr(wires_, "loss_angle"), rigidity)
 
     general_names = [k for k, s in n.springs.items() if isinstance(s, GeneralSpring)]
     gen_ = [n.springs[k] for k in general_names]
@@ -423,7 +436,10 @@ def _solve_design_preloads(n: Numbers, a: Assembly) -> Assembly:
         if t < -1e-9 * max(1.0, float(np.max(np.abs(tension)))):
             raise n.model.error(f"wire would need a compression of {-t:.4g} N to hold the design "
                                 "position", f"springs.{name}.length", "a zero-force length that keeps it in tension")
-        length[i] = length[i] - max(t, 0.0) / a.wires.stiffness[i]
+        if np.isnan(a.wires.rigidity[i]):
+            length[i] = length[i] - max(t, 0.0) / a.wires.stiffness[i]
+        else:                    # T = E A ln(d / L0) at the design distance d
+            length[i] = length[i] * np.exp(-max(t, 0.0) / a.wires.rigidity[i])
         chosen[f"springs.{name}.length"] = float(length[i])
     bpre = a.blades.preload.copy()
     for i, p in zip(blades, preload_b):
