@@ -164,22 +164,30 @@ def _zpk_response(z, p, k, freq_hz, fs):
 
 
 # ---------------------------------------------------------------------------------------
-def _foton_design(f: DiscreteFilter) -> str:
-    """The continuous design as a zpk string: roots in Hz, Foton's 'n' convention
-    (each factor unity at DC; a root at zero is s / 2 pi), gain to match."""
-    nz = [r for r in f.zeros_s if abs(r) > 0]
-    npl = [r for r in f.poles_s if abs(r) > 0]
-    gain = f.gain_s * np.real(np.prod(-np.array(nz)) / np.prod(-np.array(npl)))
-    gain *= (2 * np.pi) ** (len(f.zeros_s) - len(nz) - (len(f.poles_s) - len(npl)))
-    fmt = lambda roots: ";".join(_hz(r) for r in roots if r.imag >= 0)
-    return f'zpk([{fmt(np.asarray(f.zeros_s))}],[{fmt(np.asarray(f.poles_s))}],{gain:.10g},"n")'
+def _foton_design(f: DiscreteFilter) -> str | None:
+    """The continuous design as a zpk string in Foton's conventions: roots in Hz, every
+    complex root with its conjugate, the 'n' normalization (each factor unity at DC; a
+    root at zero is s / 2 pi), gain to match. Roots at or above Nyquist are left out:
+    their 'n' factors are 1 at DC and within 1 deg up to Nyquist / 60 each, and the
+    sections hold them in the fitted part, not as roots. None when a pole is in the
+    right half-plane, which Foton's zpk refuses: the coefficients then stand alone."""
+    nyquist = 2 * np.pi * f.sample_rate / 2
+    if np.any(np.asarray(f.poles_s).real > 0):
+        return None
+    all_z, all_p = np.asarray(f.zeros_s, complex), np.asarray(f.poles_s, complex)
+    nz, npl = all_z[np.abs(all_z) > 0], all_p[np.abs(all_p) > 0]
+    gain = f.gain_s * np.real(np.prod(-nz) / np.prod(-npl))      # of every root: 'n' factors
+    gain *= (2 * np.pi) ** ((len(all_z) - len(nz)) - (len(all_p) - len(npl)))
+    zeros, poles = all_z[np.abs(all_z) < nyquist], all_p[np.abs(all_p) < nyquist]
+    fmt = lambda roots: ";".join(_hz(r) for r in roots)                           # noqa: E731
+    return f'zpk([{fmt(zeros)}],[{fmt(poles)}],{gain:.10g},"n")'
 
 
 def _hz(root_s: complex) -> str:
     f = -root_s / (2 * np.pi)          # Foton: a stable root at s = -2 pi f is written f
     if abs(f.imag) < 1e-12 * max(1, abs(f)):
         return f"{f.real:.10g}"
-    return f"{f.real:.10g}+i*{abs(f.imag):.10g}"
+    return f"{f.real:.10g}{'+' if f.imag >= 0 else '-'}i*{abs(f.imag):.10g}"
 
 
 def write_foton(filters: list[DiscreteFilter], path: str | Path, prefix: str = "CTRL") -> Path:
@@ -203,7 +211,10 @@ def write_foton(filters: list[DiscreteFilter], path: str | Path, prefix: str = "
                 gain = np.prod(b0 / sections[:, 3])
                 norm = np.hstack([sections[:, :3] / b0[:, None], sections[:, 3:] / sections[:, [3]]])
                 if m == 0 and slot == 0:     # the whole element's design, on its first filter
-                    blocks.append(f"# DESIGN   {name} {slot} {_foton_design(f)}")
+                    design = _foton_design(f)
+                    blocks.append(f"# DESIGN   {name} {slot} {design}" if design else
+                                  f"# {name}: no design line: the element has poles in the right "
+                                  "half-plane, which Foton's zpk does not accept")
                 lines = []
                 for s_i, sec in enumerate(norm):
                     coef = f"{sec[4]:.16e} {sec[5]:.16e} {sec[1]:.16e} {sec[2]:.16e}"

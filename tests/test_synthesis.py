@@ -4,6 +4,7 @@ verification, assumptions, reduction, export and the command line."""
 from __future__ import annotations
 
 import json
+import re
 from pathlib import Path
 import warnings
 
@@ -302,6 +303,43 @@ def test_robust_spec_keeps_the_nominal_banks_and_checks_the_nominal_design(quad_
         read_spec(bad).plants(model)
 
 
+def foton_zpk(design: str, freq_hz):
+    """Roots (Hz) and response of a zpk([...],[...],k,"n") string, as Foton reads it: a
+    root f is the factor 1 + s / (2 pi f), s / (2 pi) at f = 0."""
+    m = re.fullmatch(r'zpk\(\[(.*)\],\[(.*)\],([^,]+),"n"\)', design)
+    roots = [np.array([complex(x.replace("i*", "").replace("+-", "-") + ("j" if "i*" in x else ""))
+                       for x in part.split(";") if x]) for part in m.group(1, 2)]
+    s = 2j * np.pi * np.asarray(freq_hz)
+
+    def factors(r):
+        return np.prod([s / (2 * np.pi) if x == 0 else 1 + s / (2 * np.pi * x) for x in r], axis=0)
+
+    return roots[0], roots[1], float(m.group(3)) * factors(roots[0]) / factors(roots[1])
+
+
+def test_foton_design_lines_of_a_stable_controller(shared, tmp_path):
+    """AC8's controller is stable: every element gets a design line in Foton's
+    conventions (both roots of each pair; those above Nyquist left out), whose response
+    is the continuous element's within 1 % and 1 deg up to fs / 200."""
+    d = synthesize(load_plant(shared / "data" / "compleib" / "AC8.npz"))
+    assert d.controller.unstable_poles == 0
+    filters = discretize(d.controller)
+    text = write_foton(filters, tmp_path / "ac8.txt", prefix="AC8").read_text()
+    assert text.count("# DESIGN") == len(filters) > 0
+    band = np.logspace(-2, np.log10(16384 / 200), 300)
+    cont = d.controller.response(band)
+    for f in filters:
+        module = f"AC8_{f.output}_{f.input}".upper()
+        design = re.search(rf"# DESIGN   {module} 0 (.*)", text).group(1)
+        zeros, poles, h = foton_zpk(design, band)
+        assert np.all(poles.real > 0)                    # Foton's 'n' roots: stable is f > 0
+        for roots in (zeros, poles):
+            assert np.allclose(np.sort_complex(roots), np.sort_complex(roots.conj()))
+        i, j = int(f.output[1:]), int(f.input[1:])
+        assert np.allclose(h, cont[:, i, j], rtol=0.01)
+        assert np.abs(np.degrees(np.angle(h / cont[:, i, j]))).max() < 1.0
+
+
 def test_export_matches_the_continuous_design(quad_design, tmp_path):
     """Every element within 1 % in magnitude and 1 degree in phase up to fs / 10, also
     read back from the Foton file; JSON, .mat and .npz written, nothing overwritten."""
@@ -313,7 +351,20 @@ def test_export_matches_the_continuous_design(quad_design, tmp_path):
     path = write_foton(filters, tmp_path / "quad.txt", prefix="QUAD")
     modules = read_foton(path)
     text = path.read_text()
-    assert "# SAMPLING RATE 16384" in text and text.count("# DESIGN") == 4
+    assert "# SAMPLING RATE 16384" in text
+    for f in filters:
+        module = f"QUAD_{f.output}_{f.input}".upper()
+        i, j = d.controller.outputs.index(f.output), d.controller.inputs.index(f.input)
+        if np.any(np.real(f.poles_s) > 0):       # Foton's zpk takes no right-half-plane pole
+            assert f"# {module}: no design line" in text and f"# DESIGN   {module} " not in text
+            continue
+        design = re.search(rf"# DESIGN   {module} 0 (.*)", text).group(1)
+        zeros, poles, h = foton_zpk(design, band)
+        for roots in (zeros, poles):              # every complex root with its conjugate
+            assert np.allclose(np.sort_complex(roots), np.sort_complex(roots.conj()))
+        low = band < 16384 / 200
+        assert np.allclose(h[low], cont[low, i, j], rtol=0.01)
+        assert np.abs(np.degrees(np.angle(h[low] / cont[low, i, j]))).max() < 1.0
     for f in filters:
         i, j = d.controller.outputs.index(f.output), d.controller.inputs.index(f.input)
         sos = np.vstack(modules[f"QUAD_{f.output}_{f.input}".upper()])
