@@ -379,7 +379,8 @@ def parser() -> argparse.ArgumentParser:
         else:
             c.add_argument("--serial", action="store_true", help="evaluate candidates in this process only")
         if name == "diagnose":
-            c.add_argument("--refit", type=int, default=3, help="how many of the best candidates to refit")
+            c.add_argument("--refit", type=int, default=12,
+                           help="at most this many candidates refitted (those within reach of the best)")
             c.add_argument("--scheduler", metavar="tcp://HOST:PORT", help="a Dask scheduler to evaluate candidates on")
         if name == "fit":
             c.add_argument("--effect", nargs="+", metavar="NAME", help="effects to add (default: the best of diagnose)")

@@ -189,9 +189,11 @@ def _nothing_to_judge(data: TransferData, model: np.ndarray) -> str | None:
     for o, name_out in enumerate(data.outputs):
         for i, name_in in enumerate(data.inputs):
             h = data.response[:, o, i]
-            if not usable[:, o, i].any():
+            # a channel declared unmeasured (infinite uncertainty everywhere: a pair a
+            # measurement left out) is simply not judged; one whose values are broken is
+            if not usable[:, o, i].any() and not np.all(np.isinf(data.uncertainty[:, o, i])):
                 why = ("all zero" if np.all(h[np.isfinite(h)] == 0) and np.isfinite(h).any()
-                       else "no finite value" if not np.isfinite(h).any() else "unmeasured everywhere")
+                       else "no finite value" if not np.isfinite(h).any() else "no usable point")
                 return f"channel {name_out} <- {name_in} has no usable point ({why})"
     return None
 

@@ -21,7 +21,7 @@ from __future__ import annotations
 
 import dataclasses
 from concurrent.futures import Executor, ProcessPoolExecutor
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from typing import Callable, Iterable, Sequence
 
 import numpy as np
@@ -36,11 +36,15 @@ from ..physics.assembly import freeze_design
 from ..physics.equilibrium import EquilibriumError
 from ..system.signals import build
 from .compare import CONSISTENT, Comparison, compare_arrays, json_value, model_response, residuals
-from .effects import Effect, Parameter, candidate_effects, earlier_effects, find_effects, joint
+from .effects import PLAUSIBLE, Effect, Parameter, candidate_effects, earlier_effects, find_effects, joint
 
 EXPLAINS = 0.95           # share of the excess chi2 a real effect removes (one of several)
 ROBUST = 10.0             # residual (in sigma) beyond which a point stops steering the ranking
 SIGNIFICANCE = 1e-3       # family-wise false-alarm probability for calling an effect real
+REACH = 30.0              # refit every candidate whose first-order excess chi2 is within this factor of the best's
+EQUIVALENT = 1.1          # challengers scored within this factor of the chi2 of a best that explains the data,
+CLOSE = 1.5               # or within this factor of its first-order score, are refitted too
+HELD = 0.5                # a parameter whose posterior width is above this share of its prior: not identifiable
 
 
 @dataclass(frozen=True)
@@ -58,24 +62,40 @@ class Candidate:
     p_value: float | None = None     # of the likelihood-ratio test, corrected for the candidates tried
     significant: bool = False
     channels: tuple[str, ...] = ()   # the channels the fit improves most
+    plausible: bool = True           # every fitted value within PLAUSIBLE prior widths
+    held: tuple[bool, ...] = ()      # parameters the data cannot see, held near the model by their prior
+    penalty: float = 0.0             # sum of (theta / prior)^2: how far from the model the fit went
+    points: int = 0                  # real residuals the chi2 per point is over
+    response: np.ndarray | None = field(default=None, compare=False, repr=False)   # fitted model's H
+
+    @property
+    def score(self) -> float:
+        """What the ranking sorts by: chi2 after the fit plus the prior's penalty, per
+        point (the posterior's misfit), with implausible fits after all plausible ones."""
+        after = np.inf if self.chi2_after is None else self.chi2_after
+        return after + self.penalty / max(self.points, 1) + (0 if self.plausible else 1e300)
 
     def to_dict(self) -> dict:
         params = []
         if self.theta is not None:
-            for p, t, s in zip(self.effect.parameters, self.theta, self.sigma):
+            held = self.held or (False,) * len(self.theta)
+            for p, t, s, h in zip(self.effect.parameters, self.theta, self.sigma, held):
                 params.append({"name": p.name, "value": json_value(t), "sigma": json_value(s), "unit": p.unit,
-                               "relative": p.relative})
+                               "relative": p.relative, "prior": p.prior, "identifiable": not h})
         numbers = {k: json_value(getattr(self, k)) for k in ("error_before", "error_after", "chi2_before",
                                                                 "chi2_after", "predicted_chi2", "p_value")}
         return {"effect": self.effect.name, "kind": self.effect.kind, "parameters": params, **numbers,
-                "significant": self.significant, "channels": list(self.channels)}
+                "significant": self.significant, "plausible": self.plausible, "channels": list(self.channels)}
 
     def describe(self) -> str:
         if self.theta is None:
             return f"{self.effect.name}: predicted chi2/pt {self.predicted_chi2:.3g} (not refitted)"
-        sizes = ", ".join(f"{p.name} = {_fmt(t, p)} +- {_fmt(s, p)}"
-                          for p, t, s in zip(self.effect.parameters, self.theta, self.sigma))
-        return (f"{self.effect.name} ({sizes}): chi2/pt {self.chi2_before:.3g} -> {self.chi2_after:.3g}, "
+        held = self.held or (False,) * len(self.theta)
+        sizes = ", ".join(f"{p.name} not identifiable (held at {_fmt(t, p)})" if h else
+                          f"{p.name} = {_fmt(t, p)} +- {_fmt(s, p)}"
+                          for p, t, s, h in zip(self.effect.parameters, self.theta, self.sigma, held))
+        flag = "" if self.plausible else " [implausible: beyond 3 prior widths]"
+        return (f"{self.effect.name} ({sizes}){flag}: chi2/pt {self.chi2_before:.3g} -> {self.chi2_after:.3g}, "
                 f"error {self.error_before:.3g} -> {self.error_after:.3g}"
                 + (f"; explains {', '.join(self.channels[:3])}" if self.channels else ""))
 
@@ -185,11 +205,13 @@ def _map(function, tasks: list, executor: Executor | None, progress) -> list:
 
 
 def diagnose(model: Model, data: TransferData, *, effects: Iterable[Effect] | None = None,
-             refit: int = 3, closed: bool = False, executor: Executor | str | None = "local",
+             refit: int = 12, closed: bool = False, executor: Executor | str | None = "local",
              progress: Callable[[int, int], None] | None = None) -> Diagnosis:
-    """Rank the candidate effects by their first-order power to explain the residual,
-    refit the best fully (and the next ``refit - 1`` too, unless the best already
-    explains the data to the noise level), and decide which are significant.
+    """Screen the candidate effects by their first-order power to explain the
+    residual; refit, side by side, every candidate within reach of the best (first-
+    order excess chi2 within REACH of the best's; at least 3, at most ``refit``), each
+    a bounded nonlinear fit with its prior; rank them by what the refit achieves
+    (posterior misfit, implausible values last), and decide which are significant.
 
     ``executor``: 'local' (a process pool on the local cores), None (serial), a Dask
     scheduler address 'tcp://host:port', or any concurrent.futures Executor."""
@@ -213,27 +235,52 @@ def diagnose(model: Model, data: TransferData, *, effects: Iterable[Effect] | No
     try:
         jacobians = _map(_sensitivity, [(problem, e, r0) for e in effects], pool, progress)
         ranked = _rank(effects, jacobians, r0)
+        count = _within_reach(ranked, refit)
         tasks = [(problem, effect, step, r0, predicted, base, len(effects), earlier)
-                 for predicted, effect, step in ranked[:refit]]
-        # The best first: if it explains the data to the noise, no challenger can do
-        # significantly better, and refitting them (a wrong effect's fit wanders) is
-        # skipped; otherwise the challengers are refitted side by side.
+                 for predicted, effect, step in ranked[:count]]
+        # The best first. When it explains the data to the noise, plausibly, only the
+        # challengers whose first-order score says they might fit as well are refitted
+        # (a wire length of the next link scores close, and may fit better; or it is an
+        # equivalent to name); otherwise every candidate within reach is, side by side.
         refitted = _map(_refit_task, tasks[:1], None, lambda d, t: None)
-        if refitted and refitted[0].chi2_after > CONSISTENT:
-            refitted += _map(_refit_task, tasks[1:], pool, lambda d, t: None)
+        first = refitted[0] if refitted else None
+        if first is not None and first.plausible and first.chi2_after < CONSISTENT:
+            cutoff = max(EQUIVALENT * first.chi2_after, CLOSE * first.predicted_chi2)
+            tasks = [t for t in tasks[1:] if t[4] <= cutoff]
+        else:
+            tasks = tasks[1:]
+        refitted += _map(_refit_task, tasks, pool, lambda d, t: None)
     finally:
         close()
-    candidates = (_supported(sorted(refitted, key=lambda c: c.chi2_after))
-                  + [Candidate(e, p, base.error, chi2_0) for p, e, _ in ranked[refit:]])
-    verdict, unexplained = _verdict(chi2_0, candidates, base)
+    candidates = (_supported(sorted(refitted, key=lambda c: c.score))
+                  + [Candidate(e, p, base.error, chi2_0) for p, e, _ in ranked[count:]])
+    verdict, unexplained = _verdict(chi2_0, candidates, base, problem)
     return Diagnosis(chi2_0, base.error, candidates, verdict, unexplained)
 
 
-def _first_order_step(jac: np.ndarray, r0: np.ndarray) -> np.ndarray:
-    """The robust first-order step (see :func:`_rank`)."""
+def _within_reach(ranked: list[tuple], most: int) -> int:
+    """How many of the first-order ranking to refit: those whose predicted excess chi2
+    is within REACH of the best's (a first-order score misjudges a large residual, so
+    the reach is wide), at least 3, at most ``most``."""
+    if not ranked:
+        return 0
+    best = max(ranked[0][0] - 1.0, 1e-3)
+    reach = sum(1 for predicted, _, _ in ranked if predicted - 1.0 <= REACH * best)
+    return int(min(most, max(3, reach), len(ranked)))
+
+
+def _first_order_step(jac: np.ndarray, r0: np.ndarray, prior: np.ndarray) -> np.ndarray:
+    """The robust first-order step (see :func:`_rank`), pulled towards the model by
+    the prior: what the residual cannot see does not move."""
     weight = 1 - np.tanh(r0 / ROBUST) ** 2          # sech^2, without overflow
-    step, *_ = np.linalg.lstsq(weight[:, None] * jac, -ROBUST * np.tanh(r0 / ROBUST), rcond=1e-10)
+    lhs = np.vstack([weight[:, None] * jac, np.diag(1 / prior)])
+    rhs = np.concatenate([-ROBUST * np.tanh(r0 / ROBUST), np.zeros(len(prior))])
+    step, *_ = np.linalg.lstsq(lhs, rhs, rcond=1e-10)
     return step
+
+
+def _priors(effect: Effect) -> np.ndarray:
+    return np.array([p.prior for p in effect.parameters])
 
 
 def _rank(effects: list[Effect], jacobians: list[np.ndarray], r0: np.ndarray) -> list[tuple]:
@@ -248,9 +295,10 @@ def _rank(effects: list[Effect], jacobians: list[np.ndarray], r0: np.ndarray) ->
     weight = 1 - np.tanh(r0 / ROBUST) ** 2          # sech^2, without overflow
     ranked = []
     for effect, jac in zip(effects, jacobians):
-        step = _first_order_step(jac, r0)
+        prior = _priors(effect)
+        step = _first_order_step(jac, r0, prior)
         predicted = clipped + (weight[:, None] * jac) @ step
-        ranked.append((float(predicted @ predicted) / len(r0), effect, step))
+        ranked.append(((float(predicted @ predicted) + float(np.sum((step / prior) ** 2))) / len(r0), effect, step))
     return sorted(ranked, key=lambda x: x[0])
 
 
@@ -292,6 +340,8 @@ class _JointFit:
     chi2_before: float         # sums, not per point
     chi2_after: float
     inflation: float           # chi2 per degree of freedom after the fit, at least 1
+    held: tuple[bool, ...]     # parameters whose posterior is nearly their prior: the data cannot see them
+    penalty: float             # sum of (theta / prior)^2
 
     def p_value(self, parameters: int, tests: int = 1) -> float:
         """Likelihood ratio: the drop in chi2 is chi2(parameters) distributed if the
@@ -306,14 +356,31 @@ def _fit_jointly(problem: "Problem", effects: Sequence[Effect], r0: np.ndarray,
     """Fit the effects' parameters together from ``start`` (default: the robust
     first-order step of all of them)."""
     together = joint(effects)
+    prior = _priors(together)
     if start is None:
-        start = _first_order_step(_sensitivity((problem, together, r0)), r0)
+        start = _first_order_step(_sensitivity((problem, together, r0)), r0, prior)
     scales = np.array([p.scale for p in together.parameters])
     lower = np.array([p.lower for p in together.parameters])
-    fit = _robust_fit(lambda t: problem.residual(together, t), start, scales, lower)
-    before, after = float(r0 @ r0), float(fit.fun @ fit.fun)
+    start = _physical_start(problem, together, np.clip(start, -PLAUSIBLE * prior, PLAUSIBLE * prior))
+    # the prior as residuals of its own: theta / prior, a Tikhonov term (MAP fit)
+    fit = _robust_fit(lambda t: np.concatenate([problem.residual(together, t), t / prior]), start, scales, lower)
+    data_part = fit.fun[:len(r0)]
+    before, after = float(r0 @ r0), float(data_part @ data_part)
     inflation = max(1.0, after / (len(r0) - len(start)))   # misfit beyond the noise widens the errors
-    return _JointFit(together, fit.x, _uncertainties(fit.jac) * np.sqrt(inflation), before, after, inflation)
+    width = _uncertainties(fit.jac)
+    return _JointFit(together, fit.x, width * np.sqrt(inflation), before, after, inflation,
+                     tuple(bool(h) for h in width > HELD * prior), float(np.sum((fit.x / prior) ** 2)))
+
+
+def _physical_start(problem: Problem, effect: Effect, start: np.ndarray) -> np.ndarray:
+    """The start, halved towards the model until the model it makes is physical (a
+    first-order step from a large residual can overshoot into wires of no length):
+    a fit that starts where every neighbour is non-physical sees no slope at all."""
+    for _ in range(12):
+        if not np.all(problem.residual(effect, start) == PENALTY):
+            return start
+        start = start / 2
+    return np.zeros_like(start)
 
 
 def _refit(problem: Problem, effect: Effect, start: np.ndarray, r0: np.ndarray, predicted: float,
@@ -322,6 +389,9 @@ def _refit(problem: Problem, effect: Effect, start: np.ndarray, r0: np.ndarray, 
     n_earlier = sum(len(e.parameters) for e in earlier)
     fit = _fit_jointly(problem, earlier + (effect,), r0, np.concatenate([np.zeros(n_earlier), start]))
     theta, sigma = fit.theta[n_earlier:], fit.sigma[n_earlier:]
+    prior = _priors(effect)
+    plausible = bool(np.all(np.abs(theta) <= PLAUSIBLE * prior))
+    held, penalty = fit.held[n_earlier:], float(np.sum((theta / prior) ** 2))
     n_real = len(r0)
     p_value = fit.p_value(len(effect.parameters), tests)
     significant = p_value < SIGNIFICANCE and fit.chi2_after < fit.chi2_before
@@ -330,25 +400,52 @@ def _refit(problem: Problem, effect: Effect, start: np.ndarray, r0: np.ndarray, 
                                                   problem.data, closed=problem.closed), problem.data)
     except (ModelError, EquilibriumError):      # the fit ended outside the physical models
         return Candidate(effect, predicted, base.error, fit.chi2_before / n_real, theta, sigma, np.inf, np.inf,
-                         1.0, False)
+                         1.0, False, plausible=False, held=held, penalty=penalty, points=n_real)
     improvement = sorted(((c0.chi2_per_point - c1.chi2_per_point, f"{c1.output}<-{c1.input}")
                           for c0, c1 in zip(base.channels, after_cmp.channels)), reverse=True)
     channels = tuple(name for gain, name in improvement[:5] if gain > 0)
     return Candidate(effect, predicted, base.error, fit.chi2_before / n_real, theta, sigma, after_cmp.error,
-                     fit.chi2_after / n_real, p_value, significant, channels)
+                     fit.chi2_after / n_real, p_value, significant, channels, plausible, held, penalty, n_real,
+                     after_cmp.model_response)
 
 
 def _robust_fit(residual, start: np.ndarray, scales: np.ndarray, lower: np.ndarray):
     """Bounded least squares that first ignores the points a far-off start cannot
     explain yet (soft-L1 loss at ROBUST sigma), then polishes with the plain chi2."""
     start = np.maximum(start, lower + 1e-3 * scales)           # strictly inside the bounds
-    options = dict(x_scale=scales, diff_step=1e-3, method="trf", bounds=(lower, np.inf))
+    residual = _Remembered(residual, scales)
+    options = dict(x_scale=scales, jac=residual.jacobian, method="trf", bounds=(lower, np.inf))
     # The rough stage only has to reach the right basin: a few steps. A right effect
     # then converges in a few more; a wrong one would wander (each step also costs a
     # finite-difference Jacobian), so both are capped.
     rough = scipy.optimize.least_squares(residual, start, loss="soft_l1", f_scale=ROBUST,
                                          max_nfev=5 * (len(start) + 1), **options)
     return scipy.optimize.least_squares(residual, rough.x, max_nfev=15 * (len(start) + 1), **options)
+
+
+class _Remembered:
+    """A residual that remembers its last value, with a Jacobian by forward
+    differences of fixed size (each parameter's scale). scipy's relative steps vanish
+    as a parameter passes through zero, where the model's change drowns in rounding:
+    a fit that lands on zero then sees no slope and stops there (seen: a wire length
+    error fitted 0 where -1.7 mm was right)."""
+
+    def __init__(self, residual, steps: np.ndarray):
+        self.residual, self.steps, self.last = residual, steps, (None, None)
+
+    def __call__(self, theta: np.ndarray) -> np.ndarray:
+        value = self.residual(theta)
+        self.last = (theta.tobytes(), value)
+        return value
+
+    def jacobian(self, theta: np.ndarray) -> np.ndarray:
+        f0 = self.last[1] if self.last[0] == theta.tobytes() else self.residual(theta)
+        columns = []
+        for k, h in enumerate(self.steps):
+            shifted = theta.copy()
+            shifted[k] += h
+            columns.append((self.residual(shifted) - f0) / h)
+        return np.array(columns).T
 
 
 def _uncertainties(jac: np.ndarray) -> np.ndarray:
@@ -366,8 +463,8 @@ def _supported(candidates: list[Candidate]) -> list[Candidate]:
     others lowered a large misfit without explaining it."""
     if not candidates:
         return candidates
-    best = candidates[0].chi2_after
-    return [dataclasses.replace(c, significant=c.significant and c.chi2_after <= 2 * max(best, 1.0))
+    best = min(c.chi2_after for c in candidates)
+    return [dataclasses.replace(c, significant=c.significant and c.plausible and c.chi2_after <= 2 * max(best, 1.0))
             for c in candidates]
 
 
@@ -376,23 +473,65 @@ def _explains(candidate: Candidate, chi2_0: float) -> bool:
     return candidate.chi2_after < CONSISTENT or (excess > 0 and (chi2_0 - candidate.chi2_after) >= EXPLAINS * excess)
 
 
-def _verdict(chi2_0: float, candidates: list[Candidate], base) -> tuple[str, list[str]]:
+def _verdict(chi2_0: float, candidates: list[Candidate], base, problem: Problem) -> tuple[str, list[str]]:
     best = candidates[0] if candidates else None
     if chi2_0 < CONSISTENT and not (best and best.significant):
         return (f"the model is consistent with the data (chi2 per point {chi2_0:.3g}); "
                 "no candidate effect is significant", [])
     if best and best.significant and best.chi2_after < CONSISTENT:
-        alternatives = [c.effect.name for c in candidates[1:] if c.significant]
-        return (f"missing effect: {best.describe()}"
-                + (f"; as good: {', '.join(alternatives)}" if alternatives else ""), [])
+        return f"missing effect: {best.describe()}" + _equivalents(best, candidates[1:], problem), []
     where = _unexplained(base)
     if best and best.significant and _explains(best, chi2_0):
         return (f"{best.effect.name} explains most of the residual (chi2 per point {chi2_0:.3g} -> "
-                f"{best.chi2_after:.3g}); add it and diagnose again for the rest", where)
+                f"{best.chi2_after:.3g}); add it and diagnose again for the rest"
+                + _equivalents(best, candidates[1:], problem), where)
+    implausible = [c for c in candidates if c.theta is not None and not c.plausible and c.chi2_after is not None
+                   and _explains(c, chi2_0)]
     closest = (f"; the closest, {best.effect.name}, only lowers chi2 per point to {best.chi2_after:.3g}"
-               if best and np.isfinite(best.chi2_after) and best.theta is not None else "")
-    return (f"no effect in the library explains the residual (chi2 per point {chi2_0:.3g}){closest}; "
+               if best and best.chi2_after is not None and np.isfinite(best.chi2_after) and best.theta is not None
+               else "")
+    beyond = (f"; {implausible[0].effect.name} would explain it only with an implausible value "
+              f"({implausible[0].describe().split(': chi2')[0].split(' (', 1)[-1].rstrip(')')})" if implausible else "")
+    return (f"no effect in the library explains the residual (chi2 per point {chi2_0:.3g}){closest}{beyond}; "
             "the unexplained part is listed below", where)
+
+
+def _equivalents(best: Candidate, others: list[Candidate], problem: Problem) -> str:
+    """The plausible candidates that fit as well as the best (total chi2 within 10, or
+    5 %), and the measurement that would tell each from it: the transfer function of
+    the model, measured or not, where their fitted models differ most."""
+    total = best.chi2_after * best.points
+    alike = [c for c in others if c.theta is not None and c.plausible and c.chi2_after is not None
+             and c.chi2_after * c.points - total <= max(10.0, 0.05 * total)]
+    if not alike:
+        return ""
+    parts = []
+    for c in alike[:3]:
+        parts.append(f"{c.effect.name} ({c.describe().split(': chi2')[0].split(' (', 1)[-1].rstrip(')')})"
+                     + _separating(problem, best, c))
+    return "; as good: " + "; ".join(parts)
+
+
+def _separating(problem: Problem, a: Candidate, b: Candidate) -> str:
+    """Where the two fitted models differ most, over every transfer function the
+    model has at the data's frequencies: the measurement that separates them."""
+    try:
+        systems = [build(c.effect.apply(problem.model, c.theta)) for c in (a, b)]
+    except (ModelError, EquilibriumError):
+        return ""
+    f = problem.data.frequency_hz
+    names_i = [n for n in systems[0].input_names() if not n.endswith("_noise")]     # what one can drive
+    names_o = systems[0].output_names()
+    h = [sys.response(names_i, names_o, f, closed=problem.closed) for sys in systems]
+    scale = np.maximum(np.abs(h[0]), np.abs(h[1]))
+    kept = scale > 1e-9 * scale.max()
+    with np.errstate(divide="ignore", invalid="ignore"):
+        rel = np.where(kept, np.abs(h[0] - h[1]) / scale, 0.0)
+    k, o, i = np.unravel_index(int(np.argmax(rel)), rel.shape)
+    if rel[k, o, i] < 0.01:
+        return ": no transfer function of the model tells them apart by 1 %"
+    return (f": {names_o[o]} <- {names_i[i]} tells them apart ({100 * rel[k, o, i]:.2g} % near "
+            f"{f[k]:.3g} Hz)")
 
 
 def _unexplained(comparison) -> list[str]:

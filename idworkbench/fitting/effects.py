@@ -24,6 +24,14 @@ from ..model.elements import DOF6, INERTIA, RPY, XYZ, Blade, GeneralSpring, Stag
 from ..model.model import Model
 
 
+# Prior widths: how far from the model a built suspension plausibly is, by the unit
+# of a parameter (relative ones: masses, inertias, stiffnesses, gains). A fit is
+# pulled towards the model by (theta / prior)^2, so that what the data cannot see
+# stays put, and a value beyond PLAUSIBLE prior widths is reported as implausible.
+PRIOR_WIDTH = {"relative": 0.05, "m": 5e-3, "rad": np.radians(2.0), "s": 1e-3}
+PLAUSIBLE = 3.0
+
+
 @dataclass(frozen=True)
 class Parameter:
     """One fitted number of an effect. Its value theta changes each target address by
@@ -35,6 +43,11 @@ class Parameter:
     scale: float           # a typical size of theta: the sensitivity step and fit scale
     unit: str
     lower: float = -np.inf  # physical bounds on theta (a lag or a loss cannot be negative)
+    prior: float = 0.0      # prior width of theta (0: by unit, from PRIOR_WIDTH)
+
+    def __post_init__(self):
+        if not self.prior:
+            object.__setattr__(self, "prior", PRIOR_WIDTH["relative" if self.relative else self.unit])
 
     def changes(self, model: Model, theta: float) -> dict[str, float]:
         out = {}
@@ -124,12 +137,24 @@ def _spring_effects(model: Model, group: list[str]) -> list[Effect]:
     out = [Effect(f"stiffness error of {label}", "stiffness", (Parameter("stiffness", all_k, True, 1e-3, ""),)),
            Effect(f"extra loss in {label}", "damping", (
                Parameter("loss_angle", tuple((f"springs.{n}.loss_angle", 1.0) for n in group), False, 1e-3, "rad",
-                         lower=0.0),))]
+                         lower=0.0, prior=1e-2),))]
     if len(group) > 1:
         out.extend(Effect(f"asymmetry: {n} stiffer than its {len(group) - 1} siblings", "asymmetry", (
             Parameter("stiffness", tuple((a, 1.0) for a in _stiffness_addresses(model, n)), True, 1e-3, ""),))
             for n in group)
     first = model.springs[group[0]]
+    if isinstance(first, GeneralSpring):
+        # one stiffness of its own (axial, shear, rotational): a spring stiffer along one
+        # axis is not a spring stiffer in all six
+        for a in DOF6:
+            address = f"stiffness.{a}.{a}"
+            if model.get(f"springs.{group[0]}.{address}") != 0:
+                out.append(Effect(f"{a} stiffness error of {label}", "stiffness_component", (
+                    Parameter("stiffness", tuple((f"springs.{n}.{address}", 1.0) for n in group), True, 1e-3, ""),)))
+                if len(group) > 1:
+                    out.extend(Effect(f"{a} stiffness error of {n} alone", "stiffness_component", (
+                        Parameter("stiffness", ((f"springs.{n}.{address}", 1.0),), True, 1e-3, ""),))
+                        for n in group)
     if isinstance(first, Wire):
         if not isinstance(model.raw(f"springs.{group[0]}.length"), str):
             out.append(Effect(f"length error of {label}", "length", (
@@ -217,7 +242,8 @@ def joint(effects: Sequence[Effect]) -> Effect:
 
 def _resonance_effect(stage: str, frequency_hz: float) -> Effect:
     return Effect(f"unmodelled resonance near {frequency_hz:.3g} Hz on {stage}", "resonance",
-                  (Parameter("mass fraction", (), True, 1e-3, "", lower=0.0), Parameter("frequency", (), True, 1e-2, "")),
+                  (Parameter("mass fraction", (), True, 1e-3, "", lower=0.0),
+                   Parameter("frequency", (), True, 1e-2, "", prior=0.3)),     # the grid's spacing
                   Resonator(stage, frequency_hz))
 
 

@@ -1,0 +1,113 @@
+"""The hidden-effect loop on data the workbench did not make.
+
+The data come from an independent triple pendulum (tests/independent_triple.py: its
+own Lagrangian, equilibrium and loss model, no idworkbench physics), with one effect
+hidden in its own terms, at 1 % noise above a sensor floor. The workbench's model of
+the same suspension is the nominal one. For every kind of effect the library has, the
+diagnosis must name it first, plausible and significant, refitted to its true size,
+and reach the chi2 the true model reaches; an effect outside the library must not be
+explained by anything; the unchanged truth must be judged consistent.
+"""
+
+import numpy as np
+import pytest
+
+import idworkbench as iw
+from idworkbench.fitting.compare import compare
+from idworkbench.fitting.diagnose import diagnose
+
+import independent_triple as T
+
+E = T.E_STEEL
+BASE = T.Truth()
+CUT = T.Triple(BASE).length0
+
+# kind: (the truth, the effect to be named first, the true change in the model's addresses)
+LIBRARY = {
+    "mass": (T.with_truth(mass={**BASE.mass, "mid": 12.36}), "mass error of mid",
+             {"stages.mid.mass": 12.36}),
+    "inertia": (T.with_truth(inertia={**BASE.inertia, "bot": (0.10, 0.09, 0.0945)}), "inertia errors of bot",
+                {"stages.bot.inertia.zz": 0.0945}),
+    "com_offset": (T.with_truth(com={**BASE.com, "top": (0.002, 0.0, 0.0)}), "centre-of-mass offset of top",
+                   {"stages.top.com.x": 0.002}),
+    "length": (T.with_truth(lengths={i: 0.995 * CUT[i] for i in range(8, 12)}), "length error of w3_0",
+               {f"springs.w3_{i}.length": 0.995 * CUT[8 + i] for i in range(4)}),
+    "breakoff": (T.with_truth(lower_dz={i: 1e-3 for i in range(4, 8)}), "break-off height error of w2_0",
+                 {f"springs.w2_{i}.lower_position.z": 0.005 + 1e-3 for i in range(4)}),
+    "stiffness": (T.with_truth(youngs={i: 0.95 * E for i in range(4)}), "stiffness error of w1_0",
+                  {f"springs.w1_{i}.youngs_modulus": 0.95 * E for i in range(4)}),
+    "asymmetry": (T.with_truth(youngs={9: 1.1 * E}), "asymmetry: w3_1 stiffer",
+                  {"springs.w3_1.youngs_modulus": 1.1 * E}),
+    "axes_tilt": (T.with_truth(axes_roll={**BASE.axes_roll, "mid": 0.035}), "tilt of the principal axes of mid",
+                  {"stages.mid.inertia_axes.roll": 0.035}),
+}
+
+
+@pytest.fixture(scope="module")
+def model():
+    return T.workbench_model()
+
+
+def check_named_first(model, kind, seed):
+    truth, expected, changes = LIBRARY[kind]
+    data = T.measure(truth, seed)
+    d = diagnose(model, data)
+    best = d.candidates[0]
+    assert best.effect.name.startswith(expected), d
+    assert best.significant and best.plausible, d
+    # as well as the true model does, which is not perfect: the workbench damps each
+    # mode viscously, the truth's wires are lossy (hysteretic), and some weak
+    # cross-couplings above the floor feel the difference
+    true_chi2 = compare(iw.build(iw.freeze_design(model).with_values(changes)), data).chi2_per_point
+    assert best.chi2_after <= 1.5 * max(true_chi2, 1.0), (best.chi2_after, true_chi2)
+    assert d.chi2_before > 1.5, "the hidden effect must show in the data"
+    return d
+
+
+@pytest.mark.parametrize("kind", list(LIBRARY))
+def test_every_kind_the_library_has_is_named_first(model, kind):
+    d = check_named_first(model, kind, seed=0)
+    best = d.candidates[0]
+    # the fitted size is the hidden one (the first parameter carries it in each case)
+    truth, _, changes = LIBRARY[kind]
+    address, value = next(iter(changes.items()))
+    nominal = float(iw.freeze_design(model).get(address))
+    p = best.effect.parameters[[k for k, p in enumerate(best.effect.parameters)
+                                if any(a == address for a, _ in p.targets)][0]]
+    k = best.effect.parameters.index(p)
+    expected = (value / nominal - 1) if p.relative else (value - nominal)
+    assert best.theta[k] == pytest.approx(expected, rel=0.05)
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("seed", [1, 2])
+@pytest.mark.parametrize("kind", list(LIBRARY))
+def test_the_verdicts_hold_on_other_noise_draws(model, kind, seed):
+    check_named_first(model, kind, seed)
+
+
+def test_an_effect_outside_the_library_is_not_explained_away(model):
+    """A clamp of the top link moved 3 mm along x: no candidate moves a clamp
+    sideways. Some lower chi2 a little (significantly, even), but none may claim
+    to explain the residual, plausibly or not; where it is is said instead."""
+    d = diagnose(model, T.measure(T.with_truth(upper_dx={0: 3e-3}), seed=0))
+    assert d.best is None
+    assert not any(c.chi2_after is not None and c.chi2_after < 0.5 * d.chi2_before for c in d.candidates)
+    assert d.verdict.startswith("no effect in the library explains the residual")
+    assert any(u.startswith("channel ") for u in d.unexplained)
+    assert any(u.startswith("band ") for u in d.unexplained)
+
+
+def test_the_unchanged_truth_is_consistent(model):
+    d = diagnose(model, T.measure(BASE, seed=0))
+    assert d.verdict.startswith("the model is consistent with the data")
+    assert d.chi2_before < 1.1
+
+
+def test_the_independent_model_agrees_with_the_workbench():
+    """The two mechanics agree before anything is hidden: every mode to 1e-8."""
+    import scipy.linalg
+    mass, k, _, _ = T.Triple(BASE).linear()
+    theirs = np.sort(np.sqrt(np.abs(scipy.linalg.eigvals(k.real, mass).real)) / (2 * np.pi))
+    ours = np.sort(iw.linearize(T.workbench_model()).modes().frequency_hz)
+    assert np.max(np.abs(ours / theirs - 1)) < 1e-8
