@@ -42,8 +42,7 @@ EXPLAINS = 0.95           # share of the excess chi2 a real effect removes (one 
 ROBUST = 10.0             # residual (in sigma) beyond which a point stops steering the ranking
 SIGNIFICANCE = 1e-3       # family-wise false-alarm probability for calling an effect real
 REACH = 30.0              # refit every candidate whose first-order excess chi2 is within this factor of the best's
-EQUIVALENT = 1.1          # challengers scored within this factor of the chi2 of a best that explains the data,
-CLOSE = 1.5               # or within this factor of its first-order score, are refitted too
+EQUIVALENT = 1.1          # challengers scored within this factor of the chi2 of a best that explains the data are refitted too
 HELD = 0.5                # a parameter whose posterior width is above this share of its prior: not identifiable
 
 
@@ -240,13 +239,13 @@ def diagnose(model: Model, data: TransferData, *, effects: Iterable[Effect] | No
                  for predicted, effect, step in ranked[:count]]
         # The best first. When it explains the data to the noise, plausibly, only the
         # challengers whose first-order score says they might fit as well are refitted
-        # (a wire length of the next link scores close, and may fit better; or it is an
-        # equivalent to name); otherwise every candidate within reach is, side by side.
+        # (equivalents to name); otherwise every candidate within reach is, side by side.
         refitted = _map(_refit_task, tasks[:1], None, lambda d, t: None)
         first = refitted[0] if refitted else None
-        if first is not None and first.plausible and first.chi2_after < CONSISTENT:
-            cutoff = max(EQUIVALENT * first.chi2_after, CLOSE * first.predicted_chi2)
-            tasks = [t for t in tasks[1:] if t[4] <= cutoff]
+        if chi2_0 < CONSISTENT:                  # nothing to explain: the best says whether anything is significant
+            tasks = []
+        elif first is not None and first.plausible and first.chi2_after < CONSISTENT:
+            tasks = [t for t in tasks[1:] if t[4] <= EQUIVALENT * first.chi2_after]
         else:
             tasks = tasks[1:]
         refitted += _map(_refit_task, tasks, pool, lambda d, t: None)
@@ -413,7 +412,7 @@ def _robust_fit(residual, start: np.ndarray, scales: np.ndarray, lower: np.ndarr
     """Bounded least squares that first ignores the points a far-off start cannot
     explain yet (soft-L1 loss at ROBUST sigma), then polishes with the plain chi2."""
     start = np.maximum(start, lower + 1e-3 * scales)           # strictly inside the bounds
-    residual = _Remembered(residual, scales)
+    residual = _Remembered(residual, 1e-2 * scales)
     options = dict(x_scale=scales, jac=residual.jacobian, method="trf", bounds=(lower, np.inf))
     # The rough stage only has to reach the right basin: a few steps. A right effect
     # then converges in a few more; a wrong one would wander (each step also costs a
@@ -425,7 +424,7 @@ def _robust_fit(residual, start: np.ndarray, scales: np.ndarray, lower: np.ndarr
 
 class _Remembered:
     """A residual that remembers its last value, with a Jacobian by forward
-    differences of fixed size (each parameter's scale). scipy's relative steps vanish
+    differences of fixed size (a hundredth of each parameter's scale). scipy's relative steps vanish
     as a parameter passes through zero, where the model's change drowns in rounding:
     a fit that lands on zero then sees no slope and stops there (seen: a wire length
     error fitted 0 where -1.7 mm was right)."""
