@@ -4,10 +4,12 @@ An :class:`Effect` is a name a scientist recognizes ("centre-of-mass offset of t
 and its :class:`Parameter` s, each changing one or more model addresses.
 :func:`candidate_effects` makes, from the model's own elements: a centre-of-mass
 offset, mass and inertia errors and tilted principal axes of each stage; stiffness
-errors of each group of nominally identical springs and asymmetries within it, wire
+errors of each group of nominally identical springs and asymmetries within it, single
+stiffness components (axial, shear, rotational) of general springs, wire
 length and break-off height errors, extra loss; gain, orientation, position errors
 and unmodelled lags of each sensor and actuator; and unmodelled resonances (an extra
-mass on a spring) on each stage.
+mass on a spring) on each stage. Every parameter has a prior width (PRIOR_WIDTH) that
+the fits respect.
 """
 
 from __future__ import annotations
