@@ -21,7 +21,7 @@ from __future__ import annotations
 
 import dataclasses
 from concurrent.futures import Executor, ProcessPoolExecutor
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 from typing import Callable, Iterable, Sequence
 
 import numpy as np
@@ -65,7 +65,6 @@ class Candidate:
     held: tuple[bool, ...] = ()      # parameters the data cannot see, held near the model by their prior
     penalty: float = 0.0             # sum of (theta / prior)^2: how far from the model the fit went
     points: int = 0                  # real residuals the chi2 per point is over
-    response: np.ndarray | None = field(default=None, compare=False, repr=False)   # fitted model's H
 
     @property
     def score(self) -> float:
@@ -208,8 +207,9 @@ def diagnose(model: Model, data: TransferData, *, effects: Iterable[Effect] | No
              progress: Callable[[int, int], None] | None = None) -> Diagnosis:
     """Screen the candidate effects by their first-order power to explain the
     residual; refit, side by side, every candidate within reach of the best (first-
-    order excess chi2 within REACH of the best's; at least 3, at most ``refit``), each
-    a bounded nonlinear fit with its prior; rank them by what the refit achieves
+    order excess chi2 within REACH of the best's; at least 3, at most ``refit``; only
+    the best when the data are consistent, and only the close challengers when the
+    best explains them), each a bounded nonlinear fit with its prior; rank them by what the refit achieves
     (posterior misfit, implausible values last), and decide which are significant.
 
     ``executor``: 'local' (a process pool on the local cores), None (serial), a Dask
@@ -340,7 +340,6 @@ class _JointFit:
     chi2_after: float
     inflation: float           # chi2 per degree of freedom after the fit, at least 1
     held: tuple[bool, ...]     # parameters whose posterior is nearly their prior: the data cannot see them
-    penalty: float             # sum of (theta / prior)^2
 
     def p_value(self, parameters: int, tests: int = 1) -> float:
         """Likelihood ratio: the drop in chi2 is chi2(parameters) distributed if the
@@ -368,7 +367,7 @@ def _fit_jointly(problem: "Problem", effects: Sequence[Effect], r0: np.ndarray,
     inflation = max(1.0, after / (len(r0) - len(start)))   # misfit beyond the noise widens the errors
     width = _uncertainties(fit.jac)
     return _JointFit(together, fit.x, width * np.sqrt(inflation), before, after, inflation,
-                     tuple(bool(h) for h in width > HELD * prior), float(np.sum((fit.x / prior) ** 2)))
+                     tuple(bool(h) for h in width > HELD * prior))
 
 
 def _physical_start(problem: Problem, effect: Effect, start: np.ndarray) -> np.ndarray:
@@ -404,8 +403,7 @@ def _refit(problem: Problem, effect: Effect, start: np.ndarray, r0: np.ndarray, 
                           for c0, c1 in zip(base.channels, after_cmp.channels)), reverse=True)
     channels = tuple(name for gain, name in improvement[:5] if gain > 0)
     return Candidate(effect, predicted, base.error, fit.chi2_before / n_real, theta, sigma, after_cmp.error,
-                     fit.chi2_after / n_real, p_value, significant, channels, plausible, held, penalty, n_real,
-                     after_cmp.model_response)
+                     fit.chi2_after / n_real, p_value, significant, channels, plausible, held, penalty, n_real)
 
 
 def _robust_fit(residual, start: np.ndarray, scales: np.ndarray, lower: np.ndarray):
