@@ -8,7 +8,19 @@ from idworkbench.system.freqresp import frequency_response
 
 
 def direct(a, b, c, d, f):
-    return np.stack([c @ np.linalg.solve(2j * np.pi * x * np.eye(len(a)) - a, b) + d for x in f])
+    """The reference, independent of the module: LU solves refined four times with the
+    residual in extended precision (numpy's longdouble)."""
+    out = []
+    a_long = a.astype(np.longdouble)
+    for x in f:
+        s = 2j * np.pi * x
+        m = s * np.eye(len(a)) - a
+        y = np.linalg.solve(m, b).astype(np.clongdouble)
+        for _ in range(4):    # the residual of s I - A itself (m rounds its diagonal)
+            residual = b.astype(np.clongdouble) - (np.clongdouble(s) * y - a_long @ y)
+            y = y + np.linalg.solve(m, residual.astype(complex))
+        out.append((c.astype(np.longdouble) @ y).astype(complex) + d)
+    return np.stack(out)
 
 
 def lightly_damped(n_modes, n_in, n_out, seed):
@@ -18,7 +30,10 @@ def lightly_damped(n_modes, n_in, n_out, seed):
     zeta = rng.uniform(1e-4, 0.05, n_modes)
     blocks = [np.array([[0, 1], [-w ** 2, -2 * z * w]]) for w, z in zip(wn, zeta)]
     a = scipy.linalg.block_diag(*blocks)
-    t = rng.normal(size=a.shape)
+    # a random basis of condition 30: a plain Gaussian one (condition 1e3-1e5 at n = 60)
+    # makes the answer itself uncertain at 1e-9 in double precision, whatever the method
+    q, _ = np.linalg.qr(rng.normal(size=a.shape))
+    t = q * np.logspace(0, 1.5, len(a))
     a = t @ a @ np.linalg.inv(t)
     return a, rng.normal(size=(2 * n_modes, n_in)), rng.normal(size=(n_out, 2 * n_modes)), \
         rng.normal(size=(n_out, n_in))
@@ -44,28 +59,32 @@ def test_accurate_at_every_frequency_including_the_resonances(seed):
     assert per_channel_error(h, direct(a, b, c, d, f)) < 1e-9
 
 
+@pytest.mark.parametrize("size", [8, 12])
 @pytest.mark.parametrize("name", ["quad2005", "quad2005_damped", "quad2005_local", "stanford_platform",
-                                  "double_stage"])
-def test_accurate_per_channel_on_the_builtin_closed_loops(name):
-    """Real models, every channel of a random 8 x 8 selection to 1e-9 of its largest
-    value. The double stage's twelve identical geophone calibrations and blends give
-    Jordan chains: no eigenvector basis, so auto must notice and end on per-frequency
-    LU, which a 30-digit reference showed right to 1e-15. quad2005_local (damping on
-    all four stages) is the hard one: its modal sums are right to 1e-8 per channel,
-    not 1e-9, on some bands."""
+                                  "double_stage", "bsc_reference"])
+def test_accurate_per_channel_on_the_builtin_closed_loops(name, size):
+    """Real models, every channel of a random selection to 1e-9 of its largest value.
+    8 x 8 (few channels) of a model of 100 states or more takes the Schur path, the
+    rest the banded modal sums, whose
+    bands the check sends to the Schur path where they miss, and none to LU: the double stage's
+    twelve identical geophone calibrations and blends give Jordan chains (no
+    eigenvector basis), and quad2005_local's modal sums are right to 1e-8 per
+    channel, not 1e-9, on some bands."""
     import idworkbench as iw
     from idworkbench.system.signals import build
     cl = build(iw.load_model(name)).closed_loop()
-    f = np.logspace(-2, 3, 300)
+    f = np.logspace(-2, 3, 60 if name == "bsc_reference" else 300)    # its reference costs 302^2 per point
     rng = np.random.default_rng(0)
-    i = rng.choice(cl.ninputs, size=min(8, cl.ninputs), replace=False)
-    o = rng.choice(cl.noutputs, size=min(8, cl.noutputs), replace=False)
+    i = rng.choice(cl.ninputs, size=min(size, cl.ninputs), replace=False)
+    o = rng.choice(cl.noutputs, size=min(size, cl.noutputs), replace=False)
     a, b, c, d = cl.A, cl.B[:, i], cl.C[o], cl.D[np.ix_(o, i)]
     h, info = frequency_response(a, b, c, d, f, report=True)
-    if name == "double_stage":
-        assert info.method == "direct"
-    elif name != "quad2005_local":
-        assert info.method == "modal"
+    if min(len(i), len(o)) <= 8 and len(a) >= 100:
+        assert info.method == "schur"
+    elif name == "double_stage":
+        assert "modal" not in info.method and "schur" in info.method
+    else:
+        assert "direct" not in info.method
     assert per_channel_error(h, direct(a, b, c, d, f)) < 1e-9
 
 
@@ -81,21 +100,22 @@ def test_shifted_bands_resolve_the_pendulum_modes_under_stiff_wires():
     assert per_channel_error(h, direct(cl.A, cl.B, cl.C, cl.D, f)) < 1e-9
 
 
-def test_defective_matrix_falls_back_to_direct_solves():
+def test_defective_matrix_is_solved_on_the_schur_form():
     # a chain of identical poles (a Jordan block): no eigenvector basis exists
     n = 12
     a = -2.0 * np.eye(n) + np.diag(np.ones(n - 1), 1)
     rng = np.random.default_rng(3)
     t = rng.normal(size=(n, n))
     a = t @ a @ np.linalg.inv(t)
-    b, c, d = rng.normal(size=(n, 3)), rng.normal(size=(4, n)), np.zeros((4, 3))
+    b, c, d = rng.normal(size=(n, 10)), rng.normal(size=(11, n)), np.zeros((11, 10))
     f = np.logspace(-3, 2, 200)
     h, info = frequency_response(a, b, c, d, f, report=True)
-    assert info.method == "direct"
+    # no band has a usable eigenvector basis (condition above 1e8: a modal sum passed the
+    # probes and missed by 4e-3 between them), so every band is solved on the Schur form
+    assert info.method == "schur" and info.schur_bands == info.bands
     assert relative_error(h, direct(a, b, c, d, f)) < 1e-12
-    # the modal sum alone is visibly wrong here: that is why the check exists
-    modal = frequency_response(a, b, c, d, f, method="modal")
-    assert relative_error(modal, direct(a, b, c, d, f)) > 1e-7
+    few, report = frequency_response(a, b[:, :2], c[:2], d[:2, :2], f, report=True)
+    assert "direct" not in report.method and relative_error(few, direct(a, b[:, :2], c[:2], d[:2, :2], f)) < 1e-12
 
 
 def test_static_gain_and_shapes():
