@@ -194,7 +194,7 @@ def _map(function, tasks: list, executor: Executor | None, progress) -> list:
             out.append(function(t))
             progress(k + 1, len(tasks))
         return out
-    futures = [executor.submit(function, t) for t in tasks]
+    futures = [executor.submit(_in_one_blas_thread, function, t) for t in tasks]
     out = []
     for k, fut in enumerate(futures):
         out.append(fut.result())
@@ -310,7 +310,7 @@ def _executor(executor) -> tuple[Executor | None, Callable[[], None]]:
         workers = os.cpu_count() or 1
         if workers == 1:
             return None, lambda: None
-        pool = ProcessPoolExecutor(workers, initializer=_one_blas_thread)
+        pool = ProcessPoolExecutor(workers)
         return pool, pool.shutdown
     if isinstance(executor, str) and executor.startswith("tcp://"):
         from distributed import Client      # dask.distributed: work that outgrows one machine
@@ -319,10 +319,13 @@ def _executor(executor) -> tuple[Executor | None, Callable[[], None]]:
     raise WorkbenchError(f"executor {executor!r}: expected 'local', None, 'tcp://host:port' or an Executor")
 
 
-def _one_blas_thread() -> None:
-    """A pool worker's problems are small: a BLAS thread pool in every worker would
-    only compete with the others for the cores."""
-    threadpool_limits(limits=1, user_api="blas")
+def _in_one_blas_thread(function, task):
+    """A worker's problems are small: a BLAS thread pool in every worker would only
+    compete with the others for the cores (any executor: ours, the caller's, Dask's).
+    Measured on the Stanford platform's diagnosis with two workers on two cores: 1.5 s
+    with one BLAS thread each, 9-30 s with the default threads."""
+    with threadpool_limits(limits=1, user_api="blas"):
+        return function(task)
 
 
 def _refit_task(task) -> Candidate:
