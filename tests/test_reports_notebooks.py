@@ -66,6 +66,23 @@ def test_report_renders_in_headless_chromium(report_file, tmp_path):
     assert done.returncode == 0 and shot.stat().st_size > 10000
 
 
+@pytest.mark.skipif(CHROMIUM is None, reason="Debian's chromium is not installed (make test installs it)")
+def test_reference_design_report_renders(tmp_path):
+    """idwb report all bsc_reference: the model, the design review with its budget and
+    reachability, every figure decoded in the browser."""
+    out = tmp_path / "bsc.html"
+    assert main(["report", "all", "bsc_reference", "--out", str(out)]) == 0
+    text = out.read_text()
+    images = text.count("<img")
+    assert images >= 1 and "Design review of bsc_reference" in text
+    probe = tmp_path / "probe.html"
+    probe.write_text(text.replace("</body>", CHECK + "</body>"))
+    dom = render(probe, tmp_path, "--dump-dom")
+    assert dom.returncode == 0, dom.stderr[-2000:]
+    assert f"<title>images {images} loaded {images}</title>" in dom.stdout
+    assert "the requirement is met from 10 to 100 Hz" in dom.stdout and "phase margin" in dom.stdout
+
+
 def test_cli_report(tmp_path, capsys):
     out = tmp_path / "model.html"
     assert main(["report", "model", "stanford_platform", "--out", str(out)]) == 0

@@ -16,9 +16,13 @@ A budget is declared in TOML (:func:`read_budget_spec`)::
     # file = "floor.xml"                 # or a DTT spectrum (channel = "..." if it holds several);
     # scale = 1e-9                       # file units to model units (e.g. nm/s to m/s)
     # integrate = 1                      # times integrated: 1 turns a velocity ASD into a displacement
+    # standard = "peterson_low"          # or a standard ground model (idworkbench.analysis.ground),
+    # asd = 10                           #   times asd; with a file, the model extends it
+                                         #   outside the file's lines
 
     [sources.osem]
     inputs = "sensor noise"              # every sensor's noise input, each with its own model
+    # inputs = ["pos1_*_noise"]          # or names and shell patterns of inputs
     [sources.coils]
     inputs = "actuator noise"
 
@@ -26,6 +30,8 @@ A budget is declared in TOML (:func:`read_budget_spec`)::
     asd = 1e-19
     corner_hz = 10.0
     slope = 2.0
+    # from_hz = 10.0                     # where it applies (default: the whole band; it
+    # to_hz = 100.0                      #   is not set, NaN, outside)
 
 Each term is the quadrature sum of its (uncorrelated) inputs through the model; the
 total is the quadrature sum of the terms; the cumulative RMS is integrated from the
@@ -36,29 +42,39 @@ from __future__ import annotations
 
 import json
 from dataclasses import dataclass, field
+from fnmatch import fnmatchcase
 from pathlib import Path
+from typing import Callable
 
 import numpy as np
 
 from .. import builtin
+from .ground import MODELS as GROUND_MODELS, ground_displacement_asd
 from ..errors import ModelError, read_toml
 from ..system.signals import NoiseModel, System
 
-SOURCE_KEYS = {"inputs", "asd", "corner_hz", "slope", "file", "channel", "scale", "integrate"}
+SOURCE_KEYS = {"inputs", "asd", "corner_hz", "slope", "standard", "file", "channel", "scale", "integrate"}
 
 
 @dataclass(frozen=True)
 class Spectrum:
-    """An ASD as a model or as measured points (interpolated log-log)."""
+    """An ASD: a model (``asd`` with a corner, or a standard ground model), measured
+    points (interpolated log-log), or measured points extended by the model outside
+    the measured lines; measured points alone are held at their end values."""
 
-    model: NoiseModel | None = None
+    model: Callable[[np.ndarray], np.ndarray] | None = None
     freq_hz: np.ndarray | None = None
     asd: np.ndarray | None = None
 
     def __call__(self, f: np.ndarray) -> np.ndarray:
-        if self.model is not None:
+        f = np.asarray(f, dtype=float)
+        if self.freq_hz is None:
             return self.model(f)
-        return np.exp(np.interp(np.log(f), np.log(self.freq_hz), np.log(self.asd)))
+        measured = np.exp(np.interp(np.log(f), np.log(self.freq_hz), np.log(self.asd)))
+        if self.model is None:
+            return measured
+        inside = (f >= self.freq_hz[0]) & (f <= self.freq_hz[-1])
+        return np.where(inside, measured, self.model(f))
 
 
 @dataclass(frozen=True)
@@ -89,7 +105,7 @@ class Budget:
     terms: dict[str, np.ndarray]
     total: np.ndarray
     cumulative_rms: np.ndarray       # RMS above each frequency
-    requirement: np.ndarray | None = None
+    requirement: np.ndarray | None = None       # NaN where none applies
 
     def dominant(self) -> list[tuple[float, float, str]]:
         """(from Hz, to Hz, term) bands where one term dominates."""
@@ -103,7 +119,10 @@ class Budget:
         return bands
 
     def meets_requirement(self) -> bool | None:
-        return None if self.requirement is None else bool(np.all(self.total <= self.requirement))
+        if self.requirement is None:
+            return None
+        applies = np.isfinite(self.requirement)
+        return bool(np.all(self.total[applies] <= self.requirement[applies]))
 
     def to_dict(self) -> dict:
         return {"target": self.target, "unit": self.unit,
@@ -119,7 +138,9 @@ class Budget:
         for a, b, t in self.dominant():
             lines.append(f"  {a:9.3g} - {b:9.3g} Hz: {t} dominates")
         if self.requirement is not None:
-            lines.append("  requirement " + ("met" if self.meets_requirement() else "NOT met") + " everywhere in the band")
+            applies = self.freq_hz[np.isfinite(self.requirement)]
+            lines.append("  requirement " + ("met" if self.meets_requirement() else "NOT met")
+                         + f" everywhere it applies ({applies[0]:.3g}-{applies[-1]:.3g} Hz)")
         return "\n".join(lines)
 
     # -- files -------------------------------------------------------------------------
@@ -218,13 +239,16 @@ def compute_budget(system: System, spec: BudgetSpec) -> Budget:
     if spec.target not in outputs:
         raise ModelError(f"no output named {spec.target}", file=spec.source_file, key="target",
                          expected="an output of the model (idwb signals MODEL)")
-    terms = {}
     for src in spec.sources:
         missing = [i for i in src.inputs if i not in sys.input_labels]
         if missing:
             raise ModelError(f"no input named {', '.join(missing)}", file=spec.source_file,
                              key=f"sources.{src.name}.inputs", expected="inputs of the model")
-        h = system.response(src.inputs, spec.target, f, closed=spec.closed)[:, 0, :]
+    inputs = list(dict.fromkeys(i for src in spec.sources for i in src.inputs))
+    every = system.response(inputs, spec.target, f, closed=spec.closed)[:, 0, :]   # one solve for all
+    terms = {}
+    for src in spec.sources:
+        h = every[:, [inputs.index(i) for i in src.inputs]]
         if src.spectrum is not None:
             asd = np.tile(src.spectrum(f)[:, None], (1, len(src.inputs)))
         else:
@@ -238,36 +262,56 @@ def compute_budget(system: System, spec: BudgetSpec) -> Budget:
 
 # ---------------------------------------------------------------------------------------
 def _spectrum(table: dict, key: str, source: str, folder: Path) -> Spectrum:
-    """A measured ASD is held at its end values outside its lines."""
-    if "file" in table:
-        path = folder / table["file"]
-        if path.suffix.lower() == ".xml":
-            from ..data.dtt import read_dtt_spectrum
-            measured = read_dtt_spectrum(path, table.get("channel"))
-            data = np.column_stack([measured.frequency_hz, measured.asd])
-        else:
-            try:
-                data = np.loadtxt(path, ndmin=2)
-            except (OSError, ValueError) as err:
-                raise ModelError(f"cannot read the ASD file {path}: {err}", file=source, key=f"{key}.file",
-                                 expected="two columns: frequency (Hz), ASD") from err
-        if data.shape[1] < 2 or np.any(data[:, :2] <= 0):
-            raise ModelError(f"{path}: expected two positive columns", file=source, key=f"{key}.file",
-                             expected="frequency (Hz), ASD")
+    """A spectrum from its table: a model, a file, or a file extended by a model."""
+    model = _model_spectrum(table, key, source)
+    if "file" not in table:
+        if model is None:
+            raise ModelError("no spectrum", file=source, key=key,
+                             expected="asd (with corner_hz, slope), standard, or file")
+        return Spectrum(model)
+    path = folder / table["file"]
+    if path.suffix.lower() == ".xml":
+        from ..data.dtt import read_dtt_spectrum
+        measured = read_dtt_spectrum(path, table.get("channel"))
+        data = np.column_stack([measured.frequency_hz, measured.asd])
+    else:
         try:
-            scale, integrate = float(table.get("scale", 1.0)), int(table.get("integrate", 0))
-        except (TypeError, ValueError) as err:
-            raise ModelError(f"bad scale or integrate: {err}", file=source, key=key,
-                             expected="scale = number, integrate = 0, 1 or 2") from None
-        order = np.argsort(data[:, 0])
-        f = data[order, 0]
-        return Spectrum(freq_hz=f, asd=scale * data[order, 1] / (2 * np.pi * f) ** integrate)
+            data = np.loadtxt(path, ndmin=2)
+        except (OSError, ValueError) as err:
+            raise ModelError(f"cannot read the ASD file {path}: {err}", file=source, key=f"{key}.file",
+                             expected="two columns: frequency (Hz), ASD") from err
+    if data.shape[1] < 2 or np.any(data[:, :2] <= 0):
+        raise ModelError(f"{path}: expected two positive columns", file=source, key=f"{key}.file",
+                         expected="frequency (Hz), ASD")
     try:
-        return Spectrum(NoiseModel(float(table["asd"]), float(table.get("corner_hz", 0.0)),
-                                   float(table.get("slope", 0.0))))
-    except KeyError:
-        raise ModelError("no spectrum", file=source, key=key,
-                         expected="asd (with corner_hz, slope) or file") from None
+        scale, integrate = float(table.get("scale", 1.0)), int(table.get("integrate", 0))
+    except (TypeError, ValueError) as err:
+        raise ModelError(f"bad scale or integrate: {err}", file=source, key=key,
+                         expected="scale = number, integrate = 0, 1 or 2") from None
+    order = np.argsort(data[:, 0])
+    f = data[order, 0]
+    return Spectrum(model, freq_hz=f, asd=scale * data[order, 1] / (2 * np.pi * f) ** integrate)
+
+
+def _model_spectrum(table: dict, key: str, source: str):
+    """The model part of a spectrum table (None when it has none): ``asd`` with
+    ``corner_hz`` and ``slope``, or ``standard`` (a ground model of
+    :mod:`idworkbench.analysis.ground`, m/rtHz) times ``asd`` (default 1). A file's
+    ``scale`` and ``integrate`` apply to the file only."""
+    if "standard" in table:
+        name = table["standard"]
+        if name not in GROUND_MODELS:
+            raise ModelError(f"no standard spectrum {name!r}", file=source, key=f"{key}.standard",
+                             expected=" | ".join(f'"{m}"' for m in GROUND_MODELS))
+        times = table.get("asd", 1.0)
+        if isinstance(times, bool) or not isinstance(times, (int, float)) or not times > 0:
+            raise ModelError(f"bad factor {times!r}", file=source, key=f"{key}.asd",
+                             expected="with standard, asd is a positive factor on the model")
+        return lambda f: float(times) * ground_displacement_asd(name, f)
+    if "asd" not in table:
+        return None
+    try:
+        return NoiseModel(float(table["asd"]), float(table.get("corner_hz", 0.0)), float(table.get("slope", 0.0)))
     except (TypeError, ValueError) as err:
         raise ModelError(f"bad spectrum: {err}", file=source, key=key, expected="numbers") from err
 
@@ -296,9 +340,10 @@ def read_budget_spec(path: str | Path, system: System) -> BudgetSpec:
             inputs = actuator_noise
         if not (isinstance(inputs, list) and inputs and all(isinstance(i, str) for i in inputs)):
             raise ModelError("inputs must be a list of input names", file=source, key=f"{key}.inputs",
-                             expected='["structure_x", ...], "sensor noise" or "actuator noise"')
+                             expected='["structure_x", "pos*_noise", ...], "sensor noise" or "actuator noise"')
+        inputs = _expand(inputs, system, source, f"{key}.inputs")
         own = all(i in sensor_noise + actuator_noise for i in inputs)
-        has_spectrum = "asd" in table or "file" in table
+        has_spectrum = bool({"asd", "file", "standard"} & set(table))
         if not has_spectrum and not own:
             raise ModelError("needs a spectrum (asd or file): only sensor and actuator noise inputs "
                              "have their own", file=source, key=key)
@@ -306,8 +351,38 @@ def read_budget_spec(path: str | Path, system: System) -> BudgetSpec:
     band = data.get("band_hz", [0.1, 100.0])
     return BudgetSpec(data["target"], sources, bool(data.get("closed", True)),
                       (float(band[0]), float(band[1])), int(data.get("points", 400)),
-                      _spectrum(data["requirement"], "requirement", source, path.parent)
-                      if "requirement" in data else None, source)
+                      _requirement(data["requirement"], source, path.parent) if "requirement" in data else None,
+                      source)
+
+
+def _requirement(table: dict, source: str, folder: Path) -> Spectrum:
+    """The requirement curve, NaN outside [from_hz, to_hz] (where it does not apply)."""
+    if not isinstance(table, dict):
+        raise ModelError("is not a table", file=source, key="requirement", expected="[requirement]")
+    band = {k: table.get(k) for k in ("from_hz", "to_hz")}
+    for k, v in band.items():
+        if v is not None and (isinstance(v, bool) or not isinstance(v, (int, float)) or not v > 0):
+            raise ModelError(f"{v!r} is not a frequency", file=source, key=f"requirement.{k}", expected="Hz > 0")
+    curve = _spectrum({k: v for k, v in table.items() if k not in band}, "requirement", source, folder)
+    low, high = band["from_hz"] or 0.0, band["to_hz"] or np.inf
+    return Spectrum(lambda f: np.where((f >= low) & (f <= high), curve(f), np.nan))
+
+
+def _expand(patterns: list[str], system: System, source: str, key: str) -> list[str]:
+    """Input names, with shell patterns (``pos1_*_noise``) matched against the model's
+    inputs in their order; a pattern that matches nothing is an error."""
+    names = system.input_names()
+    out: list[str] = []
+    for pattern in patterns:
+        if not any(c in pattern for c in "*?["):
+            out.append(pattern)
+            continue
+        matched = [n for n in names if fnmatchcase(n, pattern)]
+        if not matched:
+            raise ModelError(f"the pattern {pattern!r} matches no input", file=source, key=key,
+                             expected="a pattern of input names (idwb signals MODEL)")
+        out += [n for n in matched if n not in out]
+    return out
 
 
 def builtin_budget(model_name: str) -> Path | None:

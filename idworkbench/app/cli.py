@@ -302,6 +302,20 @@ def _observability(args) -> int:
     return 0
 
 
+def _review(args) -> int:
+    from ..analysis.review import builtin_review, read_review_spec, review_design
+    model = load_model(args.model)
+    spec_path = args.spec or builtin_review(model.name)
+    if spec_path is None:
+        raise ModelError("a design review needs a specification", file=args.model,
+                         expected="--spec FILE (see idworkbench.analysis.review for the format)")
+    review = review_design(build(model), read_review_spec(spec_path))
+    if args.plot:
+        review.budget.plot(args.plot, title=f"{model.name}: noise budget at {review.target}")
+    _print_json(review.to_dict()) if args.json else print(review)
+    return 0
+
+
 def _report(args) -> int:
     from pathlib import Path
     from ..data.channelmap import channel_map
@@ -429,13 +443,22 @@ def parser() -> argparse.ArgumentParser:
     ob.add_argument("--json", action="store_true")
     ob.set_defaults(run=_observability)
 
+    rv = sub.add_parser("review", help="design review of a reference design: isolation, budget and "
+                                       "requirement, global loop, controllability and observability")
+    rv.add_argument("model", help=model_help)
+    rv.add_argument("--spec", help="review specification (.toml; default: the model's built-in one)")
+    rv.add_argument("--plot", metavar="FILE", help="the budget plot (png, pdf, svg)")
+    rv.add_argument("--json", action="store_true")
+    rv.set_defaults(run=_review)
+
     rp = sub.add_parser("report", help="a self-contained HTML report (figures embedded, offline)")
-    rp.add_argument("kind", choices=["model", "compare", "identify", "control", "budget", "observability", "all"])
+    rp.add_argument("kind", choices=["model", "compare", "identify", "control", "budget", "observability",
+                                     "review", "all"])
     rp.add_argument("model", help=model_help + " (for identify: any model, only the data is used)")
     rp.add_argument("--data", help="measurement file (kinds compare and identify)")
     rp.add_argument("--map", nargs="+", metavar="FILE | DATA=MODEL", help=MAP_HELP)
     rp.add_argument("--out", required=True, help="HTML file to write (never overwritten)")
-    rp.add_argument("--spec", help="budget or synthesis specification (default: the model's built-in one)")
+    rp.add_argument("--spec", help="budget, synthesis or review specification (default: the model's built-in one)")
     rp.add_argument("--input", help="with kind model: a transfer function to plot, from this input")
     rp.add_argument("--output", help="... to this output")
     rp.set_defaults(run=_report)

@@ -6,7 +6,10 @@
 3. a measurement model identified from the same data, its poles against the model's;
 4. an H-infinity controller for the quad's top mass, verified, exported to Foton;
 5. the quad's noise budget and its controllability / observability;
-6. one self-contained HTML report with all of it, whose path is printed at the end.
+6. the reference design (bsc_reference: the double active stage with the quad hung
+   from it, isolated, damped and globally controlled) reviewed;
+7. one self-contained HTML report with all of it; its path, then the reference
+   design's headline numbers, are printed last.
 """
 
 from __future__ import annotations
@@ -21,8 +24,9 @@ from ..fitting.diagnose import diagnose, fit_effects
 from ..physics.assembly import freeze_design
 from ..model.modelfile import load_model
 from ..analysis.observability import reachability
+from ..analysis.review import builtin_review, read_review_spec, review_design
 from .report import (IDENTIFY_ORDERS, Report, budget_section, comparison_section, control_section, identification_section,
-                     model_section, observability_section)
+                     model_section, observability_section, review_section)
 from ..system.signals import build
 from ..data.simulate import simulate_measurement
 
@@ -40,8 +44,8 @@ def fresh(path: Path) -> Path:
 def run(out: Path, progress=None) -> Path:
     """Run the demonstration, print what it finds, return the report's path."""
     out.mkdir(parents=True, exist_ok=True)
-    report = Report("idworkbench demonstration: model, compare, diagnose, identify, control, budget")
-    step = lambda k, text: print(f"\nidwb demo {k}/6: {text}", flush=True)
+    report = Report("idworkbench demonstration: model, compare, diagnose, identify, control, budget, reference design")
+    step = lambda k, text: print(f"\nidwb demo {k}/7: {text}", flush=True)
 
     step(1, "the built-in quad, with top-mass damping")
     quad_model = load_model("quad2005_damped")
@@ -115,7 +119,14 @@ def run(out: Path, progress=None) -> Path:
     print("  " + reach.answer().replace("\n", "\n  "))
     observability_section(report, reach)
 
-    step(6, "the report")
+    step(6, "the reference design: the double active stage with the quad hung from it")
+    reference = load_model("bsc_reference")
+    review = review_design(build(reference), read_review_spec(builtin_review(reference.name)))
+    print(f"  {reference.description}")
+    review_section(report, review)
+
+    step(7, "the report")
     path = report.write(fresh(out / "report.html"))
     print(f"report: {path.resolve()}")
+    print("\nthe reference design:\n  " + review.headline().replace("\n", "\n  "))
     return path

@@ -154,6 +154,29 @@ def observability_section(report: Report, result) -> None:
               *[m.observability[g] for g in groups_s]) for m in result.modes])
 
 
+def review_section(report: Report, review) -> None:
+    """The design review (idworkbench.analysis.review): the requirement in words, the
+    isolation, the global loop and the drives; the budget and reachability follow as
+    their own sections."""
+    s = report.section(f"Design review of {review.model}")
+    s.verdict(review.requirement_sentence())
+    s.pre(review.headline())
+    rows = [("states (closed loop, filters included)", review.states),
+            ("mechanical modes", review.mechanical_modes),
+            (f"isolation {review.ground} -> {review.target} at {review.isolation_hz:g} Hz", review.isolation),
+            ("... with the platform loops open", review.isolation_open),
+            (f"rms {review.target} ({review.budget.unit})", float(review.budget.cumulative_rms[0]))]
+    g = review.global_loop
+    if g is not None:
+        m = g.margins
+        rows += [("global loop unity gain (Hz)", m.unity_gain_hz), ("phase margin (deg)", m.phase_margin_deg),
+                 ("gain margin (dB)", m.gain_margin_db), ("gain-reduction margin (dB)", m.gain_reduction_margin_db)]
+        rows += [(f"rms drive {d}", v) for d, v in g.drive_rms.items()]
+    s.table(["quantity", "value"], rows)
+    budget_section(report, review.budget)
+    observability_section(report, review.reach)
+
+
 def comparison_section(report: Report, comparison, diagnosis=None, history=None) -> None:
     import tempfile
     from ..plots import comparison_plots, error_history
@@ -214,7 +237,7 @@ def _png(path: Path, caption: str) -> str:
 
 
 # ---------------------------------------------------------------------------------------
-KINDS = ("model", "compare", "identify", "control", "budget", "observability", "all")
+KINDS = ("model", "compare", "identify", "control", "budget", "observability", "review", "all")
 IDENTIFY_ORDERS = range(8, 25, 4)     # the stabilization diagram of an identify report (and the demo's)
 
 
@@ -227,6 +250,7 @@ def standard_report(kind: str, model_name: str | None, *, data: str | None = Non
     from ..errors import ModelError
     from ..model.modelfile import load_model
     from ..analysis.observability import reachability
+    from ..analysis.review import builtin_review, read_review_spec, review_design
     from ..system.signals import build
     if kind not in KINDS:
         raise WorkbenchError(f"unknown report kind {kind!r} (expected {', '.join(KINDS)})")
@@ -261,6 +285,13 @@ def standard_report(kind: str, model_name: str | None, *, data: str | None = Non
                              expected="--spec FILE")
         result = design_controller(model, read_spec(spec_path))
         control_section(report, result.plant, result.design, None, discretize(result.design.controller))
+    review_spec = (spec if kind == "review" and spec else builtin_review(model.name)) \
+        if kind in ("review", "all") else None
+    if review_spec is not None:        # the review holds the budget and the reachability
+        review_section(report, review_design(system, read_review_spec(review_spec)))
+        return report
+    if kind == "review":
+        raise ModelError("a design review needs a specification", file=model_name, expected="--spec FILE")
     if kind in ("budget", "all"):
         budget_spec = spec if kind == "budget" and spec else builtin_budget(model.name)
         if budget_spec is not None:

@@ -6,7 +6,7 @@ from __future__ import annotations
 from importlib import resources
 from pathlib import Path
 
-KINDS = ("models", "budgets", "specs")
+KINDS = ("models", "budgets", "specs", "reviews")
 
 
 def names(kind: str) -> list[str]:

@@ -1,5 +1,6 @@
-"""Classical loop design for the seed's local loops: velocity damping and complementary
-blends, with the gain and phase margins of the resulting loop.
+"""Classical loop design: the seed's local loops (velocity damping, complementary
+blends) and a hierarchy of global loops from one sensor, each with the margins of the
+resulting loop (:mod:`idworkbench.system.margins`).
 
 The loop convention is the model's (:class:`idworkbench.model.elements.Loop`): the drive is
 ``gain * filter`` of the sensor signal, so the negative-feedback loop gain is
@@ -9,7 +10,7 @@ L(s) = -gain * filter(s) * G(s) with G the plant from drive to sensor.
 from __future__ import annotations
 
 from dataclasses import dataclass
-from typing import Iterable
+from typing import Iterable, Sequence
 
 import control
 import numpy as np
@@ -17,19 +18,8 @@ import numpy as np
 from ..errors import WorkbenchError
 from ..model.elements import Loop
 from ..model.filters import Filter, complementary_pair
+from ..system.margins import Margins, loop_margins
 from ..system.signals import System
-
-
-@dataclass(frozen=True)
-class Margins:
-    unity_gain_hz: float        # where |L| crosses 1 (the last crossing)
-    phase_margin_deg: float
-    gain_margin_db: float       # inf when the phase never crosses -180 deg
-    stable: bool                # the closed loop
-
-    def __str__(self) -> str:
-        return (f"unity gain at {self.unity_gain_hz:.4g} Hz, phase margin {self.phase_margin_deg:.1f} deg, "
-                f"gain margin {self.gain_margin_db:.1f} dB, closed loop {'stable' if self.stable else 'UNSTABLE'}")
 
 
 @dataclass(frozen=True)
@@ -44,32 +34,6 @@ class LoopDesign:
 def _siso(sys: control.StateSpace, inp: str, out: str) -> control.StateSpace:
     i, o = list(sys.input_labels).index(inp), list(sys.output_labels).index(out)
     return control.ss(sys.A, sys.B[:, [i]], sys.C[[o]], sys.D[[o]][:, [i]])
-
-
-def loop_margins(plant: control.StateSpace, controller: control.StateSpace,
-                 band_hz: tuple[float, float] = (1e-3, 1e4)) -> Margins:
-    """Margins of the negative-feedback loop L = -K G (the model's sign convention), from
-    the loop's frequency response on a dense grid (high-order transfer-function
-    polynomials are not accurate enough for a suspension) and the closed loop's poles."""
-    from ..system.freqresp import frequency_response
-    loop = -controller * plant
-    f = np.logspace(np.log10(band_hz[0]), np.log10(band_hz[1]), 20000)
-    h = frequency_response(loop.A, loop.B, loop.C, loop.D, f)[:, 0, 0]
-    mag, phase = np.abs(h), np.unwrap(np.angle(h))
-    down = np.flatnonzero((mag[:-1] >= 1) & (mag[1:] < 1))
-    if len(down):
-        i = down[-1]
-        ugf, pm = f[i], np.degrees(phase[i]) + 180.0
-        pm = (pm + 180.0) % 360.0 - 180.0
-    else:
-        ugf, pm = np.nan, np.inf
-    wrapped = (np.degrees(phase) + 180.0) % 360.0 - 180.0       # 0 where the phase is -180
-    cross = np.flatnonzero(np.sign(wrapped[:-1]) != np.sign(wrapped[1:]))
-    cross = [i for i in cross if abs(wrapped[i]) < 90 and mag[i] < 1]
-    gm = float(-20 * np.log10(max(mag[i] for i in cross))) if cross else np.inf
-    closed = control.feedback(plant, -controller, sign=-1)     # u = K y added to the drive
-    stable = bool(np.all(np.linalg.eigvals(closed.A).real < 0)) if closed.nstates else True
-    return Margins(float(ugf), float(pm), gm, stable)
 
 
 def velocity_damping(system: System, sensor: str, drive: str, unity_gain_hz: float, *,
@@ -93,6 +57,89 @@ def velocity_damping(system: System, sensor: str, drive: str, unity_gain_hz: flo
     if best is None:
         raise WorkbenchError(f"no damping gain for {sensor} -> {drive} at {unity_gain_hz} Hz gives a "
                          "stable loop (try another unity-gain frequency or roll-off)")
+    return best
+
+
+@dataclass(frozen=True)
+class HierarchyDesign:
+    """One sensor fed back to several stages of a pendulum, each in its own band."""
+
+    loops: dict[str, Loop]          # name -> law, the lowest stage (fastest) first
+    crossovers_hz: tuple[float, ...]
+    margins: Margins
+
+    def __str__(self) -> str:
+        bands = ", ".join(f"{a} / {b} at {f:.3g} Hz" for (a, b), f in
+                          zip(zip([l.output for l in self.loops.values()],
+                                  [l.output for l in list(self.loops.values())[1:]]), self.crossovers_hz))
+        return f"hierarchy from {next(iter(self.loops.values())).input}: crossovers {bands}; {self.margins}"
+
+
+def hierarchical_loops(system: System, sensor: str, drives: Sequence[str], unity_gain_hz: float,
+                       crossovers_hz: Sequence[float], *, names: Sequence[str] | None = None,
+                       open: Iterable[str] = ()) -> HierarchyDesign:
+    """Global control of a pendulum's lowest stage from one displacement ``sensor``
+    (a test-mass length readout), shared between ``drives`` (lowest stage first: test
+    mass, PUM, UIM) so that each upper stage takes the signal below its crossover with
+    the stage under it: the range goes where the force is cheap, the noise where it is
+    filtered by the pendulum.
+
+    The common servo is a lead at ``unity_gain_hz`` (zero at f_u / 3, pole at 3 f_u), a
+    boost below crossovers[0] / 4 with a leaky integrator (pole at 1 mHz, so the paths'
+    integrators do not leave a mode at zero), and a low-pass at 12 f_u. The first
+    crossover lies above the pendulum's last resonance, where the upper stage's path
+    falls as 1/f^2 relative to the lowest one and is 180 deg from it: that path gets a
+    zero at crossovers[0] / 4 and a double pole at 20 crossovers[0], so that at the
+    crossover it is 90-120 deg from the lower one (the paths add, they do not cancel).
+    Further crossovers lie below the resonances, where the paths are in phase: each
+    path there is the one below it low-passed at crossover / 60 and rolled off by a
+    double pole at 6.7 x crossover. The gains are set from the plant so that the paths'
+    loop gains are equal at each crossover and the total is one at ``unity_gain_hz``;
+    the overall sign is the one that gives a stable closed loop.
+
+    ``names``: the laws' names (default ``global_<drive>``); ``open``: other laws left
+    open (the ones being designed, when the model already holds them)."""
+    from ..system.freqresp import frequency_response
+    if len(crossovers_hz) != len(drives) - 1:
+        raise WorkbenchError(f"{len(drives)} drives need {len(drives) - 1} crossovers, not {len(crossovers_hz)}")
+    plant = system.closed_loop(open=open)
+    inputs, outputs = list(plant.input_labels), list(plant.output_labels)
+    g = control.ss(plant.A, plant.B[:, [inputs.index(d) for d in drives]],
+                   plant.C[[outputs.index(sensor)]], plant.D[[outputs.index(sensor)]][:, [inputs.index(d) for d in drives]])
+
+    def path_response(k: int, shape: Filter, f: float) -> complex:
+        gk = control.ss(g.A, g.B[:, [k]], g.C, g.D[:, [k]])
+        return complex(frequency_response(gk.A, gk.B, gk.C, gk.D, [f])[0, 0, 0] * shape.response([f])[0])
+
+    fu = unity_gain_hz
+    shapes = [Filter(1.0, zeros_hz=(fu / 3, crossovers_hz[0] / 4), poles_hz=(1e-3, 3 * fu, 12 * fu))]
+    for k, fc in enumerate(crossovers_hz, start=1):
+        prev = shapes[-1]
+        if k == 1:
+            extra_z, extra_p = (fc / 4,), (20 * fc, 20 * fc)
+        else:
+            extra_z, extra_p = (), (fc / 60, 6.7 * fc, 6.7 * fc)
+        shape = Filter(1.0, prev.zeros_hz + extra_z, prev.poles_hz + extra_p)
+        ratio = abs(path_response(k - 1, prev, fc) / path_response(k, shape, fc))
+        shapes.append(Filter(ratio * prev.gain, shape.zeros_hz, shape.poles_hz))
+    total = sum(path_response(k, sh, fu) for k, sh in enumerate(shapes))
+    gain = 1.0 / abs(total)
+    names = list(names) if names is not None else [f"global_{d}" for d in drives]
+    best = None
+    for sign in (-1.0, 1.0):
+        loops = {n: Loop(sensor, d, sign * gain, sh) for n, d, sh in zip(names, drives, shapes)}
+        k_all = control.append(*[loop.gain * loop.filter.statespace() for loop in loops.values()])
+        controller = control.ss(k_all.A, k_all.B @ np.ones((len(drives), 1)), k_all.C,
+                                k_all.D @ np.ones((len(drives), 1)))
+        closed = control.feedback(g, -controller, sign=-1)
+        if np.linalg.eigvals(closed.A).real.max() >= 0:     # the margins of a loop that fails say nothing
+            continue
+        m = loop_margins(g, controller, (1e-3, 1e3))
+        if best is None or m.phase_margin_deg > best.margins.phase_margin_deg:
+            best = HierarchyDesign(loops, tuple(crossovers_hz), m)
+    if best is None:
+        raise WorkbenchError(f"no sign of the hierarchy {sensor} -> {', '.join(drives)} gives a stable loop "
+                             f"at {fu} Hz (try other crossovers or a lower unity-gain frequency)")
     return best
 
 

@@ -84,6 +84,23 @@ def names(text: str) -> frozenset[str]:
     return frozenset({n.id for n in ast.walk(tree) if isinstance(n, ast.Name)} - called - set(CONSTANTS))
 
 
+def rename(text: str, mapping: Mapping[str, str]) -> str:
+    """The expression with its parameter names replaced by ``mapping`` (others kept),
+    e.g. to give a mounted model's parameters their prefix."""
+    tree = parse(text)
+    called = {n.func.id for n in ast.walk(tree) if isinstance(n, ast.Call)}
+    if not (names(text) & set(mapping)):
+        return text
+
+    class Renamer(ast.NodeTransformer):
+        def visit_Name(self, node: ast.Name) -> ast.Name:
+            if node.id in mapping and node.id not in called:
+                return ast.copy_location(ast.Name(id=mapping[node.id], ctx=node.ctx), node)
+            return node
+
+    return ast.unparse(Renamer().visit(ast.parse(text.strip(), mode="eval")))
+
+
 def evaluate(text: str, scope: Mapping[str, float]) -> float:
     """Value of an expression, with parameter values taken from ``scope``."""
 

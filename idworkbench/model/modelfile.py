@@ -12,6 +12,11 @@ Layout of a model file::
     [actuators.NAME]   fields of idworkbench.model.elements.Actuator
     [banks.NAME]       stage, members
     [controls.NAME]    kind = "loop" | "blend", then that kind's fields
+    [mounts.NAME]      model, on, replaces, prefix, position, rotation: a whole model
+                       placed under a body of this one (idworkbench.model.mount)
+
+Elements come from the model extended, then the mounted models, then this file, each
+adding or replacing whole elements and parameters of the ones before.
 
 Filters are inline tables: ``filter = { gain = 2, poles_hz = [100], resonant_poles = [[30, 5]] }``.
 
@@ -34,8 +39,10 @@ from .elements import CONTROL_KINDS, DESIGN, SPRING_KINDS, Actuator, Bank, Senso
 from ..errors import ModelError
 from .filters import Filter, StateSpaceFilter
 from .model import SECTIONS, Model, Source
+from .mount import Mount, mounted
 
-TOP_LEVEL = ("model", "parameters", *SECTIONS)
+TOP_LEVEL = ("model", "parameters", *SECTIONS, "mounts")
+MOUNT_KEYS = ("model", "on", "replaces", "prefix", "position", "rotation")
 MODEL_KEYS = ("name", "description", "gravity", "extends", "history")
 PLAIN = {"stages": Stage, "sensors": Sensor, "actuators": Actuator, "banks": Bank}
 KINDED = {"springs": SPRING_KINDS, "controls": CONTROL_KINDS}
@@ -131,9 +138,24 @@ def read_model(text: str, file: str | None = None, *, extending: tuple[str, ...]
                 cls = PLAIN[section]
             tables[section][name] = _element(cls, table, key, fail)
 
-    if base is not None:     # the extending file adds or replaces parameters and elements
-        params = {**base.parameters, **params}
-        tables = {section: {**getattr(base, section), **tables[section]} for section in SECTIONS}
+    inherited = ({**base.parameters}, {section: dict(getattr(base, section)) for section in SECTIONS}) \
+        if base is not None else ({}, {section: {} for section in SECTIONS})
+    host_stages = {**inherited[1]["stages"], **tables["stages"]}
+    for name, raw in _table(doc.get("mounts", {}), "mounts", fail).items():
+        sub_params, sub_tables = _mount(name, raw, host_stages, file, extending, fail)
+        for key in sub_params:
+            if key in inherited[0]:
+                raise fail(f"mount '{name}' brings parameter '{key}', which the models before it have",
+                           f"mounts.{name}.prefix", "a prefix that makes its names new")
+        inherited[0].update(sub_params)
+        for section in SECTIONS:
+            for key in sub_tables[section]:
+                if key in inherited[1][section]:
+                    raise fail(f"mount '{name}' brings {section}.{key}, which the models before it have",
+                               f"mounts.{name}.prefix", "a prefix that makes its names new")
+            inherited[1][section].update(sub_tables[section])
+    params = {**inherited[0], **params}
+    tables = {section: {**inherited[1][section], **tables[section]} for section in SECTIONS}
     default = base if base is not None else Model()
     history = head.get("history", list(default.history))
     if not isinstance(history, list) or not all(isinstance(h, dict) for h in history):
@@ -147,6 +169,36 @@ def read_model(text: str, file: str | None = None, *, extending: tuple[str, ...]
                   parameters=params, **tables, history=tuple(history), source=source)
     model.evaluate()   # every reference, expression and physical check, located
     return model
+
+
+def _mount(name: str, raw, host_stages: dict, file: str | None, extending: tuple[str, ...], fail):
+    """Parameters and elements that ``[mounts.NAME]`` brings, renamed and placed."""
+    key = f"mounts.{name}"
+    table = _table(raw, key, fail)
+    _known_keys(table, MOUNT_KEYS, key, fail)
+    for field_name in ("model", "on"):
+        if field_name not in table:
+            raise fail(f"missing field '{field_name}'", key, f'{field_name} = "..."')
+    for field_name in ("model", "on", "replaces", "prefix"):
+        if field_name in table and not isinstance(table[field_name], str):
+            raise fail(f"{table[field_name]!r} is not a name", f"{key}.{field_name}", "a name in quotes")
+    prefix = table.get("prefix", f"{name}_")
+    if not re.fullmatch(r"[A-Za-z_]\w*", prefix):
+        raise fail(f"'{prefix}' cannot begin element names", f"{key}.prefix", "letters, digits and _")
+    rotation = _value(table.get("rotation", [0, 0, 0]), f"{key}.rotation", (3,), False, fail)
+    if any(isinstance(v, str) for v in rotation):
+        raise fail("the rotation must be numbers", f"{key}.rotation", "[roll, pitch, yaw] in rad")
+    mount = Mount(model=table["model"], on=table["on"], prefix=prefix, replaces=table.get("replaces"),
+                  position=_value(table.get("position", [0, 0, 0]), f"{key}.position", (3,), False, fail),
+                  rotation=rotation)
+    try:
+        sub = load_model(mount.model, relative_to=Path(file).parent if file else None, extending=extending)
+    except ModelError as exc:      # an error inside the mounted model's file is located there
+        raise exc.located(file=file, key=f"{key}.model") from None
+    try:
+        return mounted(sub, mount, host_stages)
+    except ModelError as exc:
+        raise fail(exc.message, f"{key}.{exc.key}", exc.expected) from None
 
 
 def write_model(model: Model) -> str:

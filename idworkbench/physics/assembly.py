@@ -424,6 +424,13 @@ def _solve_design_preloads(n: Numbers, a: Assembly) -> Assembly:
     columns = np.concatenate([a.wire_patterns(c)[wires], tips[blades],
                               a.general_patterns(c)[generals].reshape(-1, a.ndof)]).T
     unknown_rows = a.dof_kinds() != "fixed"
+    broken = [k for k, column in enumerate(columns.T) if not np.all(np.isfinite(column))]
+    if broken or not np.all(np.isfinite(unbalanced)):
+        names = ([f"springs.{a.wires.names[wires[k]]}" for k in broken if k < len(wires)]
+                 or [f"springs.{a.wires.names[i]}" for i in wires])
+        raise n.model.error("at the design position a wire has no direction (its two ends coincide) or a "
+                            "load is not finite, so no 'design' length or preload can be found",
+                            names[0] if names else None, "wire ends apart at the design position")
     loads, *_ = np.linalg.lstsq(columns[unknown_rows], -unbalanced[unknown_rows], rcond=None)
     tension = loads[: len(wires)]
     preload_b = loads[len(wires): len(wires) + len(blades)]

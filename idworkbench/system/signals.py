@@ -48,6 +48,8 @@ class NoiseModel:
 
     def __call__(self, freq_hz) -> np.ndarray:
         f = np.asarray(freq_hz, dtype=float)
+        if self.corner_hz == 0:          # white (0^0 would add a spurious sqrt 2)
+            return np.full_like(f, self.asd)
         with np.errstate(divide="ignore"):
             return self.asd * np.sqrt(1 + (self.corner_hz / f) ** (2 * self.slope))
 
@@ -354,11 +356,12 @@ def _assemble_plant(mech, sensors, actuators, banks, blends, model) -> control.S
             d = np.hstack([d, d[:, members] @ bank.matrix])
             inputs += bank.signals
 
-    # Blends: L(s) low + H(s) high, as extra states and one output each.
-    for name, blend in blends.items():
+    # Blends: L(s) low + H(s) high, as extra states and one output each; a blend of
+    # blends (position, seismometer and geophone) comes after the blends it takes.
+    for name, blend in _blend_order(blends):
         for signal, what in ((blend.low, "low"), (blend.high, "high")):
             if signal not in outputs:
-                raise model.error(f"blend input '{signal}' is not a sensor or sensor-bank output",
+                raise model.error(f"blend input '{signal}' is not a sensor, sensor-bank output or blend",
                                   f"controls.{name}.{what}", "one of " + ", ".join(outputs[nf + ng:]))
         low, high = complementary_pair(blend.crossover_hz, blend.order)
         pair = control.append(low, high)
@@ -373,6 +376,18 @@ def _assemble_plant(mech, sensors, actuators, banks, blends, model) -> control.S
         states += [f"{name}_state{i}" for i in range(nb)]
 
     return control.ss(a, b, c, d, inputs=inputs, outputs=outputs, states=states, name=model.name)
+
+
+def _blend_order(blends: dict[str, Blend]) -> list[tuple[str, Blend]]:
+    """Blends ordered so that each comes after the blends it takes as inputs (a cycle,
+    or an input that is no blend, is left for the caller's check to report)."""
+    done: list[tuple[str, Blend]] = []
+    left = dict(blends)
+    while left:
+        ready = [n for n, bl in left.items() if not ({bl.low, bl.high} & set(left))]
+        for n in ready or list(left):
+            done.append((n, left.pop(n)))
+    return done
 
 
 def _block_diagonal(blocks: list[tuple]):
