@@ -220,6 +220,7 @@ class _SchurForm:
         else:                # W = (s I - A)^-T C^T, H^T = B^T W
             self.tri, self.basis, self.system, self.given, self.outer = \
                 t.T[::-1, ::-1], z.conj()[:, ::-1], a_bal.T, c_bal.T, b_bal.T
+        self.given_schur = self.basis.conj().T @ self.given      # the same at every frequency
 
     def response(self, s: np.ndarray) -> np.ndarray:
         n, r = self.given.shape
@@ -229,13 +230,14 @@ class _SchurForm:
         for start in range(0, len(s), step):
             part = s[start:start + step]
 
-            def solve(rhs):      # (n, F r) -> (n, F r); column f r + j belongs to frequency f
-                y = (self.basis.conj().T @ rhs).reshape(n, len(part), r)
-                return self.basis @ _upper_solves(self.tri, y, part).reshape(n, -1)
+            def solve(rhs):      # (n, F, r) in Schur coordinates -> (n, F r) in the model's
+                return self.basis @ _upper_solves(self.tri, rhs, part).reshape(n, -1)
 
-            wide = np.repeat(self.given[:, None, :], len(part), axis=1).reshape(n, -1)
-            x = solve(wide)
-            x = x + solve(wide - (np.repeat(part, r)[None, :] * x - self.system @ x))
+            x = solve(np.repeat(self.given_schur[:, None, :], len(part), axis=1))
+            shaped = (n, len(part), r)
+            residual = self.given[:, None, :] - (part[None, :, None] * x.reshape(shaped)
+                                                 - (self.system @ x).reshape(shaped))
+            x += solve((self.basis.conj().T @ residual.reshape(n, -1)).reshape(shaped))
             y = (self.outer @ x).reshape(self.outer.shape[0], len(part), r)
             h[start:start + step] = np.transpose(y, (1, 0, 2) if self.right else (1, 2, 0)) + self.d
         return h
@@ -243,10 +245,10 @@ class _SchurForm:
 
 def _upper_solves(t, rhs, s):
     """X[:, f] = (s_f I - T)^-1 rhs[:, f] for upper triangular T, every frequency f at
-    once (rhs: n x F x r): back substitution by blocks of rows, the rows above each
-    block updated by one GEMM."""
+    once (rhs: n x F x r, complex, overwritten: it is the caller's scratch): back
+    substitution by blocks of rows, the rows above each block updated by one GEMM."""
     n = rhs.shape[0]
-    x = np.array(rhs, dtype=complex)
+    x = rhs
     flat = x.reshape(n, -1)
     for end in range(n, 0, -BLOCK):
         begin = max(0, end - BLOCK)
