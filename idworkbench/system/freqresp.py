@@ -41,6 +41,7 @@ from dataclasses import dataclass
 
 import numpy as np
 import scipy.linalg
+from threadpoolctl import threadpool_limits
 
 CHUNK = 256       # frequencies per batch: bounds memory at 2 CHUNK * p * m numbers
 PROBES = 4        # evenly spread probe frequencies per band, beside as many at the poles
@@ -175,6 +176,13 @@ def _direct(a, b, c, d, s, extended: bool | None = None):
     the extended residual (2e-11, where double refinement stays at 1e-7)."""
     if b.shape[1] > c.shape[0]:
         return np.transpose(_direct(a.T, c.T, b.T, d.T, s, extended), (0, 2, 1))
+    # One BLAS thread: the products here are small, and each one would wait for the
+    # pool's threads to wake (measured: 4 ms per 60 x 60 product, 30 us in one thread).
+    with threadpool_limits(limits=1, user_api="blas"):
+        return _solves(*_balanced(a, b, c), d, s, extended)
+
+
+def _solves(a, b, c, d, s, extended: bool | None):
     n = a.shape[0]
     if extended is None:
         extended = n * n * b.shape[1] <= EXTENDED_WORK
