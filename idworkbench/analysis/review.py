@@ -29,7 +29,7 @@ import numpy as np
 from .. import builtin
 from ..errors import ModelError, read_toml
 from ..system.signals import System
-from ..system.margins import Margins, loop_margins
+from ..system.margins import Margins, drives_to_sensor, laws_as_controller, loop_margins
 from .budget import Budget, BudgetSpec, _rms, builtin_budget, compute_budget, read_budget_spec
 from .observability import Reachability, reachability
 
@@ -196,19 +196,13 @@ def _global_loop(system: System, spec: ReviewSpec, budget_spec: BudgetSpec) -> G
     """Margins of every law reading the global sensor as one loop, and each drive's rms:
     the drive is the law's filter on the sensor signal, whose spectrum is the budget's
     sources seen at the sensor (its own noise included)."""
-    import control
     laws = {n: loop for n, loop in system.loops.items() if loop.input == spec.global_sensor}
     if not laws:
         raise ModelError(f"no control law reads {spec.global_sensor!r}", file=spec.source_file,
                          key="global_sensor", expected="the input of the global loops")
-    plant = system.closed_loop(open=list(laws))
-    inputs, outputs = list(plant.input_labels), list(plant.output_labels)
-    drives = [loop.output for loop in laws.values()]
-    cols, row = [inputs.index(d) for d in drives], outputs.index(spec.global_sensor)
-    g = control.ss(plant.A, plant.B[:, cols], plant.C[[row]], plant.D[[row]][:, cols])
-    blocks = control.append(*[loop.gain * loop.filter.statespace() for loop in laws.values()])
-    k = control.ss(blocks.A, blocks.B @ np.ones((len(laws), 1)), blocks.C, blocks.D @ np.ones((len(laws), 1)))
-    margins = loop_margins(g, k, (1e-3, 1e3))
+    plant = drives_to_sensor(system.closed_loop(open=list(laws)), [loop.output for loop in laws.values()],
+                             spec.global_sensor)
+    margins = loop_margins(plant, laws_as_controller(list(laws.values())), (1e-3, 1e3))
     at_sensor = compute_budget(system, dataclasses.replace(budget_spec, target=spec.global_sensor, requirement=None))
     f = at_sensor.freq_hz
     drive_rms = {loop.output: float(_rms(f, abs(loop.gain * loop.filter.response(f)) * at_sensor.total)[0])

@@ -18,7 +18,7 @@ import numpy as np
 from ..errors import WorkbenchError
 from ..model.elements import Loop
 from ..model.filters import Filter, complementary_pair
-from ..system.margins import Margins, loop_margins
+from ..system.margins import Margins, drives_to_sensor, laws_as_controller, loop_margins
 from ..system.signals import System
 
 
@@ -102,10 +102,7 @@ def hierarchical_loops(system: System, sensor: str, drives: Sequence[str], unity
     from ..system.freqresp import frequency_response
     if len(crossovers_hz) != len(drives) - 1:
         raise WorkbenchError(f"{len(drives)} drives need {len(drives) - 1} crossovers, not {len(crossovers_hz)}")
-    plant = system.closed_loop(open=open)
-    inputs, outputs = list(plant.input_labels), list(plant.output_labels)
-    g = control.ss(plant.A, plant.B[:, [inputs.index(d) for d in drives]],
-                   plant.C[[outputs.index(sensor)]], plant.D[[outputs.index(sensor)]][:, [inputs.index(d) for d in drives]])
+    g = drives_to_sensor(system.closed_loop(open=open), list(drives), sensor)
 
     def path_response(k: int, shape: Filter, f: float) -> complex:
         gk = control.ss(g.A, g.B[:, [k]], g.C, g.D[:, [k]])
@@ -128,9 +125,7 @@ def hierarchical_loops(system: System, sensor: str, drives: Sequence[str], unity
     best = None
     for sign in (-1.0, 1.0):
         loops = {n: Loop(sensor, d, sign * gain, sh) for n, d, sh in zip(names, drives, shapes)}
-        k_all = control.append(*[loop.gain * loop.filter.statespace() for loop in loops.values()])
-        controller = control.ss(k_all.A, k_all.B @ np.ones((len(drives), 1)), k_all.C,
-                                k_all.D @ np.ones((len(drives), 1)))
+        controller = laws_as_controller(list(loops.values()))
         closed = control.feedback(g, -controller, sign=-1)
         if np.linalg.eigvals(closed.A).real.max() >= 0:     # the margins of a loop that fails say nothing
             continue

@@ -13,7 +13,9 @@ from dataclasses import dataclass
 import control
 import numpy as np
 
+from ..model.elements import Loop
 from .freqresp import frequency_response
+from .signals import loop_block
 
 
 @dataclass(frozen=True)
@@ -72,3 +74,17 @@ def loop_margins(plant: control.StateSpace, controller: control.StateSpace,
     closed = control.feedback(plant, -controller, sign=-1)     # u = K y added to the drive
     stable = bool(np.all(np.linalg.eigvals(closed.A).real < 0)) if closed.nstates else True
     return Margins(float(ugf), float(pm), gm, stable, reduction)
+
+
+def drives_to_sensor(plant: control.StateSpace, drives: list[str], sensor: str) -> control.StateSpace:
+    """The part of ``plant`` from ``drives`` to one ``sensor`` (1 x m)."""
+    inputs, outputs = list(plant.input_labels), list(plant.output_labels)
+    cols, row = [inputs.index(d) for d in drives], outputs.index(sensor)
+    return control.ss(plant.A, plant.B[:, cols], plant.C[[row]], plant.D[[row]][:, cols])
+
+
+def laws_as_controller(laws: list[Loop]) -> control.StateSpace:
+    """Laws that read one sensor as one controller from it to their drives (m x 1)."""
+    blocks = control.append(*[control.ss(*loop_block(law)) for law in laws])
+    ones = np.ones((len(laws), 1))
+    return control.ss(blocks.A, blocks.B @ ones, blocks.C, blocks.D @ ones)
