@@ -5,7 +5,7 @@ with damping loops on all four stages (quad2005_local: 102 states, eigenvector
 condition 1.8e6); the double active stage closed loop (Jordan chains of identical
 filters); and, for comparison only, a random well-conditioned 100-state structure (the
 easy case: it says nothing about suspensions). Each at 2000 frequencies, 0.01-1000 Hz.
-Accuracy against direct LU solves at every one of them: per channel (relative to the
+Accuracy against refined direct LU solves (method 'direct') at every one of them: per channel (relative to the
 channel's largest value, for every channel above 1e-12 of the largest channel) and
 element-wise (relative to each element's own magnitude).
 Run: python benchmarks/bench_freqresp.py [--repeat N]

@@ -5,6 +5,7 @@ independent frequency response, and the review's answers."""
 
 from __future__ import annotations
 
+import dataclasses
 import json
 
 import control
@@ -151,6 +152,13 @@ def test_the_global_loop_is_the_one_the_hierarchy_tool_designs(bsc):
     assert design.loops["global_tst"].gain == pytest.approx(model.get("parameters.k_global"), rel=1e-5)
     assert design.loops["global_pum"].filter.gain == pytest.approx(model.get("parameters.g_pum"), rel=1e-5)
     assert design.loops["global_uim"].filter.gain == pytest.approx(model.get("parameters.g_uim"), rel=1e-5)
+    # each crossover is where the two paths' loop gains are equal (the UIM's was 0.38 of
+    # the PUM's at 0.3 Hz while the tool multiplied in the PUM's gain twice)
+    laws = [design.loops[n] for n in GLOBAL]
+    for fc, (lower, upper) in ((2.0, (0, 1)), (0.3, (1, 2))):
+        g = bsc.response([law.output for law in laws], "tm_length", np.array([fc]), open=GLOBAL)[0, 0]
+        paths = [g[k] * law.gain * law.filter.response([fc])[0] for k, law in enumerate(laws)]
+        assert abs(paths[upper] / paths[lower]) == pytest.approx(1.0, rel=1e-6)
     m = design.margins
     assert m.stable and abs(m.unity_gain_hz - 25.0) < 0.5
     assert m.phase_margin_deg > 40 and m.gain_margin_db > 15 and m.gain_reduction_margin_db > 15
@@ -217,7 +225,7 @@ def test_the_budget_and_rms_against_an_independent_response(review, bsc):
 
 def test_each_drives_rms_is_its_filter_on_the_sensor_spectrum(review, bsc):
     spec = read_budget_spec(builtin_budget("bsc_reference"), bsc)
-    at_sensor = compute_budget(bsc, type(spec)(**{**spec.__dict__, "target": "tm_length", "requirement": None}))
+    at_sensor = compute_budget(bsc, dataclasses.replace(spec, target="tm_length", requirement=None))
     f = at_sensor.freq_hz
     for name in GLOBAL:
         law = bsc.loops[name]
@@ -248,6 +256,9 @@ def test_a_requirement_only_where_it_applies(tmp_path, bsc):
     inside = (b.freq_hz >= 20) & (b.freq_hz <= 50)
     assert np.all(np.isnan(b.requirement[~inside])) and np.all(b.requirement[inside] == 1e-30)
     assert b.meets_requirement() is False and "everywhere it applies (20.2-47.1 Hz)" in str(b)
+    sentence = b.requirement_sentence(10.0)
+    assert sentence.startswith("the requirement (20.2 to 47.1 Hz) is NOT met from 20.2 to 47.1 Hz")
+    assert "limited there by readout" in sentence and sentence.endswith(")")    # at 10 Hz: no requirement
     spec.write_text(spec.read_text().replace('inputs = ["tm_*_noise"]', 'inputs = ["tmx_*"]'))
     with pytest.raises(iw.ModelError, match="the pattern 'tmx_\\*' matches no input"):
         read_budget_spec(spec, bsc)

@@ -124,6 +124,32 @@ class Budget:
         applies = np.isfinite(self.requirement)
         return bool(np.all(self.total[applies] <= self.requirement[applies]))
 
+    def requirement_sentence(self, at_hz: float) -> str:
+        """Whether the requirement is met where it applies, by which term it is limited
+        where it is closest (or worst), and the total and its largest term at ``at_hz``."""
+        f, at = self.freq_hz, int(np.argmin(np.abs(np.log(self.freq_hz / at_hz))))
+        names = list(self.terms)
+
+        def limit(i: int) -> str:
+            return names[int(np.argmax([self.terms[n][i] for n in names]))]
+
+        here = (f"at {f[at]:.3g} Hz the total is {self.total[at]:.2g} {self.unit}/rtHz, limited by {limit(at)} "
+                f"({self.terms[limit(at)][at]:.2g})")
+        if self.requirement is None:
+            return f"no requirement set; {here}"
+        applies = np.isfinite(self.requirement)
+        here += f" against {self.requirement[at]:.2g}" if applies[at] else ""
+        ratio = np.where(applies, self.total / np.where(applies, self.requirement, 1.0), 0.0)
+        worst = int(np.argmax(ratio))
+        band = f[applies]
+        where = f"{band[0]:.3g} to {band[-1]:.3g} Hz"
+        if ratio[worst] <= 1:
+            return (f"the requirement is met from {where} (closest at {f[worst]:.3g} Hz: {ratio[worst]:.2g} of it, "
+                    f"limited there by {limit(worst)}); {here}")
+        over = f[ratio > 1]
+        return (f"the requirement ({where}) is NOT met from {over[0]:.3g} to {over[-1]:.3g} Hz; worst at "
+                f"{f[worst]:.3g} Hz, {ratio[worst]:.2g} times the requirement, limited there by {limit(worst)}; {here}")
+
     def to_dict(self) -> dict:
         return {"target": self.target, "unit": self.unit,
                 "band_hz": [float(self.freq_hz[0]), float(self.freq_hz[-1])],

@@ -112,30 +112,7 @@ class DesignReview:
     reach: Reachability
 
     def requirement_sentence(self) -> str:
-        """Whether the requirement is met where it applies, and by which term it is limited."""
-        b = self.budget
-        f, at = b.freq_hz, int(np.argmin(np.abs(np.log(b.freq_hz / self.isolation_hz))))
-        names = list(b.terms)
-
-        def limit(i: int) -> str:
-            return names[int(np.argmax([b.terms[n][i] for n in names]))]
-
-        here = (f"at {f[at]:.3g} Hz the total is {b.total[at]:.2g} {b.unit}/rtHz, limited by {limit(at)} "
-                f"({b.terms[limit(at)][at]:.2g})")
-        if b.requirement is None:
-            return f"no requirement set; {here}"
-        applies = np.isfinite(b.requirement)
-        here += f" against {b.requirement[at]:.2g}" if applies[at] else ""
-        ratio = np.where(applies, b.total / np.where(applies, b.requirement, 1.0), 0.0)
-        worst = int(np.argmax(ratio))
-        band = f[applies]
-        where = f"{band[0]:.3g} to {band[-1]:.3g} Hz"
-        if ratio[worst] <= 1:
-            return (f"the requirement is met from {where} (closest at {f[worst]:.3g} Hz: {ratio[worst]:.2g} of it, "
-                    f"limited there by {limit(worst)}); {here}")
-        over = f[ratio > 1]
-        return (f"the requirement ({where}) is NOT met from {over[0]:.3g} to {over[-1]:.3g} Hz; worst at "
-                f"{f[worst]:.3g} Hz, {ratio[worst]:.2g} times the requirement, limited there by {limit(worst)}; {here}")
+        return self.budget.requirement_sentence(self.isolation_hz)
 
     def headline(self) -> str:
         lines = [f"{self.model}: {self.states} states, {self.mechanical_modes} mechanical modes, closed loop "

@@ -90,7 +90,8 @@ def hierarchical_loops(system: System, sensor: str, drives: Sequence[str], unity
     crossover lies above the pendulum's last resonance, where the upper stage's path
     falls as 1/f^2 relative to the lowest one and is 180 deg from it: that path gets a
     zero at crossovers[0] / 4 and a double pole at 20 crossovers[0], so that at the
-    crossover it is 90-120 deg from the lower one (the paths add, they do not cancel).
+    crossover the two add instead of cancelling (measured on bsc_reference: 15 deg
+    apart at 2 Hz; 106 deg apart at its second crossover, 0.3 Hz).
     Further crossovers lie below the resonances, where the paths are in phase: each
     path there is the one below it low-passed at crossover / 60 and rolled off by a
     double pole at 6.7 x crossover. The gains are set from the plant so that the paths'
@@ -117,8 +118,9 @@ def hierarchical_loops(system: System, sensor: str, drives: Sequence[str], unity
         else:
             extra_z, extra_p = (), (fc / 60, 6.7 * fc, 6.7 * fc)
         shape = Filter(1.0, prev.zeros_hz + extra_z, prev.poles_hz + extra_p)
-        ratio = abs(path_response(k - 1, prev, fc) / path_response(k, shape, fc))
-        shapes.append(Filter(ratio * prev.gain, shape.zeros_hz, shape.poles_hz))
+        # prev carries its gain, shape has gain 1: the ratio is this path's gain
+        shapes.append(Filter(abs(path_response(k - 1, prev, fc) / path_response(k, shape, fc)),
+                             shape.zeros_hz, shape.poles_hz))
     total = sum(path_response(k, sh, fu) for k, sh in enumerate(shapes))
     gain = 1.0 / abs(total)
     names = list(names) if names is not None else [f"global_{d}" for d in drives]

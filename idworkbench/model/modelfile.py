@@ -198,7 +198,7 @@ def _mount(name: str, raw, host_stages: dict, file: str | None, extending: tuple
     try:
         return mounted(sub, mount, host_stages)
     except ModelError as exc:
-        raise fail(exc.message, f"{key}.{exc.key}", exc.expected) from None
+        raise fail(exc.message, f"{key}.{exc.key}" if exc.key else key, exc.expected) from None
 
 
 def write_model(model: Model) -> str:

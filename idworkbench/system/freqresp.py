@@ -27,12 +27,13 @@ once (blocked back substitution, BLAS-3 between blocks) and one step of iterativ
 refinement, checked the same way, and solved by LU only if it misses again. That is
 the answer for strongly non-normal A, e.g. the double stage's identical filters in
 Jordan chains: no eigenvector basis, and the shifted inverse loses 10 % there. With
-few inputs or outputs (a transfer function, a loop gain, a noise budget's target) the
-Schur path comes first: n^2 per frequency and column instead of an LU's n^3 / 3.
+few inputs or outputs (a transfer function, a loop gain, a noise budget's target) of
+a model of SCHUR_FIRST states or more, the Schur path comes first: n^2 per frequency
+and column instead of an LU's n^3 / 3.
 
-The reference is an LU solve with one step of iterative refinement: unrefined, LU is
-itself 5e-5 off per channel on bsc_reference's closed loop (against solves refined in
-extended precision), and 3e-10 at the quad's pendulum modes.
+The reference is a refined LU solve: unrefined, LU is itself 5e-5 off per channel on
+bsc_reference's closed loop (against solves refined in extended precision), and
+3e-10 at its test mass's pendulum mode (against a 40-digit solve).
 """
 
 from __future__ import annotations
@@ -167,13 +168,14 @@ def _balanced(a, b, c):
 
 
 def _direct(a, b, c, d, s, extended: bool | None = None):
-    """LU solves, one per frequency, on the side with fewer columns, with one step of
-    iterative refinement; its residual in extended precision (numpy's longdouble,
-    64-bit mantissa on x86, repeated until the correction is at rounding level) where
-    that is cheap (n^2 r <= EXTENDED_WORK) or asked for, else in double. Double refinement is enough for the suspensions (3e-12 per
-    channel on bsc_reference's closed loop, where an unrefined LU is 5e-5 off); a
-    badly conditioned eigenvector basis (a random similarity of condition 1e8) needs
-    the extended residual (2e-11, where double refinement stays at 1e-7)."""
+    """LU solves, one per frequency, on the side with fewer columns, refined: with the
+    residual in extended precision (numpy's longdouble, 64-bit mantissa on x86; up to
+    three steps, until the correction is at rounding level) where that is cheap
+    (n^2 r <= EXTENDED_WORK) or asked for, else one step in double. Double refinement
+    is enough for the suspensions (3e-12 per channel on bsc_reference's closed loop,
+    where an unrefined LU is 5e-5 off); a lightly damped system in a random Gaussian
+    basis (60 states) needs the extended residual (2e-11, where double refinement
+    stays at 1e-7)."""
     if b.shape[1] > c.shape[0]:
         return np.transpose(_direct(a.T, c.T, b.T, d.T, s, extended), (0, 2, 1))
     # One BLAS thread: the products here are small, and each one would wait for the
@@ -214,9 +216,9 @@ class _SchurForm:
     frequency at once, on the side with fewer columns (the transpose's, reversed, is
     upper triangular too), n^2 r / 2 per frequency where an LU solve costs n^3 / 3,
     then one step of iterative refinement on the original system's residual. On the
-    global loop of bsc_reference (286 states, 3 drives to one readout) this is 7e-15
-    per channel against solves refined in extended precision, where a plain LU solve
-    is 6e-13 off, and 1e-11 where the unrefined one was 9e-10."""
+    plant of bsc_reference's global loop (286 states, 3 drives to one readout) this is
+    7e-15 per channel against solves refined in extended precision, where the
+    unrefined Schur solve is 9e-10 off and a plain LU 6e-13."""
 
     def __init__(self, a, b, c, d):
         a_bal, b_bal, c_bal = _balanced(a, b, c)
