@@ -3,12 +3,13 @@ plant) or given its reason; the README's reference gammas compared.
 
     python benchmarks/bench_compleib.py [../shared/data/compleib] [--limit SECONDS] [NAME ...]
 
+(--limit is synthesize's time limit: each solve is bounded by what is left of it.)
+
 Prints one line per plant: sizes, the LMI optimum, the certified bound, the achieved
 closed-loop norm recomputed by the Hamiltonian method, stability and time."""
 
 from __future__ import annotations
 
-import signal
 import sys
 import time
 import warnings
@@ -22,19 +23,14 @@ REFERENCE = {"AC4": 0.5573, "AC8": 1.616, "HE5": 1.765, "HE6": 2.3875}
 DISCRETE = {"AC5"}       # the README: AC5's data is discrete-time
 
 
-def _too_long(signum, frame):
-    raise TimeoutError("not finished within the --limit (checked between solver calls)")
-
-
 def main() -> None:
     warnings.simplefilter("ignore")
     args = sys.argv[1:]
-    limit = 0
+    limit = None
     if "--limit" in args:
         k = args.index("--limit")
-        limit = int(args[k + 1])
+        limit = float(args[k + 1])
         del args[k:k + 2]
-    signal.signal(signal.SIGALRM, _too_long)
     folder = Path(args.pop(0)) if args and Path(args[0]).is_dir() else \
         Path(__file__).resolve().parents[1].parent / "shared" / "data" / "compleib"
     files = sorted(folder.glob("*.npz"), key=lambda f: (len(f.stem), f.stem))
@@ -51,14 +47,11 @@ def main() -> None:
             print(f"{head} {'':>11} {'':>11} {'':>11} {'':>6} {'':>7}  not solved: a discrete-time plant")
             continue
         t0 = time.perf_counter()
-        signal.alarm(limit)
         try:
-            d = synthesize(p)
-        except (SynthesisError, ArithmeticError, ValueError, TimeoutError) as err:
+            d = synthesize(p, time_limit=limit)
+        except (SynthesisError, ArithmeticError, ValueError) as err:
             print(f"{head} {'':>11} {'':>11} {'':>11} {'':>6} {time.perf_counter() - t0:>7.1f}  not solved: {err}")
             continue
-        finally:
-            signal.alarm(0)
         ref = REFERENCE.get(f.stem)
         note = f"reference {ref}: {100 * (d.gamma_achieved / ref - 1):+.3f} %" if ref else ""
         riccati = "Riccati assumptions hold" if check_assumptions(p).riccati_ok else "singular for Riccati"

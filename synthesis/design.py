@@ -19,7 +19,7 @@ import scipy.linalg as sla
 from scipy.sparse.csgraph import connected_components
 
 from .errors import SynthesisError
-from .lmi import (Design, h2_output_feedback, hinf_output_feedback, mixed_output_feedback,
+from .lmi import (RELAX, Design, h2_output_feedback, hinf_output_feedback, mixed_output_feedback,
                   robust_output_feedback)
 from .plant import KEYS, GeneralizedPlant, require_stabilizable
 from .reduce import balanced_truncation
@@ -82,13 +82,19 @@ def decouple(plant: GeneralizedPlant, rtol: float = 1e-12) -> list[Part]:
 
 def synthesize(plant: GeneralizedPlant, objective: str = "hinf", *, gamma_max: float | None = None,
                max_states: int = MAX_STATES, reduce_to: int | None = None,
-               split: bool = True) -> Design:
+               split: bool = True, relax: float = RELAX, time_limit: float | None = None) -> Design:
     """Output-feedback design ('hinf', 'h2' or 'mixed' with ``gamma_max``), verified on
     the full plant. Parts above ``max_states`` (or every part, to ``reduce_to``) are
     reduced by balanced truncation first. A plant that no output feedback can
     stabilize (not stabilizable or not detectable) is refused first, with the modes
-    that make it so."""
+    that make it so.
+
+    An H-infinity controller is certified within ``relax`` of each part's optimum (a
+    larger relax gives a less finely tuned controller). ``time_limit`` (s) stops the
+    design: a regularization search keeps its best verified controller, anything else
+    raises SynthesisTimeout saying where it stopped."""
     t0 = time.perf_counter()
+    deadline = None if time_limit is None else t0 + time_limit
     require_stabilizable(plant)
     parts = decouple(plant) if split else [Part(plant, *(list(range(k)) for k in plant.sizes))]
     n, nw, nu, nz, ny = plant.sizes
@@ -101,7 +107,7 @@ def synthesize(plant: GeneralizedPlant, objective: str = "hinf", *, gamma_max: f
         if _nothing_to_design([sub]):
             continue
         target = reduce_to if reduce_to is not None else (max_states if sub.sizes[0] > max_states else None)
-        d = _design_part(sub, objective, gamma_max, target, notes)
+        d = _design_part(sub, objective, gamma_max, target, notes, relax, deadline)
         blocks.append((part, d.controller))
         bounds.append(d.gamma_bound)
         optima.append(d.gamma_optimal)
@@ -122,14 +128,16 @@ def synthesize(plant: GeneralizedPlant, objective: str = "hinf", *, gamma_max: f
 
 
 def synthesize_robust(plants: list[GeneralizedPlant], *, max_states: int = MAX_STATES,
-                      iterations: int = 6) -> Design:
+                      iterations: int = 6, time_limit: float | None = None) -> Design:
     """One H-infinity controller for every plant of the set (the nominal first), verified
     on each full plant. The plants are split by the union of their couplings (a part
     is independent in every plant, so the block-diagonal controller's worst norm is the
     largest part's); a part above ``max_states`` is reduced, each plant by its own
     balanced truncation to one order (the plants share the controller, not a state
-    basis); each part is designed by the V-K iteration from its nominal design."""
+    basis); each part is designed by the V-K iteration from its nominal design.
+    ``time_limit`` (s) stops the iteration with its last certified controller."""
     t0 = time.perf_counter()
+    deadline = None if time_limit is None else t0 + time_limit
     first = plants[0]
     if any(p.sizes[1:] != first.sizes[1:] or p.measurements != first.measurements
            or p.controls != first.controls for p in plants):
@@ -146,10 +154,8 @@ def synthesize_robust(plants: list[GeneralizedPlant], *, max_states: int = MAX_S
             notes.append(f"{len(subs)} plants of {sub.sizes[0]} states reduced to {max_states} "
                          f"(largest error bound {max(r.error_bound for r in reduced):.3g})")
             subs = [r.plant for r in reduced]
-        # started from the nominal plant's own design: states the other plants couple
-        # in but the nominal does not would give the start controller dead states
-        start = synthesize(subs[0], max_states=max_states).controller
-        d = robust_output_feedback(subs, iterations=iterations, start=start)
+        start = _robust_start(subs, max_states, notes, deadline)
+        d = robust_output_feedback(subs, iterations=iterations, start=start, deadline=deadline)
         notes += d.notes
         blocks.append((part, d.controller))
         bounds.append(d.gamma_bound)
@@ -158,6 +164,34 @@ def synthesize_robust(plants: list[GeneralizedPlant], *, max_states: int = MAX_S
     k = _assemble(blocks, first.sizes[2], first.sizes[4], first)
     return Design(k, "hinf", f"robust output feedback LMI (V-K) over {len(plants)} plants", max(bounds),
                   max(bounds), [verify(p, k) for p in plants], time.perf_counter() - t0, notes)
+
+
+# the relaxations tried for a start that stabilizes every plant of a robust set
+START_RELAX = (0.1, 0.3, 1.0, 3.0)
+
+
+def _robust_start(subs: list[GeneralizedPlant], max_states: int, notes: list[str],
+                  deadline: float | None) -> Controller:
+    """The V-K iteration's start: the nominal plant's own design (states the other
+    plants couple in but the nominal does not would give the start controller dead
+    states). Its analysis step needs a closed loop that every plant keeps stable, and
+    the optimal nominal design, tuned to the nominal plant's modes, may not be (the
+    quad's optimal L/P controller is unstable with a top OSEM's gain 5 % high): then
+    the nominal design is made further from its optimum, where the centring leaves it
+    more margin, until it stabilizes them all."""
+    for relax in (RELAX,) + START_RELAX:
+        left = None if deadline is None else deadline - time.perf_counter()
+        d = synthesize(subs[0], max_states=max_states, relax=relax, time_limit=left)
+        unstable = [q.name for q in subs if not verify(q, d.controller).stable]
+        if not unstable:
+            if relax != RELAX:
+                notes.append(f"{subs[0].name}: the optimal nominal design destabilizes a plant of the set; "
+                             f"started from the nominal design certified {100 * relax:g} % above its optimum "
+                             f"({d.gamma_bound:.6g}), which stabilizes them all")
+            return d.controller
+    raise SynthesisError(f"{subs[0].name}: no nominal design up to {100 * START_RELAX[-1]:g} % above its optimum "
+                         f"stabilizes every plant of the set ({', '.join(unstable)} unstable): "
+                         "narrow the set")
 
 
 def _nothing_to_design(subs: list[GeneralizedPlant]) -> bool:
@@ -175,7 +209,7 @@ def _nothing_to_design(subs: list[GeneralizedPlant]) -> bool:
 
 
 def _design_part(sub: GeneralizedPlant, objective: str, gamma_max: float | None, target: int | None,
-                 notes: list[str]) -> Design:
+                 notes: list[str], relax: float, deadline: float | None) -> Design:
     """Design for one part, reduced to ``target`` states first; when the reduced design
     does not stabilize the part itself (lightly damped modes the truncation dropped),
     the order is raised by half, up to 2 x MAX_STATES, before the part is taken whole
@@ -183,7 +217,7 @@ def _design_part(sub: GeneralizedPlant, objective: str, gamma_max: float | None,
     n = sub.sizes[0]
     while target is not None and target < n:
         red = balanced_truncation(sub, target)
-        d = _design_one(red.plant, objective, gamma_max)
+        d = _design_one(red.plant, objective, gamma_max, relax, deadline)
         check = verify(sub, d.controller)
         notes.append(f"{sub.name}: {red}; on the part itself: "
                      + ("stable" if check.stable else "NOT stable") + f", H-infinity {check.hinf:.5g}")
@@ -195,20 +229,21 @@ def _design_part(sub: GeneralizedPlant, objective: str, gamma_max: float | None,
             notes.append(f"{sub.name}: reduction cannot keep its lightly damped modes below "
                          f"{2 * MAX_STATES} states; the design is not stabilizing (raise max_states)")
             return d
-    d = _design_one(sub, objective, gamma_max)
+    d = _design_one(sub, objective, gamma_max, relax, deadline)
     notes += [f"{sub.name}: {x}" for x in d.notes]
     return d
 
 
-def _design_one(p: GeneralizedPlant, objective: str, gamma_max: float | None) -> Design:
+def _design_one(p: GeneralizedPlant, objective: str, gamma_max: float | None, relax: float,
+                deadline: float | None) -> Design:
     if objective == "hinf":
-        return hinf_output_feedback(p)
+        return hinf_output_feedback(p, relax=relax, deadline=deadline)
     if objective == "h2":
-        return h2_output_feedback(p)
+        return h2_output_feedback(p, deadline=deadline)
     if objective == "mixed":
         if gamma_max is None:
             raise SynthesisError("mixed H2 / H-infinity needs gamma_max, the H-infinity bound")
-        return mixed_output_feedback(p, gamma_max=gamma_max)
+        return mixed_output_feedback(p, gamma_max=gamma_max, deadline=deadline)
     raise SynthesisError(f"unknown objective {objective!r} (expected hinf, h2 or mixed)")
 
 

@@ -7,3 +7,7 @@ class SynthesisError(ValueError):
 
 class PlantError(SynthesisError):
     """A plant file or a plant that cannot be used, with the file and key named."""
+
+
+class SynthesisTimeout(SynthesisError):
+    """The time limit was reached before a controller was found."""

@@ -32,6 +32,7 @@ controller is for the original plant.
 from __future__ import annotations
 
 import dataclasses
+import logging
 import time
 from dataclasses import dataclass, field
 from typing import Sequence
@@ -40,7 +41,7 @@ import cvxpy as cp
 import numpy as np
 import scipy.linalg as sla
 
-from .errors import SynthesisError
+from .errors import SynthesisError, SynthesisTimeout
 from .plant import GeneralizedPlant, balance_states, check_assumptions, require_stabilizable
 from .verify import VERIFY_SLACK, Controller, Verification, verify
 
@@ -53,6 +54,9 @@ SOLVER = dict(solver=cp.CLARABEL, tol_gap_abs=1e-9, tol_gap_rel=1e-9, tol_feas=1
 CAREFUL = dict(chordal_decomposition_enable=False)
 STRICT = 1e-7           # margin on strict inequalities, relative to the conditioned plant
 RELAX = 2e-3            # the recovered controller's bound may exceed the optimum by this
+
+# each solve is logged at INFO: a long design shows where it is (idwb synthesize prints it)
+log = logging.getLogger("synthesis")
 
 
 @dataclass(frozen=True)
@@ -113,26 +117,51 @@ class Design:
 # Conditioning: exact, norm-preserving changes of the plant, undone on the controller
 @dataclass(frozen=True)
 class _Conditioned:
-    """The conditioned plant is P(time_scale s_new): same H-infinity norm, H2 norm
-    divided by sqrt(time_scale)."""
+    """The conditioned plant is P(time_scale s_new) with its controls scaled by
+    ``control_scale`` (u = diag(control_scale) u_new) and its measurements by
+    ``measurement_scale`` (y_new = diag(measurement_scale) y): the H-infinity norm of
+    every closed loop is unchanged, the H2 norm divided by sqrt(time_scale)."""
 
     plant: GeneralizedPlant
     time_scale: float       # s_new = s / time_scale
+    control_scale: np.ndarray
+    measurement_scale: np.ndarray
 
     def controller(self, k: Controller, original: GeneralizedPlant) -> Controller:
-        """Undo the time scaling (the state scaling is internal to K) and the D22 shift."""
-        a, b = k.A * self.time_scale, k.B * self.time_scale
-        return _undo_d22(Controller(a, b, k.C, k.D, original.measurements, original.controls),
-                         original.D22)
+        """Undo the time scaling, the channel scaling (the state scaling is internal to
+        K) and the D22 shift."""
+        su, sy = self.control_scale, self.measurement_scale
+        a, b = k.A * self.time_scale, k.B * self.time_scale * sy
+        return _undo_d22(Controller(a, b, su[:, None] * k.C, su[:, None] * k.D * sy,
+                                    original.measurements, original.controls), original.D22)
 
 
 def _condition(plant: GeneralizedPlant) -> _Conditioned:
-    balanced, _ = balance_states(plant)
+    su, sy = _channel_scales(plant)
+    balanced, _ = balance_states(_channels_scaled(plant, su, sy))
     ev = np.abs(np.linalg.eigvals(balanced.A))
     ev = ev[ev > 0]
     alpha = float(np.exp(np.mean(np.log(ev)))) if len(ev) else 1.0
     alpha = 2.0 ** np.round(np.log2(alpha))
-    return _Conditioned(_time_scaled(balanced, alpha), alpha)
+    return _Conditioned(_time_scaled(balanced, alpha), alpha, su, sy)
+
+
+def _channel_scales(plant: GeneralizedPlant) -> tuple[np.ndarray, np.ndarray]:
+    """Powers of 2 (exact) that give every control's column of [B2; D12] and every
+    measurement's row of [C2 D21] a norm near 1. The controller absorbs them, so no
+    closed loop changes; the solver sees channels of one size (COMPleib AC18 mixes
+    measurements of 1e-2 and 5e4, and Clarabel failed on it until they were scaled)."""
+    def unit(norms):
+        norms = np.where(norms > 0, norms, 1.0)
+        return 2.0 ** np.round(-np.log2(norms))
+    return (unit(np.linalg.norm(np.vstack([plant.B2, plant.D12]), axis=0)),
+            unit(np.linalg.norm(np.hstack([plant.C2, plant.D21]), axis=1)))
+
+
+def _channels_scaled(p: GeneralizedPlant, su: np.ndarray, sy: np.ndarray) -> GeneralizedPlant:
+    """The plant seen through u = diag(su) u_new and y_new = diag(sy) y."""
+    return p._replace(B2=p.B2 * su, D12=p.D12 * su, C2=sy[:, None] * p.C2,
+                      D21=sy[:, None] * p.D21, D22=sy[:, None] * p.D22 * su)
 
 
 def _time_scaled(p: GeneralizedPlant, alpha: float) -> GeneralizedPlant:
@@ -152,15 +181,28 @@ def _undo_d22(k: Controller, d22: np.ndarray) -> Controller:
 
 
 def _solve(problem: cp.Problem, what: str, plant: GeneralizedPlant, accuracy: float = 1e-9,
-           careful: bool = False) -> None:
+           careful: bool = False, deadline: float | None = None) -> None:
+    """Solve with Clarabel; ``deadline`` (a time.perf_counter() instant) bounds the solve."""
     settings = {k: (accuracy if k.startswith("tol") else v) for k, v in SOLVER.items()}
     settings.update(CAREFUL if careful else {})
+    t0 = time.perf_counter()
+    if deadline is not None:
+        if deadline <= t0:
+            raise SynthesisTimeout(f"{plant.name}: {what}: not started, the time limit is reached")
+        settings["time_limit"] = deadline - t0
     try:
         problem.solve(**settings)
     except cp.error.SolverError as err:
+        if deadline is not None and time.perf_counter() >= deadline:
+            raise SynthesisTimeout(f"{plant.name}: {what}: stopped at the time limit") from err
+        if not careful:     # the decomposition's own failure (the quad's robust analysis LMI)
+            return _solve(problem, what, plant, accuracy, careful=True, deadline=deadline)
         raise SynthesisError(f"{plant.name}: {what}: the solver failed ({err})") from err
+    log.info("%s: %s: %s in %.1f s", plant.name, what, problem.status, time.perf_counter() - t0)
     if problem.status in (cp.OPTIMAL, cp.OPTIMAL_INACCURATE):
         return
+    if problem.status == cp.USER_LIMIT and deadline is not None and time.perf_counter() >= deadline:
+        raise SynthesisTimeout(f"{plant.name}: {what}: stopped at the time limit")
     failing = check_assumptions(plant).failing("all")
     reason = "; ".join(str(a) for a in failing) if failing else \
         "no assumption fails: the specification cannot be met (relax the bound or the weights)"
@@ -354,13 +396,21 @@ def _controller_explicit(p: GeneralizedPlant, lyap: np.ndarray, nk: int, gamma: 
 
 def _controller_lmi(plants: list[GeneralizedPlant], lyap: list[np.ndarray], nk: int):
     """The controller for fixed closed-loop Lyapunov matrices of several plants, gamma
-    minimized: an LMI in the controller alone (the V-K iteration's K step)."""
+    minimized: an LMI in the controller alone (the V-K iteration's K step).
+
+    Each plant's inequality is taken in the closed-loop coordinates where its Lyapunov
+    matrix is I (the congruence diag(P^-1/2, I, I), which keeps the feasible set): the
+    quad's robust set has Lyapunov matrices of condition 5e5, and Clarabel failed on
+    the inequalities written with them."""
     n, nw, nu, nz, ny = plants[0].sizes
     om = cp.Variable((nk + nu, nk + ny))
     g = cp.Variable()
     cons = []
     for p, pl in zip(plants, lyap):
         theta, gam, lam = _bounded_real(p, pl, nk, 0.0)
+        w, v = np.linalg.eigh(pl)
+        t = sla.block_diag((v / np.sqrt(w)) @ v.T, np.eye(nw + nz))
+        theta, gam, lam = t @ theta @ t, t @ gam, lam @ t
         gi = sla.block_diag(np.zeros((n + nk, n + nk)), np.eye(nw), np.eye(nz))
         m = theta + gam @ om @ lam + (gam @ om @ lam).T - g * gi
         cons.append(_sym(m) << -STRICT * np.eye(m.shape[0]))
@@ -373,52 +423,129 @@ def _split(om: np.ndarray, nk: int) -> tuple[np.ndarray, ...]:
 
 
 def hinf_output_feedback(plant: GeneralizedPlant, *, relax: float = RELAX,
-                         regularization: float = 1e-4) -> Design:
+                         regularization: bool = True, deadline: float | None = None) -> Design:
     """Full-order H-infinity output feedback, gamma minimized in the elimination form.
 
     The recovered controller is certified for gamma_bound <= (1 + relax) gamma_optimal
     (up to 10 % above it for singular plants, said in the notes). A plant that defeats
     this is solved again without chordal decomposition. When a singular plant still
     defeats the solver (no noise on some measurement, an unpenalized control: the
-    infimum needs unbounded gains), the plant is regularized
-    (``regularization`` times its own scale of noise on every measurement and of penalty
-    on every control, then also on every state), solved, and the controller verified on the
-    original plant: the regularized closed loop contains the original one, so its bound
-    holds for it."""
+    infimum needs unbounded gains), it is regularized and the regularization searched
+    (:func:`_regularization_search`): the best controller on the original plant is
+    returned, against the exact LMI infimum where the solver gives one.
+
+    ``deadline`` (a time.perf_counter() instant) stops the design there: with the
+    best verified controller so far if the search has one, else SynthesisTimeout."""
     require_stabilizable(plant)
     t0 = time.perf_counter()
     try:
-        return _hinf_exact(plant, relax)
+        return _hinf_exact(plant, relax, deadline=deadline)
+    except SynthesisTimeout:
+        raise
     except (SynthesisError, np.linalg.LinAlgError) as err:
         first = err
     try:
-        d = _hinf_exact(plant, relax, careful=True)
+        d = _hinf_exact(plant, relax, careful=True, deadline=deadline)
         d.notes.insert(0, f"solved without chordal decomposition (with it: {first})")
         return dataclasses.replace(d, solve_time_s=time.perf_counter() - t0)
+    except SynthesisTimeout:
+        raise
     except (SynthesisError, np.linalg.LinAlgError):
         if not regularization:
             raise first
-    scale = max(np.linalg.norm(np.hstack([plant.C1, plant.D12]), 2),
-                np.linalg.norm(np.vstack([plant.B1, plant.D21]), 2), 1e-300)
-    # the least regularization that the solver gets through, up to a hundredfold; on the
-    # measurements and controls alone first (the state terms add 2n channels: IH's
-    # largest LMI grows from 64 rows to 106)
-    for states, eps in [(st, scale * regularization * f) for st in (False, True) for f in (1.0, 10.0, 100.0)]:
-        try:
-            d = _hinf_exact(_regularized(plant, eps, states), relax, careful=True)
-        except (SynthesisError, np.linalg.LinAlgError):
-            continue
-        k = Controller(d.controller.A, d.controller.B, d.controller.C, d.controller.D,
-                       plant.measurements, plant.controls)
-        check = verify(plant, k)
-        if check.stable and check.hinf <= d.gamma_bound * (1 + VERIFY_SLACK):
+    d = _regularization_search(plant, relax, first, deadline)
+    return dataclasses.replace(d, solve_time_s=time.perf_counter() - t0)
+
+
+# the regularization sizes tried, relative to the plant's scale, largest first
+REGULARIZATION = 10.0 ** -np.arange(2.0, 10.01, 0.5)
+
+
+def _regularization_search(plant: GeneralizedPlant, relax: float, first: Exception,
+                           deadline: float | None) -> Design:
+    """The regularized design (eps of noise on every measurement and of penalty on every
+    control, with channels of unit size; then also on every state) whose controller
+    does best on the original plant, eps searched downwards over REGULARIZATION.
+
+    Each regularized closed loop contains the original one, so each controller's
+    bound holds for the original plant; a smaller eps approaches the infimum but is
+    numerically harder, and the solver fails or the achieved norm rises below some
+    size that depends on the plant. So the search goes down until the achieved norm
+    (verified on the original plant) is within the relaxation of the exact infimum,
+    or has not improved by 1 % twice running. Taking the first eps the solver got
+    through instead left UWV at 0.70 where 2.8e-5 is reachable."""
+    su, sy = _channel_scales(plant)
+    unit = _channels_scaled(plant, su, sy)
+    scale = max(np.linalg.norm(np.hstack([unit.C1, unit.D12]), 2),
+                np.linalg.norm(np.vstack([unit.B1, unit.D21]), 2), 1e-300)
+    infimum = _elimination_optimum(plant, deadline)
+    unscaled = _Conditioned(plant, 1.0, su, sy)
+    best, tried, solved, timed_out = None, 0, 0, None
+    for states in (False, True):
+        stalled = 0
+        for eps in scale * REGULARIZATION:
+            tried += 1
+            try:
+                d = _hinf_exact(_regularized(unit, eps, states), relax, careful=True, deadline=deadline)
+            except SynthesisTimeout as err:
+                timed_out = err
+                break
+            except (SynthesisError, np.linalg.LinAlgError):
+                stalled += best is not None
+            else:
+                k = unscaled.controller(d.controller, plant)
+                check = verify(plant, k)
+                if check.stable and check.hinf <= d.gamma_bound * (1 + VERIFY_SLACK):
+                    solved += 1
+                    if best is None or check.hinf < best[2].hinf * (1 - 1e-2):
+                        best, stalled = (d, k, check, eps, states), 0
+                    else:
+                        stalled += 1
+            if best is not None and (stalled >= 2 or
+                                     (infimum is not None and best[2].hinf <= infimum * (1 + relax))):
+                break
+        if best is not None or timed_out:
             break
+    if best is None:
+        raise timed_out or first
+    d, k, check, eps, states = best
+    if infimum is None:
+        against = "the exact LMI gives no infimum (the solver fails on it)"
+    elif check.hinf >= infimum:
+        against = f"the exact LMI infimum is {infimum:.6g} ({check.hinf / infimum:.4g} times it)"
     else:
-        raise first
-    return Design(k, "hinf", d.method + ", regularized", d.gamma_bound, d.gamma_optimal, [check],
-                  time.perf_counter() - t0,
-                  [f"solved regularized with eps = {eps:.3g} on the measurements and controls"
-                   + " and the states" * states + f" (the exact problem: {first})"])
+        against = (f"the exact LMI's optimum, {infimum:.6g}, is above it: the solver does not "
+                   "resolve the infimum at this size")
+    return Design(k, "hinf", d.method + ", regularized", d.gamma_bound,
+                  infimum if infimum else d.gamma_optimal, [check], 0.0,
+                  [f"regularized: the best of {solved} solved of {tried} tried is eps = {eps / scale:.3g} "
+                   f"of the plant's scale on the measurements and controls" + " and the states" * states
+                   + f", achieving {check.hinf:.6g} on the original plant; {against}; "
+                   f"its certified bound {d.gamma_bound:.6g} is the regularized plant's "
+                   f"(the exact problem: {first})"
+                   + (f"; the search stopped at the time limit ({timed_out})" if timed_out else "")])
+
+
+def _elimination_optimum(plant: GeneralizedPlant, deadline: float | None) -> float | None:
+    """The elimination LMI's optimum of the plant itself (the infimum over all
+    controllers), or None when the solver fails on it."""
+    try:
+        return _elimination(plant, True, deadline)[1]
+    except SynthesisTimeout:
+        raise
+    except SynthesisError:
+        return None
+
+
+def _elimination(plant: GeneralizedPlant, careful: bool, deadline: float | None):
+    """The conditioned plant, gamma's optimum and the optimal R, S of the elimination LMIs."""
+    cond = _condition(plant)
+    n = cond.plant.A.shape[0]
+    r, s = cp.Variable((n, n), symmetric=True), cp.Variable((n, n), symmetric=True)
+    g = cp.Variable()
+    _solve(cp.Problem(cp.Minimize(g), _elimination_lmis(cond.plant, r, s, g)),
+           "H-infinity output feedback (elimination)", plant, careful=careful, deadline=deadline)
+    return cond, float(g.value), r.value, s.value
 
 
 def _regularized(p: GeneralizedPlant, eps: float, states: bool) -> GeneralizedPlant:
@@ -441,27 +568,22 @@ def _regularized(p: GeneralizedPlant, eps: float, states: bool) -> GeneralizedPl
                             p.measurements, name=f"{p.name}_regularized")
 
 
-def _hinf_exact(plant: GeneralizedPlant, relax: float, careful: bool = False) -> Design:
+def _hinf_exact(plant: GeneralizedPlant, relax: float, careful: bool = False,
+                deadline: float | None = None) -> Design:
     t0 = time.perf_counter()
-    cond = _condition(plant)
-    p = cond.plant
-    n = p.A.shape[0]
-    r = cp.Variable((n, n), symmetric=True)
-    s = cp.Variable((n, n), symmetric=True)
-    g = cp.Variable()
-    _solve(cp.Problem(cp.Minimize(g), _elimination_lmis(p, r, s, g)),
-           "H-infinity output feedback (elimination)", plant, careful=careful)
-    g_opt = float(g.value)
+    cond, g_opt, r_opt, s_opt = _elimination(plant, careful, deadline)
+    n = r_opt.shape[0]
     g_bound = g_opt * (1 + relax)
-    t = _contragredient(r.value, s.value)
-    p = p.similar(t)
+    t = _contragredient(r_opt, s_opt)
+    p = cond.plant.similar(t)
     ti = np.linalg.inv(t)
+    r_opt, s_opt = ti @ r_opt @ ti.T, t.T @ s_opt @ t
     notes = []
     # First try the optimal R, S themselves (in coordinates where they are equal and
     # diagonal, a contragredient transformation as in balanced truncation): it saves
     # a second SDP whenever their margin suffices for the controller formula.
     try:
-        lyap = _lyapunov_from(ti @ r.value @ ti.T, t.T @ s.value @ t)
+        lyap = _lyapunov_from(r_opt, s_opt)
         k = cond.controller(Controller(*_split(_controller_explicit(p, lyap, n, g_bound), n)), plant)
         check = verify(plant, k)
         if check.stable and check.hinf <= g_bound:
@@ -474,12 +596,13 @@ def _hinf_exact(plant: GeneralizedPlant, relax: float, careful: bool = False) ->
     # to the R, S with the largest margin on every inequality within a bound on their
     # size. The controller formula needs the margin; bounded R, S bound the gains.
     g_mid = g_opt * (1 + relax / 2)
-    cap = 10 * max(np.linalg.norm(r.value, 2) * np.linalg.norm(s.value, 2), 1.0) ** 0.5
+    cap = 10 * max(np.linalg.norm(r_opt, 2) * np.linalg.norm(s_opt, 2), 1.0) ** 0.5
+    r, s = cp.Variable((n, n), symmetric=True), cp.Variable((n, n), symmetric=True)
     margin = cp.Variable()
     cons = _elimination_lmis(p, r, s, g_mid, margin) + [r << cap * np.eye(n), s << cap * np.eye(n)]
     try:
         _solve(cp.Problem(cp.Maximize(margin), cons), "H-infinity output feedback (centering)", plant,
-               accuracy=1e-7, careful=careful)
+               accuracy=1e-7, careful=careful, deadline=deadline)
         om = _controller_explicit(p, _lyapunov_from(r.value, s.value), n, g_bound)
         k = cond.controller(Controller(*_split(om, n)), plant)
         check = verify(plant, k)
@@ -490,7 +613,7 @@ def _hinf_exact(plant: GeneralizedPlant, relax: float, careful: bool = False) ->
         # the formula: then the full change of variables (X, Y and the controller's
         # transformed matrices, n^2 more variables) recovers the controller exactly
         notes.append("the elimination form lacked margin: solved in the full change of variables")
-        design = _hinf_full(plant, cond, relax, careful)
+        design = _hinf_full(plant, cond, relax, careful, deadline)
         design.notes[:0] = notes
         design = dataclasses.replace(design, solve_time_s=time.perf_counter() - t0)
         if not design.stable:
@@ -507,7 +630,7 @@ def _hinf_exact(plant: GeneralizedPlant, relax: float, careful: bool = False) ->
 
 
 def _hinf_full(plant: GeneralizedPlant, cond: "_Conditioned", relax: float = RELAX,
-               careful: bool = False) -> Design:
+               careful: bool = False, deadline: float | None = None) -> Design:
     """H-infinity output feedback in the change of variables of SGC (1997): gamma
     minimized, then the variables re-centred at (1 + relax/2) gamma with the largest
     margin (so the recovered controller's certificate does not rest on the solver's
@@ -522,7 +645,7 @@ def _hinf_full(plant: GeneralizedPlant, cond: "_Conditioned", relax: float = REL
     big_x = _sgc_blocks(p, v, [0], [0])[4]
     cons = _sgc_hinf(p, v, list(range(nw)), list(range(nz)), g)
     _solve(cp.Problem(cp.Minimize(g), cons + [_sym(big_x) >> STRICT * np.eye(2 * n)]),
-           "H-infinity output feedback (full form)", plant, careful=careful)
+           "H-infinity output feedback (full form)", plant, careful=careful, deadline=deadline)
     g_opt = float(g.value)
     cap = 10 * max(np.linalg.norm(v["X"].value, 2), np.linalg.norm(v["Y"].value, 2), 1.0)
     steps = (relax, 1e-2, 5e-2, 0.2)
@@ -534,7 +657,7 @@ def _hinf_full(plant: GeneralizedPlant, cond: "_Conditioned", relax: float = REL
                  v["Y"] << cap * np.eye(n), margin <= 1.0]
         try:
             _solve(cp.Problem(cp.Maximize(margin), cons), "H-infinity output feedback (full form, centring)",
-                   plant, accuracy=1e-7, careful=careful)
+                   plant, accuracy=1e-7, careful=careful, deadline=deadline)
             k = cond.controller(_sgc_controller(p, v), plant)
         except (SynthesisError, np.linalg.LinAlgError):
             if step == steps[-1]:
@@ -622,15 +745,15 @@ def _channels(plant: GeneralizedPlant, w: Sequence[str] | None, z: Sequence[str]
     return idx(w, list(plant.disturbances), "disturbance"), idx(z, list(plant.performance), "performance output")
 
 
-def h2_output_feedback(plant: GeneralizedPlant) -> Design:
+def h2_output_feedback(plant: GeneralizedPlant, deadline: float | None = None) -> Design:
     """Full-order H2-optimal output feedback (strictly proper controller)."""
-    return mixed_output_feedback(plant, gamma_max=None)
+    return mixed_output_feedback(plant, gamma_max=None, deadline=deadline)
 
 
 def mixed_output_feedback(plant: GeneralizedPlant, *, gamma_max: float | None,
                           h2_channels: tuple[Sequence[str] | None, Sequence[str] | None] = (None, None),
-                          hinf_channels: tuple[Sequence[str] | None, Sequence[str] | None] = (None, None)
-                          ) -> Design:
+                          hinf_channels: tuple[Sequence[str] | None, Sequence[str] | None] = (None, None),
+                          deadline: float | None = None) -> Design:
     """Minimize the H2 norm on ``h2_channels`` (disturbance names, performance names;
     None for all) subject to the H-infinity norm on ``hinf_channels`` staying below
     ``gamma_max`` (no H-infinity constraint when None: plain H2). One Lyapunov matrix
@@ -645,7 +768,7 @@ def mixed_output_feedback(plant: GeneralizedPlant, *, gamma_max: float | None,
     if gamma_max is not None:
         cons += _sgc_hinf(p, v, *_channels(p, *hinf_channels), gamma_max)
     what = "H2 output feedback" if gamma_max is None else f"mixed H2 / H-infinity (gamma <= {gamma_max:g})"
-    _solve(cp.Problem(cp.Minimize(nu2), cons), what, plant)
+    _solve(cp.Problem(cp.Minimize(nu2), cons), what, plant, deadline=deadline)
     k = cond.controller(_sgc_controller(p, v), plant)
     h2 = float(np.sqrt(nu2.value * cond.time_scale))      # H2 scales with time, see above
     design = Design(k, "h2" if gamma_max is None else "mixed", "output feedback LMI, SGC change of variables",
@@ -680,26 +803,31 @@ def _analysis(p: GeneralizedPlant, k: Controller, gamma: float | None):
 
 
 def robust_output_feedback(plants: Sequence[GeneralizedPlant], *, iterations: int = 8,
-                           tolerance: float = 1e-3, start: Controller | None = None) -> Design:
+                           tolerance: float = 1e-3, start: Controller | None = None,
+                           deadline: float | None = None) -> Design:
     """One full-order H-infinity controller for every plant in the set (e.g. the nominal
     model and models with the identified parameter errors), minimizing the worst
     closed-loop norm. Started from the nominal design (or ``start``), each iteration
     fixes the controller and finds each plant's Lyapunov matrix, then fixes those and
-    improves the controller; the certified worst-case bound never increases."""
+    improves the controller; the certified worst-case bound never increases. A step
+    that fails, or ``deadline`` (a time.perf_counter() instant), ends the iteration
+    with the last controller analysed (said in the notes)."""
     plants = _pinned(plants)
     for p in plants:
         require_stabilizable(p)
     t0 = time.perf_counter()
-    # a common time scale (the controller is shared); each plant balanced in its own
-    # state basis (each has its own Lyapunov matrix, so that costs nothing)
-    alpha = _condition(plants[0]).time_scale
-    scaled = [_time_scaled(balance_states(q)[0], alpha) for q in plants]
+    # a common time and channel scaling (the controller is shared); each plant balanced
+    # in its own state basis (each has its own Lyapunov matrix, so that costs nothing)
+    cond = _condition(plants[0])
+    alpha, su, sy = cond.time_scale, cond.control_scale, cond.measurement_scale
+    scaled = [_time_scaled(balance_states(_channels_scaled(q, su, sy))[0], alpha) for q in plants]
     if start is None:
         start = hinf_output_feedback(plants[0]).controller
     start = _undo_d22(start, -plants[0].D22)        # designed for D22 = 0
-    k = Controller(start.A / alpha, start.B / alpha, start.C, start.D)
+    k = Controller(start.A / alpha, start.B / (alpha * sy), start.C / su[:, None],
+                   start.D / su[:, None] / sy)
     nk = k.order
-    history = []
+    history, stopped = [], ""
     for it in range(iterations + 1):
         # analysis: each plant's achieved bound, then a centred Lyapunov matrix there
         bounds = []
@@ -711,17 +839,25 @@ def robust_output_feedback(plants: Sequence[GeneralizedPlant], *, iterations: in
         history.append(worst)
         if it == iterations or (it and history[-2] - worst < tolerance * worst):
             break
-        lyaps = []
-        for q in scaled:
-            prob, pl, _ = _analysis(q, k, worst * (1 + 1e-2))
-            _solve(prob, "robust design: centring", q, accuracy=1e-7)
-            lyaps.append(pl.value)
-        prob, om, g = _controller_lmi(scaled, lyaps, nk)
-        _solve(prob, "robust design: controller step", plants[0])
+        try:
+            lyaps = []
+            for q in scaled:
+                prob, pl, _ = _analysis(q, k, worst * (1 + 1e-2))
+                _solve(prob, "robust design: centring", q, accuracy=1e-7, deadline=deadline)
+                lyaps.append(pl.value)
+            prob, om, g = _controller_lmi(scaled, lyaps, nk)
+            _solve(prob, "robust design: controller step", plants[0], deadline=deadline)
+        except SynthesisError as err:
+            # Lightly damped closed loops leave the fixed-Lyapunov step margins of 1e-7
+            # (the quad's robust set); the controller analysed last is certified
+            stopped = (f"the V-K iteration stopped at step {it + 1} ({err}); the controller of "
+                       f"step {it} is kept, with its certified worst-case bound")
+            break
         k = Controller(*_split(om.value, nk))
-    k = _undo_d22(Controller(k.A * alpha, k.B * alpha, k.C, k.D, plants[0].measurements,
-                             plants[0].controls), plants[0].D22)
+    k = cond.controller(k, plants[0])
     design = Design(k, "hinf", f"robust output feedback, V-K iteration over {len(plants)} plants",
                     history[-1], history[-1], [verify(q, k) for q in plants], time.perf_counter() - t0)
     design.notes.append("worst-case bound by iteration, from the nominal design: " + ", ".join(f"{h:.5g}" for h in history))
+    if stopped:
+        design.notes.append(stopped)
     return design

@@ -18,7 +18,8 @@ import idworkbench as iw
 from idworkbench.app.cli import main
 from synthesis.design import decouple, synthesize, synthesize_robust
 from synthesis.export import discretize, read_foton, write_controller, write_foton
-from synthesis.errors import SynthesisError
+from synthesis import lmi
+from synthesis.errors import SynthesisError, SynthesisTimeout
 from synthesis.lmi import (h2_output_feedback, h2_state_feedback, hinf_output_feedback,
                            hinf_state_feedback, mixed_output_feedback, robust_output_feedback)
 from synthesis.plant import GeneralizedPlant, check_assumptions, load_plant, save_plant
@@ -202,6 +203,55 @@ def test_compleib_singular_plants(shared, name):
     assert not check_assumptions(p).riccati_ok
     d = synthesize(p)
     assert d.stable and d.gamma_achieved <= d.gamma_bound * (1 + 1e-6)
+
+
+def test_singular_plants_near_their_optimum(shared):
+    """AC18 (measurements of 1e-2 and 5e4 beside each other) and UWV (D21 = 0, its
+    infimum near zero). A Riccati design on a regularized plant reaches 5.464 and
+    0.0351 (issue 17); the first regularization the solver got through gave 7.455 and
+    0.701. The channel scaling solves AC18 exactly; UWV's regularization is searched."""
+    ac18 = synthesize(load_plant(shared / "data" / "compleib" / "AC18.npz"))
+    assert ac18.stable and ac18.gamma_achieved <= 1.05 * 5.464
+    assert ac18.gamma_achieved <= 1.03 * ac18.gamma_optimal and "regularized" not in ac18.method
+    uwv = synthesize(load_plant(shared / "data" / "compleib" / "UWV.npz"))
+    assert uwv.stable and uwv.gamma_achieved <= 1.05 * 0.0351
+    assert uwv.gamma_achieved <= uwv.gamma_bound * (1 + 1e-6)
+    note = next(n for n in uwv.notes if "regularized: the best of" in n)
+    assert "on the original plant" in note and "infimum" in note
+
+
+def test_time_limit_names_the_step_or_keeps_the_best_controller(shared, monkeypatch):
+    """A design stopped by its time limit says where; a regularization search stopped
+    after a verified controller returns it, with the stop in the notes."""
+    uwv = load_plant(shared / "data" / "compleib" / "UWV.npz")
+    with pytest.raises(SynthesisTimeout, match=r"UWV\[0\]: H-infinity output feedback \(elimination\): "
+                                               "not started, the time limit is reached"):
+        synthesize(uwv, time_limit=0.0)
+    real, solved = lmi._hinf_exact, []
+
+    def stopped_after_the_first_success(plant, relax, careful=False, deadline=None):
+        if solved:
+            raise SynthesisTimeout(f"{plant.name}: stopped at the time limit")
+        d = real(plant, relax, careful, deadline)
+        solved.append(plant.name)
+        return d
+
+    monkeypatch.setattr(lmi, "_hinf_exact", stopped_after_the_first_success)
+    d = hinf_output_feedback(uwv)
+    assert solved == ["UWV_regularized"]
+    assert d.stable and d.gamma_achieved <= d.gamma_bound * (1 + 1e-6)
+    assert "the search stopped at the time limit" in d.notes[0]
+
+
+def test_channel_scaling_does_not_change_the_design():
+    """Measurements and controls in units 1e4 and 1e-3 apart: the controller absorbs
+    the scaling, so the achieved norm is the same."""
+    p = random_plant(8, 5)
+    sy, su = np.array([1e4, 1.0]), np.array([1.0, 1e-3])
+    odd = p._replace(C2=sy[:, None] * p.C2, D21=sy[:, None] * p.D21, B2=p.B2 * su, D12=p.D12 * su)
+    a, b = hinf_output_feedback(p), hinf_output_feedback(odd)
+    assert b.stable and b.gamma_achieved == pytest.approx(a.gamma_achieved, rel=2e-3)
+    assert b.gamma_achieved <= b.gamma_bound * (1 + 1e-6)
 
 
 def test_singular_plants_that_need_the_careful_fallbacks(shared):
@@ -450,8 +500,11 @@ def test_cli_synthesize_json_and_export(tmp_path, capsys, shared):
     out = tmp_path / "ac4.txt"
     code = main(["synthesize", str(shared / "data" / "compleib" / "AC4.npz"), "--json",
                  "--export", "foton", "--out", str(out)])
-    result = strict_json(capsys.readouterr().out)
+    printed = capsys.readouterr()
+    result = strict_json(printed.out)
     assert code == 0
+    # each solve's progress on stderr, with its time
+    assert re.search(r"idwb: AC4\[0\]: H-infinity output feedback \(elimination\): optimal\S* in [0-9.]+ s", printed.err)
     for key in ("gamma_bound", "gamma_achieved", "stable", "solve_time_s", "controller_unstable_poles"):
         assert key in result
     assert result["stable"] and result["gamma_achieved"] == pytest.approx(0.5573, rel=0.005)
@@ -468,12 +521,13 @@ def test_cli_synthesize_robust_spec_reports_every_plant(tmp_path, capsys):
     result = json.loads(capsys.readouterr().out)
     assert [p["name"].split(" ", 1)[-1] for p in result["plants"]][1:] == \
         ["sensors.osem_LF.gain = 0.95", "sensors.osem_LF.gain = 1.05"]
-    if result["robust_error"] is None:
-        assert code == 0 and all(p["stable"] for p in result["plants"])
-        assert result["gamma_achieved"] == pytest.approx(max(p["hinf"] for p in result["plants"]))
-    else:       # the nominal design is kept, and the step that failed is named
-        assert code == 1 and "robust design" in result["robust_error"]
-        assert result["plants"][0]["stable"]
+    # the optimal nominal controller leaves the +5 % plant unstable, so the iteration
+    # starts from the nominal design 10 % above its optimum, which stabilizes all three
+    assert result["robust_error"] is None and code == 0
+    assert all(p["stable"] for p in result["plants"])
+    assert result["gamma_achieved"] == pytest.approx(max(p["hinf"] for p in result["plants"]))
+    assert result["gamma_achieved"] <= result["gamma_bound"] * (1 + 1e-3)
+    assert any("destabilizes a plant of the set" in n for n in result["notes"])
 
 
 def test_velocity_damping_helper_damps_and_reports_margins():

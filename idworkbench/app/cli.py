@@ -3,7 +3,9 @@
 from __future__ import annotations
 
 import argparse
+import contextlib
 import json
+import logging
 import sys
 
 import numpy as np
@@ -245,21 +247,46 @@ def _identify(args) -> int:
     return 0
 
 
-def _synthesize(args) -> int:
+def _design(args):
+    """The design that ``idwb synthesize`` asked for: a plant file as it is, or a model
+    through its specification."""
     from pathlib import Path
-    from synthesis.export import export_controller
     from synthesis.plant import load_plant
     from ..controls.design import design_controller
     from ..controls.spec import builtin_spec, read_spec
     if Path(args.plant).suffix in (".npz", ".json"):
-        result = design_controller(load_plant(args.plant), objective=args.objective, gamma_max=args.gamma_max)
+        result = design_controller(load_plant(args.plant), objective=args.objective, gamma_max=args.gamma_max,
+                                   time_limit=args.time_limit)
     else:
         model = load_model(args.plant)
         spec_path = args.spec or builtin_spec(model.name)
         if spec_path is None:
             raise ModelError("a model needs a synthesis specification", file=args.plant,
                              expected="--spec FILE (see idworkbench.controls.spec for the format)")
-        result = design_controller(model, read_spec(spec_path), objective=args.objective, gamma_max=args.gamma_max)
+        result = design_controller(model, read_spec(spec_path), objective=args.objective, gamma_max=args.gamma_max,
+                                   time_limit=args.time_limit)
+    return result
+
+
+@contextlib.contextmanager
+def _progress(logger: str, quiet: bool):
+    """The library's INFO log (each solve, with its time) on stderr while the command runs."""
+    log = logging.getLogger(logger)
+    handler = logging.StreamHandler(sys.stderr)
+    handler.setFormatter(logging.Formatter("idwb: %(message)s"))
+    if not quiet:
+        log.addHandler(handler)
+        log.setLevel(logging.INFO)
+    try:
+        yield
+    finally:
+        log.removeHandler(handler)
+
+
+def _synthesize(args) -> int:
+    from synthesis.export import export_controller
+    with _progress("synthesis", quiet=args.quiet):
+        result = _design(args)
     summary = result.to_dict()
     if args.export:
         summary["export"] = export_controller(result.design.controller, args.export, args.out, sample_rate=args.fs,
@@ -428,6 +455,10 @@ def parser() -> argparse.ArgumentParser:
     sy.add_argument("--out", help="file to export to (never overwritten)")
     sy.add_argument("--fs", type=float, default=16384.0, help="sample rate of the export, Hz (default 16384)")
     sy.add_argument("--prefix", default="CTRL", help="Foton module name prefix")
+    sy.add_argument("--time-limit", type=float, default=600.0,
+                    help="stop the design after this many seconds (default 600), with the best verified "
+                         "controller if a search has one, else the reason")
+    sy.add_argument("--quiet", action="store_true", help="do not print each solve's progress to stderr")
     sy.set_defaults(run=_synthesize)
 
     bu = sub.add_parser("budget", help="noise budget: each source's ASD at a target output")

@@ -55,9 +55,11 @@ class ControlDesign:
 
 
 def design_controller(target: Model | GeneralizedPlant, spec: Spec | None = None, *,
-                      objective: str | None = None, gamma_max: float | None = None) -> ControlDesign:
+                      objective: str | None = None, gamma_max: float | None = None,
+                      time_limit: float | None = None) -> ControlDesign:
     """Design for a model through ``spec``, or for a generalized plant as it is.
-    ``objective`` and ``gamma_max`` override the specification's."""
+    ``objective`` and ``gamma_max`` override the specification's; ``time_limit`` (s)
+    bounds the design (see :func:`synthesis.design.synthesize`)."""
     if isinstance(target, GeneralizedPlant):
         plants = [target]
         max_states = None
@@ -69,7 +71,7 @@ def design_controller(target: Model | GeneralizedPlant, spec: Spec | None = None
         max_states = spec.max_states
     objective = objective or (spec.objective if spec else "hinf")
     gamma_max = gamma_max if gamma_max is not None else (spec.gamma_max if spec else None)
-    sizes = {} if max_states is None else {"max_states": max_states}
+    sizes = {"time_limit": time_limit} if max_states is None else {"max_states": max_states, "time_limit": time_limit}
     if len(plants) == 1:
         return ControlDesign(synthesize(plants[0], objective, gamma_max=gamma_max, **sizes), tuple(plants))
     if objective != "hinf":
