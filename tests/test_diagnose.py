@@ -6,6 +6,7 @@ platform, simulates a measurement with noise (6 coils x 6 geophones, 2-50 Hz at
 """
 
 import os
+import re
 from concurrent.futures import ProcessPoolExecutor
 
 import numpy as np
@@ -141,3 +142,25 @@ def test_dask_cluster_gives_the_same_ranking(nominal):
         remote = diagnose(nominal, data, effects=effects, executor=cluster.scheduler_address, refit=2)
     assert [c.effect.name for c in remote.candidates] == [c.effect.name for c in serial.candidates]
     assert remote.best.effect.name == "sensor gain error of geo_v3"
+
+
+def test_equivalent_effects_are_named_with_the_measurement_that_separates_them():
+    """Ground-to-platform vertical transmissibility depends on k / m alone: a 3 % heavier
+    platform and 2.9 % softer springs fit it equally. The verdict names both, and a
+    transfer function of the model that tells them apart (the issue's "mass error
+    against a blade stiffness error"). Before, a best that explained the data dropped
+    its challengers unrefitted, and they vanished from the candidate list."""
+    nominal = iw.freeze_design(iw.load_model("platform"))
+    truth = nominal.with_values({"stages.platform.mass": 150.0 * 1.03})
+    data = simulate_measurement(iw.build(truth), ["ground_z"], ["platform_z"], seed=1, **MEASUREMENT)
+    d = diagnose(nominal, data, executor=None)
+    names = [c.effect.name for c in d.candidates[:3]]
+    assert "mass error of platform" in names and "z stiffness error of spring1 ... (3 alike)" in names
+    assert all(c.significant and c.chi2_after < 2 for c in d.candidates[:3]), d
+    mass = next(c for c in d.candidates if c.effect.name == "mass error of platform")
+    assert mass.theta[0] == pytest.approx(0.03, rel=0.01)
+    assert "; as good: " in d.verdict and "tells them apart" in d.verdict
+    other = "mass error of platform" if not names[0].startswith("mass") else "z stiffness error"
+    assert re.search(re.escape(other) + r"[^;]*\([^)]*%[^)]*\): \S+ <- \S+ tells them apart", d.verdict), d.verdict
+    # every candidate the library has is listed, refitted or not
+    assert len(d.candidates) == len(candidate_effects(nominal, data))

@@ -269,7 +269,7 @@ def _design(args):
 
 
 @contextlib.contextmanager
-def _progress(logger: str, quiet: bool):
+def _library_log(logger: str, quiet: bool):
     """The library's INFO log (each solve, with its time) on stderr while the command runs."""
     log = logging.getLogger(logger)
     handler = logging.StreamHandler(sys.stderr)
@@ -285,7 +285,7 @@ def _progress(logger: str, quiet: bool):
 
 def _synthesize(args) -> int:
     from synthesis.export import export_controller
-    with _progress("synthesis", quiet=args.quiet):
+    with _library_log("synthesis", quiet=args.quiet):
         result = _design(args)
     summary = result.to_dict()
     if args.export:

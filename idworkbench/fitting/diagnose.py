@@ -42,7 +42,7 @@ EXPLAINS = 0.95           # share of the excess chi2 a real effect removes (one 
 ROBUST = 10.0             # residual (in sigma) beyond which a point stops steering the ranking
 SIGNIFICANCE = 1e-3       # family-wise false-alarm probability for calling an effect real
 REACH = 30.0              # refit every candidate whose first-order excess chi2 is within this factor of the best's
-EQUIVALENT = 1.1          # challengers scored within this factor of the chi2 of a best that explains the data are refitted too
+EQUIVALENT = 1.1          # when the best explains the data, challengers whose first-order score is within this factor of its are refitted too
 HELD = 0.5                # a parameter whose posterior width is above this share of its prior: not identifiable
 
 
@@ -67,11 +67,11 @@ class Candidate:
     points: int = 0                  # real residuals the chi2 per point is over
 
     @property
-    def score(self) -> float:
-        """What the ranking sorts by: chi2 after the fit plus the prior's penalty, per
-        point (the posterior's misfit), with implausible fits after all plausible ones."""
+    def rank(self) -> tuple[bool, float]:
+        """What the ranking sorts by: plausible fits before implausible ones, then chi2
+        after the fit plus the prior's penalty, per point (the posterior's misfit)."""
         after = np.inf if self.chi2_after is None else self.chi2_after
-        return after + self.penalty / max(self.points, 1) + (0 if self.plausible else 1e300)
+        return (not self.plausible, after + self.penalty / max(self.points, 1))
 
     def to_dict(self) -> dict:
         params = []
@@ -85,15 +85,20 @@ class Candidate:
         return {"effect": self.effect.name, "kind": self.effect.kind, "parameters": params, **numbers,
                 "significant": self.significant, "plausible": self.plausible, "channels": list(self.channels)}
 
+    def sizes(self) -> str:
+        """The fitted parameters with their uncertainties, or why one is held."""
+        if self.theta is None:
+            return "not refitted"
+        held = self.held or (False,) * len(self.theta)
+        return ", ".join(f"{p.name} not identifiable (held at {_fmt(t, p)})" if h else
+                         f"{p.name} = {_fmt(t, p)} +- {_fmt(s, p)}"
+                         for p, t, s, h in zip(self.effect.parameters, self.theta, self.sigma, held))
+
     def describe(self) -> str:
         if self.theta is None:
             return f"{self.effect.name}: predicted chi2/pt {self.predicted_chi2:.3g} (not refitted)"
-        held = self.held or (False,) * len(self.theta)
-        sizes = ", ".join(f"{p.name} not identifiable (held at {_fmt(t, p)})" if h else
-                          f"{p.name} = {_fmt(t, p)} +- {_fmt(s, p)}"
-                          for p, t, s, h in zip(self.effect.parameters, self.theta, self.sigma, held))
         flag = "" if self.plausible else " [implausible: beyond 3 prior widths]"
-        return (f"{self.effect.name} ({sizes}){flag}: chi2/pt {self.chi2_before:.3g} -> {self.chi2_after:.3g}, "
+        return (f"{self.effect.name} ({self.sizes()}){flag}: chi2/pt {self.chi2_before:.3g} -> {self.chi2_after:.3g}, "
                 f"error {self.error_before:.3g} -> {self.error_after:.3g}"
                 + (f"; explains {', '.join(self.channels[:3])}" if self.channels else ""))
 
@@ -238,21 +243,23 @@ def diagnose(model: Model, data: TransferData, *, effects: Iterable[Effect] | No
         tasks = [(problem, effect, step, r0, predicted, base, len(effects), earlier)
                  for predicted, effect, step in ranked[:count]]
         # The best first. When it explains the data to the noise, plausibly, only the
-        # challengers whose first-order score says they might fit as well are refitted
-        # (equivalents to name); otherwise every candidate within reach is, side by side.
+        # challengers whose first-order score is as good as its are refitted (the
+        # equivalents to name: a mass error and a stiffness error that only the ratio
+        # k / m separates); otherwise every candidate within reach is, side by side.
         refitted = _map(_refit_task, tasks[:1], None, lambda d, t: None)
         first = refitted[0] if refitted else None
         if chi2_0 < CONSISTENT:                  # nothing to explain: the best says whether anything is significant
             tasks = []
         elif first is not None and first.plausible and first.chi2_after < CONSISTENT:
-            tasks = [t for t in tasks[1:] if t[4] <= EQUIVALENT * first.chi2_after]
+            tasks = [t for t in tasks[1:] if t[4] <= EQUIVALENT * tasks[0][4]]
         else:
             tasks = tasks[1:]
         refitted += _map(_refit_task, tasks, pool, lambda d, t: None)
     finally:
         close()
-    candidates = (_supported(sorted(refitted, key=lambda c: c.score))
-                  + [Candidate(e, p, base.error, chi2_0) for p, e, _ in ranked[count:]])
+    fitted = {id(c.effect) for c in refitted}
+    candidates = (_supported(sorted(refitted, key=lambda c: c.rank))
+                  + [Candidate(e, p, base.error, chi2_0) for p, e, _ in ranked if id(e) not in fitted])
     verdict, unexplained = _verdict(chi2_0, candidates, base, problem)
     return Diagnosis(chi2_0, base.error, candidates, verdict, unexplained)
 
@@ -491,7 +498,7 @@ def _verdict(chi2_0: float, candidates: list[Candidate], base, problem: Problem)
                if best and best.chi2_after is not None and np.isfinite(best.chi2_after) and best.theta is not None
                else "")
     beyond = (f"; {implausible[0].effect.name} would explain it only with an implausible value "
-              f"({implausible[0].describe().split(': chi2')[0].split(' (', 1)[-1].rstrip(')')})" if implausible else "")
+              f"({implausible[0].sizes()})" if implausible else "")
     return (f"no effect in the library explains the residual (chi2 per point {chi2_0:.3g}){closest}{beyond}; "
             "the unexplained part is listed below", where)
 
@@ -507,8 +514,7 @@ def _equivalents(best: Candidate, others: list[Candidate], problem: Problem) -> 
         return ""
     parts = []
     for c in alike[:3]:
-        parts.append(f"{c.effect.name} ({c.describe().split(': chi2')[0].split(' (', 1)[-1].rstrip(')')})"
-                     + _separating(problem, best, c))
+        parts.append(f"{c.effect.name} ({c.sizes()})" + _separating(problem, best, c))
     return "; as good: " + "; ".join(parts)
 
 
