@@ -130,10 +130,9 @@ class _Conditioned:
     def controller(self, k: Controller, original: GeneralizedPlant) -> Controller:
         """Undo the time scaling, the channel scaling (the state scaling is internal to
         K) and the D22 shift."""
-        su, sy = self.control_scale, self.measurement_scale
-        a, b = k.A * self.time_scale, k.B * self.time_scale * sy
-        return _undo_d22(Controller(a, b, su[:, None] * k.C, su[:, None] * k.D * sy,
-                                    original.measurements, original.controls), original.D22)
+        unscaled = Controller(k.A * self.time_scale, k.B * self.time_scale, k.C, k.D)
+        return _undo_d22(_channels_unscaled(unscaled, self.control_scale, self.measurement_scale, original),
+                         original.D22)
 
 
 def _condition(plant: GeneralizedPlant) -> _Conditioned:
@@ -162,6 +161,12 @@ def _channels_scaled(p: GeneralizedPlant, su: np.ndarray, sy: np.ndarray) -> Gen
     """The plant seen through u = diag(su) u_new and y_new = diag(sy) y."""
     return p._replace(B2=p.B2 * su, D12=p.D12 * su, C2=sy[:, None] * p.C2,
                       D21=sy[:, None] * p.D21, D22=sy[:, None] * p.D22 * su)
+
+
+def _channels_unscaled(k: Controller, su: np.ndarray, sy: np.ndarray, original: GeneralizedPlant) -> Controller:
+    """The controller of the channel-scaled plant, for the original channels."""
+    return Controller(k.A, k.B * sy, su[:, None] * k.C, su[:, None] * k.D * sy,
+                      original.measurements, original.controls)
 
 
 def _time_scaled(p: GeneralizedPlant, alpha: float) -> GeneralizedPlant:
@@ -479,7 +484,6 @@ def _regularization_search(plant: GeneralizedPlant, relax: float, first: Excepti
     scale = max(np.linalg.norm(np.hstack([unit.C1, unit.D12]), 2),
                 np.linalg.norm(np.vstack([unit.B1, unit.D21]), 2), 1e-300)
     infimum = _elimination_optimum(plant, deadline)
-    unscaled = _Conditioned(plant, 1.0, su, sy)
     best, tried, solved, timed_out = None, 0, 0, None
     for states in (False, True):
         stalled = 0
@@ -493,7 +497,7 @@ def _regularization_search(plant: GeneralizedPlant, relax: float, first: Excepti
             except (SynthesisError, np.linalg.LinAlgError):
                 stalled += best is not None
             else:
-                k = unscaled.controller(d.controller, plant)
+                k = _channels_unscaled(d.controller, su, sy, plant)     # its D22 shift is done
                 check = verify(plant, k)
                 if check.stable and check.hinf <= d.gamma_bound * (1 + VERIFY_SLACK):
                     solved += 1

@@ -14,7 +14,7 @@ import pytest
 
 import idworkbench as iw
 from idworkbench.fitting.compare import compare
-from idworkbench.fitting.diagnose import diagnose
+from idworkbench.fitting.diagnose import diagnose, fit
 
 import independent_triple as T
 
@@ -111,3 +111,32 @@ def test_the_independent_model_agrees_with_the_workbench():
     theirs = np.sort(np.sqrt(np.abs(scipy.linalg.eigvals(k.real, mass).real)) / (2 * np.pi))
     ours = np.sort(iw.linearize(T.workbench_model()).modes().frequency_hz)
     assert np.max(np.abs(ours / theirs - 1)) < 1e-8
+
+
+def test_a_block_of_effects_updates_many_parameters_at_once(model):
+    """A truth that differs in seven parameters (three masses, the top link's
+    stiffness, two links' lengths and a break-off), fitted in one step as the block of
+    every mass, stiffness, length and break-off effect (15 parameters, jointly, from
+    the nominal; `idwb fit --kinds mass stiffness length breakoff`). Each true change is found,
+    the parameters the truth does not change stay at zero within 3 sigma, and chi2
+    reaches the true model's. (At two to three times these sizes the joint fit stops
+    in a local minimum, chi2 206 -> 64: the modal start of issue 18 is not built.)"""
+    truth = T.with_truth(mass={"top": 12.48, "mid": 11.64, "bot": 16.32},
+                         lengths={**{i: 0.992 * CUT[i] for i in range(4, 8)},
+                                  **{i: 1.006 * CUT[i] for i in range(8, 12)}},
+                         lower_dz={i: 1.5e-3 for i in range(8, 12)}, youngs={i: 0.96 * E for i in range(4)})
+    data = T.measure(truth, 0)
+    fitted, candidates = fit(model, data, kinds=["mass", "stiffness", "length", "breakoff"], executor=None)
+    step = fitted.history[-1]
+    assert step["chi2_before"] > 30
+    assert step["chi2_after"] <= 1.5 * compare(iw.build(model), T.measure(T.Truth(), 0)).chi2_per_point
+    found = {c.effect.name: (c.theta, c.sigma) for c in candidates}
+    expected = {"mass error of top": [0.04], "mass error of mid": [-0.03], "mass error of bot": [0.02],
+                "stiffness error of w1_0 ... (4 alike)": [-0.04],
+                "length error of w2_0 ... (4 alike)": [-0.008 * CUT[4]],
+                "length error of w3_0 ... (4 alike)": [0.006 * CUT[8]],
+                "break-off height error of w3_0 ... (4 alike)": [1.5e-3, 0.0]}
+    assert len(found) == 12
+    for name, (theta, sigma) in found.items():
+        true = np.array(expected.get(name, np.zeros(len(theta))))
+        assert np.all(np.abs(theta - true) <= np.maximum(0.05 * np.abs(true), 3 * sigma)), (name, theta, sigma)

@@ -247,8 +247,10 @@ def test_channel_scaling_does_not_change_the_design():
     """Measurements and controls in units 1e4 and 1e-3 apart: the controller absorbs
     the scaling, so the achieved norm is the same."""
     p = random_plant(8, 5)
+    p = p._replace(D22=np.array([[0.3, -0.2], [0.1, 0.4]]))      # the loop shift is undone once
     sy, su = np.array([1e4, 1.0]), np.array([1.0, 1e-3])
-    odd = p._replace(C2=sy[:, None] * p.C2, D21=sy[:, None] * p.D21, B2=p.B2 * su, D12=p.D12 * su)
+    odd = p._replace(C2=sy[:, None] * p.C2, D21=sy[:, None] * p.D21, B2=p.B2 * su, D12=p.D12 * su,
+                     D22=sy[:, None] * p.D22 * su)
     a, b = hinf_output_feedback(p), hinf_output_feedback(odd)
     assert b.stable and b.gamma_achieved == pytest.approx(a.gamma_achieved, rel=2e-3)
     assert b.gamma_achieved <= b.gamma_bound * (1 + 1e-6)

@@ -211,7 +211,8 @@ def _fit(args) -> int:
     from ..model.modelfile import save_model
     out = Path(args.out)          # checked before any work: new, in a writable folder
     fitted, candidates = fit(load_model(args.model), _load_data(args), args.effect, closed=args.closed,
-                             executor=None if args.serial else "local", progress=_progress("ranking candidates"))
+                             kinds=args.kinds, executor=None if args.serial else "local",
+                             progress=_progress("ranking candidates"))
     save_model(fitted, out)
     step = fitted.history[-1]
     if args.json:
@@ -425,6 +426,9 @@ def parser() -> argparse.ArgumentParser:
             c.add_argument("--scheduler", metavar="tcp://HOST:PORT", help="a Dask scheduler to evaluate candidates on")
         if name == "fit":
             c.add_argument("--effect", nargs="+", metavar="NAME", help="effects to add (default: the best of diagnose)")
+            c.add_argument("--kinds", nargs="+", metavar="KIND",
+                           help="add every effect of these kinds at once (e.g. mass stiffness length breakoff: "
+                                "a model far from the data in many parameters)")
             c.add_argument("--out", required=True, help="new model file (never overwrites)")
             c.add_argument("--plot", metavar="FILE", help="plot the error history falling")
 

@@ -599,12 +599,24 @@ def fit_effects(model: Model, data: TransferData, effects: Sequence[Effect], *,
 
 
 def fit(model: Model, data: TransferData, effect_names: Sequence[str] | None = None, *, closed: bool = False,
-        executor: Executor | str | None = "local",
+        kinds: Sequence[str] | None = None, executor: Executor | str | None = "local",
         progress: Callable[[int, int], None] | None = None) -> tuple[Model, list[Candidate]]:
     """One step of the loop: the effects named (exactly, or by a unique part of a
-    name), or else the diagnosis's best, added and refitted by :func:`fit_effects`."""
-    if effect_names:
-        effects = find_effects(candidate_effects(freeze_design(model), data), effect_names)
+    name), every effect of the ``kinds`` given (a block: e.g. mass, stiffness, length
+    and breakoff update every stage's mass and every link's wires at once, for a model
+    that differs from the data in many parameters), or else the diagnosis's best,
+    added and refitted jointly by :func:`fit_effects`."""
+    if effect_names or kinds:
+        library = candidate_effects(freeze_design(model), data)
+        effects = find_effects(library, effect_names) if effect_names else []
+        if kinds:
+            known = sorted({e.kind for e in library})
+            unknown = [k for k in kinds if k not in known]
+            if unknown:
+                raise WorkbenchError(f"no effect of kind {', '.join(unknown)} in this model's library", key="kinds",
+                                     expected=f"among {', '.join(known)}")
+            named = {e.name for e in effects}
+            effects += [e for e in library if e.kind in kinds and e.name not in named]
     else:
         diagnosis = diagnose(model, data, closed=closed, executor=executor, progress=progress)
         if diagnosis.nothing_to_judge:
