@@ -164,3 +164,14 @@ def test_equivalent_effects_are_named_with_the_measurement_that_separates_them()
     assert re.search(re.escape(other) + r"[^;]*\([^)]*%[^)]*\): \S+ <- \S+ tells them apart", d.verdict), d.verdict
     # every candidate the library has is listed, refitted or not
     assert len(d.candidates) == len(candidate_effects(nominal, data))
+
+
+def test_a_resonance_says_where_its_fit_went():
+    """A resonator is named after the grid point its search started from; the fitted
+    frequency is said beside its sizes."""
+    from idworkbench.fitting.diagnose import Candidate
+    from idworkbench.fitting.effects import _resonance_effect
+    c = Candidate(_resonance_effect("uim", 16.7), 3.0, 1.0, 10.0, theta=np.array([0.02, 0.1]),
+                  sigma=np.array([0.001, 0.01]), error_after=0.1, chi2_after=1.1)
+    assert c.sizes() == "mass fraction = 2 % +- 0.1 %, frequency = 10 % +- 1 %; fitted at 18.4 Hz"
+    assert "unmodelled resonance near 16.7 Hz on uim (mass fraction = 2 %" in c.describe()

@@ -140,3 +140,19 @@ def test_a_block_of_effects_updates_many_parameters_at_once(model):
     for name, (theta, sigma) in found.items():
         true = np.array(expected.get(name, np.zeros(len(theta))))
         assert np.all(np.abs(theta - true) <= np.maximum(0.05 * np.abs(true), 3 * sigma)), (name, theta, sigma)
+
+
+def test_identified_modes_pair_with_the_model_at_stage_outputs(model):
+    """Data whose outputs are stage motions (the harness's top_x ... bot_yaw) pair their
+    identified modes with the model's through those DOFs (before, only sensors could)."""
+    from idworkbench.fitting.pairing import pair_modes
+    from sysid.subspace import identify, modal_parameters
+    data = T.measure(T.Truth(), 0)
+    weights = np.where(np.isfinite(data.uncertainty), data.uncertainty, 1e6)
+    modes = [m for m in modal_parameters(identify(data.frequency_hz, data.response, 36, uncertainty=weights))
+             if 0 < m.damping_ratio < 0.05]
+    pairs = [p for p in pair_modes(iw.build(model), modes, data.outputs) if p.identified_hz is not None]
+    assert len(pairs) >= 5
+    assert all(abs(p.frequency_error) < 1e-2 and p.mac > 0.9 for p in pairs), "\n".join(map(str, pairs))
+    with pytest.raises(iw.WorkbenchError, match="'ground_x' is neither a sensor nor a stage's motion"):
+        pair_modes(iw.build(model), modes, ["ground_x"])

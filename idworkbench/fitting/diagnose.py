@@ -36,7 +36,8 @@ from ..physics.assembly import freeze_design
 from ..physics.equilibrium import EquilibriumError
 from ..system.signals import build
 from .compare import CONSISTENT, Comparison, compare_arrays, json_value, model_response, residuals
-from .effects import PLAUSIBLE, Effect, Parameter, candidate_effects, earlier_effects, find_effects, joint
+from .effects import (PLAUSIBLE, Effect, Parameter, Resonator, candidate_effects, earlier_effects, find_effects,
+                      joint)
 
 EXPLAINS = 0.95           # share of the excess chi2 a real effect removes (one of several)
 ROBUST = 10.0             # residual (in sigma) beyond which a point stops steering the ranking
@@ -90,9 +91,13 @@ class Candidate:
         if self.theta is None:
             return "not refitted"
         held = self.held or (False,) * len(self.theta)
-        return ", ".join(f"{p.name} not identifiable (held at {_fmt(t, p)})" if h else
-                         f"{p.name} = {_fmt(t, p)} +- {_fmt(s, p)}"
-                         for p, t, s, h in zip(self.effect.parameters, self.theta, self.sigma, held))
+        sizes = ", ".join(f"{p.name} not identifiable (held at {_fmt(t, p)})" if h else
+                          f"{p.name} = {_fmt(t, p)} +- {_fmt(s, p)}"
+                          for p, t, s, h in zip(self.effect.parameters, self.theta, self.sigma, held))
+        if isinstance(self.effect.structure, Resonator):
+            # the name gives the grid point the search started from; say where it went
+            sizes += f"; fitted at {self.effect.structure.frequency_hz * (1 + self.theta[1]):.3g} Hz"
+        return sizes
 
     def describe(self) -> str:
         if self.theta is None:

@@ -17,6 +17,7 @@ import numpy as np
 
 from sysid.subspace import Mode
 
+from ..errors import WorkbenchError
 from ..physics.modes import Modes
 from ..system.signals import System
 
@@ -45,9 +46,19 @@ class Pair:
 
 
 def sensor_shapes(system: System, modes: Modes, outputs: Sequence[str]) -> np.ndarray:
-    """Mode shapes at the named sensors: (outputs x modes), complex."""
-    nf = len(system.mechanics.dofs)
-    rows = np.array([system.sensors[o].pattern[:nf] * system.sensors[o].response.gain for o in outputs])
+    """Mode shapes at the named outputs, sensors or a stage's motion (``top_x``):
+    (outputs x modes), complex."""
+    dofs = system.mechanics.dofs
+    rows = np.zeros((len(outputs), len(dofs)))
+    for k, o in enumerate(outputs):
+        if o in system.sensors:
+            rows[k] = system.sensors[o].pattern[:len(dofs)] * system.sensors[o].response.gain
+            continue
+        stage, _, dof = o.rpartition("_")
+        if f"{stage}.{dof}" not in dofs:
+            raise WorkbenchError(f"output {o!r} is neither a sensor nor a stage's motion", key="outputs",
+                                 expected="sensor names or STAGE_DOF of a free stage (e.g. top_x)")
+        rows[k, dofs.index(f"{stage}.{dof}")] = 1.0
     return rows @ modes.shapes
 
 
