@@ -135,8 +135,8 @@ class _Conditioned:
                          original.D22)
 
 
-def _condition(plant: GeneralizedPlant) -> _Conditioned:
-    su, sy = _channel_scales(plant)
+def _condition(plant: GeneralizedPlant, channels: bool = True) -> _Conditioned:
+    su, sy = _channel_scales(plant) if channels else (np.ones(plant.sizes[2]), np.ones(plant.sizes[4]))
     balanced, _ = balance_states(_channels_scaled(plant, su, sy))
     ev = np.abs(np.linalg.eigvals(balanced.A))
     ev = ev[ev > 0]
@@ -432,8 +432,12 @@ def hinf_output_feedback(plant: GeneralizedPlant, *, relax: float = RELAX,
     """Full-order H-infinity output feedback, gamma minimized in the elimination form.
 
     The recovered controller is certified for gamma_bound <= (1 + relax) gamma_optimal
-    (up to 10 % above it for singular plants, said in the notes). A plant that defeats
-    this is solved again without chordal decomposition. When a singular plant still
+    (up to 10 % above it for singular plants, said in the notes). The plant is solved
+    with its channels scaled to unit size, and when that fails or needs a relaxed
+    bound, also as given (the scaling helps most plants and hurts some: on COMPleib
+    AC18 it is what lets Clarabel solve at all, on WEC2 the unscaled solve is the
+    clean one); the better achieved norm is kept. A plant that defeats both is solved
+    again without chordal decomposition. When a singular plant still
     defeats the solver (no noise on some measurement, an unpenalized control: the
     infimum needs unbounded gains), it is regularized and the regularization searched
     (:func:`_regularization_search`): the best controller on the original plant is
@@ -443,21 +447,29 @@ def hinf_output_feedback(plant: GeneralizedPlant, *, relax: float = RELAX,
     best verified controller so far if the search has one, else SynthesisTimeout."""
     require_stabilizable(plant)
     t0 = time.perf_counter()
-    try:
-        return _hinf_exact(plant, relax, deadline=deadline)
-    except SynthesisTimeout:
-        raise
-    except (SynthesisError, np.linalg.LinAlgError) as err:
-        first = err
-    try:
-        d = _hinf_exact(plant, relax, careful=True, deadline=deadline)
-        d.notes.insert(0, f"solved without chordal decomposition (with it: {first})")
-        return dataclasses.replace(d, solve_time_s=time.perf_counter() - t0)
-    except SynthesisTimeout:
-        raise
-    except (SynthesisError, np.linalg.LinAlgError):
-        if not regularization:
-            raise first
+    first = None
+    for careful in (False, True):
+        designs = []
+        for channels in (True, False):
+            try:
+                d = _hinf_exact(plant, relax, careful=careful, deadline=deadline, channels=channels)
+            except SynthesisTimeout:
+                raise
+            except (SynthesisError, np.linalg.LinAlgError) as err:
+                first = first or err
+                continue
+            if not channels:
+                d.notes.insert(0, "solved with the channels as given")
+            designs.append(d)
+            if d.gamma_bound <= d.gamma_optimal * (1 + relax) * (1 + 1e-9):
+                break                   # a clean solve: the other scaling cannot do better
+        if designs:
+            d = min(designs, key=lambda x: x.gamma_achieved)
+            if careful:
+                d.notes.insert(0, f"solved without chordal decomposition (with it: {first})")
+            return dataclasses.replace(d, solve_time_s=time.perf_counter() - t0)
+    if not regularization:
+        raise first
     d = _regularization_search(plant, relax, first, deadline)
     return dataclasses.replace(d, solve_time_s=time.perf_counter() - t0)
 
@@ -478,41 +490,50 @@ def _regularization_search(plant: GeneralizedPlant, relax: float, first: Excepti
     size that depends on the plant. So the search goes down until the achieved norm
     (verified on the original plant) is within the relaxation of the exact infimum,
     or has not improved by 1 % twice running. Taking the first eps the solver got
-    through instead left UWV at 0.70 where 2.8e-5 is reachable."""
-    su, sy = _channel_scales(plant)
-    unit = _channels_scaled(plant, su, sy)
-    scale = max(np.linalg.norm(np.hstack([unit.C1, unit.D12]), 2),
-                np.linalg.norm(np.vstack([unit.B1, unit.D21]), 2), 1e-300)
+    through instead left UWV at 0.70 where 2.8e-5 is reachable. When the best is not
+    within 10 % of the infimum, the search is repeated with the channels as given
+    (COMPleib NN11: 0.0658 with unit channels, 0.0466 as given) and the better kept."""
     infimum = _elimination_optimum(plant, deadline)
     best, tried, solved, timed_out = None, 0, 0, None
-    for states in (False, True):
-        stalled = 0
-        for eps in scale * REGULARIZATION:
-            tried += 1
-            try:
-                d = _hinf_exact(_regularized(unit, eps, states), relax, careful=True, deadline=deadline)
-            except SynthesisTimeout as err:
-                timed_out = err
+    for channels in (True, False):
+        su, sy = _channel_scales(plant) if channels else (np.ones(plant.sizes[2]), np.ones(plant.sizes[4]))
+        unit = _channels_scaled(plant, su, sy)
+        scale = max(np.linalg.norm(np.hstack([unit.C1, unit.D12]), 2),
+                    np.linalg.norm(np.vstack([unit.B1, unit.D21]), 2), 1e-300)
+        found = None
+        for states in (False, True):
+            stalled = 0
+            for eps in scale * REGULARIZATION:
+                tried += 1
+                try:
+                    d = _hinf_exact(_regularized(unit, eps, states), relax, careful=True, deadline=deadline,
+                                    channels=channels)
+                except SynthesisTimeout as err:
+                    timed_out = err
+                    break
+                except (SynthesisError, np.linalg.LinAlgError):
+                    stalled += found is not None
+                else:
+                    k = _channels_unscaled(d.controller, su, sy, plant)     # its D22 shift is done
+                    check = verify(plant, k)
+                    if check.stable and check.hinf <= d.gamma_bound * (1 + VERIFY_SLACK):
+                        solved += 1
+                        if found is None or check.hinf < found[2].hinf * (1 - 1e-2):
+                            found, stalled = (d, k, check, eps / scale, states, channels), 0
+                        else:
+                            stalled += 1
+                if found is not None and (stalled >= 2 or
+                                          (infimum is not None and found[2].hinf <= infimum * (1 + relax))):
+                    break
+            if found is not None or timed_out:
                 break
-            except (SynthesisError, np.linalg.LinAlgError):
-                stalled += best is not None
-            else:
-                k = _channels_unscaled(d.controller, su, sy, plant)     # its D22 shift is done
-                check = verify(plant, k)
-                if check.stable and check.hinf <= d.gamma_bound * (1 + VERIFY_SLACK):
-                    solved += 1
-                    if best is None or check.hinf < best[2].hinf * (1 - 1e-2):
-                        best, stalled = (d, k, check, eps, states), 0
-                    else:
-                        stalled += 1
-            if best is not None and (stalled >= 2 or
-                                     (infimum is not None and best[2].hinf <= infimum * (1 + relax))):
-                break
-        if best is not None or timed_out:
+        if found is not None and (best is None or found[2].hinf < best[2].hinf):
+            best = found
+        if timed_out or (best is not None and infimum is not None and best[2].hinf <= 1.1 * infimum):
             break
     if best is None:
         raise timed_out or first
-    d, k, check, eps, states = best
+    d, k, check, eps, states, channels = best
     if infimum is None:
         against = "the exact LMI gives no infimum (the solver fails on it)"
     elif check.hinf >= infimum:
@@ -522,8 +543,9 @@ def _regularization_search(plant: GeneralizedPlant, relax: float, first: Excepti
                    "resolve the infimum at this size")
     return Design(k, "hinf", d.method + ", regularized", d.gamma_bound,
                   infimum if infimum else d.gamma_optimal, [check], 0.0,
-                  [f"regularized: the best of {solved} solved of {tried} tried is eps = {eps / scale:.3g} "
+                  [f"regularized: the best of {solved} solved of {tried} tried is eps = {eps:.3g} "
                    f"of the plant's scale on the measurements and controls" + " and the states" * states
+                   + (" (channels of unit size)" if channels else " (channels as given)")
                    + f", achieving {check.hinf:.6g} on the original plant; {against}; "
                    f"its certified bound {d.gamma_bound:.6g} is the regularized plant's "
                    f"(the exact problem: {first})"
@@ -541,9 +563,9 @@ def _elimination_optimum(plant: GeneralizedPlant, deadline: float | None) -> flo
         return None
 
 
-def _elimination(plant: GeneralizedPlant, careful: bool, deadline: float | None):
+def _elimination(plant: GeneralizedPlant, careful: bool, deadline: float | None, channels: bool = True):
     """The conditioned plant, gamma's optimum and the optimal R, S of the elimination LMIs."""
-    cond = _condition(plant)
+    cond = _condition(plant, channels)
     n = cond.plant.A.shape[0]
     r, s = cp.Variable((n, n), symmetric=True), cp.Variable((n, n), symmetric=True)
     g = cp.Variable()
@@ -573,9 +595,9 @@ def _regularized(p: GeneralizedPlant, eps: float, states: bool) -> GeneralizedPl
 
 
 def _hinf_exact(plant: GeneralizedPlant, relax: float, careful: bool = False,
-                deadline: float | None = None) -> Design:
+                deadline: float | None = None, channels: bool = True) -> Design:
     t0 = time.perf_counter()
-    cond, g_opt, r_opt, s_opt = _elimination(plant, careful, deadline)
+    cond, g_opt, r_opt, s_opt = _elimination(plant, careful, deadline, channels)
     n = r_opt.shape[0]
     g_bound = g_opt * (1 + relax)
     t = _contragredient(r_opt, s_opt)

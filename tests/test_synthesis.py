@@ -229,10 +229,10 @@ def test_time_limit_names_the_step_or_keeps_the_best_controller(shared, monkeypa
         synthesize(uwv, time_limit=0.0)
     real, solved = lmi._hinf_exact, []
 
-    def stopped_after_the_first_success(plant, relax, careful=False, deadline=None):
+    def stopped_after_the_first_success(plant, relax, careful=False, deadline=None, channels=True):
         if solved:
             raise SynthesisTimeout(f"{plant.name}: stopped at the time limit")
-        d = real(plant, relax, careful, deadline)
+        d = real(plant, relax, careful, deadline, channels)
         solved.append(plant.name)
         return d
 
