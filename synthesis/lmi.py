@@ -859,7 +859,7 @@ def robust_output_feedback(plants: Sequence[GeneralizedPlant], *, iterations: in
         bounds = []
         for q in scaled:
             prob, pl, g = _analysis(q, k, None)
-            _solve(prob, "robust design: analysis", q)
+            _solve(prob, "robust design: analysis", q, careful=True)
             bounds.append(float(g.value))
         worst = max(bounds)
         history.append(worst)
@@ -869,10 +869,10 @@ def robust_output_feedback(plants: Sequence[GeneralizedPlant], *, iterations: in
             lyaps = []
             for q in scaled:
                 prob, pl, _ = _analysis(q, k, worst * (1 + 1e-2))
-                _solve(prob, "robust design: centring", q, accuracy=1e-7, deadline=deadline)
+                _solve(prob, "robust design: centring", q, accuracy=1e-7, careful=True, deadline=deadline)
                 lyaps.append(pl.value)
             prob, om, g = _controller_lmi(scaled, lyaps, nk)
-            _solve(prob, "robust design: controller step", plants[0], deadline=deadline)
+            _solve(prob, "robust design: controller step", plants[0], careful=True, deadline=deadline)
         except SynthesisError as err:
             # Lightly damped closed loops leave the fixed-Lyapunov step margins of 1e-7
             # (the quad's robust set); the controller analysed last is certified

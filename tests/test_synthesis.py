@@ -515,6 +515,7 @@ def test_cli_synthesize_json_and_export(tmp_path, capsys, shared):
     assert "needs a synthesis specification" in capsys.readouterr().err
 
 
+@pytest.mark.slow        # 50 s: six Lyapunov LMIs of the 40-state closed loops
 def test_cli_synthesize_robust_spec_reports_every_plant(tmp_path, capsys):
     path = tmp_path / "robust.toml"
     path.write_text(builtin_spec("quad2005_control").read_text()
