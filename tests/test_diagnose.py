@@ -153,7 +153,7 @@ def test_equivalent_effects_are_named_with_the_measurement_that_separates_them()
     nominal = iw.freeze_design(iw.load_model("platform"))
     truth = nominal.with_values({"stages.platform.mass": 150.0 * 1.03})
     data = simulate_measurement(iw.build(truth), ["ground_z"], ["platform_z"], seed=1, **MEASUREMENT)
-    d = diagnose(nominal, data, executor=None)
+    d = diagnose(nominal, data)        # on the local process pool: refitted effects come back as copies
     names = [c.effect.name for c in d.candidates[:3]]
     assert "mass error of platform" in names and "z stiffness error of spring1 ... (3 alike)" in names
     assert all(c.significant and c.chi2_after < 2 for c in d.candidates[:3]), d
@@ -175,3 +175,11 @@ def test_a_resonance_says_where_its_fit_went():
                   sigma=np.array([0.001, 0.01]), error_after=0.1, chi2_after=1.1)
     assert c.sizes() == "mass fraction = 2 % +- 0.1 %, frequency = 10 % +- 1 %; fitted at 18.4 Hz"
     assert "unmodelled resonance near 16.7 Hz on uim (mass fraction = 2 %" in c.describe()
+
+
+def test_a_block_of_unknown_kind_is_refused_with_the_kinds_there_are():
+    from idworkbench.fitting.diagnose import fit
+    nominal = iw.freeze_design(iw.load_model("platform"))
+    data = simulate_measurement(iw.build(nominal), ["ground_z"], ["platform_z"], seed=1, **MEASUREMENT)
+    with pytest.raises(iw.WorkbenchError, match=r"no effect of kind blades .*among .*mass.*stiffness"):
+        fit(nominal, data, kinds=["mass", "blades"], executor=None)

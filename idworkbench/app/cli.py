@@ -256,23 +256,21 @@ def _design(args):
     from ..controls.design import design_controller
     from ..controls.spec import builtin_spec, read_spec
     if Path(args.plant).suffix in (".npz", ".json"):
-        result = design_controller(load_plant(args.plant), objective=args.objective, gamma_max=args.gamma_max,
-                                   time_limit=args.time_limit)
-    else:
-        model = load_model(args.plant)
-        spec_path = args.spec or builtin_spec(model.name)
-        if spec_path is None:
-            raise ModelError("a model needs a synthesis specification", file=args.plant,
-                             expected="--spec FILE (see idworkbench.controls.spec for the format)")
-        result = design_controller(model, read_spec(spec_path), objective=args.objective, gamma_max=args.gamma_max,
-                                   time_limit=args.time_limit)
-    return result
+        return design_controller(load_plant(args.plant), objective=args.objective, gamma_max=args.gamma_max,
+                                 time_limit=args.time_limit)
+    model = load_model(args.plant)
+    spec_path = args.spec or builtin_spec(model.name)
+    if spec_path is None:
+        raise ModelError("a model needs a synthesis specification", file=args.plant,
+                         expected="--spec FILE (see idworkbench.controls.spec for the format)")
+    return design_controller(model, read_spec(spec_path), objective=args.objective, gamma_max=args.gamma_max,
+                             time_limit=args.time_limit)
 
 
 @contextlib.contextmanager
 def _library_log(logger: str, quiet: bool):
     """The library's INFO log (each solve, with its time) on stderr while the command runs."""
-    log = logging.getLogger(logger)
+    log, level = logging.getLogger(logger), logging.getLogger(logger).level
     handler = logging.StreamHandler(sys.stderr)
     handler.setFormatter(logging.Formatter("idwb: %(message)s"))
     if not quiet:
@@ -282,6 +280,7 @@ def _library_log(logger: str, quiet: bool):
         yield
     finally:
         log.removeHandler(handler)
+        log.setLevel(level)
 
 
 def _synthesize(args) -> int:

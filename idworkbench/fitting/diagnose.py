@@ -262,9 +262,9 @@ def diagnose(model: Model, data: TransferData, *, effects: Iterable[Effect] | No
         refitted += _map(_refit_task, tasks, pool, lambda d, t: None)
     finally:
         close()
-    fitted = {id(c.effect) for c in refitted}
+    fitted = {c.effect.name for c in refitted}       # by name: a worker returns a copy of the effect
     candidates = (_supported(sorted(refitted, key=lambda c: c.rank))
-                  + [Candidate(e, p, base.error, chi2_0) for p, e, _ in ranked if id(e) not in fitted])
+                  + [Candidate(e, p, base.error, chi2_0) for p, e, _ in ranked if e.name not in fitted])
     verdict, unexplained = _verdict(chi2_0, candidates, base, problem)
     return Diagnosis(chi2_0, base.error, candidates, verdict, unexplained)
 
