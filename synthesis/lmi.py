@@ -136,7 +136,7 @@ class _Conditioned:
 
 
 def _condition(plant: GeneralizedPlant, channels: bool = True) -> _Conditioned:
-    su, sy = _channel_scales(plant) if channels else (np.ones(plant.sizes[2]), np.ones(plant.sizes[4]))
+    su, sy = _channel_scales(plant, channels)
     balanced, _ = balance_states(_channels_scaled(plant, su, sy))
     ev = np.abs(np.linalg.eigvals(balanced.A))
     ev = ev[ev > 0]
@@ -145,11 +145,15 @@ def _condition(plant: GeneralizedPlant, channels: bool = True) -> _Conditioned:
     return _Conditioned(_time_scaled(balanced, alpha), alpha, su, sy)
 
 
-def _channel_scales(plant: GeneralizedPlant) -> tuple[np.ndarray, np.ndarray]:
+def _channel_scales(plant: GeneralizedPlant, channels: bool = True) -> tuple[np.ndarray, np.ndarray]:
     """Powers of 2 (exact) that give every control's column of [B2; D12] and every
-    measurement's row of [C2 D21] a norm near 1. The controller absorbs them, so no
-    closed loop changes; the solver sees channels of one size (COMPleib AC18 mixes
-    measurements of 1e-2 and 5e4, and Clarabel failed on it until they were scaled)."""
+    measurement's row of [C2 D21] a norm near 1 (ones when ``channels`` is False: the
+    channels as given). The controller absorbs them, so no closed loop changes; the
+    solver sees channels of one size (COMPleib AC18 mixes measurements of 1e-2 and 5e4,
+    and Clarabel failed on it until they were scaled)."""
+    if not channels:
+        return np.ones(plant.sizes[2]), np.ones(plant.sizes[4])
+
     def unit(norms):
         norms = np.where(norms > 0, norms, 1.0)
         return 2.0 ** np.round(-np.log2(norms))
@@ -200,8 +204,6 @@ def _solve(problem: cp.Problem, what: str, plant: GeneralizedPlant, accuracy: fl
     except cp.error.SolverError as err:
         if deadline is not None and time.perf_counter() >= deadline:
             raise SynthesisTimeout(f"{plant.name}: {what}: stopped at the time limit") from err
-        if not careful:     # the decomposition's own failure (the quad's robust analysis LMI)
-            return _solve(problem, what, plant, accuracy, careful=True, deadline=deadline)
         raise SynthesisError(f"{plant.name}: {what}: the solver failed ({err})") from err
     log.info("%s: %s: %s in %.1f s", plant.name, what, problem.status, time.perf_counter() - t0)
     if problem.status in (cp.OPTIMAL, cp.OPTIMAL_INACCURATE):
@@ -401,21 +403,13 @@ def _controller_explicit(p: GeneralizedPlant, lyap: np.ndarray, nk: int, gamma: 
 
 def _controller_lmi(plants: list[GeneralizedPlant], lyap: list[np.ndarray], nk: int):
     """The controller for fixed closed-loop Lyapunov matrices of several plants, gamma
-    minimized: an LMI in the controller alone (the V-K iteration's K step).
-
-    Each plant's inequality is taken in the closed-loop coordinates where its Lyapunov
-    matrix is I (the congruence diag(P^-1/2, I, I), which keeps the feasible set): the
-    quad's robust set has Lyapunov matrices of condition 5e5, and Clarabel failed on
-    the inequalities written with them."""
+    minimized: an LMI in the controller alone (the V-K iteration's K step)."""
     n, nw, nu, nz, ny = plants[0].sizes
     om = cp.Variable((nk + nu, nk + ny))
     g = cp.Variable()
     cons = []
     for p, pl in zip(plants, lyap):
         theta, gam, lam = _bounded_real(p, pl, nk, 0.0)
-        w, v = np.linalg.eigh(pl)
-        t = sla.block_diag((v / np.sqrt(w)) @ v.T, np.eye(nw + nz))
-        theta, gam, lam = t @ theta @ t, t @ gam, lam @ t
         gi = sla.block_diag(np.zeros((n + nk, n + nk)), np.eye(nw), np.eye(nz))
         m = theta + gam @ om @ lam + (gam @ om @ lam).T - g * gi
         cons.append(_sym(m) << -STRICT * np.eye(m.shape[0]))
@@ -496,7 +490,7 @@ def _regularization_search(plant: GeneralizedPlant, relax: float, first: Excepti
     infimum = _elimination_optimum(plant, deadline)
     best, tried, solved, timed_out = None, 0, 0, None
     for channels in (True, False):
-        su, sy = _channel_scales(plant) if channels else (np.ones(plant.sizes[2]), np.ones(plant.sizes[4]))
+        su, sy = _channel_scales(plant, channels)
         unit = _channels_scaled(plant, su, sy)
         scale = max(np.linalg.norm(np.hstack([unit.C1, unit.D12]), 2),
                     np.linalg.norm(np.vstack([unit.B1, unit.D21]), 2), 1e-300)
@@ -856,7 +850,7 @@ def robust_output_feedback(plants: Sequence[GeneralizedPlant], *, iterations: in
     history, stopped = [], ""
     for it in range(iterations + 1):
         # analysis: each plant's achieved bound, then a centred Lyapunov matrix there
-        bounds = []
+        bounds = []                     # (all without chordal decomposition: it fails on the quad's set)
         for q in scaled:
             prob, pl, g = _analysis(q, k, None)
             _solve(prob, "robust design: analysis", q, careful=True)
