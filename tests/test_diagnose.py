@@ -65,9 +65,12 @@ def measure(model, seed):
     return simulate_measurement(system, list(system.actuators), list(system.sensors), seed=seed, **MEASUREMENT)
 
 
-def test_hidden_effects_are_found_and_fitted_to_the_noise(nominal, pool):
+def hidden_effect_study(nominal, pool, trials):
+    """Hide, measure and diagnose ``trials`` effects (seeds 0, 1, ...: the first ten
+    are one of each kind); at least 90 % must be named and fitted to 1.5 x the
+    truth's chi2."""
     found, results = 0, []
-    for seed in range(TRIALS):
+    for seed in range(trials):
         effect, theta = hidden_effect(nominal, seed)
         truth = effect.apply(nominal, theta)
         data = measure(truth, seed)
@@ -78,7 +81,17 @@ def test_hidden_effects_are_found_and_fitted_to_the_noise(nominal, pool):
         found += ok
         results.append((seed, effect.name, best.effect.name, round(best.chi2_after, 3), round(chi2_true, 3)))
     print("\n".join(map(str, results)))
-    assert found >= 0.9 * TRIALS, results
+    assert found >= 0.9 * trials, results
+
+
+def test_hidden_effects_one_of_each_kind_are_found_and_fitted_to_the_noise(nominal, pool):
+    hidden_effect_study(nominal, pool, len(SIZES))
+
+
+@pytest.mark.slow
+def test_hidden_effects_are_found_and_fitted_to_the_noise(nominal, pool):
+    """The study of record: TRIALS hidden effects (two minutes on two cores)."""
+    hidden_effect_study(nominal, pool, TRIALS)
 
 
 def test_two_hidden_effects_are_both_found_by_repeating_the_loop(nominal, pool):

@@ -65,11 +65,10 @@ def test_accurate_at_every_frequency_including_the_resonances(seed):
 def test_accurate_per_channel_on_the_builtin_closed_loops(name, size):
     """Real models, every channel of a random selection to 1e-9 of its largest value.
     8 x 8 (few channels) of a model of 100 states or more takes the Schur path, the
-    rest the banded modal sums, whose
-    bands the check sends to the Schur path where they miss, and none to LU: the double stage's
-    twelve identical geophone calibrations and blends give Jordan chains (no
-    eigenvector basis), and quad2005_local's modal sums are right to 1e-8 per
-    channel, not 1e-9, on some bands."""
+    rest the refined block-modal form, and none is solved by LU; the double stage's
+    twelve identical geophone calibrations and blends are Jordan chains, solved as
+    clusters (the only models here whose modal form has one larger than 8 modes are
+    it and bsc_reference, which carries it)."""
     import idworkbench as iw
     from idworkbench.system.signals import build
     cl = build(iw.load_model(name)).closed_loop()
@@ -81,26 +80,32 @@ def test_accurate_per_channel_on_the_builtin_closed_loops(name, size):
     h, info = frequency_response(a, b, c, d, f, report=True)
     if min(len(i), len(o)) <= 8 and len(a) >= 100:
         assert info.method == "schur"
-    elif name == "double_stage":
-        assert "modal" not in info.method and "schur" in info.method
     else:
         assert "direct" not in info.method
+        assert (info.largest_cluster > 8) == (name in ("double_stage", "bsc_reference"))
     assert per_channel_error(h, direct(a, b, c, d, f)) < 1e-9
 
 
-def test_shifted_bands_resolve_the_pendulum_modes_under_stiff_wires():
-    """The damped quad's closed loop with every signal: one eigenvector basis of A is
-    accurate to eps |A| (wires near 1e4 rad/s), 2.3e-9 per channel at the pendulum
-    modes; the bands' shifted inverses resolve them to 1e-9 or better unchecked."""
+def test_the_newton_step_resolves_the_modes_under_high_gain_damping_loops():
+    """quad2005_local, every signal: its OSEM damping loops put entries of 1e5 in A
+    beside pendulum modes at 1 rad/s, so a plain eigendecomposition's modal sum is off
+    by more than 1e-7 per channel (2e-6 measured); the block-modal form with its
+    Newton step in extended precision is right to 1e-9 unchecked."""
     import idworkbench as iw
     from idworkbench.system.signals import build
-    cl = build(iw.load_model("quad2005_damped")).closed_loop()
-    f = np.logspace(-2, 3, 400)
-    h = frequency_response(cl.A, cl.B, cl.C, cl.D, f, method="modal")
-    assert per_channel_error(h, direct(cl.A, cl.B, cl.C, cl.D, f)) < 1e-9
+    cl = build(iw.load_model("quad2005_local")).closed_loop()
+    a, b, c, d = cl.A, cl.B, cl.C, cl.D
+    f = np.sort(np.concatenate([np.logspace(-2, 3, 40), np.abs(np.linalg.eigvals(a).imag[:20]) / (2 * np.pi)]))
+    ref = direct(a, b, c, d, f)
+    poles, vectors = np.linalg.eig(a)
+    left, right = c @ vectors, np.linalg.solve(vectors, b)
+    plain = np.einsum("pk,fk,km->fpm", left, 1 / (2j * np.pi * f[:, None] - poles[None, :]), right) + d
+    assert per_channel_error(plain, ref) > 1e-7
+    h = frequency_response(a, b, c, d, f, method="modal")
+    assert per_channel_error(h, ref) < 1e-9
 
 
-def test_defective_matrix_is_solved_on_the_schur_form():
+def test_defective_matrix_is_solved_as_one_cluster():
     # a chain of identical poles (a Jordan block): no eigenvector basis exists
     n = 12
     a = -2.0 * np.eye(n) + np.diag(np.ones(n - 1), 1)
@@ -110,12 +115,22 @@ def test_defective_matrix_is_solved_on_the_schur_form():
     b, c, d = rng.normal(size=(n, 10)), rng.normal(size=(11, n)), np.zeros((11, 10))
     f = np.logspace(-3, 2, 200)
     h, info = frequency_response(a, b, c, d, f, report=True)
-    # no band has a usable eigenvector basis (condition above 1e8: a modal sum passed the
-    # probes and missed by 4e-3 between them), so every band is solved on the Schur form
-    assert info.method == "schur" and info.schur_bands == info.bands
+    assert info.method == "modal" and info.largest_cluster == n
     assert relative_error(h, direct(a, b, c, d, f)) < 1e-12
     few, report = frequency_response(a, b[:, :2], c[:2], d[:2, :2], f, report=True)
     assert "direct" not in report.method and relative_error(few, direct(a, b[:, :2], c[:2], d[:2, :2], f)) < 1e-12
+
+
+def test_decades_that_miss_the_tolerance_go_to_the_schur_form_then_to_lu():
+    """A tolerance no method meets sends every decade down the fallbacks, and the
+    answer is still the refined LU one."""
+    a, b, c, d = lightly_damped(10, 3, 4, 0)
+    f = np.logspace(-2, 2, 80)
+    h, info = frequency_response(a, b, c, d, f, tolerance=0.0, report=True)
+    assert info.method == "direct" and info.direct_bands == info.bands == 4
+    assert per_channel_error(h, direct(a, b, c, d, f)) < 1e-12
+    loose, report = frequency_response(a, b, c, d, f, tolerance=1e-3, report=True)
+    assert report.method == "modal" and report.schur_bands == report.direct_bands == 0
 
 
 def test_static_gain_and_shapes():

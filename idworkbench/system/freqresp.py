@@ -1,35 +1,51 @@
 """Frequency response of MIMO state-space models at many frequencies, fast and checked.
 
-H(s) = C (s I - A)^-1 B + D. A direct LU solve costs n^3 per frequency; a modal sum
-costs n p m, linear in the states for each of the p x m entries the answer has. The
-plain modal sum of a suspension is not accurate, though: its A holds stiff wires
-(eigenvalues near 1e4 rad/s) beside pendulum modes at 3 rad/s, and an eigenvector
-solver is accurate to eps |A|, which is 1e-6 relative at the pendulum modes of a
-quad with damping loops on every stage (measured, per channel).
+H(s) = C (s I - A)^-1 B + D. A direct LU solve costs n^3 per frequency, a Hessenberg
+or Schur solve n^2 per frequency and column; a modal sum costs n per frequency and
+channel, and all frequencies at once are one matrix product. The plain modal sum of a
+suspension is not accurate, though: an eigenvector solver is accurate to eps |A|, and
+A holds stiff wires or high-gain damping loops beside pendulum modes at 1 rad/s
+(quad2005_local's damping loops, with an eigenvector basis of condition 7e3: 2e-6
+per channel). Suspensions also have repeated modes with no eigenvector basis at all:
+the double stage's twelve identical geophone calibrations and blends are Jordan chains.
 
-So the response is computed band by band, one band per decade. In a band centred on
-sigma (rad/s, real), the eigenvectors are those of G = (sigma I - A)^-1, whose
-largest eigenvalues are the modes near the band: they are resolved to eps |G|,
-relative to themselves. With mu the eigenvalues of G (lambda = sigma - 1/mu),
+So the modal form used here is built in three steps:
 
-    H(s) = H(sigma) - (s - sigma) (C V) diag(mu^2 / (1 + (s - sigma) mu)) (V^-1 B),
+1. Block diagonalization (Bavely and Stewart, 1979): the real Schur form of the
+   balanced A, its blocks decoupled one by one by Sylvester equations whose solution
+   stays below DECOUPLING; a block that cannot be decoupled takes the eigenvalue of
+   the rest nearest its own mean and tries again (nearest any of its own chains
+   every slow mode of bsc_reference into one cluster of 166). A = V T V^-1 with T block diagonal: 1 x 1
+   real poles, 2 x 2 conjugate pairs, and clusters (near-repeated or defective modes).
+2. One Newton step on that decomposition, with the residual E = A V - V T in extended
+   precision (numpy's longdouble): K = V^-1 E is the part of A the decomposition
+   missed. Its blocks join T; between blocks k and l it is removed by P_kl, the
+   solution of T_k P - P T_l = -K_kl, by V -> V (I + P). Blocks whose P is not small
+   (above COUPLED: repeated modes of separate loops, whose eigenvectors are any basis
+   of their common space) stay coupled, as one cluster.
+3. H(s) = D + sum r_k w_k(s), one complex matrix product for a chunk of frequencies:
+   the weights are 1 / (s - p_k) for a pole and the resolvent's entries for a cluster
+   of up to SMALL_CLUSTER modes; a larger cluster adds C_c (s I - T_c)^-1 B_c, by LU
+   solves of its block.
 
-anchored on the exact H(sigma), so that the far modes, whose eigenvectors G resolves
-poorly, enter only through terms that vanish as s -> sigma. On the damped quad's
-closed loop this is 1.5e-10 per channel where one eigenvector basis of A gave 2.3e-9,
-and 1e-8 where it gave 2e-6 on the quad with damping on all four stages.
+Against refined LU solves at all 2000 frequencies (0.01-1000 Hz), per channel:
+quad2005_local with every signal (102 states, 99 x 78) 3e-11, where the same form
+without the Newton step is 2e-6; the double stage (clusters of 72 and 36 modes)
+1.1e-10; the damped quad 5e-15; bsc_reference (302 states, V of condition 5e7)
+8e-11 at the probes. What no decomposition of this kind survives is a cluster whose
+part is far larger than the response it sums to (seen on bsc_reference with
+DECOUPLING = 100: a cluster of 256 modes whose part is 1e9 times the response); the
+check below finds it and sends the decade to the Schur form.
 
-Each band is then checked against direct solves at probe frequencies (evenly spread,
-and nearest the band's least damped poles, where errors are worst), channel by
-channel relative to the channel's largest value. A band that misses the tolerance is
-solved on the complex Schur form of A: triangular solves for all its frequencies at
-once (blocked back substitution, BLAS-3 between blocks) and one step of iterative
-refinement, checked the same way, and solved by LU only if it misses again. That is
-the answer for strongly non-normal A, e.g. the double stage's identical filters in
-Jordan chains: no eigenvector basis, and the shifted inverse loses 10 % there. With
-few inputs or outputs (a transfer function, a loop gain, a noise budget's target) of
-a model of SCHUR_FIRST states or more, the Schur path comes first: n^2 per frequency
-and column instead of an LU's n^3 / 3.
+The result is checked against direct solves at probe frequencies (spread evenly in
+each decade, and nearest the least damped poles, where errors are worst), channel by
+channel relative to the channel's largest value. A decade that misses the tolerance
+is solved on the complex Schur form of A: triangular solves for all its frequencies
+at once (blocked back substitution, BLAS-3 between blocks) and one step of iterative
+refinement, checked the same way, and solved by LU only if it misses again. With few
+inputs or outputs (a transfer function, a loop gain, a noise budget's target) of a
+model of SCHUR_FIRST states or more, the Schur path comes first: n^2 per frequency
+and column, and no decomposition of n^3 with extended-precision products.
 
 The reference is a refined LU solve: unrefined, LU is itself 5e-5 off per channel on
 bsc_reference's closed loop (against solves refined in extended precision), and
@@ -42,36 +58,42 @@ from dataclasses import dataclass
 
 import numpy as np
 import scipy.linalg
+from scipy.linalg.lapack import dtrexc, dtrsyl
+from scipy.sparse.csgraph import connected_components
 from threadpoolctl import threadpool_limits
 
-CHUNK = 256       # frequencies per batch: bounds memory at 2 CHUNK * p * m numbers
-PROBES = 4        # evenly spread probe frequencies per band, beside as many at the poles
+CHUNK = 128       # frequencies per matrix product: bounds memory at 3 CHUNK * p * m numbers
+PROBES = 4        # evenly spread probe frequencies per decade, beside as many at the poles
 FEW = 8           # at most this many inputs or outputs ...
 SCHUR_FIRST = 100  # ... and this many states or more: triangular solves on the Schur form first
 BLOCK = 32        # rows of the blocked back substitution
 HELD = 2 ** 23    # complex numbers of the solutions held at once (128 MB)
 EXTENDED_WORK = 4e5   # n^2 r up to which a direct solve refines in extended precision
-MAX_CONDITION = 1e8   # a band whose eigenvector basis is worse goes to the Schur form: a Jordan
-                      # chain's modal sum can pass the probes and miss by 1e-3 between them
+DECOUPLING = 1e3  # largest Sylvester solution accepted when two blocks are decoupled
+COUPLED = 1e-5    # decoupling in the Newton step above this: the two blocks stay one cluster
+PAIR_CONDITION = 1e3  # a 2 x 2 block with a worse eigenvector basis is a cluster
+SMALL_CLUSTER = 8  # clusters up to this size enter the matrix product by their resolvent's entries
 
 
 @dataclass(frozen=True)
 class ResponseReport:
     """How a response was computed: the paths used, joined by '+' ('modal', 'schur',
     'direct', 'modal+schur', ...) or 'static'; the worst per-channel error the probes
-    found in what was kept (relative to each channel's largest value); the worst
-    condition number of a band's eigenvector basis; the number of bands, of those
-    solved directly, and of those solved on the Schur form."""
+    found in what was kept (relative to each channel's largest value); the condition
+    number of the block-diagonalizing basis V; the size of the largest cluster (modes
+    kept together as one block); the number of decades checked, of those solved
+    directly, and of those solved on the Schur form."""
 
     method: str
     checked_error: float
     basis_condition: float
+    largest_cluster: int = 0
     bands: int = 0
     direct_bands: int = 0
     schur_bands: int = 0
 
 
-def frequency_response(a, b, c, d, freqs_hz, *, tolerance: float = 1e-10,
+def frequency_response(a, b, c, d, freqs_hz, *, tolerance: float = 2e-10,
                        method: str = "auto", report: bool = False):
     """Complex response H[f, output, input] at ``freqs_hz`` (Hz).
 
@@ -80,9 +102,8 @@ def frequency_response(a, b, c, d, freqs_hz, *, tolerance: float = 1e-10,
     - 'auto': with few inputs or outputs (at most FEW) of a large model (SCHUR_FIRST
       states or more), triangular solves on the Schur form, checked per channel at
       probe frequencies against LU solves refined in extended precision; otherwise
-      banded modal sums (a small model's eigendecomposition costs less than the Schur
-      path's checks), each band checked per channel against LU solves refined in
-      double at its probes, the bands that miss ``tolerance``
+      the refined block-modal form, checked per channel at probes in every decade
+      against LU solves refined in double, the decades that miss ``tolerance``
       solved on the Schur form (checked the same way), and what still misses solved
       directly;
     - 'modal', 'schur': that path alone, unchecked;
@@ -90,7 +111,10 @@ def frequency_response(a, b, c, d, freqs_hz, *, tolerance: float = 1e-10,
       reference: a plain LU solve is 5e-5 off per channel on bsc_reference's closed
       loop, refined it is 3e-12, against solves refined in extended precision).
 
-    With ``report=True`` returns (H, ResponseReport)."""
+    ``tolerance`` is per channel, relative to the channel's largest value over the
+    requested frequencies, at the probes. The probes are a sample: between them the
+    error was up to 2.1x what they found (bsc_reference, the double stage), so the
+    default asks 5x less than the 1e-9 the workbench promises. With ``report=True`` returns (H, ResponseReport)."""
     a, b, c, d = (np.atleast_2d(np.asarray(x, dtype=float)) for x in (a, b, c, d))
     freqs_hz = np.asarray(freqs_hz, dtype=float).ravel()
     s = 2j * np.pi * freqs_hz
@@ -108,48 +132,32 @@ def frequency_response(a, b, c, d, freqs_hz, *, tolerance: float = 1e-10,
         h = form.response(s)
         if method == "schur":
             return (h, ResponseReport("schur", np.nan, 1.0)) if report else h
-        error = _check(a, b, c, d, s, form.poles, h, np.max(np.abs(h), axis=0),
-                       len(_bands(freqs_hz)) * PROBES, extended=True)
+        error = _check(a, b, c, d, s, np.arange(len(s)), form.poles, h, _channel_scale(h),
+                       len(_decades(freqs_hz)) * PROBES, extended=True)
         if error > tolerance:
             h = _direct(a, b, c, d, s)
-            return (h, ResponseReport("direct", 0.0, np.nan, 1, 1)) if report else h
-        return (h, ResponseReport("schur", error, 1.0, 1, 0, 1)) if report else h
-    # Balancing (a diagonal similarity) first: suspension models mix stiff wires (1e10)
-    # and slow filters (1e-2) in one A; orthogonal transformations are only norm-wise
-    # accurate and would smear eps |A| over the small entries.
-    a_bal, b_bal, c_bal = _balanced(a, b, c)
-    h = np.empty((len(s), c.shape[0], b.shape[1]), dtype=complex)
-    bands, solved, missed, condition = _bands(freqs_hz), [], [], 1.0
-    for sigma, index in bands:
-        try:
-            band = _Band(a_bal, b_bal, c_bal, d, sigma)
-        except np.linalg.LinAlgError:                 # no eigenvector basis at all
-            missed.append(index)
-            continue
-        h[index] = band.response(s[index])
-        solved.append((index, band.poles))
-        condition = max(condition, band.condition)
-    if method == "modal":       # bands without an eigenvector basis at all: the Schur form
-        if missed:
-            form = _SchurForm(a, b, c, d)
-            for index in missed:
-                h[index] = form.response(s[index])
-        return (h, ResponseReport("modal", np.nan, condition, len(bands), 0, len(missed))) if report else h
-    worst, channel_scale = 0.0, np.max(np.abs(h), axis=0)
-    for index, poles in solved:
-        error = _check(a, b, c, d, s[index], poles, h[index], channel_scale, PROBES, extended=False)
+            return (h, ResponseReport("direct", 0.0, np.nan, 0, 1, 1)) if report else h
+        return (h, ResponseReport("schur", error, 1.0, 0, 1, 0, 1)) if report else h
+    form = _ModalForm(a, b, c, d)
+    h = form.response(s)
+    if method == "modal":
+        return (h, ResponseReport("modal", np.nan, form.condition, form.largest_cluster)) if report else h
+    bands, missed, worst = _decades(freqs_hz), [], 0.0
+    channel_scale = _channel_scale(h)
+    for index in bands:
+        error = _check(a, b, c, d, s, index, form.poles, h, channel_scale, PROBES, extended=False)
         if error > tolerance:
             missed.append(index)
         else:
             worst = max(worst, error)
     n_schur = n_direct = 0
     if missed:
-        form = _SchurForm(a, b, c, d)
+        schur = _SchurForm(a, b, c, d)
         for index in missed:
-            h[index] = form.response(s[index])
-        channel_scale = np.max(np.abs(h), axis=0)
+            h[index] = schur.response(s[index])
+        channel_scale = _channel_scale(h)
         for index in missed:
-            error = _check(a, b, c, d, s[index], form.poles, h[index], channel_scale, PROBES, extended=False)
+            error = _check(a, b, c, d, s, index, schur.poles, h, channel_scale, PROBES, extended=False)
             if error > tolerance:
                 h[index] = _direct(a, b, c, d, s[index])
                 n_direct += 1
@@ -158,8 +166,19 @@ def frequency_response(a, b, c, d, freqs_hz, *, tolerance: float = 1e-10,
                 worst = max(worst, error)
     parts = [name for name, count in (("modal", len(bands) - len(missed)), ("schur", n_schur),
                                       ("direct", n_direct)) if count]
-    info = ResponseReport("+".join(parts), worst, condition, len(bands), n_direct, n_schur)
+    info = ResponseReport("+".join(parts), worst, form.condition, form.largest_cluster,
+                          len(bands), n_direct, n_schur)
     return (h, info) if report else h
+
+
+def _channel_scale(h: np.ndarray) -> np.ndarray:
+    """Each channel's largest magnitude over frequency, in chunks of frequencies (no
+    temporary as large as h)."""
+    squared = np.zeros(h.shape[1:])
+    for start in range(0, len(h), 16):          # 16 frequencies: the temporaries stay in cache
+        part = h[start:start + 16]
+        np.maximum(squared, np.max(part.real ** 2 + part.imag ** 2, axis=0), out=squared)
+    return np.sqrt(squared)
 
 
 def _balanced(a, b, c):
@@ -283,75 +302,202 @@ def _probes(s: np.ndarray, poles: np.ndarray, count: int) -> np.ndarray:
     return np.array(sorted(probes))
 
 
-def _bands(freqs_hz: np.ndarray) -> list[tuple[float, np.ndarray]]:
-    """One band per decade of the requested range: (centre sigma in rad/s, indices)."""
+def _decades(freqs_hz: np.ndarray) -> list[np.ndarray]:
+    """The indices of the requested frequencies, one array per decade of their range."""
     mag = np.abs(freqs_hz)
     positive = mag[mag > 0]
     if len(positive) == 0:
-        return [(1.0, np.arange(len(mag)))]
+        return [np.arange(len(mag))]
     logs = np.log10(np.maximum(mag, positive.min()))
     lo, hi = logs.min(), logs.max()
     count = max(1, int(np.ceil(hi - lo - 1e-9)))
     edges = np.linspace(lo, hi, count + 1)
     which = np.clip(np.searchsorted(edges, logs, side="right") - 1, 0, count - 1)
-    return [(2 * np.pi * 10 ** ((edges[k] + edges[k + 1]) / 2), np.flatnonzero(which == k))
-            for k in range(count) if np.any(which == k)]
+    return [np.flatnonzero(which == k) for k in range(count) if np.any(which == k)]
 
 
-class _Band:
-    """The modal form of (sigma I - A)^-1 for one band, in real arithmetic: the real
-    modes, and each conjugate pair by the real and imaginary parts of one of its
-    eigenvectors."""
+def _block_diagonal(a: np.ndarray):
+    """A = V T W with W = V^-1 and T block diagonal in real Schur form (Bavely and
+    Stewart): returns T, V, W and the blocks as (first, end) index pairs. Each block,
+    starting from one Schur block, is decoupled from the rest by the Sylvester equation
+    T11 X - X T22 = -T12; while X exceeds DECOUPLING, the eigenvalue of the rest
+    nearest the mean of the block's is moved next to it (dtrexc) and joins it."""
+    t, z = scipy.linalg.schur(a, output="real", check_finite=False)
+    n = len(t)
+    v, w = z.copy(), z.T.copy()
+    blocks, i = [], 0
+    while i < n:
+        j = i + _schur_block(t, i)
+        while j < n:
+            x, scale, info = dtrsyl(t[i:j, i:j], t[j:, j:], -t[i:j, j:], isgn=-1)
+            if info == 0 and scale == 1.0 and np.all(np.abs(x) <= DECOUPLING):
+                break
+            nearest = _nearest_block(t, j, np.mean(np.linalg.eigvals(t[i:j, i:j])))
+            if nearest != j:
+                trailing, q, _ = dtrexc(t[j:, j:], np.eye(n - j), nearest - j + 1, 1)
+                t[j:, j:] = trailing
+                t[:j, j:] = t[:j, j:] @ q
+                v[:, j:] = v[:, j:] @ q
+                w[j:, :] = q.T @ w[j:, :]
+            j += _schur_block(t, j)
+        if j < n:
+            t[i:j, j:] = 0.0
+            v[:, j:] += v[:, i:j] @ x
+            w[i:j, :] -= x @ w[j:, :]
+        blocks.append((i, j))
+        i = j
+    return t, v, w, blocks
 
-    def __init__(self, a, b, c, d, sigma: float):
-        n = a.shape[0]
-        lu = scipy.linalg.lu_factor(sigma * np.eye(n) - a, check_finite=False)
-        g = scipy.linalg.lu_solve(lu, np.eye(n), check_finite=False)
-        self.sigma = sigma
-        self.anchor = c @ scipy.linalg.lu_solve(lu, b, check_finite=False) + d
-        mu, vectors = scipy.linalg.eig(g, check_finite=False)
-        self.poles = sigma - 1.0 / mu
-        real, pair = np.flatnonzero(mu.imag == 0), np.flatnonzero(mu.imag > 0)
-        self.mu_real, self.mu_pair = mu[real].real, mu[pair]
-        basis = np.hstack([vectors[:, real].real, vectors[:, pair].real, vectors[:, pair].imag])
-        self.condition = float(np.linalg.cond(basis))
-        if not np.isfinite(self.condition) or self.condition > MAX_CONDITION:
-            raise np.linalg.LinAlgError("no usable eigenvector basis")
-        right, left = np.linalg.solve(basis, b), c @ basis
-        nr, npair = len(real), len(pair)
-        cr, cx, cy = left[:, :nr], left[:, nr:nr + npair], left[:, nr + npair:]
-        ur, ux, uy = right[:nr], right[nr:nr + npair], right[nr + npair:]
-        # a pair's eigenvector x + i y has the dual row (ux - i uy) / 2, so its complex
-        # residue is (cx + i cy)(ux - i uy) / 2; its real and imaginary parts are rows
-        p, m = c.shape[0], b.shape[1]
-        outer = lambda col, row: np.einsum("pk,km->kpm", col, row)          # noqa: E731
-        self.residues = np.concatenate([outer(cr, ur), 0.5 * (outer(cx, ux) + outer(cy, uy)),
-                                        0.5 * (outer(cy, ux) - outer(cx, uy))]).reshape(-1, p * m)
-        self.shape = (p, m)
+
+def _schur_block(t: np.ndarray, i: int) -> int:
+    """Size of the real Schur form's diagonal block starting at row i: 2 for a pair."""
+    return 2 if i + 1 < len(t) and t[i + 1, i] != 0 else 1
+
+
+def _nearest_block(t: np.ndarray, start: int, target: complex) -> int:
+    """First row of the Schur block at or after ``start`` with the eigenvalue nearest
+    ``target``."""
+    best, where, q = np.inf, start, start
+    while q < len(t):
+        size = _schur_block(t, q)
+        distance = np.abs(np.linalg.eigvals(t[q:q + size, q:q + size]) - target).min()
+        if distance < best:
+            best, where = distance, q
+        q += size
+    return where
+
+
+class _ModalForm:
+    """C (s I - A)^-1 B + D as a sum over poles and clusters, from the block-diagonal
+    form of the balanced A refined by one Newton step (see the module docstring)."""
+
+    def __init__(self, a, b, c, d):
+        a, b, c = _balanced(a, b, c)
+        t, v, w, blocks = _block_diagonal(a)
+        n = len(a)
+        vlong = v.astype(np.longdouble)
+        self.condition = float(np.linalg.cond(v))
+        left = (c.astype(np.longdouble) @ vlong).astype(float)
+        right = w @ b
+        right += w @ (b - vlong @ right).astype(float)                   # V^-1 B, refined
+        k = w @ (a.astype(np.longdouble) @ vlong - vlong @ t).astype(float)  # what T missed of A
+        decouple = np.zeros((n, n))
+        for i, j in blocks:
+            rest = np.r_[0:i, j:n]
+            if len(rest):
+                x, scale, _ = dtrsyl(t[i:j, i:j], t[np.ix_(rest, rest)], -k[i:j, rest], isgn=-1)
+                decouple[i:j, rest] = x / scale
+        owner = np.repeat(np.arange(len(blocks)), [j - i for i, j in blocks])
+        coupled = np.zeros((len(blocks), len(blocks)), bool)
+        rows, cols = np.nonzero(np.abs(decouple) > COUPLED)
+        coupled[owner[rows], owner[cols]] = True
+        _, group = connected_components(coupled | coupled.T, directed=False)
+        member = group[owner]
+        same = member[:, None] == member[None, :]
+        decouple[same] = 0.0
+        left += left @ decouple
+        right -= decouple @ right
+        t = np.where(same, t + k, 0.0)
+        self.shape = (c.shape[0], b.shape[1])
+        real, pairs, small, self.clusters = [], [], [], []
+        for g in range(member.max() + 1):
+            index = np.flatnonzero(member == g)
+            block = t[np.ix_(index, index)]
+            if len(index) == 1:
+                real.append((block[0, 0], np.outer(left[:, index[0]], right[index[0]])))
+                continue
+            if len(index) == 2:
+                lam, x = np.linalg.eig(block)
+                if lam[0].imag != 0 and np.linalg.cond(x) <= PAIR_CONDITION:
+                    q = int(np.argmax(lam.imag))
+                    pairs.append((lam[q], np.outer(left[:, index] @ x[:, q], np.linalg.inv(x)[q] @ right[index])))
+                    continue
+            if len(index) <= SMALL_CLUSTER:
+                tri, z = scipy.linalg.schur(block, output="complex", check_finite=False)
+                cz, zr = left[:, index] @ z, z.conj().T @ right[index]
+                upper = np.triu_indices(len(index))
+                small.append((tri, [np.outer(cz[:, i], zr[j]) for i, j in zip(*upper)]))
+            else:
+                self.clusters.append(_Cluster(block, left[:, index], right[index]))
+        self.real_poles = np.array([pole for pole, _ in real])
+        self.pair_poles = np.array([pole for pole, _ in pairs], dtype=complex)
+        self.small = [tri for tri, _ in small]
+        # a pair's residues are r and conj(r); a small cluster's are its resolvent's
+        # entries; D enters as a residue of weight 1
+        residues = ([r for _, r in real] + [r for _, r in pairs] + [r.conj() for _, r in pairs]
+                    + [r for _, rows in small for r in rows] + [d])
+        self.residues = np.array(residues, dtype=complex).reshape(len(residues), -1)
+        self.poles = np.concatenate([self.real_poles, self.pair_poles, self.pair_poles.conj()]
+                                    + [np.diag(tri) for tri in self.small]
+                                    + [cluster.poles for cluster in self.clusters])
+        self.largest_cluster = max([len(tri) for tri in self.small] + [len(cl.poles) for cl in self.clusters],
+                                   default=0)
 
     def response(self, s: np.ndarray) -> np.ndarray:
-        """H at ``s`` (rad/s, complex): H(sigma) - (s - sigma) sum mu^2 / (1 + (s - sigma) mu) r."""
+        """H at ``s`` (rad/s, complex)."""
         p, m = self.shape
         out = np.empty((len(s), p, m), dtype=complex)
+        simple = np.concatenate([self.real_poles, self.pair_poles, self.pair_poles.conj()])
         for start in range(0, len(s), CHUNK):
-            ds = s[start:start + CHUNK, None] - self.sigma
-            w, wc = (x ** 2 / (1 + ds * x) for x in (self.mu_pair, np.conj(self.mu_pair)))
-            weights = -ds * np.hstack([self.mu_real ** 2 / (1 + ds * self.mu_real), w + wc, 1j * (w - wc)])
-            # complex weights times real residues: one real GEMM on the stacked parts
-            both = np.concatenate([weights.real, weights.imag]) @ self.residues
-            out[start:start + CHUNK] = (both[:len(ds)] + 1j * both[len(ds):]).reshape(len(ds), p, m) + self.anchor
+            part = s[start:start + CHUNK]
+            weights = np.hstack([1 / (part[:, None] - simple)] + [_resolvent(tri, part) for tri in self.small]
+                                + [np.ones((len(part), 1))])
+            chunk = out[start:start + CHUNK]
+            np.matmul(weights, self.residues, out=chunk.reshape(len(part), -1))
+            for cluster in self.clusters:
+                chunk += cluster.response(part)
         return out
 
 
-def _check(a, b, c, d, s, poles: np.ndarray, h, channel_scale: np.ndarray, count: int,
-           extended: bool | None = None) -> float:
-    """Largest per-channel error of h against refined direct solves at probe
-    frequencies (``count`` evenly spread, as many nearest the least damped poles),
-    relative to each channel's largest value (channels below 1e-12 of the largest
-    are not judged)."""
-    if len(s) == 0:
+def _resolvent(tri: np.ndarray, s: np.ndarray) -> np.ndarray:
+    """The upper triangle (row by row, as np.triu_indices orders it) of (s I - T)^-1
+    for a small upper triangular T at every s: columns of the weights of a small
+    cluster's residues."""
+    n = len(tri)
+    inverse = np.zeros((len(s), n, n), dtype=complex)
+    for j in range(n):
+        inverse[:, j, j] = 1 / (s - tri[j, j])
+        for i in range(j - 1, -1, -1):      # (s - T_ii) X_ij = sum_{i<q<=j} T_iq X_qj
+            inverse[:, i, j] = (inverse[:, i + 1:j + 1, j] @ tri[i, i + 1:j + 1]) / (s - tri[i, i])
+    return inverse[:, np.triu_indices(n)[0], np.triu_indices(n)[1]]
+
+
+class _Cluster:
+    """C_c (s I - T_c)^-1 B_c for a block of modes kept together, on the side with
+    fewer columns: LU solves of the block itself, one per frequency, batched over a
+    chunk of frequencies (numpy's batched solve loops in C). Measured per channel on
+    the double stage: 1e-10, about what one step of refinement gives at twice the
+    cost (6e-11), and what triangular solves of the block's Schur form give refined
+    (1.2e-10).
+    Solving in a basis of the columns' span (rank 36 of 66 on the double stage) did
+    not pay: mapping back costs what the smaller solves save."""
+
+    def __init__(self, block, left, right):
+        self.transposed = left.shape[0] < right.shape[1]
+        if self.transposed:
+            block, left, right = block.T, right.T, left.T
+        self.block, self.poles = block, np.linalg.eigvals(block)
+        self.left, self.right = left.astype(complex), right.astype(complex)
+
+    def response(self, s: np.ndarray) -> np.ndarray:
+        """Its part of H at ``s``: (frequency, output, input)."""
+        n, r = self.right.shape
+        shifted = s[:, None, None] * np.eye(n) - self.block
+        x = np.linalg.solve(shifted, np.broadcast_to(self.right, (len(s), n, r)))   # loops in C
+        # the outputs by one large product, x laid out as (state, frequency x column)
+        y = (self.left @ np.ascontiguousarray(x.transpose(1, 0, 2)).reshape(n, -1)).reshape(-1, len(s), r)
+        return y.transpose(1, 2, 0) if self.transposed else y.transpose(1, 0, 2)
+
+
+def _check(a, b, c, d, s, index: np.ndarray, poles: np.ndarray, h, channel_scale: np.ndarray,
+           count: int, extended: bool | None = None) -> float:
+    """Largest per-channel error of h at the frequencies s[index] against refined
+    direct solves at probes among them (``count`` evenly spread, as many nearest the
+    least damped poles), relative to each channel's largest value (channels below
+    1e-12 of the largest are not judged)."""
+    if len(index) == 0:
         return 0.0
-    idx = _probes(s, poles, count)
+    idx = index[_probes(s[index], poles, count)]
     ref = _direct(a, b, c, d, s[idx], extended)
     kept = channel_scale > 1e-12 * channel_scale.max()
     if not np.any(kept):
