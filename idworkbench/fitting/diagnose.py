@@ -7,6 +7,9 @@ step that adds effects to the model.
 3. The best are refitted by nonlinear least squares on the weighted residual, with
    parameter uncertainties from the Jacobian; a likelihood-ratio test with a
    look-elsewhere (Bonferroni) correction decides which effects are significant.
+   When the best refit leaves misfit beyond the noise, they are refitted again from
+   where the identified modes put them (:mod:`idworkbench.fitting.modal_start`),
+   beside the effects that move the model's modes onto the measured ones best.
 4. The verdict says it in words; when nothing explains the residual it says where the
    unexplained part is.
 5. :func:`fit_effects` adds effects to the model and refits them jointly with every
@@ -36,6 +39,7 @@ from ..physics.assembly import freeze_design
 from ..physics.equilibrium import EquilibriumError
 from ..system.signals import build
 from .compare import CONSISTENT, Comparison, compare_arrays, json_value, model_response, residuals
+from .modal_start import ModalTargets, modal_fit, modal_targets
 from .effects import (PLAUSIBLE, Effect, Parameter, Resonator, candidate_effects, earlier_effects, find_effects,
                       joint)
 
@@ -44,6 +48,7 @@ ROBUST = 10.0             # residual (in sigma) beyond which a point stops steer
 SIGNIFICANCE = 1e-3       # family-wise false-alarm probability for calling an effect real
 REACH = 30.0              # refit every candidate whose first-order excess chi2 is within this factor of the best's
 EQUIVALENT = 1.1          # when the best explains the data, challengers whose first-order score is within this factor of its are refitted too
+MODAL_REFITS = 3          # effects refitted for moving the model's modes best, beside the first-order ranking
 HELD = 0.5                # a parameter whose posterior width is above this share of its prior: not identifiable
 
 
@@ -149,6 +154,7 @@ class Problem:
     model: Model
     data: TransferData
     closed: bool = False
+    modes: ModalTargets | None = None     # the measured modes paired with the model's
 
     def residual(self, effect: Effect | None = None, theta: Sequence[float] = ()) -> np.ndarray:
         model = self.model if effect is None else effect.apply(self.model, theta)
@@ -250,7 +256,7 @@ def diagnose(model: Model, data: TransferData, *, effects: Iterable[Effect] | No
         # The best first. When it explains the data to the noise, plausibly, only the
         # challengers whose first-order score is as good as its are refitted (the
         # equivalents to name: a mass error and a stiffness error that only the ratio
-        # k / m separates); otherwise every candidate within reach is, side by side.
+        # k / m separates).
         refitted = _map(_refit_task, tasks[:1], None, lambda d, t: None)
         first = refitted[0] if refitted else None
         if chi2_0 < CONSISTENT:                  # nothing to explain: the best says whether anything is significant
@@ -258,7 +264,20 @@ def diagnose(model: Model, data: TransferData, *, effects: Iterable[Effect] | No
         elif first is not None and first.plausible and first.chi2_after < CONSISTENT:
             tasks = [t for t in tasks[1:] if t[4] <= EQUIVALENT * tasks[0][4]]
         else:
-            tasks = tasks[1:]
+            # Otherwise the first-order steps may have led into false minima (along a
+            # parameter that moves resonances chi2 is spiky): every candidate within
+            # reach is refitted again from where the measured modes put it, beside the
+            # effects that move the model's modes onto them best (modal_start).
+            modes = modal_targets(model, data, closed)
+            if modes is None:                    # no measured mode pairs with the model's
+                tasks = tasks[1:]
+            else:
+                problem = dataclasses.replace(problem, modes=modes)
+                moving = _moving_the_modes(problem, effects, pool)
+                chosen = ranked[:count] + [r for r in ranked[count:] if r[1].name in moving]
+                tasks = [(problem, effect, step, r0, predicted, base, len(effects), earlier)
+                         for predicted, effect, step in chosen]
+                refitted = []
         refitted += _map(_refit_task, tasks, pool, lambda d, t: None)
     finally:
         close()
@@ -267,6 +286,21 @@ def diagnose(model: Model, data: TransferData, *, effects: Iterable[Effect] | No
                   + [Candidate(e, p, base.error, chi2_0) for p, e, _ in ranked if e.name not in fitted])
     verdict, unexplained = _verdict(chi2_0, candidates, base, problem)
     return Diagnosis(chi2_0, base.error, candidates, verdict, unexplained)
+
+
+def _modal_task(task) -> float:
+    problem, effect = task
+    lower = np.array([p.lower for p in effect.parameters])
+    return modal_fit(problem.modes, problem.model, effect, _priors(effect), lower, iterations=1)[1]
+
+
+def _moving_the_modes(problem: Problem, effects: list[Effect], pool) -> set[str]:
+    """Names of the (at most MODAL_REFITS) effects whose one-step fit to the paired
+    modal frequencies leaves the least of their misfit, where that is under half of it."""
+    misfit = problem.modes.misfit(problem.model)
+    before = float(misfit @ misfit)
+    costs = _map(_modal_task, [(problem, e) for e in effects], pool, lambda d, t: None)
+    return {effects[k].name for k in np.argsort(costs)[:MODAL_REFITS] if costs[k] < 0.5 * before}
 
 
 def _within_reach(ranked: list[tuple], most: int) -> int:
@@ -375,6 +409,9 @@ def _fit_jointly(problem: "Problem", effects: Sequence[Effect], r0: np.ndarray,
     scales = np.array([p.scale for p in together.parameters])
     lower = np.array([p.lower for p in together.parameters])
     start = _physical_start(problem, together, np.clip(start, -PLAUSIBLE * prior, PLAUSIBLE * prior))
+    if problem.modes is not None:         # or where the paired modal frequencies put them, if better
+        modal = modal_fit(problem.modes, problem.model, together, prior, lower)[0]
+        start = min((start, modal), key=lambda t: _cost(problem, together, t, prior))
     # the prior as residuals of its own: theta / prior, a Tikhonov term (MAP fit)
     fit = _robust_fit(lambda t: np.concatenate([problem.residual(together, t), t / prior]), start, scales, lower)
     data_part = fit.fun[:len(r0)]
@@ -394,6 +431,12 @@ def _physical_start(problem: Problem, effect: Effect, start: np.ndarray) -> np.n
             return start
         start = start / 2
     return np.zeros_like(start)
+
+
+def _cost(problem: Problem, effect: Effect, theta: np.ndarray, prior: np.ndarray) -> float:
+    """chi2 with the prior's penalty: what the fit minimizes."""
+    r = problem.residual(effect, theta)
+    return float(r @ r) + float(np.sum((theta / prior) ** 2))
 
 
 def _refit(problem: Problem, effect: Effect, start: np.ndarray, r0: np.ndarray, predicted: float,

@@ -1,0 +1,85 @@
+"""The modal start: a refit that begins where the measured modes put a parameter.
+
+Along a parameter that moves the quad's lightly damped resonances, chi2 is spiky, and
+a refit from the first-order step stalls in a false minimum; an unmodelled resonance
+then fits better than the right effect. Identifying the measured modes and fitting the
+candidates to their frequencies first finds the right basin."""
+
+import numpy as np
+import pytest
+
+import idworkbench as iw
+import idworkbench.fitting.diagnose as diagnosis
+from idworkbench.data.measurement import TransferData
+from idworkbench.fitting.diagnose import Problem, diagnose
+from idworkbench.fitting.effects import candidate_effects
+from idworkbench.fitting.modal_start import modal_fit, modal_targets
+
+DRIVES = [f"top_{d}_force" for d in ("x", "y", "z", "roll", "pitch", "yaw")]
+MOTIONS = [f"{b}_{d}" for b in ("top", "tst") for d in ("x", "y", "z", "roll", "pitch", "yaw")]
+
+
+@pytest.fixture(scope="module")
+def quad():
+    return iw.freeze_design(iw.load_model("quad2005"))
+
+
+def measured(truth, seed=0):
+    """6 top-mass drives to the top and test-mass motions, 300 lines 0.1-20 Hz, 1 %
+    noise above a floor of 1e-4 of each channel's peak."""
+    f = np.geomspace(0.1, 20, 300)
+    h = iw.build(truth).response(DRIVES, MOTIONS, f)
+    peak = np.max(np.abs(h), axis=0)
+    sigma = 0.01 * np.abs(h) + 1e-4 * peak[None]
+    rng = np.random.default_rng(seed)
+    noisy = h + sigma * (rng.normal(size=h.shape) + 1j * rng.normal(size=h.shape))
+    with np.errstate(divide="ignore", invalid="ignore"):
+        relative = sigma / np.abs(noisy)
+    relative[:, peak < 1e-6 * np.max(peak, axis=0, keepdims=True)] = np.inf     # channels the quad does not couple
+    return TransferData(f, noisy, MOTIONS, DRIVES, relative)
+
+
+def test_identified_modes_pair_with_the_models_and_fit_a_mass_error(quad):
+    truth = quad.with_values({"stages.tst.mass": quad.get("stages.tst.mass") * 1.02})
+    data = measured(truth)
+    targets = modal_targets(quad, data)
+    assert targets is not None and len(targets.model_hz) >= 18
+    modes = iw.build(truth).mechanics.modes().frequency_hz
+    truth_hz = np.array([modes[np.argmin(np.abs(modes - f))] for f in targets.measured_hz])
+    assert np.median(np.abs(np.array(targets.measured_hz) / truth_hz - 1)) < 1e-4
+    mass = next(e for e in candidate_effects(quad, data) if e.name == "mass error of tst")
+    theta, _ = modal_fit(targets, quad, mass, np.array([0.05]), np.array([-1.0]))
+    assert theta[0] == pytest.approx(0.02, abs=5e-4)
+    # the transfer functions' chi2 along that parameter: the false minima the fit avoids
+    problem = Problem(quad, data)
+    chi2 = [float(r @ r) / len(r) for r in (problem.residual(mass, [v]) for v in (0.01, 0.0175, 0.02, 0.0225))]
+    assert chi2[2] < 1.5 and chi2[0] > 1e3 and chi2[3] > 1e3 and chi2[1] > 10
+
+
+def test_a_refit_from_the_first_order_step_stalls_and_from_the_modes_does_not(quad):
+    truth = quad.with_values({"stages.tst.mass": quad.get("stages.tst.mass") * 1.02})
+    data = measured(truth)
+    mass = next(e for e in candidate_effects(quad, data) if e.name == "mass error of tst")
+    plain = Problem(quad, data)
+    r0 = plain.residual()
+    stalled = diagnosis._fit_jointly(plain, [mass], r0)
+    assert stalled.chi2_after / len(r0) > 10
+    started = diagnosis._fit_jointly(Problem(quad, data, modes=modal_targets(quad, data)), [mass], r0)
+    assert started.chi2_after / len(r0) < 1.1 and started.theta[0] == pytest.approx(0.02, rel=1e-3)
+
+
+@pytest.mark.parametrize("address, factor", [
+    ("stages.uim.mass", 1.03), pytest.param("stages.tst.mass", 1.02, marks=pytest.mark.slow)])
+def test_a_mass_error_of_the_quad_is_named_where_a_resonance_fitted_better(quad, address, factor):
+    """Without the modal start (modal_targets giving None) the same diagnosis names "an
+    unmodelled resonance near 6.8 Hz on uim" for the UIM's +3 % (chi2 per point 13.3,
+    where the truth gives 0.98), and one near 10.6 Hz on tst for the test mass's +2 %
+    (chi2 1318); measured, not asserted here."""
+    truth = quad.with_values({address: quad.get(address) * factor})
+    data = measured(truth)
+    stage = address.split(".")[1]
+    effects = [e for e in candidate_effects(quad, data)
+               if e.kind in ("mass", "inertia") or (e.kind == "resonance" and e.name.endswith(f"on {stage}"))]
+    best = diagnose(quad, data, effects=effects).candidates[0]
+    assert best.effect.name == f"mass error of {stage}" and best.chi2_after < 1.1
+    assert best.theta[0] == pytest.approx(factor - 1, rel=1e-3)
