@@ -15,6 +15,7 @@ import pytest
 import idworkbench as iw
 from idworkbench.fitting.compare import compare
 from idworkbench.fitting.diagnose import diagnose, fit
+from idworkbench.fitting.effects import PLAUSIBLE
 
 import independent_triple as T
 
@@ -119,8 +120,8 @@ def test_a_block_of_effects_updates_many_parameters_at_once(model):
     every mass, stiffness, length and break-off effect (15 parameters, jointly, from
     the nominal; `idwb fit --kinds mass stiffness length breakoff`). Each true change is found,
     the parameters the truth does not change stay at zero within 3 sigma, and chi2
-    reaches the true model's. (At two to three times these sizes the joint fit stops
-    in a local minimum, chi2 206 -> 64: the modal start of issue 18 is not built.)"""
+    reaches the true model's. (Two to three times these sizes:
+    test_a_far_away_block_starts_from_the_modes.)"""
     truth = T.with_truth(mass={"top": 12.48, "mid": 11.64, "bot": 16.32},
                          lengths={**{i: 0.992 * CUT[i] for i in range(4, 8)},
                                   **{i: 1.006 * CUT[i] for i in range(8, 12)}},
@@ -140,6 +141,28 @@ def test_a_block_of_effects_updates_many_parameters_at_once(model):
     for name, (theta, sigma) in found.items():
         true = np.array(expected.get(name, np.zeros(len(theta))))
         assert np.all(np.abs(theta - true) <= np.maximum(0.05 * np.abs(true), 3 * sigma)), (name, theta, sigma)
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("seed", [0, 1, 2])
+def test_a_far_away_block_starts_from_the_modes(model, seed):
+    """Ten parameters two to three times the sizes above (masses +10, -8, +6 %, the
+    top links 10 % softer, the middle ones 2 % shorter, the bottom ones 1.5 % longer
+    and broken off 3 mm lower): from the first-order start the block fit stops at chi2
+    64 (from 206, 94 s); from the identified modes it falls at least 50x on each of
+    three noise draws (measured 210x to the noise on draw 0, 58x and 59x on draws 1
+    and 2, 16-250 s), every value within its plausible range. Not to the noise on
+    every draw: issue 18's far-away goal (100x) is met on one of three."""
+    truth = T.with_truth(mass={"top": 12.0 * 1.10, "mid": 12.0 * 0.92, "bot": 16.0 * 1.06},
+                         lengths={**{i: 0.98 * CUT[i] for i in range(4, 8)},
+                                  **{i: 1.015 * CUT[i] for i in range(8, 12)}},
+                         lower_dz={i: 3e-3 for i in range(8, 12)}, youngs={i: 0.90 * E for i in range(4)})
+    data = T.measure(truth, seed)
+    fitted, candidates = fit(model, data, kinds=["mass", "stiffness", "length", "breakoff"], executor=None)
+    step = fitted.history[-1]
+    assert step["chi2_before"] / step["chi2_after"] >= 50
+    assert all(np.all(np.abs(c.theta) <= PLAUSIBLE * np.array([p.prior for p in c.effect.parameters]))
+               for c in candidates)
 
 
 def test_identified_modes_pair_with_the_model_at_stage_outputs(model):

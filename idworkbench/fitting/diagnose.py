@@ -624,9 +624,11 @@ def fit_effects(model: Model, data: TransferData, effects: Sequence[Effect], *,
     new_names = [e.name for e in effects]
     effects = [e for e in earlier_effects(base, candidate_effects(base, data)) if e.name not in new_names] \
         + list(effects)
-    problem = Problem(base, data, closed)
     before = compare_arrays(model_response(build(base), data, closed=closed), data)
     _judgeable(before)
+    # many effects at once start where the measured modes put them (far from the data,
+    # a first-order step from the model leads into a false minimum)
+    problem = Problem(base, data, closed, modal_targets(base, data, closed))
     r0 = _stacked(before.residual, data)
     fit = _fit_jointly(problem, effects, r0)
     fitted = fit.together.apply(base, fit.theta)

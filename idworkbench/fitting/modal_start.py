@@ -32,7 +32,9 @@ from .pairing import pair_modes
 
 FREQUENCY_SIGMA = 1e-3   # relative uncertainty of an identified frequency (measured: 1e-5 to 1e-3)
 EXTRA_ORDER = 12         # states identified beyond two per model mode in the band (noise, filters)
-ITERATIONS = 3           # Gauss-Newton steps on the paired frequencies
+ITERATIONS = 3           # Gauss-Newton steps on the paired frequencies (the first that does
+                         # not lower the misfit ends them: on the far-away triple, halving it
+                         # and going on to 6 fitted the frequencies better, the data worse)
 STEP = 1e-2              # finite-difference step, in prior widths
 PENALTY = 1e4            # misfit of each pair for a model that is not physical
 
