@@ -11,6 +11,13 @@ model's by frequency and MAC (:func:`idworkbench.fitting.pairing.pair_modes`), a
 candidate's parameters are fitted to the paired frequencies: Gauss-Newton on ln f,
 with the candidate's prior as a Tikhonov term. On that quad the identified
 frequencies are within 1e-3 of the truth's (most within 1e-4) in 0.25 s.
+
+:func:`idworkbench.fitting.diagnose.diagnose` uses it when its best refit misses the
+noise (the modal fit screens every candidate, and starts each refit where it fits the
+transfer functions better); :func:`idworkbench.fitting.diagnose.fit_effects` offers it
+to every block fit. A dozen parameters against a dozen paired modes is a start, not an
+answer: the far-away triple's block reached the noise from it on one noise draw of
+three, and 58x lower chi2 on the others.
 """
 
 from __future__ import annotations
