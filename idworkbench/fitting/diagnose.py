@@ -39,9 +39,9 @@ from ..physics.assembly import freeze_design
 from ..physics.equilibrium import EquilibriumError
 from ..system.signals import build
 from .compare import CONSISTENT, Comparison, compare_arrays, json_value, model_response, residuals
-from .modal_start import ModalTargets, modal_fit, modal_targets
 from .effects import (PLAUSIBLE, Effect, Parameter, Resonator, candidate_effects, earlier_effects, find_effects,
                       joint)
+from .modal_start import ModalTargets, modal_fit, modal_targets
 
 EXPLAINS = 0.95           # share of the excess chi2 a real effect removes (one of several)
 ROBUST = 10.0             # residual (in sigma) beyond which a point stops steering the ranking
