@@ -34,8 +34,8 @@ without the Newton step is 2e-6; the double stage (clusters of 72 and 36 modes)
 1.1e-10; the damped quad 5e-15; bsc_reference (302 states, V of condition 5e7)
 8e-11 at the probes. What no decomposition of this kind survives is a cluster whose
 part is far larger than the response it sums to (seen on bsc_reference with
-DECOUPLING = 100: a cluster of 256 modes whose part is 1e9 times the response); the
-check below finds it and sends the decade to the Schur form.
+DECOUPLING = 100: a cluster of 256 modes whose part reaches 2.4e9, and probes 0.56 to
+1.0 off per channel); the check below finds it and sends the decade to the Schur form.
 
 The result is checked against direct solves at probe frequencies (spread evenly in
 each decade, and nearest the least damped poles, where errors are worst), channel by
@@ -459,7 +459,8 @@ def _resolvent(tri: np.ndarray, s: np.ndarray) -> np.ndarray:
         inverse[:, j, j] = 1 / (s - tri[j, j])
         for i in range(j - 1, -1, -1):      # (s - T_ii) X_ij = sum_{i<q<=j} T_iq X_qj
             inverse[:, i, j] = (inverse[:, i + 1:j + 1, j] @ tri[i, i + 1:j + 1]) / (s - tri[i, i])
-    return inverse[:, np.triu_indices(n)[0], np.triu_indices(n)[1]]
+    rows, cols = np.triu_indices(n)
+    return inverse[:, rows, cols]
 
 
 class _Cluster:
