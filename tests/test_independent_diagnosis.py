@@ -150,9 +150,9 @@ def test_a_far_away_block_starts_from_the_modes(model, seed):
     top links 10 % softer, the middle ones 2 % shorter, the bottom ones 1.5 % longer
     and broken off 3 mm lower): from the first-order start the block fit stops at chi2
     64 (from 206, 94 s); from the identified modes it falls at least 50x on each of
-    three noise draws (measured 210x to the noise on draw 0, 58x and 59x on draws 1
-    and 2, 16-250 s), every value within its plausible range. Not to the noise on
-    every draw: issue 18's far-away goal (100x) is met on one of three."""
+    three noise draws (measured 58x on draws 0 and 1, 209x to the noise on draw 2,
+    42-165 s), every value within its plausible range. Not to the noise on every draw:
+    the quad's far-away case (tests/test_modal_start.py) is."""
     truth = T.with_truth(mass={"top": 12.0 * 1.10, "mid": 12.0 * 0.92, "bot": 16.0 * 1.06},
                          lengths={**{i: 0.98 * CUT[i] for i in range(4, 8)},
                                   **{i: 1.015 * CUT[i] for i in range(8, 12)}},

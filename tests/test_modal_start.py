@@ -11,7 +11,8 @@ import pytest
 import idworkbench as iw
 import idworkbench.fitting.diagnose as diagnosis
 from idworkbench.data.measurement import TransferData
-from idworkbench.fitting.diagnose import Problem, diagnose
+from idworkbench.fitting.compare import compare
+from idworkbench.fitting.diagnose import Problem, diagnose, fit
 from idworkbench.fitting.effects import candidate_effects
 from idworkbench.fitting.modal_start import modal_fit, modal_targets
 
@@ -83,3 +84,44 @@ def test_a_mass_error_of_the_quad_is_named_where_a_resonance_fitted_better(quad,
     best = diagnose(quad, data, effects=effects).candidates[0]
     assert best.effect.name == f"mass error of {stage}" and best.chi2_after < 1.1
     assert best.theta[0] == pytest.approx(factor - 1, rel=1e-3)
+
+
+# A quad built to another design: three masses, both upper blades, the UIM-PUM wires
+# and the test mass's break-off, each one to one and a half prior widths off
+FAR_AWAY = {"stages.top.mass": 1.06, "stages.uim.mass": 0.95, "stages.pum.mass": 1.04,
+            **{f"springs.blade1_{s}.stiffness": 0.94 for s in ("py", "ny")},
+            **{f"springs.blade2_{s}.stiffness": 1.05 for s in ("py", "ny")}}
+FAR_AWAY_SHIFT = {**{f"springs.wire2_{c}.length": 4e-3 for c in ("px_py", "px_ny", "nx_py", "nx_ny")},
+                  **{f"springs.wire4_{c}.lower_position.z": 2e-3 for c in ("px_py", "px_ny", "nx_py", "nx_ny")}}
+
+
+def test_a_quad_far_away_is_updated_as_a_block_from_its_modes(quad):
+    """Seven parameters off at once (chi2 per point 4e4, the lowest modes 1-7 % away):
+    the block of every mass, stiffness, length and break-off (23 parameters) is fitted
+    to the identified modes first, then to the transfer functions. The error falls to
+    the noise, every change is found, every other parameter stays at zero, and the
+    updated model matches the data's resonances as the truth does. From the
+    first-order start the same fit stopped at chi2 1444 (28x) after 598 s; measured,
+    not run here."""
+    changes = {a: quad.get(a) * f for a, f in FAR_AWAY.items()}
+    changes.update({a: quad.get(a) + d for a, d in FAR_AWAY_SHIFT.items()})
+    truth = quad.with_values(changes)
+    data = measured(truth)
+    fitted, candidates = fit(quad, data, kinds=["mass", "stiffness", "length", "breakoff"], executor=None)
+    step = fitted.history[-1]
+    true_fit = compare(iw.build(truth), data)
+    assert step["chi2_before"] / step["chi2_after"] >= 100 and step["chi2_after"] <= 1.1 * true_fit.chi2_per_point
+    for c in candidates:
+        for p, theta, sigma in zip(c.effect.parameters, c.theta, c.sigma):
+            address = p.targets[0][0]
+            nominal = float(quad.get(address))
+            true = 0.0
+            if address in changes:
+                true = changes[address] / nominal - 1 if p.relative else changes[address] - nominal
+            assert abs(theta - true) <= max(0.02 * abs(true), 3 * sigma, 1e-3 * p.prior), (c.effect.name, theta, true)
+            assert abs(theta) <= p.prior * 1.5
+    after = compare(iw.build(fitted), data)
+
+    def unmatched(comparison):      # the data's peaks the model misses (noise makes a few, truth or not)
+        return [(r.status, round(r.data_hz, 3)) for r in comparison.resonances if r.status != "matched" and r.data_hz]
+    assert after.consistent and unmatched(after) == unmatched(true_fit)

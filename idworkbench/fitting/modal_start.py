@@ -8,16 +8,23 @@ the test mass 2 % heavy, chi2 per point is 1.6e4 at the model, 3.1e3 at +1 %, 38
 +0.06 %. The modal frequencies move smoothly. So the measured modes are identified
 once (frequency-domain subspace, :func:`sysid.subspace.identify`) and paired with the
 model's by frequency and MAC (:func:`idworkbench.fitting.pairing.pair_modes`), and each
-candidate's parameters are fitted to the paired frequencies: Gauss-Newton on ln f,
+candidate's parameters are fitted to the paired frequencies (ln f),
 with the candidate's prior as a Tikhonov term. On that quad the identified
 frequencies are within 1e-3 of the truth's (most within 1e-4) in 0.25 s.
 
 :func:`idworkbench.fitting.diagnose.diagnose` uses it when its best refit misses the
 noise (the modal fit screens every candidate, and starts each refit where it fits the
 transfer functions better); :func:`idworkbench.fitting.diagnose.fit_effects` offers it
-to every block fit. A dozen parameters against a dozen paired modes is a start, not an
-answer: the far-away triple's block reached the noise from it on one noise draw of
-three, and 58x lower chi2 on the others.
+to every block fit. The fit is Levenberg-Marquardt to convergence, each measured mode
+followed among the model's by its shape (modes cross as parameters move). On the quad
+built to another design (seven parameters off, its lowest modes 1-7 % away, chi2 per
+point 4.1e4) the block of 23 masses, stiffnesses, lengths and break-offs, fitted to 19
+paired frequencies, starts the transfer functions' refit at chi2 16-43, and the refit
+reaches the noise; three Gauss-Newton steps left it at 1.5e3, the first-order start
+at 1444 after ten minutes. The shapes' differences as residuals too made it worse
+(131): the lowest modes' shapes turn fast with the parameters. With fewer pairs than
+parameters the prior holds what the frequencies cannot decide, and the refit on the
+transfer functions decides it.
 """
 
 from __future__ import annotations
@@ -35,37 +42,51 @@ from ..model.model import Model
 from ..physics.equilibrium import EquilibriumError
 from ..system.signals import build
 from .effects import Effect
-from .pairing import pair_modes
+from .pairing import pair_modes, sensor_shapes
 
 FREQUENCY_SIGMA = 1e-3   # relative uncertainty of an identified frequency (measured: 1e-5 to 1e-3)
+FOLLOW = 0.15            # a target is followed among the model's modes within this relative frequency
 EXTRA_ORDER = 12         # states identified beyond two per model mode in the band (noise, filters)
-ITERATIONS = 3           # Gauss-Newton steps on the paired frequencies (the first that does
-                         # not lower the misfit ends them: on the far-away triple, halving it
-                         # and going on to 6 fitted the frequencies better, the data worse)
+ITERATIONS = 30          # Levenberg-Marquardt Jacobians on the paired frequencies at most (the
+                         # quad 7 parameters off, in a block of 23: 3 Gauss-Newton steps left
+                         # chi2 per point at 1.5e3, 30 at 16)
+CONVERGED = 1e-4         # ... ending when the misfit falls by less than this fraction
 STEP = 1e-2              # finite-difference step, in prior widths
+DAMPING_TRIES = 6        # Levenberg-Marquardt: each ten times the last damping
 PENALTY = 1e4            # misfit of each pair for a model that is not physical
 
 
 @dataclass(frozen=True)
 class ModalTargets:
-    """The model's modes (Hz) paired with a measured one, and the measured frequencies."""
+    """The measured modes paired with the model's: the model's frequencies (Hz) at the
+    pairing, the measured frequencies and the measured shapes at ``outputs``."""
 
     model_hz: tuple[float, ...]
     measured_hz: tuple[float, ...]
+    measured_shapes: tuple[np.ndarray, ...]
+    outputs: tuple[str, ...]
     closed: bool = False
 
     def misfit(self, model: Model, effect: Effect | None = None, theta=()) -> np.ndarray:
-        """(ln f_model - ln f_measured) / FREQUENCY_SIGMA of each pair, each paired mode
-        followed to the nearest frequency of the model (with ``effect`` at ``theta``);
-        PENALTY where that model is not physical."""
+        """(ln f_model - ln f_measured) / FREQUENCY_SIGMA of each measured mode, against
+        the model's mode (with ``effect`` at ``theta``) whose shape at the outputs agrees
+        best among those within FOLLOW of its frequency (modes cross as parameters
+        move); PENALTY where that model is not physical."""
         try:
             system = build(model if effect is None else effect.apply(model, theta))
             modes = system.modes(closed=True) if self.closed else system.mechanics.modes()
         except (ModelError, EquilibriumError):
-            return np.full(len(self.model_hz), PENALTY)
+            return np.full(len(self.measured_hz), PENALTY)
+        shapes = sensor_shapes(system, modes, self.outputs)
+        shapes = shapes / np.maximum(np.linalg.norm(shapes, axis=0), 1e-300)
         found = modes.frequency_hz
-        followed = np.array([found[np.argmin(np.abs(found - f))] for f in self.model_hz])
-        return np.log(followed / np.array(self.measured_hz)) / FREQUENCY_SIGMA
+        followed = []
+        for f, shape in zip(self.measured_hz, self.measured_shapes):
+            near = np.flatnonzero(np.abs(found / f - 1) <= FOLLOW)
+            if len(near) == 0:
+                near = np.array([np.argmin(np.abs(found - f))])
+            followed.append(found[near[np.argmax(np.abs(shapes[:, near].conj().T @ shape))]])
+        return np.log(np.array(followed) / np.array(self.measured_hz)) / FREQUENCY_SIGMA
 
 
 def modal_targets(model: Model, data: TransferData, closed: bool = False) -> ModalTargets | None:
@@ -87,27 +108,40 @@ def modal_targets(model: Model, data: TransferData, closed: bool = False) -> Mod
     pairs = [p for p in pairs if p.identified_hz is not None]
     if not pairs:
         return None
-    return ModalTargets(tuple(p.model_hz for p in pairs), tuple(p.identified_hz for p in pairs), closed)
+    shape = {m.frequency_hz: m.shape for m in modal_parameters(identified)}
+    return ModalTargets(tuple(p.model_hz for p in pairs), tuple(p.identified_hz for p in pairs),
+                        tuple(shape[p.identified_hz] for p in pairs), tuple(data.outputs), closed)
 
 
 def modal_fit(targets: ModalTargets, model: Model, effect: Effect, prior: np.ndarray,
               lower: np.ndarray, iterations: int = ITERATIONS) -> tuple[np.ndarray, float]:
-    """The effect's parameters fitted to the paired frequencies, with (theta / prior)^2
-    as a Tikhonov term, and that fit's cost (the sum of both squares). One iteration
-    (len(prior) + 2 models) is the screening; the frequencies move nearly linearly."""
+    """The effect's parameters fitted to the paired modes, with (theta / prior)^2 as a
+    Tikhonov term, and that fit's cost (the sum of both squares): Levenberg-Marquardt
+    in prior widths, ``iterations`` Jacobians (len(prior) + 1 models each). One
+    iteration is the screening."""
     theta = np.zeros(len(prior))
 
     def residual(t: np.ndarray) -> np.ndarray:
         return np.concatenate([targets.misfit(model, effect, t), t / prior])
 
     current = residual(theta)
+    damping = 1e-3
     for _ in range(iterations):
-        jac = np.array([(residual(theta + STEP * prior * e) - current) / (STEP * prior[k])
-                        for k, e in enumerate(np.eye(len(theta)))]).T
-        step, *_ = np.linalg.lstsq(jac, -current, rcond=1e-10)
-        trial = np.maximum(theta + step, lower + 1e-3 * prior)
-        value = residual(trial)
-        if value @ value >= current @ current:
+        jac = np.array([(residual(theta + STEP * prior * e) - current) / STEP
+                        for e in np.eye(len(theta))]).T          # per prior width
+        normal, gradient = jac.T @ jac, jac.T @ current
+        for _ in range(DAMPING_TRIES):
+            step = np.linalg.solve(normal + damping * np.diag(np.diag(normal) + 1e-12), -gradient)
+            trial = np.maximum(theta + step * prior, lower + 1e-3 * prior)
+            value = residual(trial)
+            if value @ value < current @ current:
+                damping = max(damping / 10, 1e-6)
+                break
+            damping *= 10
+        else:
             break
+        converged = value @ value > (1 - CONVERGED) * (current @ current)
         theta, current = trial, value
+        if converged:
+            break
     return theta, float(current @ current)
