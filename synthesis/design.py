@@ -82,7 +82,8 @@ def decouple(plant: GeneralizedPlant, rtol: float = 1e-12) -> list[Part]:
 
 def synthesize(plant: GeneralizedPlant, objective: str = "hinf", *, gamma_max: float | None = None,
                max_states: int = MAX_STATES, reduce_to: int | None = None,
-               split: bool = True, relax: float = RELAX, time_limit: float | None = None) -> Design:
+               split: bool = True, relax: float = RELAX, time_limit: float | None = None,
+               stable_controller: bool = False) -> Design:
     """Output-feedback design ('hinf', 'h2' or 'mixed' with ``gamma_max``), verified on
     the full plant. Parts above ``max_states`` (or every part, to ``reduce_to``) are
     reduced by balanced truncation first. A plant that no output feedback can
@@ -92,13 +93,17 @@ def synthesize(plant: GeneralizedPlant, objective: str = "hinf", *, gamma_max: f
     An H-infinity controller is certified within ``relax`` of each part's optimum (a
     larger relax gives a less finely tuned controller). ``time_limit`` (s) stops the
     design: a regularization search keeps its best verified controller, anything else
-    raises SynthesisTimeout saying where it stopped."""
+    raises SynthesisTimeout saying where it stopped. ``stable_controller`` (H-infinity):
+    every part whose controller has unstable poles is designed again for one that has
+    none, the cost in gamma in the notes (:func:`synthesis.lmi.hinf_stable_output_feedback`)."""
     t0 = time.perf_counter()
     deadline = None if time_limit is None else t0 + time_limit
     require_stabilizable(plant)
     parts = decouple(plant) if split else [Part(plant, *(list(range(k)) for k in plant.sizes))]
     n, nw, nu, nz, ny = plant.sizes
     notes = []
+    if stable_controller and objective != "hinf":
+        raise SynthesisError(f"a stable controller is designed for H-infinity, not {objective!r}")
     if split and len(parts) > 1:
         notes.append(f"{len(parts)} decoupled parts of {', '.join(str(p.plant.sizes[0]) for p in parts)} states")
     blocks, bounds, optima = [], [], []
@@ -107,7 +112,7 @@ def synthesize(plant: GeneralizedPlant, objective: str = "hinf", *, gamma_max: f
         if _nothing_to_design([sub]):
             continue
         target = reduce_to if reduce_to is not None else (max_states if sub.sizes[0] > max_states else None)
-        d = _design_part(sub, objective, gamma_max, target, notes, relax, deadline)
+        d = _design_part(sub, objective, gamma_max, target, notes, relax, deadline, stable_controller)
         blocks.append((part, d.controller))
         bounds.append(d.gamma_bound)
         optima.append(d.gamma_optimal)
@@ -209,7 +214,7 @@ def _nothing_to_design(subs: list[GeneralizedPlant]) -> bool:
 
 
 def _design_part(sub: GeneralizedPlant, objective: str, gamma_max: float | None, target: int | None,
-                 notes: list[str], relax: float, deadline: float | None) -> Design:
+                 notes: list[str], relax: float, deadline: float | None, stable_controller: bool) -> Design:
     """Design for one part, reduced to ``target`` states first; when the reduced design
     does not stabilize the part itself (lightly damped modes the truncation dropped),
     the order is raised by half, up to 2 x MAX_STATES, before the part is taken whole
@@ -217,7 +222,7 @@ def _design_part(sub: GeneralizedPlant, objective: str, gamma_max: float | None,
     n = sub.sizes[0]
     while target is not None and target < n:
         red = balanced_truncation(sub, target)
-        d = _design_one(red.plant, objective, gamma_max, relax, deadline)
+        d = _design_one(red.plant, objective, gamma_max, relax, deadline, stable_controller)
         check = verify(sub, d.controller)
         notes.append(f"{sub.name}: {red}; on the part itself: "
                      + ("stable" if check.stable else "NOT stable") + f", H-infinity {check.hinf:.5g}")
@@ -229,15 +234,15 @@ def _design_part(sub: GeneralizedPlant, objective: str, gamma_max: float | None,
             notes.append(f"{sub.name}: reduction cannot keep its lightly damped modes below "
                          f"{2 * MAX_STATES} states; the design is not stabilizing (raise max_states)")
             return d
-    d = _design_one(sub, objective, gamma_max, relax, deadline)
+    d = _design_one(sub, objective, gamma_max, relax, deadline, stable_controller)
     notes += [f"{sub.name}: {x}" for x in d.notes]
     return d
 
 
 def _design_one(p: GeneralizedPlant, objective: str, gamma_max: float | None, relax: float,
-                deadline: float | None) -> Design:
+                deadline: float | None, stable_controller: bool) -> Design:
     if objective == "hinf":
-        return hinf_output_feedback(p, relax=relax, deadline=deadline)
+        return hinf_output_feedback(p, relax=relax, deadline=deadline, stable_controller=stable_controller)
     if objective == "h2":
         return h2_output_feedback(p, deadline=deadline)
     if objective == "mixed":

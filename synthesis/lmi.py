@@ -15,6 +15,9 @@ Methods (all minimize the objective directly, no bisection):
   centring stepping up to 10 % above the optimum for singular plants, whose infimum
   needs unbounded gains); a plant that defeats this is solved again without Clarabel's
   chordal decomposition, and then regularized.
+- :func:`hinf_stable_output_feedback`: the same, for a controller that is stable by
+  itself: for a fixed closed-loop Lyapunov matrix, the bounded-real LMI and a
+  Lyapunov inequality on the controller's own dynamics, both affine in the controller.
 - :func:`h2_output_feedback` and :func:`mixed_output_feedback`: the change of variables
   of Scherer, Gahinet & Chilali (1997) (X, Y, A^, B^, C^, D^), where several objectives
   can share one controller.
@@ -421,8 +424,8 @@ def _split(om: np.ndarray, nk: int) -> tuple[np.ndarray, ...]:
     return om[:nk, :nk], om[:nk, nk:], om[nk:, :nk], om[nk:, nk:]
 
 
-def hinf_output_feedback(plant: GeneralizedPlant, *, relax: float = RELAX,
-                         regularization: bool = True, deadline: float | None = None) -> Design:
+def hinf_output_feedback(plant: GeneralizedPlant, *, relax: float = RELAX, regularization: bool = True,
+                         deadline: float | None = None, stable_controller: bool = False) -> Design:
     """Full-order H-infinity output feedback, gamma minimized in the elimination form.
 
     The recovered controller is certified for gamma_bound <= (1 + relax) gamma_optimal
@@ -438,7 +441,17 @@ def hinf_output_feedback(plant: GeneralizedPlant, *, relax: float = RELAX,
     returned, against the exact LMI infimum where the solver gives one.
 
     ``deadline`` (a time.perf_counter() instant) stops the design there: with the
-    best verified controller so far if the search has one, else SynthesisTimeout."""
+    best verified controller so far if the search has one, else SynthesisTimeout.
+    ``stable_controller``: when the design's controller has unstable poles, design
+    again for one that has none (:func:`hinf_stable_output_feedback`)."""
+    design = _hinf_output_feedback(plant, relax, regularization, deadline)
+    if stable_controller and design.controller.unstable_poles:
+        return hinf_stable_output_feedback(plant, design, deadline=deadline)
+    return design
+
+
+def _hinf_output_feedback(plant: GeneralizedPlant, relax: float, regularization: bool,
+                          deadline: float | None) -> Design:
     require_stabilizable(plant)
     t0 = time.perf_counter()
     first = None
@@ -615,15 +628,9 @@ def _hinf_exact(plant: GeneralizedPlant, relax: float, careful: bool = False,
     # At the optimum the LMIs are singular: step inside, at half the allowed relaxation,
     # to the R, S with the largest margin on every inequality within a bound on their
     # size. The controller formula needs the margin; bounded R, S bound the gains.
-    g_mid = g_opt * (1 + relax / 2)
-    cap = 10 * max(np.linalg.norm(r_opt, 2) * np.linalg.norm(s_opt, 2), 1.0) ** 0.5
-    r, s = cp.Variable((n, n), symmetric=True), cp.Variable((n, n), symmetric=True)
-    margin = cp.Variable()
-    cons = _elimination_lmis(p, r, s, g_mid, margin) + [r << cap * np.eye(n), s << cap * np.eye(n)]
     try:
-        _solve(cp.Problem(cp.Maximize(margin), cons), "H-infinity output feedback (centering)", plant,
-               accuracy=1e-7, careful=careful, deadline=deadline)
-        om = _controller_explicit(p, _lyapunov_from(r.value, s.value), n, g_bound)
+        r, s = _centred(p, r_opt, s_opt, g_opt * (1 + relax / 2), plant, careful, deadline)
+        om = _controller_explicit(p, _lyapunov_from(r, s), n, g_bound)
         k = cond.controller(Controller(*_split(om, n)), plant)
         check = verify(plant, k)
         if not (check.stable and check.hinf <= g_bound * (1 + VERIFY_SLACK)):
@@ -647,6 +654,126 @@ def _hinf_exact(plant: GeneralizedPlant, relax: float, careful: bool = False,
         return design
     return Design(k, "hinf", "output feedback LMI, elimination form", g_bound, g_opt,
                   [check], time.perf_counter() - t0, notes)
+
+
+def _centred(p: GeneralizedPlant, r_opt: np.ndarray, s_opt: np.ndarray, gamma: float, plant: GeneralizedPlant,
+             careful: bool, deadline: float | None) -> tuple[np.ndarray, np.ndarray]:
+    """The R, S of the elimination LMIs at ``gamma`` (above the optimum) with the
+    largest margin on every inequality, within a bound on their size (ten times the
+    geometric mean of the optimal ones' norms): the controller formula needs the
+    margin, bounded R, S bound the gains."""
+    n = p.sizes[0]
+    cap = 10 * max(np.linalg.norm(r_opt, 2) * np.linalg.norm(s_opt, 2), 1.0) ** 0.5
+    r, s = cp.Variable((n, n), symmetric=True), cp.Variable((n, n), symmetric=True)
+    margin = cp.Variable()
+    cons = _elimination_lmis(p, r, s, gamma, margin) + [r << cap * np.eye(n), s << cap * np.eye(n)]
+    _solve(cp.Problem(cp.Maximize(margin), cons), "H-infinity output feedback (centering)", plant,
+           accuracy=1e-7, careful=careful, deadline=deadline)
+    return r.value, s.value
+
+
+# bounds tried for a stable controller, in multiples of the unconstrained design's
+STABLE_BOUNDS = (1.0, 1.1, 1.25, 1.5, 2.0, 3.0, 5.0)
+CONTROLLER_CAP = 10.0    # the stable controller's entries, at most this times the unconstrained one's
+
+
+def hinf_stable_output_feedback(plant: GeneralizedPlant, unconstrained: Design, *,
+                                deadline: float | None = None) -> Design:
+    """An H-infinity output-feedback controller that is stable by itself (it runs open
+    loop whenever a loop is switched off or saturates), for a plant whose unconstrained
+    design's controller is not.
+
+    With the closed loop's Lyapunov matrix P fixed, the bounded-real LMI is affine in
+    the controller, and so is A_k Q + Q A_k' < 0 (Q > 0 the inverse of P's controller
+    block), which certifies that the controller's own A_k is stable: one LMI in the
+    controller (:func:`_stable_controller_lmi`). P at a bound g is taken two ways: from
+    the centred R, S of the elimination LMIs, and as the unconstrained controller's
+    closed-loop Lyapunov matrix with the largest margin. g starts at what the
+    unconstrained controller achieves and is raised (STABLE_BOUNDS) until one is
+    feasible; the cost in gamma is in the notes. A sufficient condition with Q tied to
+    P: a stable controller may exist where this finds none, and SynthesisError then
+    says what each bound gave. Measured: COMPleib HE2 +38.5 % and HE3 +0.05 % in
+    gamma; none found for HE1 and NN3 (singular plants) nor for the quad's 16-state
+    part (quad2005_control: the stability LMI's best margin is -0.43 up to 5x)."""
+    t0 = time.perf_counter()
+    cond, _, r_opt, s_opt = _elimination(plant, False, deadline)
+    alpha, su, sy, scaled = cond.time_scale, cond.control_scale, cond.measurement_scale, cond.plant
+    start = _undo_d22(unconstrained.controller, -plant.D22)         # designed for D22 = 0
+    k0 = Controller(start.A / alpha, start.B / (alpha * sy), start.C / su[:, None], start.D / su[:, None] / sy)
+    nk = k0.order
+    cap = CONTROLLER_CAP * np.abs(np.block([[k0.A, k0.B], [k0.C, k0.D]])).max()
+
+    def centred(g):
+        return _lyapunov_from(*_centred(scaled, r_opt, s_opt, g, plant, False, deadline))
+
+    def analysed(g):
+        problem, lyap, _ = _analysis(scaled, k0, g)
+        _solve(problem, "H-infinity output feedback (stable controller: analysis)", plant, accuracy=1e-7,
+               careful=True, deadline=deadline)
+        return lyap.value
+
+    tried = []
+    for factor in STABLE_BOUNDS:
+        g = unconstrained.gamma_achieved * factor * (1 + RELAX)      # conditioning keeps the norm
+        for source, lyapunov in (("centred", centred), ("analysed", analysed)):
+            try:
+                problem, om, margin = _stable_controller_lmi(scaled, lyapunov(g), nk, g, cap)
+                _solve(problem, "H-infinity output feedback (stable controller)", plant, accuracy=1e-7,
+                       deadline=deadline)
+            except SynthesisTimeout:
+                raise
+            except (SynthesisError, np.linalg.LinAlgError) as err:
+                tried.append(f"{factor:g}x {source}: {err}")
+                continue
+            if not margin.value > 0:
+                tried.append(f"{factor:g}x {source}: infeasible (margin {margin.value:.2g})")
+                continue
+            k = cond.controller(Controller(*_split(om.value, nk)), plant)
+            check = verify(plant, k)
+            if check.stable and k.unstable_poles == 0 and check.hinf <= g * (1 + VERIFY_SLACK):
+                cost = check.hinf / unconstrained.gamma_achieved - 1
+                note = (f"a stable controller required: achieved {check.hinf:.6g} against "
+                        f"{unconstrained.gamma_achieved:.6g} with the unconstrained controller "
+                        f"({unconstrained.controller.unstable_poles} unstable pole(s)), "
+                        f"{100 * cost:+.3g} % in gamma")
+                return Design(k, "hinf", "output feedback LMI, stable controller", g, unconstrained.gamma_optimal,
+                              [check], time.perf_counter() - t0, [note])
+            tried.append(f"{factor:g}x {source}: closed loop {'stable' if check.stable else 'unstable'}, "
+                         f"{k.unstable_poles} unstable controller pole(s), achieved {check.hinf:.6g}")
+    raise SynthesisError(f"{plant.name}: no stable controller found up to {STABLE_BOUNDS[-1]:g} times the "
+                         f"unconstrained controller's {unconstrained.gamma_achieved:.6g} ({'; '.join(tried)})")
+
+
+def _stable_controller_lmi(p: GeneralizedPlant, lyap: np.ndarray, nk: int, gamma: float, cap: float):
+    """For a fixed closed-loop Lyapunov matrix P: the controller Omega with the largest
+    margin on both the bounded-real LMI at ``gamma`` and A_k Q + Q A_k' < 0 (Q the
+    inverse of P's controller block), its entries bounded by ``cap``. Both are taken
+    after congruences by P^-1/2 and Q^-1/2: the same LMIs, without the spread of the
+    Lyapunov matrices' eigenvalues in their entries (as given, Clarabel fails on the
+    quad's 16-state part, P of condition 1.7e7). Minimizing gamma instead leaves the
+    solver at a singular boundary; a fixed bound with a margin stays inside."""
+    n, nw, nu, nz, ny = p.sizes
+    theta, gam, lam = _bounded_real(p, lyap, nk, gamma)
+    t = sla.block_diag(_inverse_sqrt(lyap), np.eye(nw + nz))
+    theta, gam, lam = _sym(t @ theta @ t), t @ gam, lam @ t
+    q = np.linalg.inv(lyap[n:, n:])
+    h = _inverse_sqrt(q)
+    om = cp.Variable((nk + nu, nk + ny))
+    margin = cp.Variable()
+    ak = om[:nk, :nk]
+    brl = theta + gam @ om @ lam + (gam @ om @ lam).T
+    own = h @ (ak @ q + q @ ak.T) @ h
+    cons = [_sym(brl) << -margin * np.eye(brl.shape[0]), _sym(own) << -margin * np.eye(nk),
+            cp.abs(om) <= cap, margin <= 1.0]
+    return cp.Problem(cp.Maximize(margin), cons), om, margin
+
+
+def _inverse_sqrt(x: np.ndarray) -> np.ndarray:
+    """X^-1/2 of a symmetric positive definite X."""
+    w, v = np.linalg.eigh(_sym(x))
+    if w[0] <= 0:
+        raise np.linalg.LinAlgError("the Lyapunov matrix is not positive definite")
+    return (v / np.sqrt(w)) @ v.T
 
 
 def _hinf_full(plant: GeneralizedPlant, cond: "_Conditioned", relax: float = RELAX,

@@ -498,6 +498,37 @@ def test_controller_stability_is_reported_and_json_is_strict(quad_design):
     assert ("warning" in exported) == (unstable > 0)
 
 
+@pytest.mark.parametrize("name, cost", [("HE2", 0.6), ("HE3", 0.01)])
+def test_a_stable_controller_on_request_with_its_cost(shared, name, cost):
+    """COMPleib HE2 and HE3: the unconstrained H-infinity controller has an unstable
+    pole; asked for a stable one, the design has none, still stabilizes the plant, and
+    says what it costs in gamma (measured +38.5 % and +0.05 %)."""
+    p = load_plant(shared / "data" / "compleib" / f"{name}.npz")
+    free = synthesize(p)
+    assert free.controller.unstable_poles >= 1
+    d = synthesize(p, stable_controller=True)
+    assert d.controller.unstable_poles == 0 and d.stable
+    assert np.all(np.linalg.eigvals(d.controller.A).real < 0)
+    assert d.gamma_achieved <= d.gamma_bound * (1 + 1e-6)
+    assert d.gamma_achieved <= (1 + cost) * free.gamma_achieved
+    note = next(n for n in d.notes if "a stable controller required" in n)
+    assert f"{100 * (d.gamma_achieved / free.gamma_achieved - 1):+.3g} % in gamma" in note
+    assert d.to_dict()["controller_unstable_poles"] == 0
+
+
+def test_a_stable_controller_that_cannot_be_found_says_so(shared, capsys):
+    """HE1 (a singular plant): no stable controller from the fixed-Lyapunov LMI up to 5x,
+    said with what each bound gave; a stable controller is asked of H-infinity only."""
+    path = shared / "data" / "compleib" / "HE1.npz"
+    with pytest.raises(SynthesisError, match=r"no stable controller found up to 5 times .*1x centred: infeasible"):
+        synthesize(load_plant(path), stable_controller=True)
+    with pytest.raises(SynthesisError, match="a stable controller is designed for H-infinity, not 'h2'"):
+        synthesize(load_plant(path), "h2", stable_controller=True)
+    assert main(["synthesize", str(shared / "data" / "compleib" / "HE2.npz"), "--stable-controller", "--json",
+                 "--quiet"]) == 0
+    assert strict_json(capsys.readouterr().out)["controller_unstable_poles"] == 0
+
+
 def test_cli_synthesize_json_and_export(tmp_path, capsys, shared):
     out = tmp_path / "ac4.txt"
     code = main(["synthesize", str(shared / "data" / "compleib" / "AC4.npz"), "--json",

@@ -257,14 +257,14 @@ def _design(args):
     from ..controls.spec import builtin_spec, read_spec
     if Path(args.plant).suffix in (".npz", ".json"):
         return design_controller(load_plant(args.plant), objective=args.objective, gamma_max=args.gamma_max,
-                                 time_limit=args.time_limit)
+                                 time_limit=args.time_limit, stable_controller=args.stable_controller)
     model = load_model(args.plant)
     spec_path = args.spec or builtin_spec(model.name)
     if spec_path is None:
         raise ModelError("a model needs a synthesis specification", file=args.plant,
                          expected="--spec FILE (see idworkbench.controls.spec for the format)")
     return design_controller(model, read_spec(spec_path), objective=args.objective, gamma_max=args.gamma_max,
-                             time_limit=args.time_limit)
+                             time_limit=args.time_limit, stable_controller=args.stable_controller)
 
 
 @contextlib.contextmanager
@@ -461,6 +461,9 @@ def parser() -> argparse.ArgumentParser:
     sy.add_argument("--time-limit", type=float, default=600.0,
                     help="stop the design after this many seconds (default 600), with the best verified "
                          "controller if a search has one, else the reason")
+    sy.add_argument("--stable-controller", action="store_true",
+                    help="a controller without unstable poles of its own (H-infinity; the cost in gamma is "
+                         "in the notes)")
     sy.add_argument("--quiet", action="store_true", help="do not print each solve's progress to stderr")
     sy.set_defaults(run=_synthesize)
 

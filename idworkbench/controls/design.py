@@ -56,10 +56,11 @@ class ControlDesign:
 
 def design_controller(target: Model | GeneralizedPlant, spec: Spec | None = None, *,
                       objective: str | None = None, gamma_max: float | None = None,
-                      time_limit: float | None = None) -> ControlDesign:
+                      time_limit: float | None = None, stable_controller: bool = False) -> ControlDesign:
     """Design for a model through ``spec``, or for a generalized plant as it is.
     ``objective`` and ``gamma_max`` override the specification's; ``time_limit`` (s)
-    bounds the design (see :func:`synthesis.design.synthesize`)."""
+    bounds the design and ``stable_controller`` asks for a controller without unstable
+    poles (see :func:`synthesis.design.synthesize`)."""
     if isinstance(target, GeneralizedPlant):
         plants = [target]
         max_states = None
@@ -71,12 +72,18 @@ def design_controller(target: Model | GeneralizedPlant, spec: Spec | None = None
         max_states = spec.max_states
     objective = objective or (spec.objective if spec else "hinf")
     gamma_max = gamma_max if gamma_max is not None else (spec.gamma_max if spec else None)
-    sizes = {"time_limit": time_limit} if max_states is None else {"max_states": max_states, "time_limit": time_limit}
+    sizes = {"time_limit": time_limit, "stable_controller": stable_controller}
+    if max_states is not None:
+        sizes["max_states"] = max_states
     if len(plants) == 1:
         return ControlDesign(synthesize(plants[0], objective, gamma_max=gamma_max, **sizes), tuple(plants))
     if objective != "hinf":
         raise ModelError("a [robust] specification designs for H-infinity", file=spec.source,
                          key="synthesis.objective", expected='"hinf"')
+    if stable_controller:
+        raise ModelError("a stable controller is designed for one plant, not for a [robust] set",
+                         file=spec.source, key="robust", expected="no [robust] section with a stable controller")
+    del sizes["stable_controller"]
     try:
         return ControlDesign(synthesize_robust(plants, **sizes), tuple(plants))
     except SynthesisError as err:
