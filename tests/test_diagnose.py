@@ -15,7 +15,8 @@ import pytest
 import idworkbench as iw
 from idworkbench.fitting.compare import compare
 from idworkbench.fitting.diagnose import diagnose, fit_effects
-from idworkbench.fitting.effects import candidate_effects, find_effects
+from idworkbench.fitting.effects import Resonator, candidate_effects, find_effects
+from idworkbench.fitting.modal_start import modal_targets
 from idworkbench.model.filters import Filter
 from idworkbench.data.simulate import simulate_measurement
 
@@ -92,6 +93,37 @@ def test_hidden_effects_one_of_each_kind_are_found_and_fitted_to_the_noise(nomin
 def test_hidden_effects_are_found_and_fitted_to_the_noise(nominal, pool):
     """The study of record: TRIALS hidden effects (two minutes on two cores)."""
     hidden_effect_study(nominal, pool, TRIALS)
+
+
+def with_resonator(nominal, frequency_hz=23.0, mass_fraction=0.02):
+    """The platform with an extra 2 % mass on springs at 23 Hz (a loose part)."""
+    return Resonator("platform", frequency_hz)(nominal, np.array([mass_fraction, 0.0]))
+
+
+def test_resonances_are_candidates_only_where_a_measured_mode_has_no_partner(nominal):
+    """The library's resonances sit where an identified mode has no partner in the
+    model: near 23 Hz when a loose part resonates there, nowhere near it otherwise (a
+    grid across the band, before, offered one on every stage at twelve frequencies)."""
+    def resonances(truth):
+        data = measure(truth, 3)
+        modes = modal_targets(nominal, data)
+        library = candidate_effects(nominal, data, resonances_hz=modes.unpartnered_hz)
+        return [e.structure.frequency_hz for e in library if e.kind == "resonance"]
+    loose = resonances(with_resonator(nominal))
+    assert any(abs(f / 23.0 - 1) < 0.02 for f in loose), loose
+    plain = resonances(nominal.with_values({"stages.platform.com.y": 0.006}, recut=True))
+    assert not any(abs(f / 23.0 - 1) < 0.1 for f in plain) and len(plain) < len(loose) + 3, plain
+
+
+@pytest.mark.slow         # 40-55 s: the first-order screen ranks a mass error first, so every refit runs
+def test_a_hidden_resonance_is_named_at_its_frequency_and_size(nominal, pool):
+    truth = with_resonator(nominal)
+    data = measure(truth, 3)
+    best = diagnose(nominal, data, executor=pool).candidates[0]
+    assert best.effect.kind == "resonance" and best.significant and best.plausible
+    assert best.theta[0] == pytest.approx(0.02, rel=0.02)
+    assert best.effect.structure.frequency_hz * (1 + best.theta[1]) == pytest.approx(23.0, rel=2e-3)
+    assert best.chi2_after <= 1.1 * compare(iw.build(truth), data).chi2_per_point
 
 
 def test_two_hidden_effects_are_both_found_by_repeating_the_loop(nominal, pool):
@@ -176,7 +208,8 @@ def test_equivalent_effects_are_named_with_the_measurement_that_separates_them()
     other = "mass error of platform" if not names[0].startswith("mass") else "z stiffness error"
     assert re.search(re.escape(other) + r"[^;]*\([^)]*%[^)]*\): \S+ <- \S+ tells them apart", d.verdict), d.verdict
     # every candidate the library has is listed, refitted or not
-    assert len(d.candidates) == len(candidate_effects(nominal, data))
+    from idworkbench.fitting.diagnose import _library
+    assert len(d.candidates) == len(_library(nominal, data, closed=False)[0])
 
 
 def test_a_resonance_says_where_its_fit_went():

@@ -234,15 +234,15 @@ def diagnose(model: Model, data: TransferData, *, effects: Iterable[Effect] | No
     # the model stands for built hardware: its wires are cut and blades preloaded for
     # the nominal design, so an added effect moves the stages instead of re-cutting them
     model = freeze_design(model)
-    library = candidate_effects(model, data)
-    earlier = earlier_effects(model, library)
-    effects = list(effects) if effects is not None else library
-    problem = Problem(model, data, closed)
     base = compare_arrays(model_response(build(model), data, closed=closed), data)
     if base.nothing_to_judge:
         return Diagnosis(float("nan"), float("nan"), [], f"nothing to judge: {base.nothing_to_judge}", [],
                          base.nothing_to_judge)
     _judgeable(base)
+    library, modes = _library(model, data, closed)
+    earlier = earlier_effects(model, library)
+    effects = list(effects) if effects is not None else library
+    problem = Problem(model, data, closed)
     r0 = _stacked(base.residual, data)
     chi2_0 = float(r0 @ r0) / len(r0)
 
@@ -268,7 +268,6 @@ def diagnose(model: Model, data: TransferData, *, effects: Iterable[Effect] | No
             # parameter that moves resonances chi2 is spiky): every candidate within
             # reach is refitted again from where the measured modes put it, beside the
             # effects that move the model's modes onto them best (modal_start).
-            modes = modal_targets(model, data, closed)
             if modes is None:                    # no measured mode pairs with the model's
                 tasks = tasks[1:]
             else:
@@ -286,6 +285,14 @@ def diagnose(model: Model, data: TransferData, *, effects: Iterable[Effect] | No
                   + [Candidate(e, p, base.error, chi2_0) for p, e, _ in ranked if e.name not in fitted])
     verdict, unexplained = _verdict(chi2_0, candidates, base, problem)
     return Diagnosis(chi2_0, base.error, candidates, verdict, unexplained)
+
+
+def _library(model: Model, data: TransferData, closed: bool) -> tuple[list[Effect], ModalTargets | None]:
+    """The candidate effects, with unmodelled resonances only where a measured mode has
+    no partner in the model (on a frequency grid when none pairs: then the modes
+    cannot say where), and the measured modes paired with the model's."""
+    modes = modal_targets(model, data, closed)
+    return candidate_effects(model, data, resonances_hz=None if modes is None else modes.unpartnered_hz), modes
 
 
 def _modal_task(task) -> float:
@@ -574,8 +581,9 @@ def _separating(problem: Problem, a: Candidate, b: Candidate) -> str:
     except (ModelError, EquilibriumError):
         return ""
     f = problem.data.frequency_hz
-    names_i = [n for n in systems[0].input_names() if not n.endswith("_noise")]     # what one can drive
-    names_o = systems[0].output_names()
+    # what one can drive and read on both (a resonator's own stage is in one of them only)
+    names_i = [n for n in systems[0].input_names() if not n.endswith("_noise") and n in systems[1].input_names()]
+    names_o = [n for n in systems[0].output_names() if n in systems[1].output_names()]
     h = [sys.response(names_i, names_o, f, closed=problem.closed) for sys in systems]
     scale = np.maximum(np.abs(h[0]), np.abs(h[1]))
     kept = scale > 1e-9 * scale.max()
@@ -622,8 +630,8 @@ def fit_effects(model: Model, data: TransferData, effects: Sequence[Effect], *,
     passes at :data:`SIGNIFICANCE`."""
     base = freeze_design(model)
     new_names = [e.name for e in effects]
-    effects = [e for e in earlier_effects(base, candidate_effects(base, data)) if e.name not in new_names] \
-        + list(effects)
+    effects = [e for e in earlier_effects(base, candidate_effects(base, data, resonances_hz=()))
+               if e.name not in new_names] + list(effects)
     before = compare_arrays(model_response(build(base), data, closed=closed), data)
     _judgeable(before)
     # many effects at once start where the measured modes put them (far from the data,
@@ -657,7 +665,7 @@ def fit(model: Model, data: TransferData, effect_names: Sequence[str] | None = N
     that differs from the data in many parameters), or else the diagnosis's best,
     added and refitted jointly by :func:`fit_effects`."""
     if effect_names or kinds:
-        library = candidate_effects(freeze_design(model), data)
+        library = _library(freeze_design(model), data, closed)[0]
         effects = find_effects(library, effect_names) if effect_names else []
         if kinds:
             known = sorted({e.kind for e in library})

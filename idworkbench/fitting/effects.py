@@ -79,9 +79,12 @@ class Effect:
         return model.with_values({a: float(model.get(a)) + d for a, d in deltas.items()})
 
 
-def candidate_effects(model: Model, data: TransferData | None = None,
-                      resonance_grid: int = 12) -> list[Effect]:
-    """Effects generated from the model's own stages, springs, sensors and actuators."""
+def candidate_effects(model: Model, data: TransferData | None = None, resonance_grid: int = 12,
+                      resonances_hz: Sequence[float] | None = None) -> list[Effect]:
+    """Effects generated from the model's own stages, springs, sensors and actuators,
+    and an unmodelled resonance on each stage at each of ``resonances_hz`` (Hz: where
+    a measured mode has no partner in the model), or else, with data, at
+    ``resonance_grid`` frequencies across its band."""
     effects: list[Effect] = []
     free = [n for n, s in model.stages.items() if not s.fixed]
     for name in free:
@@ -100,11 +103,16 @@ def candidate_effects(model: Model, data: TransferData | None = None,
     for section, kind in (("sensors", "sensor"), ("actuators", "actuator")):
         for name, element in getattr(model, section).items():
             effects.extend(_transducer_effects(section, kind, name, element, model))
-    if data is not None and resonance_grid:
-        f = data.frequency_hz
-        for name in free:
-            for fr in np.geomspace(f.min() * 1.2, f.max() / 1.2, resonance_grid):
-                effects.append(_resonance_effect(name, float(fr)))
+    if resonances_hz is None:
+        f = None if data is None else data.frequency_hz
+        resonances_hz = () if f is None or not resonance_grid else np.geomspace(f.min() * 1.2, f.max() / 1.2,
+                                                                                resonance_grid)
+    places: list[float] = []
+    for fr in sorted(float(f) for f in resonances_hz):
+        if not places or fr > places[-1] * (1 + RESONANCE_PLACES):
+            places.append(fr)
+    for name in free:
+        effects.extend(_resonance_effect(name, fr) for fr in places)
     return effects
 
 
@@ -242,8 +250,14 @@ def joint(effects: Sequence[Effect]) -> Effect:
                   tuple(p for e in effects for p in e.parameters), Joint(tuple(effects)))
 
 
+RESONANCE = "unmodelled resonance near"        # how a resonance effect's name begins
+RESONANCE_PLACES = 0.05   # resonance candidates closer than this (relative) are one: the
+                          # frequency parameter's prior spans 30 %, and a resonator's x, y and z
+                          # modes are one resonance
+
+
 def _resonance_effect(stage: str, frequency_hz: float) -> Effect:
-    return Effect(f"unmodelled resonance near {frequency_hz:.3g} Hz on {stage}", "resonance",
+    return Effect(f"{RESONANCE} {frequency_hz:.3g} Hz on {stage}", "resonance",
                   (Parameter("mass fraction", (), True, 1e-3, "", lower=0.0),
                    Parameter("frequency", (), True, 1e-2, "", prior=0.3)),     # the grid's spacing
                   Resonator(stage, frequency_hz))
@@ -266,6 +280,8 @@ def find_effects(library: Sequence[Effect], names: Sequence[str]) -> list[Effect
 
 def earlier_effects(model: Model, library: Sequence[Effect]) -> tuple[Effect, ...]:
     """The effects earlier fits added (from the model's history), but not their
-    resonators: those are in the model now as stages and springs of their own."""
-    names = list(dict.fromkeys(n for step in model.history for n in step.get("effects", [])))
-    return tuple(e for e in find_effects(library, names) if e.kind != "resonance") if names else ()
+    resonators: those are in the model now as stages and springs of their own (and
+    the measured mode they explain has its partner, so the library has them no more)."""
+    names = list(dict.fromkeys(n for step in model.history for n in step.get("effects", [])
+                               if not n.startswith(RESONANCE)))
+    return tuple(find_effects(library, names)) if names else ()

@@ -54,18 +54,23 @@ CONVERGED = 1e-4         # ... ending when the misfit falls by less than this fr
 STEP = 1e-2              # finite-difference step, in prior widths
 DAMPING_TRIES = 6        # Levenberg-Marquardt: each ten times the last damping
 PENALTY = 1e4            # misfit of each pair for a model that is not physical
+RESONANCE_DAMPING = 0.05 # an unpartnered measured mode more damped than this is not a resonance
+                         # of the hardware (identification's noise poles are)
 
 
 @dataclass(frozen=True)
 class ModalTargets:
     """The measured modes paired with the model's: the model's frequencies (Hz) at the
-    pairing, the measured frequencies and the measured shapes at ``outputs``."""
+    pairing, the measured frequencies and the measured shapes at ``outputs``; and the
+    measured modes that have no partner in the model (where an unmodelled resonance
+    may be)."""
 
     model_hz: tuple[float, ...]
     measured_hz: tuple[float, ...]
     measured_shapes: tuple[np.ndarray, ...]
     outputs: tuple[str, ...]
     closed: bool = False
+    unpartnered_hz: tuple[float, ...] = ()     # measured modes in the band no model mode pairs with
 
     def misfit(self, model: Model, effect: Effect | None = None, theta=()) -> np.ndarray:
         """(ln f_model - ln f_measured) / FREQUENCY_SIGMA of each measured mode, against
@@ -102,15 +107,19 @@ def modal_targets(model: Model, data: TransferData, closed: bool = False) -> Mod
     uncertainty = np.where(usable, data.uncertainty, 1e6)
     try:
         identified = identify(data.frequency_hz, response, 2 * in_band + EXTRA_ORDER, uncertainty=uncertainty)
-        pairs = pair_modes(system, modal_parameters(identified), data.outputs, band_hz=band, closed=closed)
+        measured = modal_parameters(identified)
+        pairs = pair_modes(system, measured, data.outputs, band_hz=band, closed=closed)
     except (IdentificationError, WorkbenchError, np.linalg.LinAlgError):
         return None
     pairs = [p for p in pairs if p.identified_hz is not None]
     if not pairs:
         return None
-    shape = {m.frequency_hz: m.shape for m in modal_parameters(identified)}
+    shape = {m.frequency_hz: m.shape for m in measured}
+    partnered = {p.identified_hz for p in pairs}
+    unpartnered = tuple(m.frequency_hz for m in measured if m.frequency_hz not in partnered
+                        and band[0] <= m.frequency_hz <= band[1] and 0 < m.damping_ratio < RESONANCE_DAMPING)
     return ModalTargets(tuple(p.model_hz for p in pairs), tuple(p.identified_hz for p in pairs),
-                        tuple(shape[p.identified_hz] for p in pairs), tuple(data.outputs), closed)
+                        tuple(shape[p.identified_hz] for p in pairs), tuple(data.outputs), closed, unpartnered)
 
 
 def modal_fit(targets: ModalTargets, model: Model, effect: Effect, prior: np.ndarray,
