@@ -33,8 +33,13 @@ LIBRARY = {
                    {"stages.top.com.x": 0.002}),
     "length": (T.with_truth(lengths={i: 0.995 * CUT[i] for i in range(8, 12)}), "length error of w3_0",
                {f"springs.w3_{i}.length": 0.995 * CUT[8 + i] for i in range(4)}),
-    "breakoff": (T.with_truth(lower_dz={i: 1e-3 for i in range(4, 8)}), "break-off height error of w2_0",
+    "breakoff": (T.with_truth(lower_dz={i: 1e-3 for i in range(4, 8)}), "break-off height error of w2_0 ... (4 alike)",
                  {f"springs.w2_{i}.lower_position.z": 0.005 + 1e-3 for i in range(4)}),
+    # the same, with the wires re-cut so that the stages hang at their design heights
+    "breakoff_rebalanced": (T.with_truth(lower_dz={i: 1e-3 for i in range(4, 8)}, rebalanced=True),
+                            "break-off height error of w2_0 ... (4 alike), stages re-balanced",
+                            {**{f"springs.w2_{i}.lower_position.z": 0.005 + 1e-3 for i in range(4)},
+                             **{f"springs.w2_{i}.length": "design" for i in range(4)}}),
     "stiffness": (T.with_truth(youngs={i: 0.95 * E for i in range(4)}), "stiffness error of w1_0",
                   {f"springs.w1_{i}.youngs_modulus": 0.95 * E for i in range(4)}),
     "asymmetry": (T.with_truth(youngs={9: 1.1 * E}), "asymmetry: w3_1 stiffer",
@@ -55,11 +60,12 @@ def check_named_first(model, kind, seed):
     d = diagnose(model, data)
     best = d.candidates[0]
     assert best.effect.name.startswith(expected), d
+    assert ("re-balanced" in best.effect.name) == ("re-balanced" in expected), d
     assert best.significant and best.plausible, d
     # as well as the true model does, which is not perfect: the workbench damps each
     # mode viscously, the truth's wires are lossy (hysteretic), and some weak
     # cross-couplings above the floor feel the difference
-    true_chi2 = compare(iw.build(iw.freeze_design(model).with_values(changes)), data).chi2_per_point
+    true_chi2 = compare(iw.build(iw.freeze_design(model).with_values(changes, recut=True)), data).chi2_per_point
     assert best.chi2_after <= 1.5 * max(true_chi2, 1.0), (best.chi2_after, true_chi2)
     assert d.chi2_before > 1.5, "the hidden effect must show in the data"
     return d

@@ -22,8 +22,9 @@ import numpy as np
 
 from ..data.measurement import TransferData
 from ..errors import WorkbenchError
-from ..model.elements import DOF6, INERTIA, RPY, XYZ, Blade, GeneralSpring, Stage, Wire
+from ..model.elements import DESIGN, DOF6, INERTIA, RPY, XYZ, Blade, GeneralSpring, Stage, Wire
 from ..model.model import Model
+from ..physics.assembly import freeze_design
 
 
 # Prior widths: how far from the model a built suspension plausibly is, by the unit
@@ -66,17 +67,36 @@ class Effect:
     name: str
     kind: str
     parameters: tuple[Parameter, ...]
-    structure: "Resonator | Joint | None" = field(default=None, compare=False, repr=False)
+    structure: "Resonator | Rebalanced | Joint | None" = field(default=None, compare=False, repr=False)
 
     def apply(self, model: Model, theta: Sequence[float]) -> Model:
         """The model with this effect of size ``theta`` added."""
         if self.structure is not None:
             return self.structure(model, np.asarray(theta, dtype=float))
-        deltas: dict[str, float] = {}     # parameters may share an address (two tilts)
-        for p, t in zip(self.parameters, theta):
-            for address, value in p.changes(model, float(t)).items():
-                deltas[address] = deltas.get(address, 0.0) + value - float(model.get(address))
-        return model.with_values({a: float(model.get(a)) + d for a, d in deltas.items()})
+        return model.with_values(_changes(self.parameters, model, theta))
+
+
+def _changes(parameters: Sequence[Parameter], model: Model, theta: Sequence[float]) -> dict[str, float]:
+    """The new values at the parameters' addresses for ``theta``."""
+    deltas: dict[str, float] = {}     # parameters may share an address (two tilts)
+    for p, t in zip(parameters, theta):
+        for address, value in p.changes(model, float(t)).items():
+            deltas[address] = deltas.get(address, 0.0) + value - float(model.get(address))
+    return {a: float(model.get(a)) + d for a, d in deltas.items()}
+
+
+@dataclass(frozen=True)
+class Rebalanced:
+    """Attachment heights changed and the wires re-cut so that the stages hang at their
+    design heights again (hardware re-balanced after the change), where the plain
+    effect leaves the wires as cut and the stages sag or rise."""
+
+    parameters: tuple[Parameter, ...]
+    wires: tuple[str, ...]
+
+    def __call__(self, m: Model, theta: np.ndarray) -> Model:
+        recut = {f"springs.{w}.length": DESIGN for w in self.wires}
+        return freeze_design(m.with_values({**_changes(self.parameters, m, theta), **recut}, recut=True))
 
 
 def candidate_effects(model: Model, data: TransferData | None = None, resonance_grid: int = 12,
@@ -169,9 +189,14 @@ def _spring_effects(model: Model, group: list[str]) -> list[Effect]:
         if not isinstance(model.raw(f"springs.{group[0]}.length"), str):
             out.append(Effect(f"length error of {label}", "length", (
                 Parameter("length", tuple((f"springs.{n}.length", 1.0) for n in group), False, 1e-4, "m"),)))
-        out.append(Effect(f"break-off height error of {label}", "breakoff", (
+        heights = (
             Parameter("lower dz", tuple((f"springs.{n}.lower_position.z", 1.0) for n in group), False, 1e-4, "m"),
-            Parameter("upper dz", tuple((f"springs.{n}.upper_position.z", 1.0) for n in group), False, 1e-4, "m"))))
+            Parameter("upper dz", tuple((f"springs.{n}.upper_position.z", 1.0) for n in group), False, 1e-4, "m"))
+        out.append(Effect(f"break-off height error of {label}", "breakoff", heights))
+        # the same with the stages re-balanced to their heights; a longer wire re-balanced
+        # is this with its upper break-off raised
+        out.append(Effect(f"break-off height error of {label}, stages re-balanced", "breakoff_rebalanced",
+                          heights, Rebalanced(heights, tuple(group))))
     return out
 
 
