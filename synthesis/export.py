@@ -4,11 +4,13 @@
   as discrete second-order sections at the sample rate (16384 Hz by default), by the
   bilinear transform with every root pre-warped, with the worst magnitude and phase
   error against the continuous design up to a tenth of the sample rate;
-- :func:`write_foton`: a LIGO Foton filter file: per element a module with a
-  ``# DESIGN`` zpk string (roots in Hz, Foton's "n" normalization) and the SOS
-  coefficient lines (the sections themselves, of which the design string is the
-  continuous original), at most 10 sections per filter (Foton's limit) and the filters
-  FM1..FM10 of a module, further modules when larger;
+- :func:`write_foton`: a LIGO Foton filter file: per element a module with the
+  continuous element as a comment (a zpk string, roots in Hz, Foton's "n"
+  normalization), and per filter its SOS coefficient lines with the same sections as
+  its ``# DESIGN`` string (what Foton checks the coefficients against), at most 10
+  sections per filter (Foton's limit) and the filters FM1..FM10 of a module, further
+  modules when larger. An unstable filter, which Foton does not load, is said so in
+  the file;
 - :func:`write_controller`: JSON, MATLAB ``.mat`` or numpy ``.npz`` with the
   continuous state-space matrices, the signal names and the discrete sections.
 
@@ -164,23 +166,17 @@ def _zpk_response(z, p, k, freq_hz, fs):
 
 
 # ---------------------------------------------------------------------------------------
-def _foton_design(f: DiscreteFilter) -> str | None:
-    """The continuous design as a zpk string in Foton's conventions: roots in Hz, every
+def _continuous_design(f: DiscreteFilter) -> str:
+    """The continuous element as a zpk string in Foton's conventions, for the reader
+    of the file: roots in Hz (a stable root at s = -2 pi f is written f), every
     complex root with its conjugate, the 'n' normalization (each factor unity at DC; a
-    root at zero is s / 2 pi), gain to match. Roots at or above Nyquist are left out:
-    their 'n' factors are 1 at DC and within 1 deg up to Nyquist / 60 each, and the
-    sections hold them in the fitted part, not as roots. None when a pole is in the
-    right half-plane, which Foton's zpk refuses: the coefficients then stand alone."""
-    nyquist = 2 * np.pi * f.sample_rate / 2
-    if np.any(np.asarray(f.poles_s).real > 0):
-        return None
+    root at zero is s / 2 pi), every root, also those at or above Nyquist."""
     all_z, all_p = np.asarray(f.zeros_s, complex), np.asarray(f.poles_s, complex)
     nz, npl = all_z[np.abs(all_z) > 0], all_p[np.abs(all_p) > 0]
     gain = f.gain_s * np.real(np.prod(-nz) / np.prod(-npl))      # of every root: 'n' factors
     gain *= (2 * np.pi) ** ((len(all_z) - len(nz)) - (len(all_p) - len(npl)))
-    zeros, poles = all_z[np.abs(all_z) < nyquist], all_p[np.abs(all_p) < nyquist]
     fmt = lambda roots: ";".join(_hz(r) for r in roots)                           # noqa: E731
-    return f'zpk([{fmt(zeros)}],[{fmt(poles)}],{gain:.10g},"n")'
+    return f'zpk([{fmt(all_z)}],[{fmt(all_p)}],{gain:.10g},"n")'
 
 
 def _hz(root_s: complex) -> str:
@@ -188,6 +184,17 @@ def _hz(root_s: complex) -> str:
     if abs(f.imag) < 1e-12 * max(1, abs(f)):
         return f"{f.real:.10g}"
     return f"{f.real:.10g}{'+' if f.imag >= 0 else '-'}i*{abs(f.imag):.10g}"
+
+
+def _sos_design(gain: float, norm: np.ndarray) -> str:
+    """The filter's sections as Foton's design string ``sos(k, [b1; b2; a1; a2; ...])``,
+    the same numbers as its coefficient lines: Foton rebuilds exactly these, so it finds
+    no mismatch between design and coefficients (an s-plane zpk cannot hold the fitted
+    part, and Foton's own discretization of one differs from ours by up to 4.6 deg
+    below 1 kHz; a zroots design it re-pairs into other sections, which it calls a
+    mismatch)."""
+    values = "; ".join(f"{x:.16e}" for sec in norm for x in (sec[1], sec[2], sec[4], sec[5]))
+    return f"sos({gain:.16e}, [{values}])"
 
 
 def write_foton(filters: list[DiscreteFilter], path: str | Path, prefix: str = "CTRL") -> Path:
@@ -210,11 +217,13 @@ def write_foton(filters: list[DiscreteFilter], path: str | Path, prefix: str = "
                 b0 = np.where(sections[:, 0] != 0, sections[:, 0], 1.0)
                 gain = np.prod(b0 / sections[:, 3])
                 norm = np.hstack([sections[:, :3] / b0[:, None], sections[:, 3:] / sections[:, [3]]])
-                if m == 0 and slot == 0:     # the whole element's design, on its first filter
-                    design = _foton_design(f)
-                    blocks.append(f"# DESIGN   {name} {slot} {design}" if design else
-                                  f"# {name}: no design line: the element has poles in the right "
-                                  "half-plane, which Foton's zpk does not accept")
+                if m == 0 and slot == 0:     # the continuous element, for the reader
+                    blocks.append(f"# CONTINUOUS {name} {_continuous_design(f)}")
+                if np.any(np.abs(sig.sos2zpk(sections)[1]) >= 1):
+                    blocks.append(f"# {name}: poles outside the unit circle: Foton does not load an unstable "
+                                  "filter (design a stable controller)")
+                else:
+                    blocks.append(f"# DESIGN   {name} {slot} {_sos_design(gain, norm)}")
                 lines = []
                 for s_i, sec in enumerate(norm):
                     coef = f"{sec[4]:.16e} {sec[5]:.16e} {sec[1]:.16e} {sec[2]:.16e}"
@@ -290,7 +299,9 @@ def export_controller(k: Controller, format: str, path: str | Path, *, sample_ra
     if format not in FORMATS:
         raise SynthesisError(f"unknown export format {format!r}; formats: {', '.join(FORMATS)}")
     warning = ({"warning": f"the controller itself has {k.unstable_poles} unstable pole(s): it diverges whenever "
-                           "a loop is opened or saturates"} if k.unstable_poles else {})
+                           "a loop is opened or saturates" + (", and Foton does not load its unstable filters"
+                                                              if format == "foton" else "")}
+               if k.unstable_poles else {})
     if format == "foton":
         filters = discretize(k, sample_rate)
         write_foton(filters, path, prefix=prefix)

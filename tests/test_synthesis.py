@@ -368,27 +368,42 @@ def foton_zpk(design: str, freq_hz):
     return roots[0], roots[1], float(m.group(3)) * factors(roots[0]) / factors(roots[1])
 
 
-def test_foton_design_lines_of_a_stable_controller(shared, tmp_path):
-    """AC8's controller is stable: every element gets a design line in Foton's
-    conventions (both roots of each pair; those above Nyquist left out), whose response
-    is the continuous element's within 1 % and 1 deg up to fs / 200."""
-    d = synthesize(load_plant(shared / "data" / "compleib" / "AC8.npz"))
+@pytest.mark.parametrize("name, stable_controller", [("AC8", False), ("HE2", True)])
+def test_python_foton_reads_the_export_of_a_stable_controller(shared, tmp_path, capfd, name, stable_controller):
+    """LIGO's Foton library (python-foton) reads the export of a stable controller
+    (AC8's, and HE2's designed stable) without a message, every filter valid; its
+    sections are ours, and what its design strings give is the continuous element
+    within 1 % and 1 deg up to fs / 10. The continuous element, as a comment, is in
+    Foton's zpk conventions (both roots of each pair, stable roots positive)."""
+    foton = pytest.importorskip("foton")
+    d = synthesize(load_plant(shared / "data" / "compleib" / f"{name}.npz"), stable_controller=stable_controller)
     assert d.controller.unstable_poles == 0
     filters = discretize(d.controller)
-    text = write_foton(filters, tmp_path / "ac8.txt", prefix="AC8").read_text()
-    assert text.count("# DESIGN") == len(filters) > 0
-    band = np.logspace(-2, np.log10(16384 / 200), 300)
+    path = write_foton(filters, tmp_path / f"{name}.txt", prefix=name)
+    capfd.readouterr()
+    file = foton.FilterFile(str(path))
+    assert file.valid()
+    printed = capfd.readouterr()
+    assert printed.out == "" and printed.err == "", printed
+    text = path.read_text()
+    band = np.logspace(-2, np.log10(16384 / 10), 300)
     cont = d.controller.response(band)
     for f in filters:
-        module = f"AC8_{f.output}_{f.input}".upper()
-        design = re.search(rf"# DESIGN   {module} 0 (.*)", text).group(1)
-        zeros, poles, h = foton_zpk(design, band)
-        assert np.all(poles.real > 0)                    # Foton's 'n' roots: stable is f > 0
+        module = f"{name}_{f.output}_{f.input}".upper()
+        i, j = int(f.output[1:]), int(f.input[1:])
+        filter0 = file[module][0]
+        # Foton's layout: b0 = a0 = 1 in each section, the gain on the first
+        ours = np.hstack([f.sos[:, :3] / f.sos[:, [0]], f.sos[:, 3:] / f.sos[:, [3]]])
+        ours[0, :3] *= np.prod(f.sos[:, 0] / f.sos[:, 3])
+        assert len(f.sos) <= 10 and np.allclose(filter0.get_sos(), ours, rtol=1e-12, atol=1e-15)
+        h = foton.FilterDesign(filter0.design, 16384).freqresp(band)
+        assert np.abs(np.abs(h / cont[:, i, j]) - 1).max() < 0.01
+        assert np.abs(np.degrees(np.angle(h / cont[:, i, j]))).max() < 1.0
+        zeros, poles, hc = foton_zpk(re.search(rf"# CONTINUOUS {module} (.*)", text).group(1), band)
+        assert np.all(poles.real > 0)
         for roots in (zeros, poles):
             assert np.allclose(np.sort_complex(roots), np.sort_complex(roots.conj()))
-        i, j = int(f.output[1:]), int(f.input[1:])
-        assert np.allclose(h, cont[:, i, j], rtol=0.01)
-        assert np.abs(np.degrees(np.angle(h / cont[:, i, j]))).max() < 1.0
+        assert np.allclose(hc, cont[:, i, j], rtol=1e-6)
 
 
 def test_export_matches_the_continuous_design(quad_design, tmp_path):
@@ -406,16 +421,14 @@ def test_export_matches_the_continuous_design(quad_design, tmp_path):
     for f in filters:
         module = f"QUAD_{f.output}_{f.input}".upper()
         i, j = d.controller.outputs.index(f.output), d.controller.inputs.index(f.input)
-        if np.any(np.real(f.poles_s) > 0):       # Foton's zpk takes no right-half-plane pole
-            assert f"# {module}: no design line" in text and f"# DESIGN   {module} " not in text
-            continue
-        design = re.search(rf"# DESIGN   {module} 0 (.*)", text).group(1)
-        zeros, poles, h = foton_zpk(design, band)
+        zeros, poles, h = foton_zpk(re.search(rf"# CONTINUOUS {module} (.*)", text).group(1), band)
         for roots in (zeros, poles):              # every complex root with its conjugate
             assert np.allclose(np.sort_complex(roots), np.sort_complex(roots.conj()))
-        low = band < 16384 / 200
-        assert np.allclose(h[low], cont[low, i, j], rtol=0.01)
-        assert np.abs(np.degrees(np.angle(h[low] / cont[low, i, j]))).max() < 1.0
+        assert np.allclose(h, cont[:, i, j], rtol=1e-6)
+        if np.any(np.abs(sig.sos2zpk(f.sos)[1]) >= 1):     # Foton loads no unstable filter: said so
+            assert f"# {module}: poles outside the unit circle" in text and f"# DESIGN   {module} " not in text
+        else:
+            assert f"# DESIGN   {module} 0 sos(" in text
     for f in filters:
         i, j = d.controller.outputs.index(f.output), d.controller.inputs.index(f.input)
         sos = np.vstack(modules[f"QUAD_{f.output}_{f.input}".upper()])

@@ -104,6 +104,9 @@ def run(out: Path, progress=None) -> Path:
     print(f"  Foton file {foton}: {len(filters)} elements, worst error up to 1638 Hz "
           f"{100 * max(x.max_magnitude_error for x in filters):.3f} % and "
           f"{max(x.max_phase_error_deg for x in filters):.3f} deg")
+    if design.controller.unstable_poles:
+        print(f"  the controller has {design.controller.unstable_poles} unstable pole(s) of its own: Foton does "
+              "not load its filters as they are")
     fr = np.logspace(-1, 1, 800)
     cl = closed_loop(plant, design.controller)
     w, z = plant.disturbances.index("structure_x"), plant.performance.index("tst_x")
