@@ -150,6 +150,7 @@ def test_no_hidden_effect_is_consistent(nominal, pool, seed):
     assert result.verdict.startswith("the model is consistent with the data")
 
 
+@pytest.mark.slow     # 15 s; the default run has the independent triple's (a clamp moved sideways)
 def test_effect_outside_the_library_is_named_as_unexplained(nominal, pool):
     """A resonance of a sensor's mount (a resonant pole-zero pair in geo_h1's chain at
     23 Hz): no library effect explains it, and the verdict points at geo_h1's channels
