@@ -33,6 +33,10 @@ from ..physics.assembly import freeze_design
 # stays put, and a value beyond PLAUSIBLE prior widths is reported as implausible.
 PRIOR_WIDTH = {"relative": 0.05, "m": 5e-3, "rad": np.radians(2.0), "s": 1e-3}
 PLAUSIBLE = 3.0
+RESONANCE = "unmodelled resonance near"        # how a resonance effect's name begins
+RESONANCE_PLACES = 0.05   # resonance candidates closer than this (relative) are one: the
+                          # frequency parameter's prior spans 30 %, and a resonator's x, y and z
+                          # modes are one resonance
 
 
 @dataclass(frozen=True)
@@ -128,7 +132,7 @@ def candidate_effects(model: Model, data: TransferData | None = None, resonance_
         resonances_hz = () if f is None or not resonance_grid else np.geomspace(f.min() * 1.2, f.max() / 1.2,
                                                                                 resonance_grid)
     places: list[float] = []
-    for fr in sorted(float(f) for f in resonances_hz):
+    for fr in sorted(float(x) for x in resonances_hz):
         if not places or fr > places[-1] * (1 + RESONANCE_PLACES):
             places.append(fr)
     for name in free:
@@ -273,12 +277,6 @@ def joint(effects: Sequence[Effect]) -> Effect:
         return effects[0]
     return Effect(" + ".join(e.name for e in effects), "joint",
                   tuple(p for e in effects for p in e.parameters), Joint(tuple(effects)))
-
-
-RESONANCE = "unmodelled resonance near"        # how a resonance effect's name begins
-RESONANCE_PLACES = 0.05   # resonance candidates closer than this (relative) are one: the
-                          # frequency parameter's prior spans 30 %, and a resonator's x, y and z
-                          # modes are one resonance
 
 
 def _resonance_effect(stage: str, frequency_hz: float) -> Effect:
