@@ -949,6 +949,23 @@ def _analysis(p: GeneralizedPlant, k: Controller, gamma: float | None):
     return cp.Problem(cp.Maximize(margin), cons), pl, g
 
 
+def _violation(p: GeneralizedPlant, k: Controller, lyap: np.ndarray, gamma: float) -> float:
+    """How far the solver's Lyapunov matrix is from certifying ``gamma`` for the closed
+    loop: the largest eigenvalue of the bounded-real LMI (and of -P), computed here,
+    relative to the LMI's norm; at most 0 when it certifies. A solver's optimum can sit
+    outside its own constraints: on the quad's robust set, A'P + PA has an eigenvalue
+    of +1.1e-6 (the closed loop's slowest mode decays at 1.4e-5 1/s)."""
+    nk, nw, nz = k.order, p.sizes[1], p.sizes[3]
+    om = np.block([[k.A, k.B], [k.C, k.D]])
+    a0, bb, cb, b0, d21b, c0, d12b = _closed_loop_pieces(p, nk)
+    acl, bcl = a0 + bb @ om @ cb, b0 + bb @ om @ d21b
+    ccl, dcl = c0 + d12b @ om @ cb, p.D11 + d12b @ om @ d21b
+    brl = _sym(np.block([[acl.T @ lyap + lyap @ acl, lyap @ bcl, ccl.T],
+                         [bcl.T @ lyap, -gamma * np.eye(nw), dcl.T], [ccl, dcl, -gamma * np.eye(nz)]]))
+    worst = max(np.linalg.eigvalsh(brl).max(), -np.linalg.eigvalsh(_sym(lyap)).min())
+    return float(worst / np.linalg.norm(brl, 2))
+
+
 def robust_output_feedback(plants: Sequence[GeneralizedPlant], *, iterations: int = 8,
                            tolerance: float = 1e-3, start: Controller | None = None,
                            deadline: float | None = None) -> Design:
@@ -978,10 +995,12 @@ def robust_output_feedback(plants: Sequence[GeneralizedPlant], *, iterations: in
     for it in range(iterations + 1):
         # analysis: each plant's achieved bound, then a centred Lyapunov matrix there
         bounds = []                     # (all without chordal decomposition: it fails on the quad's set)
+        violation = 0.0
         for q in scaled:
             prob, pl, g = _analysis(q, k, None)
             _solve(prob, "robust design: analysis", q, careful=True)
             bounds.append(float(g.value))
+            violation = max(violation, _violation(q, k, pl.value, float(g.value)))
         worst = max(bounds)
         history.append(worst)
         if it == iterations or (it and history[-2] - worst < tolerance * worst):
@@ -998,13 +1017,21 @@ def robust_output_feedback(plants: Sequence[GeneralizedPlant], *, iterations: in
             # Lightly damped closed loops leave the fixed-Lyapunov step margins of 1e-7
             # (the quad's robust set); the controller analysed last is certified
             stopped = (f"the V-K iteration stopped at step {it + 1} ({err}); the controller of "
-                       f"step {it} is kept, with its certified worst-case bound")
+                       f"step {it} is kept")
             break
         k = Controller(*_split(om.value, nk))
     k = cond.controller(k, plants[0])
+    checks = [verify(q, k) for q in plants]
+    bound = history[-1]
+    if violation > 0:       # not a certificate: the worst case is what the controller achieves
+        bound = max(c.hinf for c in checks)
     design = Design(k, "hinf", f"robust output feedback, V-K iteration over {len(plants)} plants",
-                    history[-1], history[-1], [verify(q, k) for q in plants], time.perf_counter() - t0)
+                    bound, history[-1], checks, time.perf_counter() - t0)
     design.notes.append("worst-case bound by iteration, from the nominal design: " + ", ".join(f"{h:.5g}" for h in history))
+    if violation > 0:
+        design.notes.append(f"the analysis LMIs' solutions violate their own inequalities (by {violation:.2g} of their "
+                            f"norm): the bound reported is the worst achieved norm, computed by the Hamiltonian "
+                            f"method, not an LMI certificate (the LMIs gave {history[-1]:.6g})")
     if stopped:
         design.notes.append(stopped)
     return design

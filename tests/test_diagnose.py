@@ -126,6 +126,7 @@ def test_a_hidden_resonance_is_named_at_its_frequency_and_size(nominal, pool):
     assert best.chi2_after <= 1.1 * compare(iw.build(truth), data).chi2_per_point
 
 
+@pytest.mark.slow     # 30 s; the default run fits many effects at once in the independent block test
 def test_two_hidden_effects_are_both_found_by_repeating_the_loop(nominal, pool):
     truth = nominal.with_values({"stages.platform.com.y": 0.006, "actuators.vc_h2.gain": 20.0 * 1.04}, recut=True)
     data = measure(truth, 101)

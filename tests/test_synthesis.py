@@ -137,6 +137,19 @@ def test_robust_design_lowers_the_worst_case():
     assert robust.gamma_achieved < worst_nominal * 0.97
 
 
+def test_a_lyapunov_matrix_that_does_not_certify_is_caught():
+    """A robust design's bound is an LMI certificate only where the solver's Lyapunov
+    matrix satisfies the LMI when checked here; on the quad's lightly damped set it does
+    not (by 6e-8 of its norm), and the achieved norm is reported instead (measured,
+    47 s, not run here)."""
+    p = random_plant(6, 2)
+    k = hinf_output_feedback(p).controller
+    problem, lyap, g = lmi._analysis(p, k, None)
+    lmi._solve(problem, "analysis", p, careful=True)
+    assert lmi._violation(p, k, lyap.value, 1.001 * float(g.value)) <= 0
+    assert lmi._violation(p, k, lyap.value, 0.9 * verify(p, k).hinf) > 0
+
+
 def test_synthesize_robust_splits_by_the_union_of_couplings():
     """Two independent parts, each with sensor cross-coupling errors in one variant:
     designed part by part, one controller for the three plants, certified on each."""
