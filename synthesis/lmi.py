@@ -927,14 +927,19 @@ def mixed_output_feedback(plant: GeneralizedPlant, *, gamma_max: float | None,
 
 # ---------------------------------------------------------------------------------------
 # Robust multi-model output feedback: V-K iteration
+def _closed_loop_matrices(p: GeneralizedPlant, k: Controller) -> tuple[np.ndarray, ...]:
+    """A, B, C, D of the plant closed by the controller (w to z), with D22 taken as
+    zero: the convention of the LMIs here, whose controllers are shifted for D22 by
+    :func:`_undo_d22` (synthesis.verify.closed_loop is the plant's own loop)."""
+    om = np.block([[k.A, k.B], [k.C, k.D]])
+    a0, bb, cb, b0, d21b, c0, d12b = _closed_loop_pieces(p, k.order)
+    return a0 + bb @ om @ cb, b0 + bb @ om @ d21b, c0 + d12b @ om @ cb, p.D11 + d12b @ om @ d21b
+
+
 def _analysis(p: GeneralizedPlant, k: Controller, gamma: float | None):
     """Closed-loop Lyapunov matrix for a fixed controller: the least gamma (None) or, at
     a given gamma, the matrix with the largest margin (a good start for the K step)."""
-    nk = k.order
-    om = np.block([[k.A, k.B], [k.C, k.D]])
-    a0, bb, cb, b0, d21b, c0, d12b = _closed_loop_pieces(p, nk)
-    acl, bcl = a0 + bb @ om @ cb, b0 + bb @ om @ d21b
-    ccl, dcl = c0 + d12b @ om @ cb, p.D11 + d12b @ om @ d21b
+    acl, bcl, ccl, dcl = _closed_loop_matrices(p, k)
     m = acl.shape[0]
     n, nw, nu, nz, ny = p.sizes
     pl = cp.Variable((m, m), symmetric=True)
@@ -955,11 +960,8 @@ def _violation(p: GeneralizedPlant, k: Controller, lyap: np.ndarray, gamma: floa
     relative to the LMI's norm; at most 0 when it certifies. A solver's optimum can sit
     outside its own constraints: on the quad's robust set, A'P + PA has an eigenvalue
     of +1.1e-6 (the closed loop's slowest mode decays at 1.4e-5 1/s)."""
-    nk, nw, nz = k.order, p.sizes[1], p.sizes[3]
-    om = np.block([[k.A, k.B], [k.C, k.D]])
-    a0, bb, cb, b0, d21b, c0, d12b = _closed_loop_pieces(p, nk)
-    acl, bcl = a0 + bb @ om @ cb, b0 + bb @ om @ d21b
-    ccl, dcl = c0 + d12b @ om @ cb, p.D11 + d12b @ om @ d21b
+    nw, nz = p.sizes[1], p.sizes[3]
+    acl, bcl, ccl, dcl = _closed_loop_matrices(p, k)
     brl = _sym(np.block([[acl.T @ lyap + lyap @ acl, lyap @ bcl, ccl.T],
                          [bcl.T @ lyap, -gamma * np.eye(nw), dcl.T], [ccl, dcl, -gamma * np.eye(nz)]]))
     worst = max(np.linalg.eigvalsh(brl).max(), -np.linalg.eigvalsh(_sym(lyap)).min())
