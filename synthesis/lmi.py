@@ -1,12 +1,16 @@
 """H-infinity and H2 synthesis by linear matrix inequalities (cvxpy with Clarabel).
 
-Methods (all minimize the objective directly, no bisection):
+Methods (the SDPs minimize the objective directly, no bisection):
 
 - :func:`hinf_state_feedback`, :func:`h2_state_feedback`: u = K x from X > 0 and W = K X;
   given several plants they share X (quadratic stability), which makes one gain robust
   for the whole set.
 - :func:`hinf_output_feedback`: full-order dynamic output feedback in the *elimination*
-  form of Gahinet & Apkarian (1994): only the two Lyapunov blocks R and S are variables,
+  form of Gahinet & Apkarian (1994). Where the plant is regular, its two LMIs are
+  solved by their Riccati equations (:mod:`synthesis.riccati`: the infimum by
+  bisection, the central controller, a bounded-real certificate checked here; 0.3 s
+  at 30 states where the SDP takes 20 s); else, and where that certificate cannot be
+  checked, as an SDP: only the two Lyapunov blocks R and S are variables,
   the cheapest form (one SDP takes 43 s at 40 states with Clarabel; larger plants are
   reduced or split by :mod:`synthesis.design`). The controller is recovered afterwards
   from a closed-loop Lyapunov matrix built with well-conditioned factors of I - S R, by
@@ -44,6 +48,7 @@ import cvxpy as cp
 import numpy as np
 import scipy.linalg as sla
 
+from . import riccati
 from .errors import SynthesisError, SynthesisTimeout
 from .plant import GeneralizedPlant, balance_states, check_assumptions, require_stabilizable
 from .verify import VERIFY_SLACK, Controller, Verification, verify
@@ -459,7 +464,8 @@ def _hinf_output_feedback(plant: GeneralizedPlant, relax: float, regularization:
         designs = []
         for channels in (True, False):
             try:
-                d = _hinf_exact(plant, relax, careful=careful, deadline=deadline, channels=channels)
+                d = _hinf_exact(plant, relax, careful=careful, deadline=deadline, channels=channels,
+                                fast=not careful)
             except SynthesisTimeout:
                 raise
             except (SynthesisError, np.linalg.LinAlgError) as err:
@@ -601,8 +607,65 @@ def _regularized(p: GeneralizedPlant, eps: float, states: bool) -> GeneralizedPl
                             p.measurements, name=f"{p.name}_regularized")
 
 
+def _hinf_riccati(plant: GeneralizedPlant, relax: float, channels: bool, deadline: float | None) -> Design | None:
+    """Where the plant is regular (D12, D21 of full rank): gamma's infimum by bisection
+    on the two Riccati equations of the elimination LMIs (:mod:`synthesis.riccati`,
+    O(n^3) per step, where one SDP costs 20 s at 30 states), the central controller
+    just above it, and its certificate: a Lyapunov matrix for which the bounded-real
+    LMI at (1 + relax) times the infimum holds, checked here. None where any step
+    fails (a loop whose Lyapunov matrix cannot be checked in double precision,
+    COMPleib HE6; imaginary-axis modes, EB5): the SDP decides."""
+    t0 = time.perf_counter()
+    cond = _condition(plant, channels)
+    if not riccati.regular(cond.plant):
+        return None
+    if deadline is not None and t0 >= deadline:
+        raise SynthesisTimeout(f"{plant.name}: H-infinity output feedback (Riccati equations): not started, "
+                               "the time limit is reached")
+    g_opt = riccati.infimum(cond.plant)
+    if g_opt is None:
+        return None
+    g_bound = g_opt * (1 + relax)
+    # the central controller's norm is the gamma it is built for; nearer the infimum its
+    # gains grow and the certificate's margin shrinks
+    for above in (relax / 10, relax / 2):
+        family = riccati.controller_family(cond.plant, g_opt * (1 + above))
+        if family is None:
+            return None
+        k = Controller(*family.controller())
+        achieved = verify(cond.plant, k)
+        if not (achieved.stable and achieved.hinf < g_bound):
+            continue
+        if riccati.bounded_real_certificate(*_closed_loop_matrices(cond.plant, k), g_bound, achieved.hinf) is None:
+            continue
+        k = cond.controller(k, plant)
+        check = verify(plant, k)
+        if check.stable and check.hinf <= g_bound * (1 + VERIFY_SLACK):
+            log.info("%s: H-infinity output feedback (Riccati equations of the elimination LMIs) in %.1f s",
+                     plant.name, time.perf_counter() - t0)
+            notes = [f"the LMIs' infimum by bisection on their Riccati equations; the central "
+                     f"controller at {1 + above:.6g} times it, certified at the bound by a "
+                     "bounded-real Lyapunov matrix (checked)"]
+            if check.hinf < g_opt:
+                # near-axis Hamiltonian eigenvalues blur the bisection's feasibility test
+                # (COMPleib AC14: 4e-7)
+                notes.append(f"the bisection's infimum, {g_opt:.8g}, is above this controller's norm: "
+                             "the infimum is given as the norm")
+                g_opt = check.hinf
+            return Design(k, "hinf", "output feedback, elimination LMIs by their Riccati equations",
+                          g_bound, g_opt, [check], time.perf_counter() - t0,
+                          notes + ([] if channels else ["solved with the channels as given"]))
+    return None
+
+
 def _hinf_exact(plant: GeneralizedPlant, relax: float, careful: bool = False,
-                deadline: float | None = None, channels: bool = True) -> Design:
+                deadline: float | None = None, channels: bool = True, fast: bool = True) -> Design:
+    """H-infinity output feedback of one conditioning (``channels``): by the Riccati
+    equations where they apply and ``fast``, else by the elimination SDP."""
+    if fast:
+        design = _hinf_riccati(plant, relax, channels, deadline)
+        if design is not None:
+            return design
     t0 = time.perf_counter()
     cond, g_opt, r_opt, s_opt = _elimination(plant, careful, deadline, channels)
     n = r_opt.shape[0]
@@ -683,7 +746,11 @@ def hinf_stable_output_feedback(plant: GeneralizedPlant, unconstrained: Design, 
     loop whenever a loop is switched off or saturates), for a plant whose unconstrained
     design's controller is not.
 
-    With the closed loop's Lyapunov matrix P fixed, the bounded-real LMI is affine in
+    Where the plant is regular, first among the controllers of norm below each bound
+    (:func:`_stable_riccati`: a static Youla parameter of the central controller that
+    makes the controller stable; the quad's 16-state part gets one at the first bound,
+    +0.2 % in gamma). Else, or where that finds none:
+    with the closed loop's Lyapunov matrix P fixed, the bounded-real LMI is affine in
     the controller, and so is A_k Q + Q A_k' < 0 (Q > 0 the inverse of P's controller
     block), which certifies that the controller's own A_k is stable: one LMI in the
     controller (:func:`_stable_controller_lmi`). P at a bound g is taken two ways: from
@@ -696,6 +763,9 @@ def hinf_stable_output_feedback(plant: GeneralizedPlant, unconstrained: Design, 
     gamma; none found for HE1 and NN3 (singular plants) nor for the quad's 16-state
     part (quad2005_control: the stability LMI's best margin is -0.43 up to 5x)."""
     t0 = time.perf_counter()
+    design = _stable_riccati(plant, unconstrained)
+    if design is not None:
+        return dataclasses.replace(design, solve_time_s=time.perf_counter() - t0)
     cond, _, r_opt, s_opt = _elimination(plant, False, deadline)
     alpha, su, sy, scaled = cond.time_scale, cond.control_scale, cond.measurement_scale, cond.plant
     start = _undo_d22(unconstrained.controller, -plant.D22)         # designed for D22 = 0
@@ -731,17 +801,64 @@ def hinf_stable_output_feedback(plant: GeneralizedPlant, unconstrained: Design, 
             k = cond.controller(Controller(*_split(om.value, nk)), plant)
             check = verify(plant, k)
             if check.stable and k.unstable_poles == 0 and check.hinf <= g * (1 + VERIFY_SLACK):
-                cost = check.hinf / unconstrained.gamma_achieved - 1
-                note = (f"a stable controller required: achieved {check.hinf:.6g} against "
-                        f"{unconstrained.gamma_achieved:.6g} with the unconstrained controller "
-                        f"({unconstrained.controller.unstable_poles} unstable pole(s)), "
-                        f"{100 * cost:+.3g} % in gamma")
                 return Design(k, "hinf", "output feedback LMI, stable controller", g, unconstrained.gamma_optimal,
-                              [check], time.perf_counter() - t0, [note])
+                              [check], time.perf_counter() - t0, [_stable_cost(check, unconstrained)])
             tried.append(f"{factor:g}x {source}: closed loop {'stable' if check.stable else 'unstable'}, "
                          f"{k.unstable_poles} unstable controller pole(s), achieved {check.hinf:.6g}")
     raise SynthesisError(f"{plant.name}: no stable controller found up to {STABLE_BOUNDS[-1]:g} times the "
                          f"unconstrained controller's {unconstrained.gamma_achieved:.6g} ({'; '.join(tried)})")
+
+
+def _stable_cost(check: Verification, unconstrained: Design) -> str:
+    return (f"a stable controller required: achieved {check.hinf:.6g} against "
+            f"{unconstrained.gamma_achieved:.6g} with the unconstrained controller "
+            f"({unconstrained.controller.unstable_poles} unstable pole(s)), "
+            f"{100 * (check.hinf / unconstrained.gamma_achieved - 1):+.3g} % in gamma")
+
+
+def _stable_riccati(plant: GeneralizedPlant, unconstrained: Design) -> Design | None:
+    """A stable controller among the controllers of norm below each bound of
+    STABLE_BOUNDS (times the unconstrained design's achieved norm, relaxed): the
+    Riccati family at the bound over (1 + RELAX / 2), and a static Youla parameter that
+    makes its controller stable (:func:`synthesis.riccati.stabilizing_youla`). Its
+    bound is certified as for the unconstrained design where a Lyapunov matrix can be
+    checked; where none can (the quad's part: its loop's slowest mode decays at 1.4e-5
+    1/s, and neither the Riccati certificate nor the analysis SDP, which violates its
+    LMI by 3e-10, holds 0.1 % above the norm), the bound given is the achieved norm,
+    computed by the Hamiltonian method, and the notes say so, as for a robust design.
+    None where the plant is not regular or no bound gives one."""
+    cond = _condition(plant)
+    if not riccati.regular(cond.plant):
+        return None
+    for factor in STABLE_BOUNDS:
+        g_bound = unconstrained.gamma_achieved * factor * (1 + RELAX)
+        family = riccati.controller_family(cond.plant, g_bound / (1 + RELAX / 2))
+        youla = None if family is None else riccati.stabilizing_youla(family)
+        if youla is None:
+            continue
+        k = Controller(*family.controller(youla))
+        achieved = verify(cond.plant, k)
+        if not (achieved.stable and achieved.hinf < g_bound):
+            continue
+        certified = riccati.bounded_real_certificate(*_closed_loop_matrices(cond.plant, k), g_bound,
+                                                     achieved.hinf) is not None
+        k = cond.controller(k, plant)
+        check = verify(plant, k)
+        if check.stable and k.unstable_poles == 0 and check.hinf <= g_bound * (1 + VERIFY_SLACK):
+            slowest = -np.linalg.eigvals(k.A).real.max()
+            notes = [_stable_cost(check, unconstrained),
+                     f"a static Youla parameter (largest singular value {np.linalg.norm(youla, 2):.4g}, "
+                     f"below the family's {family.gamma:.6g}) makes the controller stable (its slowest pole "
+                     f"decays at {slowest:.3g} 1/s)"]
+            if certified:
+                notes.append("certified at the bound by a bounded-real Lyapunov matrix (checked)")
+            else:
+                notes.append("no Lyapunov matrix certifying the bound could be checked in double precision: "
+                             "the bound given is the achieved norm (Hamiltonian method)")
+            return Design(k, "hinf", "output feedback, elimination LMIs by their Riccati equations, "
+                          "stable controller", g_bound if certified else check.hinf, unconstrained.gamma_optimal,
+                          [check], 0.0, notes)
+    return None
 
 
 def _stable_controller_lmi(p: GeneralizedPlant, lyap: np.ndarray, nk: int, gamma: float, cap: float):

@@ -17,7 +17,7 @@ import idworkbench as iw
 from idworkbench.app.cli import main
 from synthesis.design import decouple, synthesize, synthesize_robust
 from synthesis.export import discretize, read_foton, write_controller, write_foton
-from synthesis import lmi
+from synthesis import lmi, riccati
 from synthesis.errors import SynthesisError, SynthesisTimeout
 from synthesis.lmi import (h2_output_feedback, h2_state_feedback, hinf_output_feedback,
                            hinf_state_feedback, mixed_output_feedback, robust_output_feedback)
@@ -97,6 +97,64 @@ def test_hinf_output_feedback_against_riccati_to_40_states(seed):
     check_against_riccati(4 + (seed * 36) // 19, seed)
 
 
+def test_the_riccati_infimum_is_the_sdp_optimum(shared):
+    """The bisection on the elimination LMIs' Riccati equations finds the optimum the
+    SDP finds, or below it: the SDP sits above the infimum by its margins and
+    tolerances (3e-5 on a random 10-state plant, 1.8e-4 on AC8, whose central
+    controller reaches the lower value). D11 zero (AC8, random) and not zero (HE6)."""
+    for p in (random_plant(10, 0), load_plant(shared / "data" / "compleib" / "AC8.npz"),
+              load_plant(shared / "data" / "compleib" / "HE6.npz")):
+        cond = lmi._condition(p)
+        infimum = riccati.infimum(cond.plant)
+        sdp = lmi._elimination(p, False, None)[1]
+        assert sdp * (1 - 1e-3) <= infimum <= sdp * (1 + 1e-7), p.name
+
+
+def test_the_central_controller_reaches_the_gamma_it_is_built_for(shared):
+    """The general central-controller formula (D11, D12' C1 and B1 D21' not zero, D12
+    and D21 not normalized) on HE6 (D11 not zero) and a random plant whose channels are
+    scaled 1e3 apart: the closed-loop norm is at most the gamma it is built for, and
+    not below the infimum."""
+    p = random_plant(8, 4)
+    p = p._replace(D12=p.D12 * [1e3, 1.0], B2=p.B2 * [1e3, 1.0], C2=p.C2 * [[1e-2], [1.0]],
+                   D21=p.D21 * [[1e-2], [1.0]])
+    for q in (p, lmi._condition(load_plant(shared / "data" / "compleib" / "HE6.npz")).plant):
+        infimum = riccati.infimum(q)
+        gamma = infimum * 1.001
+        k = Controller(*riccati.controller_family(q, gamma).controller())
+        v = verify(q, k)
+        assert v.stable and infimum * (1 - 1e-6) <= v.hinf <= gamma * (1 + 1e-9), q.name
+        assert riccati.controller_family(q, gamma / 1.002) is None     # below the infimum
+
+
+def test_a_bounded_real_certificate_holds_only_above_the_norm(shared):
+    """The certificate's Lyapunov matrix satisfies the LMI (checked here again, not by
+    the function that built it) 0.1 % above the loop's norm, and none exists below it."""
+    p = lmi._condition(load_plant(shared / "data" / "compleib" / "AC8.npz")).plant
+    k = Controller(*riccati.controller_family(p, riccati.infimum(p) * 1.001).controller())
+    a, b, c, d = lmi._closed_loop_matrices(p, k)
+    norm = verify(p, k).hinf
+    lyap = riccati.bounded_real_certificate(a, b, c, d, 1.001 * norm, norm)
+    assert lyap is not None and np.linalg.eigvalsh(lyap).min() > 0
+    assert lmi._violation(p, k, lyap, 1.001 * norm) < 0
+    assert riccati.bounded_real_certificate(a, b, c, d, 0.999 * norm, norm) is None
+
+
+def test_riccati_designs_where_they_certify_and_the_sdp_elsewhere(shared):
+    """A 30-state random plant is designed by the Riccati equations (0.3 s; the SDP
+    took 20 s), 2e-4 above the infimum. HE6's central controller (poles from -6477 to
+    -0.0014 1/s in the loop) has no certificate that can be checked in double
+    precision: the SDP designs it, at its reference optimum."""
+    fast = hinf_output_feedback(random_plant(30, 0))
+    assert fast.method == "output feedback, elimination LMIs by their Riccati equations"
+    assert fast.stable and fast.gamma_achieved <= fast.gamma_optimal * 1.0003
+    he6 = load_plant(shared / "data" / "compleib" / "HE6.npz")
+    cond = lmi._condition(he6)
+    assert riccati.infimum(cond.plant) is not None and lmi._hinf_riccati(he6, lmi.RELAX, True, None) is None
+    d = hinf_output_feedback(he6)
+    assert "elimination form" in d.method and d.gamma_achieved == pytest.approx(2.3875, rel=2e-3)
+
+
 def test_h2_output_feedback_matches_the_riccati_h2_controller():
     pytest.importorskip("slycot")
     for seed in range(3):
@@ -143,7 +201,9 @@ def test_a_lyapunov_matrix_that_does_not_certify_is_caught():
     not (by 6e-8 of its norm), and the achieved norm is reported instead (measured,
     47 s, not run here)."""
     p = random_plant(6, 2)
-    k = hinf_output_feedback(p).controller
+    # the SDP's controller: the Riccati path's central controller (gains of 800) leaves
+    # the analysis SDP itself outside its LMI by 3e-8
+    k = lmi._hinf_exact(p, lmi.RELAX, fast=False).controller
     problem, lyap, g = lmi._analysis(p, k, None)
     lmi._solve(problem, "analysis", p, careful=True)
     assert lmi._violation(p, k, lyap.value, 1.001 * float(g.value)) <= 0
@@ -241,10 +301,10 @@ def test_time_limit_names_the_step_or_keeps_the_best_controller(shared, monkeypa
         synthesize(uwv, time_limit=0.0)
     real, solved = lmi._hinf_exact, []
 
-    def stopped_after_the_first_success(plant, relax, careful=False, deadline=None, channels=True):
+    def stopped_after_the_first_success(plant, relax, careful=False, deadline=None, channels=True, fast=True):
         if solved:
             raise SynthesisTimeout(f"{plant.name}: stopped at the time limit")
-        d = real(plant, relax, careful, deadline, channels)
+        d = real(plant, relax, careful, deadline, channels, fast)
         solved.append(plant.name)
         return d
 
@@ -381,15 +441,21 @@ def foton_zpk(design: str, freq_hz):
     return roots[0], roots[1], float(m.group(3)) * factors(roots[0]) / factors(roots[1])
 
 
-@pytest.mark.parametrize("name, stable_controller", [("AC8", False), ("HE2", True)])
+@pytest.mark.parametrize("name, stable_controller", [("AC8", False), ("HE2", True), ("quad2005_control", True)])
 def test_python_foton_reads_the_export_of_a_stable_controller(shared, tmp_path, capfd, name, stable_controller):
     """LIGO's Foton library (python-foton) reads the export of a stable controller
-    (AC8's, and HE2's designed stable) without a message, every filter valid; its
-    sections are ours, and what its design strings give is the continuous element
-    within 1 % and 1 deg up to fs / 10. The continuous element, as a comment, is in
-    Foton's zpk conventions (both roots of each pair, stable roots positive)."""
+    (AC8's; HE2's and the quad's designed stable: the quad's unconstrained controller
+    has 6 unstable poles, which Foton does not load) without a message, every filter
+    valid; its sections are ours, and what its design strings give is the continuous
+    element within 1 % and 1 deg up to fs / 10. The continuous element, as a comment,
+    is in Foton's zpk conventions (both roots of each pair, stable roots positive)."""
     foton = pytest.importorskip("foton")
-    d = synthesize(load_plant(shared / "data" / "compleib" / f"{name}.npz"), stable_controller=stable_controller)
+    if name.startswith("quad"):
+        model = iw.load_model(name)
+        plant = read_spec(builtin_spec(name)).plant(iw.build(model), name=name)
+    else:
+        plant = load_plant(shared / "data" / "compleib" / f"{name}.npz")
+    d = synthesize(plant, stable_controller=stable_controller)
     assert d.controller.unstable_poles == 0
     filters = discretize(d.controller)
     path = write_foton(filters, tmp_path / f"{name}.txt", prefix=name)
@@ -403,7 +469,7 @@ def test_python_foton_reads_the_export_of_a_stable_controller(shared, tmp_path, 
     cont = d.controller.response(band)
     for f in filters:
         module = f"{name}_{f.output}_{f.input}".upper()
-        i, j = int(f.output[1:]), int(f.input[1:])
+        i, j = d.controller.outputs.index(f.output), d.controller.inputs.index(f.input)
         filter0 = file[module][0]
         # Foton's layout: b0 = a0 = 1 in each section, the gain on the first
         ours = np.hstack([f.sos[:, :3] / f.sos[:, [0]], f.sos[:, 3:] / f.sos[:, [3]]])

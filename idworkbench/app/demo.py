@@ -89,14 +89,15 @@ def run(out: Path, progress=None) -> Path:
                                                          if 2 <= x <= 50))
     identification_section(report, identified)
 
-    step(4, "an H-infinity controller for the quad's top mass (L and P), verified and exported")
+    step(4, "an H-infinity controller for the quad's top mass (L and P), stable by itself (a real-time "
+            "system runs it open loop when a loop is off), verified and exported")
     from synthesis.export import discretize, write_foton
     from synthesis.verify import closed_loop
     from ..controls.design import design_controller
     from ..controls.spec import builtin_spec, read_spec
     from ..system.freqresp import frequency_response
     control_model = load_model("quad2005_control")
-    result = design_controller(control_model, read_spec(builtin_spec(control_model.name)))
+    result = design_controller(control_model, read_spec(builtin_spec(control_model.name)), stable_controller=True)
     plant, design = result.plant, result.design
     print("  " + str(design).replace("\n", "\n  "))
     filters = discretize(design.controller)
