@@ -36,13 +36,26 @@ def structure_like(n_states: int, n_in: int, n_out: int, seed: int = 0):
         rng.normal(size=(n_out, n_in))
 
 
+def drives_to_motions(sys):
+    """The closed loop from its drives (ground, stage forces, coil drives) to its
+    motions and readouts (stages, force on the ground, every OSEM signal): 48 x 63,
+    near the shape of a production quad model (issue 14's: 47 inputs, 55 outputs),
+    without the noise inputs and loop drives that "every signal" adds."""
+    drives = [i for i, n in enumerate(sys.input_labels)
+              if n.startswith("structure_") or n.endswith("_force") or ("coil" in n and not n.endswith("_noise"))]
+    motions = [i for i, n in enumerate(sys.output_labels)
+               if n.startswith(("top_", "uim_", "pum_", "tst_", "structure_")) or "osem" in n]
+    return sys[motions, drives]
+
+
 def models():
     quad = iw.build(iw.load_model("quad2005_damped"))
     double = iw.build(iw.load_model("double_stage"))
-    local = iw.build(iw.load_model("quad2005_local"))
+    local = iw.build(iw.load_model("quad2005_local")).closed_loop()
     for name, sys in (("quad2005_damped, open loop", quad.open_loop),
                       ("quad2005_damped, closed loop", quad.closed_loop()),
-                      ("quad2005_local, closed loop", local.closed_loop()),
+                      ("quad2005_local, closed loop", local),
+                      ("quad2005_local, drives to motions", drives_to_motions(local)),
                       ("double_stage, closed loop", double.closed_loop())):
         yield name, (np.asarray(sys.A), np.asarray(sys.B), np.asarray(sys.C), np.asarray(sys.D))
     yield "random 100 states (easy)", structure_like(100, 47, 55)
@@ -65,6 +78,7 @@ def main(repeat: int = 3) -> None:
           f"  {'control (s)':>11} {'channel':>8} {'element':>8}  {'control / ours':>14}")
     for name, (a, b, c, d) in models():
         def best(fn):
+            """The least of ``repeat`` timings (each run allocates its own answer)."""
             times, out = [], None
             for _ in range(repeat):
                 start = time.perf_counter()

@@ -136,3 +136,27 @@ def test_decades_that_miss_the_tolerance_go_to_the_schur_form_then_to_lu():
 def test_static_gain_and_shapes():
     h = frequency_response(np.zeros((0, 0)), np.zeros((0, 2)), np.zeros((3, 0)), np.ones((3, 2)), [1.0, 2.0])
     assert h.shape == (2, 3, 2) and np.all(h == 1)
+
+
+def test_frequencies_in_any_order_and_the_peaks_are_in_the_channel_scale():
+    """The channel scale the check judges against is taken at every fourth frequency
+    and beside each pole, found also when the frequencies are not sorted: the response
+    to shuffled frequencies is the sorted one shuffled, and a lightly damped peak
+    between the sampled frequencies is in the sample."""
+    from idworkbench.system import freqresp as fr
+    a, b, c, d = lightly_damped(10, 3, 4, 7)
+    f = np.logspace(-1, 2.5, 401)
+    order = np.random.default_rng(1).permutation(len(f))
+    sorted_h = frequency_response(a, b, c, d, f)
+    shuffled_h, report = frequency_response(a, b, c, d, f[order], report=True)
+    assert np.allclose(shuffled_h, sorted_h[order], rtol=0, atol=1e-13 * np.abs(sorted_h).max())
+    assert report.checked_error < 2e-10
+    s = 2j * np.pi * f[order]
+    poles = np.linalg.eigvals(a)
+    sample = fr._sample(s, poles)
+    for p in poles[(np.abs(poles) > np.abs(s).min()) & (np.abs(poles) < np.abs(s).max())]:
+        below = np.abs(s[sample])[np.abs(s[sample]) <= np.abs(p)].max()
+        above = np.abs(s[sample])[np.abs(s[sample]) >= np.abs(p)].min()
+        neighbours = np.sort(np.abs(s))
+        k = np.searchsorted(neighbours, np.abs(p))
+        assert below == neighbours[k - 1] and above == neighbours[k]

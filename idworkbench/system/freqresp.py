@@ -23,14 +23,17 @@ So the modal form used here is built in three steps:
    solution of T_k P - P T_l = -K_kl, by V -> V (I + P). Blocks whose P is not small
    (above COUPLED: repeated modes of separate loops, whose eigenvectors are any basis
    of their common space) stay coupled, as one cluster.
-3. H(s) = D + sum r_k w_k(s), one complex matrix product for a chunk of frequencies:
-   the weights are 1 / (s - p_k) for a pole and the resolvent's entries for a cluster
-   of up to SMALL_CLUSTER modes; a larger cluster adds C_c (s I - T_c)^-1 B_c, by LU
-   solves of its block.
+3. H(s) = D + sum r_k w_k(s) for a chunk of frequencies, with every residue r_k real:
+   a real pole's own, a pair's real and imaginary parts (weights 1 / (s - p) +
+   1 / (s - conj p) and i (1 / (s - p) - 1 / (s - conj p))), and for a cluster of up
+   to SMALL_CLUSTER modes C_i B_j with its real block's resolvent entries as weights;
+   so the product is two real products, half the work of a complex one. A larger
+   cluster adds C_c (s I - T_c)^-1 B_c, by LU solves of its block.
 
 Against refined LU solves at all 2000 frequencies (0.01-1000 Hz), per channel:
-quad2005_local with every signal (102 states, 99 x 78) 3e-11, where the same form
-without the Newton step is 2e-6; the double stage (clusters of 72 and 36 modes)
+quad2005_local with every signal (102 states, 99 x 78) 4e-13 (3e-11 when its cluster
+entered by the triangle of its complex Schur form), where the same form without the
+Newton step is 2e-6; the double stage (clusters of 72 and 36 modes)
 1.1e-10; the damped quad 5e-15; bsc_reference (302 states, V of condition 5e7)
 8e-11 at the probes. What no decomposition of this kind survives is a cluster whose
 part is far larger than the response it sums to (seen on bsc_reference with
@@ -72,6 +75,7 @@ EXTENDED_WORK = 4e5   # n^2 r up to which a direct solve refines in extended pre
 DECOUPLING = 1e3  # largest Sylvester solution accepted when two blocks are decoupled
 COUPLED = 1e-5    # decoupling in the Newton step above this: the two blocks stay one cluster
 PAIR_CONDITION = 1e3  # a 2 x 2 block with a worse eigenvector basis is a cluster
+SCALE_SAMPLE = 4   # a channel's largest value is sought at every 4th frequency (and at the poles)
 SMALL_CLUSTER = 8  # clusters up to this size enter the matrix product by their resolvent's entries
 
 
@@ -80,7 +84,7 @@ class ResponseReport:
     """How a response was computed: the paths used, joined by '+' ('modal', 'schur',
     'direct', 'modal+schur', ...) or 'static'; the worst per-channel error the probes
     found in what was kept (relative to each channel's largest value); the condition
-    number of the block-diagonalizing basis V; the size of the largest cluster (modes
+    number (1-norm) of the block-diagonalizing basis V; the size of the largest cluster (modes
     kept together as one block); the number of decades checked, of those solved
     directly, and of those solved on the Schur form."""
 
@@ -132,7 +136,7 @@ def frequency_response(a, b, c, d, freqs_hz, *, tolerance: float = 2e-10,
         h = form.response(s)
         if method == "schur":
             return (h, ResponseReport("schur", np.nan, 1.0)) if report else h
-        error = _check(a, b, c, d, s, np.arange(len(s)), form.poles, h, _channel_scale(h),
+        error = _check(a, b, c, d, s, np.arange(len(s)), form.poles, h, _channel_scale(h, _sample(s, form.poles)),
                        len(_decades(freqs_hz)) * PROBES, extended=True)
         if error > tolerance:
             h = _direct(a, b, c, d, s)
@@ -143,7 +147,7 @@ def frequency_response(a, b, c, d, freqs_hz, *, tolerance: float = 2e-10,
     if method == "modal":
         return (h, ResponseReport("modal", np.nan, form.condition, form.largest_cluster)) if report else h
     bands, missed, worst = _decades(freqs_hz), [], 0.0
-    channel_scale = _channel_scale(h)
+    channel_scale = _channel_scale(h, _sample(s, form.poles))
     for index in bands:
         error = _check(a, b, c, d, s, index, form.poles, h, channel_scale, PROBES, extended=False)
         if error > tolerance:
@@ -155,7 +159,7 @@ def frequency_response(a, b, c, d, freqs_hz, *, tolerance: float = 2e-10,
         schur = _SchurForm(a, b, c, d)
         for index in missed:
             h[index] = schur.response(s[index])
-        channel_scale = _channel_scale(h)
+        channel_scale = _channel_scale(h, _sample(s, form.poles))
         for index in missed:
             error = _check(a, b, c, d, s, index, schur.poles, h, channel_scale, PROBES, extended=False)
             if error > tolerance:
@@ -171,14 +175,27 @@ def frequency_response(a, b, c, d, freqs_hz, *, tolerance: float = 2e-10,
     return (h, info) if report else h
 
 
-def _channel_scale(h: np.ndarray) -> np.ndarray:
-    """Each channel's largest magnitude over frequency, in chunks of frequencies (no
-    temporary as large as h)."""
+def _channel_scale(h: np.ndarray, sample: np.ndarray) -> np.ndarray:
+    """Each channel's largest magnitude over the frequencies ``sample`` (indices), in
+    chunks of frequencies (no temporary as large as h)."""
     squared = np.zeros(h.shape[1:])
-    for start in range(0, len(h), 16):          # 16 frequencies: the temporaries stay in cache
-        part = h[start:start + 16]
+    for start in range(0, len(sample), 16):      # 16 frequencies: the temporaries stay in cache
+        part = h[sample[start:start + 16]]
         np.maximum(squared, np.max(part.real ** 2 + part.imag ** 2, axis=0), out=squared)
     return np.sqrt(squared)
+
+
+def _sample(s: np.ndarray, poles: np.ndarray, every: int = SCALE_SAMPLE) -> np.ndarray:
+    """The frequencies a channel's largest value is taken over: every ``every``-th, and
+    the two beside each pole's frequency, where a lightly damped peak is. A largest
+    value found so is at most the true one, so the per-channel errors judged against
+    it are at least the true ones: the check can only be stricter. (A full pass over
+    H costs what a quarter of the modal product does: 0.05 s of 0.33 s on
+    quad2005_local with every signal.)"""
+    order = np.argsort(np.abs(s))          # the frequencies need not be sorted
+    above = np.searchsorted(np.abs(s)[order], np.abs(poles))
+    beside = np.concatenate([above - 1, above])
+    return np.union1d(np.arange(0, len(s), every), order[beside[(beside >= 0) & (beside < len(s))]])
 
 
 def _balanced(a, b, c):
@@ -376,7 +393,7 @@ class _ModalForm:
         t, v, w, blocks = _block_diagonal(a)
         n = len(a)
         vlong = v.astype(np.longdouble)
-        self.condition = float(np.linalg.cond(v))
+        self.condition = float(np.linalg.norm(v, 1) * np.linalg.norm(w, 1))     # 1-norm: W = V^-1 is at hand
         left = (c.astype(np.longdouble) @ vlong).astype(float)
         right = w @ b
         right += w @ (b - vlong @ right).astype(float)                   # V^-1 B, refined
@@ -413,54 +430,52 @@ class _ModalForm:
                     pairs.append((lam[q], np.outer(left[:, index] @ x[:, q], np.linalg.inv(x)[q] @ right[index])))
                     continue
             if len(index) <= SMALL_CLUSTER:
-                tri, z = scipy.linalg.schur(block, output="complex", check_finite=False)
-                cz, zr = left[:, index] @ z, z.conj().T @ right[index]
-                upper = np.triu_indices(len(index))
-                small.append((tri, [np.outer(cz[:, i], zr[j]) for i, j in zip(*upper)]))
+                # every entry of the block's own resolvent: on quad2005_local that is
+                # 2e-13 per channel, where the triangle of its Schur form's (fewer
+                # residues) gave 3e-11
+                small.append((block, [np.outer(left[:, i], right[j]) for i in index for j in index]))
             else:
                 self.clusters.append(_Cluster(block, left[:, index], right[index]))
         self.real_poles = np.array([pole for pole, _ in real])
         self.pair_poles = np.array([pole for pole, _ in pairs], dtype=complex)
-        self.small = [tri for tri, _ in small]
-        # a pair's residues are r and conj(r); a small cluster's are its resolvent's
-        # entries; D enters as a residue of weight 1
-        residues = ([r for _, r in real] + [r for _, r in pairs] + [r.conj() for _, r in pairs]
+        self.small = [block for block, _ in small]
+        # Every residue is real, so H is a complex matrix of weights times a real one:
+        # two real products, half the work of a complex one. A pair's r / (s - p) +
+        # conj(r) / (s - conj(p)) is Re r (w + conj-pole w) + Im r i (w - conj-pole w);
+        # a small cluster's residues are its real block's resolvent's entries.
+        residues = ([r for _, r in real] + [r.real for _, r in pairs] + [r.imag for _, r in pairs]
                     + [r for _, rows in small for r in rows] + [d])
-        self.residues = np.array(residues, dtype=complex).reshape(len(residues), -1)
+        self.residues = np.array(residues, dtype=float).reshape(len(residues), -1)
         self.poles = np.concatenate([self.real_poles, self.pair_poles, self.pair_poles.conj()]
-                                    + [np.diag(tri) for tri in self.small]
+                                    + [np.linalg.eigvals(block) for block in self.small]
                                     + [cluster.poles for cluster in self.clusters])
-        self.largest_cluster = max([len(tri) for tri in self.small] + [len(cl.poles) for cl in self.clusters],
+        self.largest_cluster = max([len(block) for block in self.small] + [len(cl.poles) for cl in self.clusters],
                                    default=0)
 
     def response(self, s: np.ndarray) -> np.ndarray:
         """H at ``s`` (rad/s, complex)."""
         p, m = self.shape
         out = np.empty((len(s), p, m), dtype=complex)
-        simple = np.concatenate([self.real_poles, self.pair_poles, self.pair_poles.conj()])
         for start in range(0, len(s), CHUNK):
             part = s[start:start + CHUNK]
-            weights = np.hstack([1 / (part[:, None] - simple)] + [_resolvent(tri, part) for tri in self.small]
+            pole, conj = 1 / (part[:, None] - self.pair_poles), 1 / (part[:, None] - self.pair_poles.conj())
+            weights = np.hstack([1 / (part[:, None] - self.real_poles), pole + conj, 1j * (pole - conj)]
+                                + [_resolvent(block, part) for block in self.small]
                                 + [np.ones((len(part), 1))])
             chunk = out[start:start + CHUNK]
-            np.matmul(weights, self.residues, out=chunk.reshape(len(part), -1))
+            flat = chunk.reshape(len(part), -1)
+            np.matmul(np.ascontiguousarray(weights.real), self.residues, out=flat.real)
+            np.matmul(np.ascontiguousarray(weights.imag), self.residues, out=flat.imag)
             for cluster in self.clusters:
                 chunk += cluster.response(part)
         return out
 
 
-def _resolvent(tri: np.ndarray, s: np.ndarray) -> np.ndarray:
-    """The upper triangle (row by row, as np.triu_indices orders it) of (s I - T)^-1
-    for a small upper triangular T at every s: columns of the weights of a small
-    cluster's residues."""
-    n = len(tri)
-    inverse = np.zeros((len(s), n, n), dtype=complex)
-    for j in range(n):
-        inverse[:, j, j] = 1 / (s - tri[j, j])
-        for i in range(j - 1, -1, -1):      # (s - T_ii) X_ij = sum_{i<q<=j} T_iq X_qj
-            inverse[:, i, j] = (inverse[:, i + 1:j + 1, j] @ tri[i, i + 1:j + 1]) / (s - tri[i, i])
-    rows, cols = np.triu_indices(n)
-    return inverse[:, rows, cols]
+def _resolvent(block: np.ndarray, s: np.ndarray) -> np.ndarray:
+    """The entries of (s I - B)^-1, row by row, for a small real block B at every s:
+    columns of the weights of a small cluster's residues."""
+    n = len(block)
+    return np.linalg.inv(s[:, None, None] * np.eye(n) - block).reshape(len(s), n * n)
 
 
 class _Cluster:
