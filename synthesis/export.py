@@ -300,7 +300,9 @@ def export_controller(k: Controller, format: str, path: str | Path, *, sample_ra
         raise SynthesisError(f"unknown export format {format!r}; formats: {', '.join(FORMATS)}")
     warning = ({"warning": f"the controller itself has {k.unstable_poles} unstable pole(s): it diverges whenever "
                            "a loop is opened or saturates" + (", and Foton does not load its unstable filters"
-                                                              if format == "foton" else "")}
+                                                              if format == "foton" else "")
+                           + " (design it with a stable controller required: stable_controller=True, "
+                              "--stable-controller on the command line)"}
                if k.unstable_poles else {})
     if format == "foton":
         filters = discretize(k, sample_rate)

@@ -10,7 +10,7 @@ Methods (the SDPs minimize the objective directly, no bisection):
   solved by their Riccati equations (:mod:`synthesis.riccati`: the infimum by
   bisection, the central controller, a bounded-real certificate checked here; 0.3 s
   at 30 states where the SDP takes 20 s); else, and where that certificate cannot be
-  checked, as an SDP: only the two Lyapunov blocks R and S are variables,
+  checked (COMPleib HE6), as an SDP: only the two Lyapunov blocks R and S are variables,
   the cheapest form (one SDP takes 43 s at 40 states with Clarabel; larger plants are
   reduced or split by :mod:`synthesis.design`). The controller is recovered afterwards
   from a closed-loop Lyapunov matrix built with well-conditioned factors of I - S R, by

@@ -23,14 +23,13 @@ random 10-state plant, where the SDP's R^-1 stays above 6e-4), and the formula f
 on 6 of 11 plants for lack of margin.
 
 Measured on the 18 COMPleib plants that are regular, with the bound 0.2 % above the
-infimum: 9 are designed and certified here (the central controller at 1.0002 times
-the infimum, 0.02-0.2 s; AC14, 40 states, 1.3 s), as is every random plant of
-bench_synthesis (10 to 50 states, 0.1-0.5 s). The other 9 go to the SDP: for 5 the
-certificate cannot be checked in double precision (AC4, HE5, HE6, HE7, JE3: HE6's
-loop has poles from -6477 to -0.0014 1/s and its Lyapunov matrix a norm of 4e9; on
-AC4 the LMI's largest eigenvalue stays at +5e-9, the rounding of entries of 1e9),
-and for 4 (CDP, EB5, EB6, REA4) the bisection finds no gamma with stabilizing
-solutions (modes within 1e-13 of the imaginary axis, relative).
+infimum: 13 are designed and certified here (the central controller at 1.0002 times
+the infimum, 0.03-0.15 s; AC14, 40 states, 0.9 s), as are the random plants of
+bench_synthesis (10 to 50 states, 0.1-0.6 s) and 19 of the 20 of the tests' 4 to 40
+states. The other 5 go to the SDP: for HE6 the certificate cannot be checked in
+double precision (its loop has poles from -6477 to -0.0014 1/s and its Lyapunov
+matrix a norm of 4e9), and for 4 (CDP, EB5, EB6, REA4) the bisection finds no gamma
+with stabilizing solutions (modes within 1e-13 of the imaginary axis, relative).
 """
 
 from __future__ import annotations
@@ -308,6 +307,9 @@ def _sym(m: np.ndarray) -> np.ndarray:
     return 0.5 * (m + m.T)
 
 
+MARGINS = 10.0 ** -np.arange(2.0, 12.5)   # margins delta tried, relative to |W|, largest first
+
+
 def bounded_real_certificate(a, b, c, d, gamma: float, achieved: float) -> np.ndarray | None:
     """A Lyapunov matrix P > 0 with the bounded-real LMI
     [[A'P + PA, PB, C'], [B'P, -gamma I, D'], [C, D, -gamma I]] < 0, for a stable loop
@@ -315,41 +317,55 @@ def bounded_real_certificate(a, b, c, d, gamma: float, achieved: float) -> np.nd
     found (the norm is then not below gamma, or too close to it).
 
     The LMI's Schur complement on its two -gamma I blocks is the Riccati inequality
-    F_gamma(P) = A_r'P + P A_r + P Q P + W < 0. P0 solves the equation F = 0 at the
-    geometric mean of ``achieved`` and gamma, by Newton's method on Lyapunov equations
-    (Kleinman; each step a Bartels-Stewart solve on the loop's own Schur form, accurate
-    where the Hamiltonian's eigenvalues span too many decades to be ordered: the
-    central controller's loop on COMPleib HE6 has poles from -6477 to -0.0014 1/s). At
-    gamma, F(P0) < 0 where B or C reach; P = P0 + eps L with (A_r + Q P0)' L + L (A_r + Q P0) = -I
-    adds the margin eps - eps^2 L Q L along the loop's own modes everywhere else (a
-    margin eps I on W instead asks a slow mode for more than the norm's room). The
-    largest eps for which the LMI holds, checked here, is kept."""
+    F(P) = A_r'P + P A_r + P Q P + W < 0, taken at the geometric mean of ``achieved``
+    and gamma (at gamma itself F is then lower still where B or C reach). Two
+    candidates, each checked in the LMI at gamma:
+
+    - the solution of F(P) + delta I = 0 (the inequality with the margin delta
+      everywhere), for the largest delta of MARGINS that works, by Newton's method on
+      Lyapunov equations (Kleinman; each step a Bartels-Stewart solve on the loop's
+      own Schur form, accurate where the Hamiltonian's eigenvalues span too many
+      decades to be ordered: the central controller's loop on COMPleib HE6 has poles
+      from -6477 to -0.0014 1/s);
+    - where a slow mode makes any such delta cost more than the norm's room (HE6):
+      P = P0 + eps L from F(P0) = 0 and (A_r + Q P0)' L + L (A_r + Q P0) = -I, whose
+      F is -eps I + eps^2 L Q L, a margin along the loop's own modes.
+
+    Measured on random 26-40 state plants (the default tests' to_40_states set): the
+    first gives a certificate where the second leaves the LMI at +1e-8 (P0 is near
+    singular in 22 of 52 directions, and L Q L bounds eps)."""
     nw, nz = b.shape[1], c.shape[0]
     between = float(np.sqrt(achieved * gamma))
-
-    def riccati_terms(g):
-        m = g * np.eye(nw) - d.T @ d / g
-        np.linalg.cholesky(m)
-        mi = np.linalg.inv(m)
-        return (a + b @ mi @ d.T @ c / g, _sym(b @ mi @ b.T),
-                _sym(c.T @ c / g + c.T @ d @ mi @ d.T @ c / g ** 2))
+    m = between * np.eye(nw) - d.T @ d / between
     try:
-        a_r, q, w = riccati_terms(between)
+        np.linalg.cholesky(m)
     except np.linalg.LinAlgError:
         return None
+    mi = np.linalg.inv(m)
+    a_r = a + b @ mi @ d.T @ c / between
+    q = _sym(b @ mi @ b.T)
+    w = _sym(c.T @ c / between + c.T @ d @ mi @ d.T @ c / between ** 2)
+
+    def certifies(pl):
+        lmi = np.block([[a.T @ pl + pl @ a, pl @ b, c.T], [b.T @ pl, -gamma * np.eye(nw), d.T],
+                        [c, d, -gamma * np.eye(nz)]])
+        return np.linalg.eigvalsh(pl).min() > 0 and np.linalg.eigvalsh(_sym(lmi)).max() < 0
+
+    eye, size = np.eye(len(a)), max(np.linalg.norm(w, 2), 1e-300)
+    for rel in MARGINS:
+        pl = _newton_riccati(a_r, q, w + rel * size * eye)
+        if pl is not None and certifies(pl):
+            return pl
     p0 = _newton_riccati(a_r, q, w)
     if p0 is None:
         return None
-    lift = _sym(sla.solve_continuous_lyapunov((a_r + q @ p0).T, -np.eye(len(a))))
+    lift = _sym(sla.solve_continuous_lyapunov((a_r + q @ p0).T, -eye))
     if not np.all(np.isfinite(lift)) or np.linalg.eigvalsh(lift).min() <= 0:
         return None
     eps = 0.5 / max(np.linalg.norm(lift @ q @ lift, 2), 1e-300)
     for _ in range(12):
-        pl = p0 + eps * lift
-        lmi = np.block([[a.T @ pl + pl @ a, pl @ b, c.T], [b.T @ pl, -gamma * np.eye(nw), d.T],
-                        [c, d, -gamma * np.eye(nz)]])
-        if np.linalg.eigvalsh(pl).min() > 0 and np.linalg.eigvalsh(_sym(lmi)).max() < 0:
-            return pl
+        if certifies(p0 + eps * lift):
+            return p0 + eps * lift
         eps /= 10
     return None
 

@@ -628,7 +628,8 @@ def test_cli_synthesize_json_and_export(tmp_path, capsys, shared):
     result = strict_json(printed.out)
     assert code == 0
     # each solve's progress on stderr, with its time
-    assert re.search(r"idwb: AC4\[0\]: H-infinity output feedback \(elimination\): optimal\S* in [0-9.]+ s", printed.err)
+    assert re.search(r"idwb: AC4\[0\]: H-infinity output feedback \(Riccati equations of the elimination LMIs\) "
+                     r"in [0-9.]+ s", printed.err)
     for key in ("gamma_bound", "gamma_achieved", "stable", "solve_time_s", "controller_unstable_poles"):
         assert key in result
     assert result["stable"] and result["gamma_achieved"] == pytest.approx(0.5573, rel=0.005)
