@@ -749,7 +749,7 @@ def hinf_stable_output_feedback(plant: GeneralizedPlant, unconstrained: Design, 
     Where the plant is regular, first among the controllers of norm below each bound
     (:func:`_stable_riccati`: a static Youla parameter of the central controller that
     makes the controller stable; the quad's 16-state part gets one at the first bound,
-    +0.2 % in gamma). Else, or where that finds none:
+    +0.10 % in gamma). Else, or where that finds none:
     with the closed loop's Lyapunov matrix P fixed, the bounded-real LMI is affine in
     the controller, and so is A_k Q + Q A_k' < 0 (Q > 0 the inverse of P's controller
     block), which certifies that the controller's own A_k is stable: one LMI in the
@@ -822,10 +822,11 @@ def _stable_riccati(plant: GeneralizedPlant, unconstrained: Design) -> Design | 
     Riccati family at the bound over (1 + RELAX / 2), and a static Youla parameter that
     makes its controller stable (:func:`synthesis.riccati.stabilizing_youla`). Its
     bound is certified as for the unconstrained design where a Lyapunov matrix can be
-    checked; where none can (the quad's part: its loop's slowest mode decays at 1.4e-5
-    1/s, and neither the Riccati certificate nor the analysis SDP, which violates its
-    LMI by 3e-10, holds 0.1 % above the norm), the bound given is the achieved norm,
-    computed by the Hamiltonian method, and the notes say so, as for a robust design.
+    checked (the quad's part: +0.10 % in gamma, certified 0.1 % above its norm);
+    where none can (with the lift alone the quad's was not: its loop's slowest mode
+    decays at 1.4e-5 1/s, and the analysis SDP violates its LMI by 3e-10), the bound
+    given is the achieved norm, computed by the Hamiltonian method, and the notes say
+    so, as for a robust design.
     None where the plant is not regular or no bound gives one."""
     cond = _condition(plant)
     if not riccati.regular(cond.plant):
