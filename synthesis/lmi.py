@@ -819,15 +819,11 @@ def _stable_cost(check: Verification, unconstrained: Design) -> str:
 def _stable_riccati(plant: GeneralizedPlant, unconstrained: Design) -> Design | None:
     """A stable controller among the controllers of norm below each bound of
     STABLE_BOUNDS (times the unconstrained design's achieved norm, relaxed): the
-    Riccati family at the bound over (1 + RELAX / 2), and a static Youla parameter that
-    makes its controller stable (:func:`synthesis.riccati.stabilizing_youla`). Its
-    bound is certified as for the unconstrained design where a Lyapunov matrix can be
-    checked (the quad's part: +0.10 % in gamma, certified 0.1 % above its norm);
-    where none can (with the lift alone the quad's was not: its loop's slowest mode
-    decays at 1.4e-5 1/s, and the analysis SDP violates its LMI by 3e-10), the bound
-    given is the achieved norm, computed by the Hamiltonian method, and the notes say
-    so, as for a robust design.
-    None where the plant is not regular or no bound gives one."""
+    Riccati family at the bound over (1 + RELAX / 2), a static Youla parameter that
+    makes its controller stable (:func:`synthesis.riccati.stabilizing_youla`), and
+    the certificate at the bound, checked, as for the unconstrained design (the
+    quad's part: +0.10 % in gamma, certified 0.1 % above its norm). None where the
+    plant is not regular or no bound gives one."""
     cond = _condition(plant)
     if not riccati.regular(cond.plant):
         return None
@@ -839,26 +835,20 @@ def _stable_riccati(plant: GeneralizedPlant, unconstrained: Design) -> Design | 
             continue
         k = Controller(*family.controller(youla))
         achieved = verify(cond.plant, k)
-        if not (achieved.stable and achieved.hinf < g_bound):
+        if not (achieved.stable and achieved.hinf < g_bound) or riccati.bounded_real_certificate(
+                *_closed_loop_matrices(cond.plant, k), g_bound, achieved.hinf) is None:
             continue
-        certified = riccati.bounded_real_certificate(*_closed_loop_matrices(cond.plant, k), g_bound,
-                                                     achieved.hinf) is not None
         k = cond.controller(k, plant)
         check = verify(plant, k)
         if check.stable and k.unstable_poles == 0 and check.hinf <= g_bound * (1 + VERIFY_SLACK):
             slowest = -np.linalg.eigvals(k.A).real.max()
-            notes = [_stable_cost(check, unconstrained),
-                     f"a static Youla parameter (largest singular value {np.linalg.norm(youla, 2):.4g}, "
-                     f"below the family's {family.gamma:.6g}) makes the controller stable (its slowest pole "
-                     f"decays at {slowest:.3g} 1/s)"]
-            if certified:
-                notes.append("certified at the bound by a bounded-real Lyapunov matrix (checked)")
-            else:
-                notes.append("no Lyapunov matrix certifying the bound could be checked in double precision: "
-                             "the bound given is the achieved norm (Hamiltonian method)")
             return Design(k, "hinf", "output feedback, elimination LMIs by their Riccati equations, "
-                          "stable controller", g_bound if certified else check.hinf, unconstrained.gamma_optimal,
-                          [check], 0.0, notes)
+                          "stable controller", g_bound, unconstrained.gamma_optimal, [check], 0.0,
+                          [_stable_cost(check, unconstrained),
+                           f"a static Youla parameter (largest singular value {np.linalg.norm(youla, 2):.4g}, "
+                           f"below the family's {family.gamma:.6g}) makes the controller stable (its slowest "
+                           f"pole decays at {slowest:.3g} 1/s); certified at the bound by a bounded-real "
+                           "Lyapunov matrix (checked)"])
     return None
 
 

@@ -49,7 +49,9 @@ AXIS = 1e-13           # Hamiltonian eigenvalues nearer the imaginary axis than 
 
 @dataclass(frozen=True)
 class _RiccatiData:
-    """A_r, Q_r, W_r of the Riccati inequality A_r R + R A_r' + R W_r R + Q_r < 0."""
+    """A, Q, W of a Riccati equation A'X + XA + XQX + W = 0: the elimination's R
+    inequality A_r R + R A_r' + R W_r R + Q_r < 0 in X = R^-1, or the equations of the
+    controller family and of the certificate."""
 
     a: np.ndarray
     q: np.ndarray
@@ -89,7 +91,7 @@ def _inequality(a, b1, c1, b2, d12, d11, gamma: float) -> _RiccatiData | None:
     w = cf @ v_inv @ cf.T
     cross = e.T @ d11 @ b1.T / gamma
     q = b1 @ b1.T / gamma + cross + cross.T + e.T @ h22 @ e + g @ v_inv @ g.T
-    return _RiccatiData(a_r, 0.5 * (q + q.T), 0.5 * (w + w.T))
+    return _RiccatiData(a_r, _sym(q), _sym(w))
 
 
 def _inequalities(p: GeneralizedPlant, gamma: float) -> tuple[_RiccatiData, _RiccatiData] | None:
@@ -99,12 +101,12 @@ def _inequalities(p: GeneralizedPlant, gamma: float) -> tuple[_RiccatiData, _Ric
     return None if r is None or s is None else (r, s)
 
 
-def _stabilizing(d: _RiccatiData, delta: float = 0.0) -> np.ndarray | None:
-    """The stabilizing solution X of A' X + X A + X Q X + W + delta I = 0 (A + Q X
-    stable), from the stable invariant subspace of its Hamiltonian; None when it has
-    eigenvalues on the imaginary axis or the subspace is not a graph."""
+def _stabilizing(d: _RiccatiData) -> np.ndarray | None:
+    """The stabilizing solution X of A' X + X A + X Q X + W = 0 (A + Q X stable), from
+    the stable invariant subspace of its Hamiltonian; None when it has eigenvalues on
+    the imaginary axis or the subspace is not a graph."""
     n = d.a.shape[0]
-    h = np.block([[d.a, d.q], [-(d.w + delta * np.eye(n)), -d.a.T]])
+    h = np.block([[d.a, d.q], [-d.w, -d.a.T]])
     scale = np.linalg.norm(h, 1)
     try:
         t, u, k = sla.schur(h, sort=lambda re, im: re < 0)
@@ -116,8 +118,7 @@ def _stabilizing(d: _RiccatiData, delta: float = 0.0) -> np.ndarray | None:
     u1, u2 = u[:n, :n], u[n:, :n]
     if np.linalg.cond(u1) > 1e12:
         return None
-    x = np.linalg.solve(u1.T, u2.T).T
-    return 0.5 * (x + x.T)
+    return _sym(np.linalg.solve(u1.T, u2.T).T)
 
 
 def _feasible(p: GeneralizedPlant, gamma: float) -> bool:
@@ -136,8 +137,8 @@ def _feasible(p: GeneralizedPlant, gamma: float) -> bool:
 def infimum(p: GeneralizedPlant) -> float | None:
     """gamma's infimum over the elimination LMIs (the best H-infinity norm any
     controller reaches), by bisection to BISECTION relative; None when no gamma up to
-    1e12 times the plant's scale is feasible (a plant outside the Riccati assumptions:
-    the SDP decides)."""
+    2^80 (from 1, or from twice the norm of D11) has stabilizing solutions (a plant
+    outside the Riccati assumptions: the SDP decides)."""
     if not regular(p):
         return None
     hi = max(np.linalg.norm(p.D11, 2), 1e-12) * 2 if np.any(p.D11) else 1.0
