@@ -13,7 +13,7 @@ so ``gain`` is the DC gain (or, with roots at zero, the gain at 1 Hz of that pow
 
 from __future__ import annotations
 
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 
 import control
 import numpy as np
