@@ -763,7 +763,7 @@ def hinf_stable_output_feedback(plant: GeneralizedPlant, unconstrained: Design, 
     gamma; none found for HE1 and NN3 (singular plants) nor for the quad's 16-state
     part (quad2005_control: the stability LMI's best margin is -0.43 up to 5x)."""
     t0 = time.perf_counter()
-    design = _stable_riccati(plant, unconstrained)
+    design = _stable_riccati(plant, unconstrained, deadline)
     if design is not None:
         return dataclasses.replace(design, solve_time_s=time.perf_counter() - t0)
     cond, _, r_opt, s_opt = _elimination(plant, False, deadline)
@@ -816,7 +816,7 @@ def _stable_cost(check: Verification, unconstrained: Design) -> str:
             f"{100 * (check.hinf / unconstrained.gamma_achieved - 1):+.3g} % in gamma")
 
 
-def _stable_riccati(plant: GeneralizedPlant, unconstrained: Design) -> Design | None:
+def _stable_riccati(plant: GeneralizedPlant, unconstrained: Design, deadline: float | None) -> Design | None:
     """A stable controller among the controllers of norm below each bound of
     STABLE_BOUNDS (times the unconstrained design's achieved norm, relaxed): the
     Riccati family at the bound over (1 + RELAX / 2), a static Youla parameter that
@@ -828,6 +828,9 @@ def _stable_riccati(plant: GeneralizedPlant, unconstrained: Design) -> Design | 
     if not riccati.regular(cond.plant):
         return None
     for factor in STABLE_BOUNDS:
+        if deadline is not None and time.perf_counter() >= deadline:
+            raise SynthesisTimeout(f"{plant.name}: H-infinity output feedback (stable controller, Youla "
+                                   f"parameter at {factor:g}x): stopped at the time limit")
         g_bound = unconstrained.gamma_achieved * factor * (1 + RELAX)
         family = riccati.controller_family(cond.plant, g_bound / (1 + RELAX / 2))
         youla = None if family is None else riccati.stabilizing_youla(family)

@@ -607,6 +607,17 @@ def test_a_stable_controller_on_request_with_its_cost(shared, name, cost):
     assert d.to_dict()["controller_unstable_poles"] == 0
 
 
+def test_the_stable_controller_search_stops_at_the_time_limit(shared):
+    """AC4's optimal controller is unstable; asked for a stable one with the time limit
+    already reached, the Youla search says where it stopped."""
+    import time
+    ac4 = load_plant(shared / "data" / "compleib" / "AC4.npz")
+    unconstrained = hinf_output_feedback(ac4)
+    assert unconstrained.controller.unstable_poles
+    with pytest.raises(SynthesisTimeout, match=r"stable controller, Youla parameter at 1x\): stopped at the time limit"):
+        lmi.hinf_stable_output_feedback(ac4, unconstrained, deadline=time.perf_counter())
+
+
 def test_a_stable_controller_that_cannot_be_found_says_so(shared, capsys):
     """HE1 (a singular plant): no stable controller from the fixed-Lyapunov LMI up to 5x,
     said with what each bound gave; a stable controller is asked of H-infinity only."""
