@@ -632,15 +632,11 @@ def _hinf_riccati(plant: GeneralizedPlant, relax: float, channels: bool, deadlin
         family = riccati.controller_family(cond.plant, g_opt * (1 + above))
         if family is None:
             return None
-        k = Controller(*family.controller())
-        achieved = verify(cond.plant, k)
-        if not (achieved.stable and achieved.hinf < g_bound):
-            continue
-        if riccati.bounded_real_certificate(*_closed_loop_matrices(cond.plant, k), g_bound, achieved.hinf) is None:
-            continue
-        k = cond.controller(k, plant)
-        check = verify(plant, k)
-        if check.stable and check.hinf <= g_bound * (1 + VERIFY_SLACK):
+        scaled = Controller(*family.controller())
+        k = cond.controller(scaled, plant)
+        check = verify(plant, k)                              # the conditioning keeps the norm
+        if check.stable and check.hinf < g_bound and riccati.bounded_real_certificate(
+                *_closed_loop_matrices(cond.plant, scaled), g_bound, check.hinf) is not None:
             log.info("%s: H-infinity output feedback (Riccati equations of the elimination LMIs) in %.1f s",
                      plant.name, time.perf_counter() - t0)
             notes = [f"the LMIs' infimum by bisection on their Riccati equations; the central "
@@ -836,14 +832,11 @@ def _stable_riccati(plant: GeneralizedPlant, unconstrained: Design, deadline: fl
         youla = None if family is None else riccati.stabilizing_youla(family)
         if youla is None:
             continue
-        k = Controller(*family.controller(youla))
-        achieved = verify(cond.plant, k)
-        if not (achieved.stable and achieved.hinf < g_bound) or riccati.bounded_real_certificate(
-                *_closed_loop_matrices(cond.plant, k), g_bound, achieved.hinf) is None:
-            continue
-        k = cond.controller(k, plant)
-        check = verify(plant, k)
-        if check.stable and k.unstable_poles == 0 and check.hinf <= g_bound * (1 + VERIFY_SLACK):
+        scaled = Controller(*family.controller(youla))
+        k = cond.controller(scaled, plant)
+        check = verify(plant, k)                              # the conditioning keeps the norm
+        if check.stable and k.unstable_poles == 0 and check.hinf < g_bound and riccati.bounded_real_certificate(
+                *_closed_loop_matrices(cond.plant, scaled), g_bound, check.hinf) is not None:
             slowest = -np.linalg.eigvals(k.A).real.max()
             return Design(k, "hinf", "output feedback, elimination LMIs by their Riccati equations, "
                           "stable controller", g_bound, unconstrained.gamma_optimal, [check], 0.0,
@@ -1071,10 +1064,7 @@ def _violation(p: GeneralizedPlant, k: Controller, lyap: np.ndarray, gamma: floa
     relative to the LMI's norm; at most 0 when it certifies. A solver's optimum can sit
     outside its own constraints: on the quad's robust set, A'P + PA has an eigenvalue
     of +1.1e-6 (the closed loop's slowest mode decays at 1.4e-5 1/s)."""
-    nw, nz = p.sizes[1], p.sizes[3]
-    acl, bcl, ccl, dcl = _closed_loop_matrices(p, k)
-    brl = _sym(np.block([[acl.T @ lyap + lyap @ acl, lyap @ bcl, ccl.T],
-                         [bcl.T @ lyap, -gamma * np.eye(nw), dcl.T], [ccl, dcl, -gamma * np.eye(nz)]]))
+    brl = riccati.bounded_real_lmi(*_closed_loop_matrices(p, k), lyap, gamma)
     worst = max(np.linalg.eigvalsh(brl).max(), -np.linalg.eigvalsh(_sym(lyap)).min())
     return float(worst / np.linalg.norm(brl, 2))
 

@@ -25,7 +25,7 @@ on 6 of 11 plants for lack of margin.
 Measured on the 18 COMPleib plants that are regular, with the bound 0.2 % above the
 infimum: 13 are designed and certified here (the central controller at 1.0002 times
 the infimum, 0.03-0.15 s; AC14, 40 states, 0.9 s), as are the random plants of
-bench_synthesis (10 to 50 states, 0.1-0.6 s) and 19 of the 20 of the tests' 4 to 40
+bench_synthesis (10 to 50 states, 0.06-0.7 s) and 19 of the 20 of the tests' 4 to 40
 states. The other 5 go to the SDP: for HE6 the certificate cannot be checked in
 double precision (its loop has poles from -6477 to -0.0014 1/s and its Lyapunov
 matrix a norm of 4e9), and for 4 (CDP, EB5, EB6, REA4) the bisection finds no gamma
@@ -311,6 +311,15 @@ def _sym(m: np.ndarray) -> np.ndarray:
 MARGINS = 10.0 ** -np.arange(2.0, 12.5)   # margins delta tried, relative to |W|, largest first
 
 
+def bounded_real_lmi(a, b, c, d, lyap: np.ndarray, gamma: float) -> np.ndarray:
+    """[[A'P + PA, PB, C'], [B'P, -gamma I, D'], [C, D, -gamma I]] (symmetrized): negative
+    definite, with P > 0, exactly when P certifies that the norm of (A, B, C, D) is
+    below gamma."""
+    nw, nz = b.shape[1], c.shape[0]
+    return _sym(np.block([[a.T @ lyap + lyap @ a, lyap @ b, c.T], [b.T @ lyap, -gamma * np.eye(nw), d.T],
+                          [c, d, -gamma * np.eye(nz)]]))
+
+
 def bounded_real_certificate(a, b, c, d, gamma: float, achieved: float) -> np.ndarray | None:
     """A Lyapunov matrix P > 0 with the bounded-real LMI
     [[A'P + PA, PB, C'], [B'P, -gamma I, D'], [C, D, -gamma I]] < 0, for a stable loop
@@ -335,7 +344,7 @@ def bounded_real_certificate(a, b, c, d, gamma: float, achieved: float) -> np.nd
     Measured on random 26-40 state plants (the default tests' to_40_states set): the
     first gives a certificate where the second leaves the LMI at +1e-8 (P0 is near
     singular in 22 of 52 directions, and L Q L bounds eps)."""
-    nw, nz = b.shape[1], c.shape[0]
+    nw = b.shape[1]
     between = float(np.sqrt(achieved * gamma))
     m = between * np.eye(nw) - d.T @ d / between
     try:
@@ -348,9 +357,8 @@ def bounded_real_certificate(a, b, c, d, gamma: float, achieved: float) -> np.nd
     w = _sym(c.T @ c / between + c.T @ d @ mi @ d.T @ c / between ** 2)
 
     def certifies(pl):
-        lmi = np.block([[a.T @ pl + pl @ a, pl @ b, c.T], [b.T @ pl, -gamma * np.eye(nw), d.T],
-                        [c, d, -gamma * np.eye(nz)]])
-        return np.linalg.eigvalsh(pl).min() > 0 and np.linalg.eigvalsh(_sym(lmi)).max() < 0
+        return np.linalg.eigvalsh(pl).min() > 0 and \
+            np.linalg.eigvalsh(bounded_real_lmi(a, b, c, d, pl, gamma)).max() < 0
 
     eye, size = np.eye(len(a)), max(np.linalg.norm(w, 2), 1e-300)
     for rel in MARGINS:

@@ -190,8 +190,7 @@ def _sample(s: np.ndarray, poles: np.ndarray, every: int = SCALE_SAMPLE) -> np.n
     the two beside each pole's frequency, where a lightly damped peak is. A largest
     value found so is at most the true one, so the per-channel errors judged against
     it are at least the true ones: the check can only be stricter. (A full pass over
-    H costs what a quarter of the modal product does: 0.05 s of 0.33 s on
-    quad2005_local with every signal.)"""
+    H cost 0.05 s of 0.33 s on quad2005_local with every signal.)"""
     order = np.argsort(np.abs(s))          # the frequencies need not be sorted
     above = np.searchsorted(np.abs(s)[order], np.abs(poles))
     beside = np.concatenate([above - 1, above])
