@@ -2,7 +2,8 @@
 
 The set: the built-in damped quad with every signal, open and closed loop; the quad
 with damping loops on all four stages (quad2005_local: 102 states, eigenvector
-condition 1.8e6); the double active stage closed loop (Jordan chains of identical
+condition 1.8e6), with every signal and from its drives to its motions and readouts
+(the shape of a production quad model); the double active stage closed loop (Jordan chains of identical
 filters); and, for comparison only, a random well-conditioned 100-state structure (the
 easy case: it says nothing about suspensions). Each at 2000 frequencies, 0.01-1000 Hz.
 Accuracy against refined direct LU solves (method 'direct') at every one of them: per channel (relative to the

@@ -756,8 +756,8 @@ def hinf_stable_output_feedback(plant: GeneralizedPlant, unconstrained: Design, 
     feasible; the cost in gamma is in the notes. A sufficient condition with Q tied to
     P: a stable controller may exist where this finds none, and SynthesisError then
     says what each bound gave. Measured: COMPleib HE2 +38.5 % and HE3 +0.05 % in
-    gamma; none found for HE1 and NN3 (singular plants) nor for the quad's 16-state
-    part (quad2005_control: the stability LMI's best margin is -0.43 up to 5x)."""
+    gamma; none found for HE1 and NN3 (singular plants), nor by this LMI for the quad's
+    16-state part (its best margin is -0.43 up to 5x; the Youla parameter finds one)."""
     t0 = time.perf_counter()
     design = _stable_riccati(plant, unconstrained, deadline)
     if design is not None:

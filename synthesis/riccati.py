@@ -29,7 +29,8 @@ bench_synthesis (10 to 50 states, 0.06-0.7 s) and 19 of the 20 of the tests' 4 t
 states. The other 5 go to the SDP: for HE6 the certificate cannot be checked in
 double precision (its loop has poles from -6477 to -0.0014 1/s and its Lyapunov
 matrix a norm of 4e9), and for 4 (CDP, EB5, EB6, REA4) the bisection finds no gamma
-with stabilizing solutions (modes within 1e-13 of the imaginary axis, relative).
+with stabilizing solutions (not diagnosed further, but for EB5: its conditioned plant
+has modes decaying at 1.6e-9 1/s).
 """
 
 from __future__ import annotations

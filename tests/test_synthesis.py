@@ -372,6 +372,9 @@ def test_quad_hinf_controller_damps_the_suspension(quad_design):
     system, plant, d = quad_design
     assert d.stable
     assert d.gamma_achieved <= d.gamma_bound * (1 + 1e-6)
+    # the lightly damped suspension (loop poles down to -1.4e-5 1/s) is designed and
+    # certified by the Riccati path, not left to the SDP
+    assert any("bisection on their Riccati equations" in n for n in d.notes), d.notes
     # the decoupled longitudinal-pitch part is what was designed
     assert [part.plant.sizes[0] for part in decouple(plant)] == [16]
     # closed loop with this controller: the test-mass peak at 0.44 Hz falls
