@@ -9,6 +9,9 @@ easy case: it says nothing about suspensions). Each at 2000 frequencies, 0.01-10
 Accuracy against refined direct LU solves (method 'direct') at every one of them: per channel (relative to the
 channel's largest value, for every channel above 1e-12 of the largest channel) and
 element-wise (relative to each element's own magnitude).
+Ours shares the frequencies among as many threads as BLAS has (two on the CI machine),
+so it is timed that way and in one thread; python-control (slycot's TB05AD, one
+frequency at a time) gets the same BLAS threads. Each time is the least of --repeat runs.
 Run: python benchmarks/bench_freqresp.py [--repeat N]
 """
 
@@ -20,6 +23,7 @@ import time
 import control
 import numpy as np
 import scipy.linalg
+from threadpoolctl import threadpool_limits
 
 import idworkbench as iw
 from idworkbench.system.freqresp import frequency_response
@@ -73,10 +77,11 @@ def errors(h: np.ndarray, ref: np.ndarray) -> tuple[float, float]:
     return float(per_channel.max()), float(element.max())
 
 
-def main(repeat: int = 3) -> None:
+def main(repeat: int = 5) -> None:
     freqs = np.logspace(-2, 3, 2000)
-    print(f"{'model':32} {'n':>4} {'in':>3} {'out':>3}  {'ours (s)':>9} {'method':>7} {'channel':>8} {'element':>8}"
-          f"  {'control (s)':>11} {'channel':>8} {'element':>8}  {'control / ours':>14}")
+    print(f"{'model':34} {'n':>4} {'in':>3} {'out':>3}  {'ours (s)':>8} {'threads':>7} {'1 thread':>8} "
+          f"{'method':>6} {'channel':>8} {'element':>8}  {'control (s)':>11} {'channel':>8} {'element':>8}"
+          f"  {'control / ours':>14} {'(1 thread)':>10}")
     for name, (a, b, c, d) in models():
         def best(fn):
             """The least of ``repeat`` timings (each run allocates its own answer)."""
@@ -87,16 +92,19 @@ def main(repeat: int = 3) -> None:
                 times.append(time.perf_counter() - start)
             return min(times), out
         t_ours, (h, info) = best(lambda: frequency_response(a, b, c, d, freqs, report=True))
+        with threadpool_limits(limits=1, user_api="blas"):
+            t_one, _ = best(lambda: frequency_response(a, b, c, d, freqs))
         sys = control.ss(a, b, c, d)
         t_pc, resp = best(lambda: control.frequency_response(sys, 2 * np.pi * freqs))
         h_pc = np.moveaxis(resp.complex, -1, 0)
         ref = frequency_response(a, b, c, d, freqs, method="direct")
         ours, theirs = errors(h, ref), errors(h_pc, ref)
-        print(f"{name:32} {a.shape[0]:4d} {b.shape[1]:3d} {c.shape[0]:3d}  {t_ours:9.3f} {info.method:>7} "
-              f"{ours[0]:8.1e} {ours[1]:8.1e}  {t_pc:11.3f} {theirs[0]:8.1e} {theirs[1]:8.1e}  {t_pc / t_ours:14.1f}")
+        print(f"{name:34} {a.shape[0]:4d} {b.shape[1]:3d} {c.shape[0]:3d}  {t_ours:8.3f} {info.threads:7d} "
+              f"{t_one:8.3f} {info.method:>6} {ours[0]:8.1e} {ours[1]:8.1e}  {t_pc:11.3f} {theirs[0]:8.1e} "
+              f"{theirs[1]:8.1e}  {t_pc / t_ours:14.1f} {t_pc / t_one:10.1f}")
 
 
 if __name__ == "__main__":
     parser = argparse.ArgumentParser(description=__doc__)
-    parser.add_argument("--repeat", type=int, default=3)
+    parser.add_argument("--repeat", type=int, default=5)
     main(parser.parse_args().repeat)

@@ -160,3 +160,49 @@ def test_frequencies_in_any_order_and_the_peaks_are_in_the_channel_scale():
         neighbours = np.sort(np.abs(s))
         k = np.searchsorted(neighbours, np.abs(p))
         assert below == neighbours[k - 1] and above == neighbours[k]
+
+
+def test_threads_share_the_frequencies_and_give_the_one_thread_answer():
+    """The frequencies are shared among as many threads as BLAS had (each calling BLAS
+    in one thread): the modal and direct answers are those of one thread to the bit
+    (the same products on the same parts), the Schur path's (parts of another size)
+    to rounding; and a call too small to pay for a thread stays in the caller's."""
+    import idworkbench as iw
+    from threadpoolctl import threadpool_info, threadpool_limits
+    from idworkbench.system.signals import build
+    cl = build(iw.load_model("quad2005_local")).closed_loop()
+    a, b, c, d = cl.A, cl.B[:, :48], cl.C[:40], cl.D[:40, :48]     # LU refined in double (40 columns)
+    f = np.logspace(-2, 3, 400)
+    with threadpool_limits(limits=2, user_api="blas"):
+        available = min(2, max(i["num_threads"] for i in threadpool_info() if i["user_api"] == "blas"))
+        shared = {m: frequency_response(a, b, c, d, f, method=m, report=True) for m in ("auto", "schur", "direct")}
+        small = frequency_response(a, b, c, d, f[:5], report=True)[1]
+    with threadpool_limits(limits=1, user_api="blas"):
+        alone = {m: frequency_response(a, b, c, d, f, method=m, report=True) for m in ("auto", "schur", "direct")}
+    for method in shared:
+        assert shared[method][1].threads == available and alone[method][1].threads == 1
+    assert small.threads == 1
+    assert shared["auto"][1].method == "modal"
+    assert np.array_equal(shared["auto"][0], alone["auto"][0])
+    assert np.array_equal(shared["direct"][0], alone["direct"][0])
+    assert per_channel_error(shared["schur"][0], alone["schur"][0]) < 1e-13
+    assert per_channel_error(shared["auto"][0], shared["direct"][0]) < 1e-9
+
+
+def test_the_newton_steps_extended_products_skip_zeros_and_keep_extended_precision():
+    """x @ y summed over x's nonzero entries, in longdouble: the same as the full
+    longdouble product, for a sparse x with empty rows and for an x of zeros; and the
+    Schur form's eigenvalues read off its blocks are A's."""
+    from idworkbench.system import freqresp as fr
+    rng = np.random.default_rng(4)
+    x = rng.normal(size=(9, 7)) * (rng.random((9, 7)) < 0.3)
+    x[2] = 0.0
+    y = rng.normal(size=(7, 5)) * 10.0 ** rng.integers(-8, 8, size=(7, 5))
+    full = x.astype(np.longdouble) @ y.astype(np.longdouble)
+    ours = fr._extended_product(x, y)
+    assert ours.dtype == np.longdouble
+    assert np.all(np.abs(ours - full) <= 1e-18 * np.abs(x).astype(np.longdouble) @ np.abs(y).astype(np.longdouble))
+    assert np.all(fr._extended_product(np.zeros((3, 7)), y) == 0)
+    a = lightly_damped(6, 1, 1, 2)[0] + np.diag(np.r_[-3.0, -5.0, np.zeros(10)])
+    schur = fr._RealSchur.of(a, np.ones((12, 1)), np.ones((1, 12)))
+    assert np.allclose(np.sort_complex(schur.poles), np.sort_complex(np.linalg.eigvals(a)), rtol=1e-9, atol=0)

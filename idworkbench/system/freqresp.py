@@ -53,19 +53,30 @@ and column, and no decomposition of n^3 with extended-precision products.
 The reference is a refined LU solve: unrefined, LU is itself 5e-5 off per channel on
 bsc_reference's closed loop (against solves refined in extended precision), and
 3e-10 at its test mass's pendulum mode (against a 40-digit solve).
+
+The work is shared among as many threads as the BLAS library has (threadpoolctl),
+each calling BLAS in one thread: the frequencies in tasks of TASK, and the reference
+solves at the probes in one task that runs while the calling thread builds the modal
+form (numpy's batched solve, which loops in C without the GIL). On quad2005_local
+from its drives to its motions and readouts (102 states, 63 x 48, 2000 frequencies,
+two threads) that is 0.08 s: the Schur form 3 ms, the modal form 16 ms beside 25 ms
+of probe solves, then the frequencies, whose real products (1.75e9 multiply-adds,
+3.2 ms per task of 128 in one thread) are two thirds of their time and writing the
+97 MB answer most of the rest.
 """
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+import contextlib
+import dataclasses
+from concurrent.futures import Future, ThreadPoolExecutor
 
 import numpy as np
 import scipy.linalg
 from scipy.linalg.lapack import dtrexc, dtrsyl
 from scipy.sparse.csgraph import connected_components
-from threadpoolctl import threadpool_limits
+from threadpoolctl import ThreadpoolController, threadpool_limits
 
-CHUNK = 128       # frequencies per matrix product: bounds memory at 3 CHUNK * p * m numbers
 PROBES = 4        # evenly spread probe frequencies per decade, beside as many at the poles
 FEW = 8           # at most this many inputs or outputs ...
 SCHUR_FIRST = 100  # ... and this many states or more: triangular solves on the Schur form first
@@ -77,16 +88,19 @@ COUPLED = 1e-5    # decoupling in the Newton step above this: the two blocks sta
 PAIR_CONDITION = 1e3  # a 2 x 2 block with a worse eigenvector basis is a cluster
 SCALE_SAMPLE = 4   # a channel's largest value is sought at every 4th frequency (and at the poles)
 SMALL_CLUSTER = 8  # clusters up to this size enter the matrix product by their resolvent's entries
+TASK = 128        # frequencies per thread's task, and per matrix product of the modal form
+PRODUCT = 2 ** 20  # numbers of the modal form's matrix product held at once per thread (8 MB)
+WORK_PER_THREAD = 2e7  # F n (n + p m) up to which one thread does all (a thread costs 0.5 ms to start)
 
 
-@dataclass(frozen=True)
+@dataclasses.dataclass(frozen=True)
 class ResponseReport:
     """How a response was computed: the paths used, joined by '+' ('modal', 'schur',
     'direct', 'modal+schur', ...) or 'static'; the worst per-channel error the probes
     found in what was kept (relative to each channel's largest value); the condition
     number (1-norm) of the block-diagonalizing basis V; the size of the largest cluster (modes
     kept together as one block); the number of decades checked, of those solved
-    directly, and of those solved on the Schur form."""
+    directly, and of those solved on the Schur form; the threads it was computed in."""
 
     method: str
     checked_error: float
@@ -95,6 +109,7 @@ class ResponseReport:
     bands: int = 0
     direct_bands: int = 0
     schur_bands: int = 0
+    threads: int = 1
 
 
 def frequency_response(a, b, c, d, freqs_hz, *, tolerance: float = 2e-10,
@@ -118,7 +133,11 @@ def frequency_response(a, b, c, d, freqs_hz, *, tolerance: float = 2e-10,
     ``tolerance`` is per channel, relative to the channel's largest value over the
     requested frequencies, at the probes. The probes are a sample: between them the
     error was up to 2.1x what they found (bsc_reference, the double stage), so the
-    default asks 5x less than the 1e-9 the workbench promises. With ``report=True`` returns (H, ResponseReport)."""
+    default asks 5x less than the 1e-9 the workbench promises. With ``report=True`` returns (H, ResponseReport).
+
+    The work is shared by as many threads as the BLAS library had when called
+    (threadpoolctl), each calling BLAS in one thread, where it is large enough to pay
+    for them (WORK_PER_THREAD)."""
     a, b, c, d = (np.atleast_2d(np.asarray(x, dtype=float)) for x in (a, b, c, d))
     freqs_hz = np.asarray(freqs_hz, dtype=float).ravel()
     s = 2j * np.pi * freqs_hz
@@ -127,52 +146,109 @@ def frequency_response(a, b, c, d, freqs_hz, *, tolerance: float = 2e-10,
     if a.shape[0] == 0:
         h = np.broadcast_to(d, (len(s),) + d.shape).astype(complex)
         return (h, ResponseReport("static", 0.0, 1.0)) if report else h
+    # Small BLAS calls wait for the pool's threads to wake (measured: 4 ms per 60 x 60
+    # product, 30 us in one thread), so BLAS runs in one thread and the frequencies
+    # are shared among threads of our own.
+    controller = ThreadpoolController()
+    available = max([info["num_threads"] for info in controller.info() if info["user_api"] == "blas"], default=1)
+    work = len(s) * a.shape[0] * (a.shape[0] + d.size)
+    workers = int(min(available, max(1, work // WORK_PER_THREAD)))
+    with controller.limit(limits=1, user_api="blas"), \
+            (ThreadPoolExecutor(workers) if workers > 1 else contextlib.nullcontext()) as pool:
+        h, info = _respond(a, b, c, d, freqs_hz, s, tolerance, method, _Threads(pool, workers))
+    return (h, dataclasses.replace(info, threads=workers)) if report else h
+
+
+class _Threads:
+    """The threads a response is computed in: ``count`` of them in ``pool``, or the
+    calling thread alone (pool None)."""
+
+    def __init__(self, pool: ThreadPoolExecutor | None, count: int):
+        self.pool, self.count = pool, count
+
+    def map(self, fn, items) -> list:
+        return list(self.pool.map(fn, items)) if self.pool is not None else [fn(item) for item in items]
+
+    def submit(self, fn, *args) -> Future:
+        """fn(*args) started in a thread of the pool, or computed at once without one."""
+        if self.pool is not None:
+            return self.pool.submit(fn, *args)
+        done = Future()
+        done.set_result(fn(*args))
+        return done
+
+
+def _respond(a, b, c, d, freqs_hz, s, tolerance, method, threads: _Threads):
+    """The response and its report, by ``method`` (see frequency_response), the
+    frequencies shared among ``threads``."""
     if method == "direct":
-        h = _direct(a, b, c, d, s)
-        return (h, ResponseReport("direct", 0.0, np.nan)) if report else h
+        return _evaluate(_Direct(a, b, c, d), s, threads)[0], ResponseReport("direct", 0.0, np.nan)
+    bands = _decades(freqs_hz)
     few = min(b.shape[1], c.shape[0]) <= FEW and a.shape[0] >= SCHUR_FIRST
     if method == "schur" or (method == "auto" and few):
         form = _SchurForm(a, b, c, d)
-        h = form.response(s)
         if method == "schur":
-            return (h, ResponseReport("schur", np.nan, 1.0)) if report else h
-        error = _check(a, b, c, d, s, np.arange(len(s)), form.poles, h, _channel_scale(h, _sample(s, form.poles)),
-                       len(_decades(freqs_hz)) * PROBES, extended=True)
+            return _evaluate(form, s, threads)[0], ResponseReport("schur", np.nan, 1.0)
+        probes = _Probes(a, b, c, d, s, [np.arange(len(s))], form.poles, len(bands) * PROBES, extended=True,
+                         threads=threads)
+        h, scale = _evaluate(form, s, threads, _sample(s, form.poles))
+        error = probes.errors(h, scale)[0]
         if error > tolerance:
-            h = _direct(a, b, c, d, s)
-            return (h, ResponseReport("direct", 0.0, np.nan, 0, 1, 1)) if report else h
-        return (h, ResponseReport("schur", error, 1.0, 0, 1, 0, 1)) if report else h
-    form = _ModalForm(a, b, c, d)
-    h = form.response(s)
+            return _evaluate(_Direct(a, b, c, d), s, threads)[0], ResponseReport("direct", 0.0, np.nan, 0, 1, 1)
+        return h, ResponseReport("schur", error, 1.0, 0, 1, 0, 1)
+    schur = _RealSchur.of(a, b, c)
     if method == "modal":
-        return (h, ResponseReport("modal", np.nan, form.condition, form.largest_cluster)) if report else h
-    bands, missed, worst = _decades(freqs_hz), [], 0.0
-    channel_scale = _channel_scale(h, _sample(s, form.poles))
-    for index in bands:
-        error = _check(a, b, c, d, s, index, form.poles, h, channel_scale, PROBES, extended=False)
-        if error > tolerance:
-            missed.append(index)
-        else:
-            worst = max(worst, error)
+        form = _ModalForm(schur, d)
+        return _evaluate(form, s, threads)[0], ResponseReport("modal", np.nan, form.condition, form.largest_cluster)
+    # the reference solves at the probes run beside the form's construction
+    probes = _Probes(a, b, c, d, s, bands, schur.poles, PROBES, extended=False, threads=threads)
+    form = _ModalForm(schur, d)
+    sample = _sample(s, form.poles)
+    h, scale = _evaluate(form, s, threads, sample)
+    errors = probes.errors(h, scale)
+    missed = [k for k, error in enumerate(errors) if error > tolerance]
+    worst = max([error for k, error in enumerate(errors) if k not in missed], default=0.0)
     n_schur = n_direct = 0
     if missed:
-        schur = _SchurForm(a, b, c, d)
-        for index in missed:
-            h[index] = schur.response(s[index])
-        channel_scale = _channel_scale(h, _sample(s, form.poles))
-        for index in missed:
-            error = _check(a, b, c, d, s, index, schur.poles, h, channel_scale, PROBES, extended=False)
-            if error > tolerance:
-                h[index] = _direct(a, b, c, d, s[index])
-                n_direct += 1
-            else:
-                n_schur += 1
-                worst = max(worst, error)
+        # the probes are the same frequencies, so their reference solves serve again
+        _replace(h, bands, missed, _SchurForm(a, b, c, d), s, threads)
+        scale = _channel_scale(h, sample)
+        errors = probes.errors(h, scale)
+        direct = [k for k in missed if errors[k] > tolerance]
+        n_schur, n_direct = len(missed) - len(direct), len(direct)
+        worst = max([worst] + [errors[k] for k in missed if k not in direct])
+        if direct:
+            _replace(h, bands, direct, _Direct(a, b, c, d), s, threads)
     parts = [name for name, count in (("modal", len(bands) - len(missed)), ("schur", n_schur),
                                       ("direct", n_direct)) if count]
-    info = ResponseReport("+".join(parts), worst, form.condition, form.largest_cluster,
-                          len(bands), n_direct, n_schur)
-    return (h, info) if report else h
+    return h, ResponseReport("+".join(parts), worst, form.condition, form.largest_cluster,
+                             len(bands), n_direct, n_schur)
+
+
+def _evaluate(form, s: np.ndarray, threads: _Threads, sample: np.ndarray | None = None):
+    """``form``'s H at every s, in tasks of form.task_size frequencies shared among
+    ``threads``; with each channel's largest magnitude over the
+    frequencies ``sample`` (indices), taken from each task's part while it is fresh
+    (zeros without a sample)."""
+    out = np.empty((len(s),) + form.shape, dtype=complex)
+    in_sample = np.zeros(len(s), dtype=bool)
+    if sample is not None:
+        in_sample[sample] = True
+    size = form.task_size(len(s), threads.count)
+
+    def part(start: int) -> np.ndarray:
+        stop = min(start + size, len(s))
+        form.fill(s[start:stop], out[start:stop])
+        return _channel_scale(out[start:stop], np.flatnonzero(in_sample[start:stop]))
+
+    scales = threads.map(part, range(0, len(s), size))
+    return out, np.max(scales, axis=0) if scales else np.zeros(form.shape)
+
+
+def _replace(h: np.ndarray, bands, which, form, s, threads) -> None:
+    """The decades ``which`` (indices into ``bands``) of h computed again by ``form``."""
+    index = np.concatenate([bands[k] for k in which])
+    h[index] = _evaluate(form, s[index], threads)[0]
 
 
 def _channel_scale(h: np.ndarray, sample: np.ndarray) -> np.ndarray:
@@ -203,6 +279,12 @@ def _balanced(a, b, c):
 
 
 def _direct(a, b, c, d, s, extended: bool | None = None):
+    """Refined LU solves at s, in the calling thread, BLAS in one thread (see _Direct)."""
+    with threadpool_limits(limits=1, user_api="blas"):
+        return _evaluate(_Direct(a, b, c, d, extended), s, _Threads(None, 1))[0]
+
+
+class _Direct:
     """LU solves, one per frequency, on the side with fewer columns, refined: with the
     residual in extended precision (numpy's longdouble, 64-bit mantissa on x86; up to
     three steps, until the correction is at rounding level) where that is cheap
@@ -211,38 +293,48 @@ def _direct(a, b, c, d, s, extended: bool | None = None):
     where an unrefined LU is 5e-5 off); a lightly damped system in a random Gaussian
     basis (60 states) needs the extended residual (2e-11, where double refinement
     stays at 1e-7)."""
-    if b.shape[1] > c.shape[0]:
-        return np.transpose(_direct(a.T, c.T, b.T, d.T, s, extended), (0, 2, 1))
-    # One BLAS thread: the products here are small, and each one would wait for the
-    # pool's threads to wake (measured: 4 ms per 60 x 60 product, 30 us in one thread).
-    with threadpool_limits(limits=1, user_api="blas"):
-        return _solves(*_balanced(a, b, c), d, s, extended)
 
+    def __init__(self, a, b, c, d, extended: bool | None = None):
+        self.shape = d.shape
+        self.transposed = b.shape[1] > c.shape[0]
+        if self.transposed:
+            a, b, c, d = a.T, c.T, b.T, d.T
+        self.a, self.b, self.c = _balanced(a, b, c)
+        self.d = d
+        n = a.shape[0]
+        self.extended = n * n * b.shape[1] <= EXTENDED_WORK if extended is None else extended
 
-def _solves(a, b, c, d, s, extended: bool | None):
-    n = a.shape[0]
-    if extended is None:
-        extended = n * n * b.shape[1] <= EXTENDED_WORK
-    eye = np.eye(n)
-    a_long, b_long = (a.astype(np.longdouble), b.astype(np.clongdouble)) if extended else (a, b)
-    out = np.empty((len(s), c.shape[0], b.shape[1]), dtype=complex)
-    for k, sk in enumerate(s):
-        m = sk * eye - a
-        lu = scipy.linalg.lu_factor(m, check_finite=False)
-        x = scipy.linalg.lu_solve(lu, b, check_finite=False)
-        if extended:        # refined until the correction is at rounding level (at most 3 steps)
-            xl = x.astype(np.clongdouble)
+    @staticmethod
+    def task_size(count: int, threads: int) -> int:
+        return TASK
+
+    def fill(self, s: np.ndarray, out: np.ndarray) -> None:
+        """H at ``s`` (rad/s, complex) into ``out`` (frequency, output, input)."""
+        a, b, c, d = self.a, self.b, self.c, self.d
+        target = out.transpose(0, 2, 1) if self.transposed else out
+        n = len(a)
+        if not self.extended:
+            # numpy's batched solve loops in C without the GIL, so it runs beside the
+            # modal form's construction; refining by a second solve factors each
+            # matrix twice, which costs less than a Python loop over LU factors
+            step = max(1, HELD // (n * n))
+            for start in range(0, len(s), step):
+                m = s[start:start + step, None, None] * np.eye(n) - a
+                x = np.linalg.solve(m, np.broadcast_to(b, (len(m),) + b.shape))
+                x += np.linalg.solve(m, b - m @ x)
+                target[start:start + step] = c @ x + d
+            return
+        a_long, b_long, c_long = a.astype(np.longdouble), b.astype(np.clongdouble), c.astype(np.longdouble)
+        for k, sk in enumerate(s):   # refined until the correction is at rounding level (at most 3 steps)
+            lu = scipy.linalg.lu_factor(sk * np.eye(n) - a, check_finite=False)
+            xl = scipy.linalg.lu_solve(lu, b, check_finite=False).astype(np.clongdouble)
             for _ in range(3):
                 residual = (b_long - (np.clongdouble(sk) * xl - a_long @ xl)).astype(complex)
                 step = scipy.linalg.lu_solve(lu, residual, check_finite=False)
                 xl = xl + step
                 if np.max(np.abs(step)) <= 1e-17 * np.max(np.abs(xl)):
                     break
-            out[k] = (c.astype(np.longdouble) @ xl).astype(complex) + d    # C x cancels too
-        else:
-            x = x + scipy.linalg.lu_solve(lu, b - m @ x, check_finite=False)
-            out[k] = c @ x + d
-    return out
+            target[k] = (c_long @ xl).astype(complex) + d    # C x cancels too
 
 
 class _SchurForm:
@@ -267,10 +359,14 @@ class _SchurForm:
                 t.T[::-1, ::-1], z.conj()[:, ::-1], a_bal.T, c_bal.T, b_bal.T
         self.given_schur = self.basis.conj().T @ self.given      # the same at every frequency
 
-    def response(self, s: np.ndarray) -> np.ndarray:
+    def task_size(self, count: int, threads: int) -> int:
+        """An equal share for each thread: each task's back substitution is a Python
+        loop over the states, whose cost does not shrink with the task."""
+        return max(1, -(-count // threads))
+
+    def fill(self, s: np.ndarray, out: np.ndarray) -> None:
+        """H at ``s`` (rad/s, complex) into ``out`` (frequency, output, input)."""
         n, r = self.given.shape
-        p, m = self.shape
-        h = np.empty((len(s), p, m), dtype=complex)
         step = max(1, HELD // (n * r))
         for start in range(0, len(s), step):
             part = s[start:start + step]
@@ -284,8 +380,7 @@ class _SchurForm:
                                                  - (self.system @ x).reshape(shaped))
             x += solve((self.basis.conj().T @ residual.reshape(n, -1)).reshape(shaped))
             y = (self.outer @ x).reshape(self.outer.shape[0], len(part), r)
-            h[start:start + step] = np.transpose(y, (1, 0, 2) if self.right else (1, 2, 0)) + self.d
-        return h
+            out[start:start + step] = np.transpose(y, (1, 0, 2) if self.right else (1, 2, 0)) + self.d
 
 
 def _upper_solves(t, rhs, s):
@@ -332,13 +427,32 @@ def _decades(freqs_hz: np.ndarray) -> list[np.ndarray]:
     return [np.flatnonzero(which == k) for k in range(count) if np.any(which == k)]
 
 
-def _block_diagonal(a: np.ndarray):
+@dataclasses.dataclass(frozen=True)
+class _RealSchur:
+    """The balanced A, B, C and A's real Schur form A = Z T Z^T, with the eigenvalues:
+    the start of the modal form, and where the probes are placed."""
+
+    a: np.ndarray
+    b: np.ndarray
+    c: np.ndarray
+    t: np.ndarray
+    z: np.ndarray
+    poles: np.ndarray
+
+    @classmethod
+    def of(cls, a, b, c) -> "_RealSchur":
+        a, b, c = _balanced(a, b, c)
+        t, z = scipy.linalg.schur(a, output="real", check_finite=False)
+        return cls(a, b, c, t, z, _quasi_triangular_eigenvalues(t))
+
+
+def _block_diagonal(t: np.ndarray, z: np.ndarray):
     """A = V T W with W = V^-1 and T block diagonal in real Schur form (Bavely and
-    Stewart): returns T, V, W and the blocks as (first, end) index pairs. Each block,
-    starting from one Schur block, is decoupled from the rest by the Sylvester equation
-    T11 X - X T22 = -T12; while X exceeds DECOUPLING, the eigenvalue of the rest
-    nearest the mean of the block's is moved next to it (dtrexc) and joins it."""
-    t, z = scipy.linalg.schur(a, output="real", check_finite=False)
+    Stewart), from A's real Schur form Z T Z^T (overwritten): returns T, V, W and the
+    blocks as (first, end) index pairs. Each block, starting from one Schur block, is
+    decoupled from the rest by the Sylvester equation T11 X - X T22 = -T12; while X
+    exceeds DECOUPLING, the eigenvalue of the rest nearest the mean of the block's
+    (its trace over its size) is moved next to it (dtrexc) and joins it."""
     n = len(t)
     v, w = z.copy(), z.T.copy()
     blocks, i = [], 0
@@ -348,7 +462,7 @@ def _block_diagonal(a: np.ndarray):
             x, scale, info = dtrsyl(t[i:j, i:j], t[j:, j:], -t[i:j, j:], isgn=-1)
             if info == 0 and scale == 1.0 and np.all(np.abs(x) <= DECOUPLING):
                 break
-            nearest = _nearest_block(t, j, np.mean(np.linalg.eigvals(t[i:j, i:j])))
+            nearest = _nearest_block(t, j, np.trace(t[i:j, i:j]) / (j - i))
             if nearest != j:
                 trailing, q, _ = dtrexc(t[j:, j:], np.eye(n - j), nearest - j + 1, 1)
                 t[j:, j:] = trailing
@@ -373,36 +487,42 @@ def _schur_block(t: np.ndarray, i: int) -> int:
 def _nearest_block(t: np.ndarray, start: int, target: complex) -> int:
     """First row of the Schur block at or after ``start`` with the eigenvalue nearest
     ``target``."""
-    best, where, q = np.inf, start, start
-    while q < len(t):
-        size = _schur_block(t, q)
-        distance = np.abs(np.linalg.eigvals(t[q:q + size, q:q + size]) - target).min()
-        if distance < best:
-            best, where = distance, q
-        q += size
-    return where
+    trailing = t[start:, start:]
+    row = int(np.argmin(np.abs(_quasi_triangular_eigenvalues(trailing) - target)))
+    return start + (row - 1 if row and trailing[row, row - 1] != 0 else row)
+
+
+def _quasi_triangular_eigenvalues(t: np.ndarray) -> np.ndarray:
+    """The eigenvalues of a real Schur form, row by row: a 1 x 1 block's entry, a
+    2 x 2 block's pair (from its trace and determinant)."""
+    eigenvalues = np.diag(t).astype(complex)
+    first = np.flatnonzero(np.diag(t, -1))         # the first rows of the 2 x 2 blocks
+    if len(first):
+        p, q, r, u = t[first, first], t[first, first + 1], t[first + 1, first], t[first + 1, first + 1]
+        root = np.sqrt(((p - u) / 2) ** 2 + q * r + 0j)
+        eigenvalues[first], eigenvalues[first + 1] = (p + u) / 2 + root, (p + u) / 2 - root
+    return eigenvalues
 
 
 class _ModalForm:
     """C (s I - A)^-1 B + D as a sum over poles and clusters, from the block-diagonal
     form of the balanced A refined by one Newton step (see the module docstring)."""
 
-    def __init__(self, a, b, c, d):
-        a, b, c = _balanced(a, b, c)
-        t, v, w, blocks = _block_diagonal(a)
+    def __init__(self, schur: _RealSchur, d):
+        a, b, c = schur.a, schur.b, schur.c
+        t, v, w, blocks = _block_diagonal(schur.t.copy(), schur.z)
         n = len(a)
-        vlong = v.astype(np.longdouble)
         self.condition = float(np.linalg.norm(v, 1) * np.linalg.norm(w, 1))     # 1-norm: W = V^-1 is at hand
-        left = (c.astype(np.longdouble) @ vlong).astype(float)
+        left = _extended_product(c, v).astype(float)
         right = w @ b
-        right += w @ (b - vlong @ right).astype(float)                   # V^-1 B, refined
-        k = w @ (a.astype(np.longdouble) @ vlong - vlong @ t).astype(float)  # what T missed of A
+        right += w @ (b - v.astype(np.longdouble) @ right).astype(float)      # V^-1 B, refined
+        k = w @ (_extended_product(a, v) - _extended_product(t.T, v.T).T).astype(float)  # what T missed of A
         decouple = np.zeros((n, n))
-        for i, j in blocks:
-            rest = np.r_[0:i, j:n]
-            if len(rest):
-                x, scale, _ = dtrsyl(t[i:j, i:j], t[np.ix_(rest, rest)], -k[i:j, rest], isgn=-1)
-                decouple[i:j, rest] = x / scale
+        for i, j in blocks:      # T is block diagonal: the blocks before and after apart
+            for rest in (slice(0, i), slice(j, n)):
+                if rest.stop > rest.start:
+                    x, scale, _ = dtrsyl(t[i:j, i:j], t[rest, rest], -k[i:j, rest], isgn=-1)
+                    decouple[i:j, rest] = x / scale
         owner = np.repeat(np.arange(len(blocks)), [j - i for i, j in blocks])
         coupled = np.zeros((len(blocks), len(blocks)), bool)
         rows, cols = np.nonzero(np.abs(decouple) > COUPLED)
@@ -415,59 +535,88 @@ class _ModalForm:
         right -= decouple @ right
         t = np.where(same, t + k, 0.0)
         self.shape = (c.shape[0], b.shape[1])
-        real, pairs, small, self.clusters = [], [], [], []
+        real, pairs, small, self.clusters = [], [], [], []    # (pole, left, right) and blocks
         for g in range(member.max() + 1):
             index = np.flatnonzero(member == g)
             block = t[np.ix_(index, index)]
             if len(index) == 1:
-                real.append((block[0, 0], np.outer(left[:, index[0]], right[index[0]])))
+                real.append((block[0, 0], left[:, index[0]], right[index[0]]))
                 continue
             if len(index) == 2:
                 lam, x = np.linalg.eig(block)
                 if lam[0].imag != 0 and np.linalg.cond(x) <= PAIR_CONDITION:
                     q = int(np.argmax(lam.imag))
-                    pairs.append((lam[q], np.outer(left[:, index] @ x[:, q], np.linalg.inv(x)[q] @ right[index])))
+                    pairs.append((lam[q], left[:, index] @ x[:, q], np.linalg.inv(x)[q] @ right[index]))
                     continue
             if len(index) <= SMALL_CLUSTER:
                 # every entry of the block's own resolvent: on quad2005_local that is
                 # 2e-13 per channel, where the triangle of its Schur form's (fewer
                 # residues) gave 3e-11
-                small.append((block, [np.outer(left[:, i], right[j]) for i in index for j in index]))
+                small.append((block, index))
             else:
                 self.clusters.append(_Cluster(block, left[:, index], right[index]))
-        self.real_poles = np.array([pole for pole, _ in real])
-        self.pair_poles = np.array([pole for pole, _ in pairs], dtype=complex)
+        self.real_poles = np.array([pole for pole, _, _ in real])
+        self.pair_poles = np.array([pole for pole, _, _ in pairs], dtype=complex)
         self.small = [block for block, _ in small]
         # Every residue is real, so H is a complex matrix of weights times a real one:
         # two real products, half the work of a complex one. A pair's r / (s - p) +
         # conj(r) / (s - conj(p)) is Re r (w + conj-pole w) + Im r i (w - conj-pole w);
-        # a small cluster's residues are its real block's resolvent's entries.
-        residues = ([r for _, r in real] + [r.real for _, r in pairs] + [r.imag for _, r in pairs]
-                    + [r for _, rows in small for r in rows] + [d])
-        self.residues = np.array(residues, dtype=float).reshape(len(residues), -1)
+        # a small cluster's residues are its real block's resolvent's entries, C_i B_j.
+        pair_residues = _outer_rows([l for _, l, _ in pairs], [r for _, _, r in pairs], self.shape, complex)
+        self.residues = np.concatenate(
+            [_outer_rows([l for _, l, _ in real], [r for _, _, r in real], self.shape),
+             pair_residues.real, pair_residues.imag]
+            + [_outer_rows(left[:, np.repeat(index, len(index))].T, right[np.tile(index, len(index))], self.shape)
+               for _, index in small]
+            + [d.reshape(1, -1)])
         self.poles = np.concatenate([self.real_poles, self.pair_poles, self.pair_poles.conj()]
                                     + [np.linalg.eigvals(block) for block in self.small]
                                     + [cluster.poles for cluster in self.clusters])
         self.largest_cluster = max([len(block) for block in self.small] + [len(cl.poles) for cl in self.clusters],
                                    default=0)
 
-    def response(self, s: np.ndarray) -> np.ndarray:
-        """H at ``s`` (rad/s, complex)."""
+    @staticmethod
+    def task_size(count: int, threads: int) -> int:
+        return TASK
+
+    def fill(self, s: np.ndarray, out: np.ndarray) -> None:
+        """H at ``s`` (rad/s, complex) into ``out`` (frequency, output, input; C-contiguous)."""
         p, m = self.shape
-        out = np.empty((len(s), p, m), dtype=complex)
-        for start in range(0, len(s), CHUNK):
-            part = s[start:start + CHUNK]
+        chunk_size = int(np.clip(PRODUCT // (2 * p * m), 1, TASK))
+        products = np.empty((2 * chunk_size, p * m))     # the real and imaginary parts of a chunk
+        for start in range(0, len(s), chunk_size):
+            part = s[start:start + chunk_size]
+            count = len(part)
             pole, conj = 1 / (part[:, None] - self.pair_poles), 1 / (part[:, None] - self.pair_poles.conj())
             weights = np.hstack([1 / (part[:, None] - self.real_poles), pole + conj, 1j * (pole - conj)]
                                 + [_resolvent(block, part) for block in self.small]
-                                + [np.ones((len(part), 1))])
-            chunk = out[start:start + CHUNK]
-            flat = chunk.reshape(len(part), -1)
-            np.matmul(np.ascontiguousarray(weights.real), self.residues, out=flat.real)
-            np.matmul(np.ascontiguousarray(weights.imag), self.residues, out=flat.imag)
+                                + [np.ones((count, 1))])
+            np.matmul(np.vstack([weights.real, weights.imag]), self.residues, out=products[:2 * count])
+            chunk = out[start:start + count]
+            flat = chunk.reshape(count, -1)
+            flat.real, flat.imag = products[:count], products[count:2 * count]
             for cluster in self.clusters:
                 chunk += cluster.response(part)
-        return out
+
+
+def _outer_rows(lefts, rights, shape: tuple[int, int], dtype=float) -> np.ndarray:
+    """Row k: the outer product of lefts[k] (p) and rights[k] (m), flattened: (K, p m)."""
+    lefts = np.asarray(lefts, dtype=dtype).reshape(-1, shape[0])
+    rights = np.asarray(rights, dtype=dtype).reshape(-1, shape[1])
+    return (lefts[:, :, None] * rights[:, None, :]).reshape(len(lefts), shape[0] * shape[1])
+
+
+def _extended_product(x: np.ndarray, y: np.ndarray) -> np.ndarray:
+    """x @ y in extended precision (numpy's longdouble, which has no BLAS), summed over
+    the nonzero entries of x alone: a suspension's A and C and the block-diagonal T are
+    mostly zeros (quad2005_local: 10 %, 3 % and 2 % of their entries)."""
+    rows, cols = np.nonzero(x)          # row by row: each row's terms are adjacent
+    terms = x[rows, cols][:, None].astype(np.longdouble) * y[cols].astype(np.longdouble)
+    out = np.zeros((x.shape[0], y.shape[1]), dtype=np.longdouble)
+    if len(rows):
+        starts = np.flatnonzero(np.r_[True, rows[1:] != rows[:-1]])
+        out[rows[starts]] = np.add.reduceat(terms, starts, axis=0)
+    return out
 
 
 def _resolvent(block: np.ndarray, s: np.ndarray) -> np.ndarray:
@@ -504,17 +653,30 @@ class _Cluster:
         return y.transpose(1, 2, 0) if self.transposed else y.transpose(1, 0, 2)
 
 
-def _check(a, b, c, d, s, index: np.ndarray, poles: np.ndarray, h, channel_scale: np.ndarray,
-           count: int, extended: bool | None = None) -> float:
-    """Largest per-channel error of h at the frequencies s[index] against refined
-    direct solves at probes among them (``count`` evenly spread, as many nearest the
-    least damped poles), relative to each channel's largest value (channels below
-    1e-12 of the largest are not judged)."""
-    if len(index) == 0:
-        return 0.0
-    idx = index[_probes(s[index], poles, count)]
-    ref = _direct(a, b, c, d, s[idx], extended)
-    kept = channel_scale > 1e-12 * channel_scale.max()
-    if not np.any(kept):
-        return float(np.max(np.abs(h[idx] - ref)))
-    return float(np.max(np.max(np.abs(h[idx] - ref), axis=0)[kept] / channel_scale[kept]))
+class _Probes:
+    """Refined LU solves at probe frequencies of each band (``count`` spread evenly in
+    it, as many nearest the least damped of ``poles`` in it), to judge a response by:
+    per channel, relative to each channel's largest value (channels below 1e-12 of
+    the largest are not judged). The solves run in one of ``threads`` (one task: a thread
+    waiting for the GIL waits up to its 5 ms switch interval, so the task holds few
+    Python steps) until the first judgement waits for them."""
+
+    def __init__(self, a, b, c, d, s, bands, poles, count: int, extended: bool | None, threads: _Threads):
+        self.index = [band[_probes(s[band], poles, count)] if len(band) else band for band in bands]
+        self.union = np.unique(np.concatenate(self.index))
+        self.reference = np.empty((len(self.union),) + d.shape, dtype=complex)
+        self.solving = threads.submit(_Direct(a, b, c, d, extended).fill, s[self.union], self.reference)
+
+    def errors(self, h: np.ndarray, channel_scale: np.ndarray) -> list[float]:
+        """The largest per-channel error of h at each band's probes."""
+        self.solving.result()
+        kept = channel_scale > 1e-12 * channel_scale.max()
+        out = []
+        for index in self.index:
+            if len(index) == 0:
+                out.append(0.0)
+                continue
+            miss = np.abs(h[index] - self.reference[np.searchsorted(self.union, index)])
+            out.append(float(np.max(np.max(miss, axis=0)[kept] / channel_scale[kept])) if np.any(kept)
+                       else float(np.max(miss)))
+        return out
