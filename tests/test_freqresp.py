@@ -86,23 +86,52 @@ def test_accurate_per_channel_on_the_builtin_closed_loops(name, size):
     assert per_channel_error(h, direct(a, b, c, d, f)) < 1e-9
 
 
-def test_the_newton_step_resolves_the_modes_under_high_gain_damping_loops():
+def test_the_newton_step_resolves_the_modes_under_high_gain_damping_loops(monkeypatch):
     """quad2005_local, every signal: its OSEM damping loops put entries of 1e5 in A
     beside pendulum modes at 1 rad/s, so a plain eigendecomposition's modal sum is off
     by more than 1e-7 per channel (2e-6 measured); the block-modal form with its
-    Newton step in extended precision is right to 1e-9 unchecked."""
+    Newton step in extended precision is right to 1e-12 unchecked. Its loops leave a
+    block of 7 modes coupled (two of them 2e-3 1/s apart, basis condition 94): summed
+    over that block's own eigenvectors it is 6e-11 off, over the same refined by their
+    own Newton step 3e-13."""
     import idworkbench as iw
+    from idworkbench.system import freqresp as fr
     from idworkbench.system.signals import build
     cl = build(iw.load_model("quad2005_local")).closed_loop()
     a, b, c, d = cl.A, cl.B, cl.C, cl.D
-    f = np.sort(np.concatenate([np.logspace(-2, 3, 40), np.abs(np.linalg.eigvals(a).imag[:20]) / (2 * np.pi)]))
-    ref = direct(a, b, c, d, f)
     poles, vectors = np.linalg.eig(a)
+    near = poles[np.abs(poles + 222.615) < 0.01]          # the close pair inside the block of 7
+    assert len(near) == 2
+    f = np.sort(np.concatenate([np.logspace(-2, 3, 40), np.abs(poles.imag[:20]) / (2 * np.pi),
+                                np.abs(near) / (2 * np.pi)]))
+    ref = direct(a, b, c, d, f)
     left, right = c @ vectors, np.linalg.solve(vectors, b)
     plain = np.einsum("pk,fk,km->fpm", left, 1 / (2j * np.pi * f[:, None] - poles[None, :]), right) + d
     assert per_channel_error(plain, ref) > 1e-7
-    h = frequency_response(a, b, c, d, f, method="modal")
-    assert per_channel_error(h, ref) < 1e-9
+    h, info = frequency_response(a, b, c, d, f, method="modal", report=True)
+    assert info.largest_cluster == 0 and per_channel_error(h, ref) < 1e-12
+
+    def unrefined(block):
+        lam, x = np.linalg.eig(block)
+        return (lam, x) if np.linalg.cond(x) <= fr.PAIR_CONDITION else None
+
+    monkeypatch.setattr(fr, "_refined_modes", unrefined)
+    assert per_channel_error(frequency_response(a, b, c, d, f, method="modal"), ref) > 1e-11
+
+
+def test_small_blocks_are_summed_over_their_modes_only_where_those_are_a_basis():
+    """Repeated modes (two identical loops) and a Jordan chain have no eigenvectors to
+    sum over, so they keep their resolvent; distinct modes are refined to rounding."""
+    from idworkbench.system import freqresp as fr
+    pair = np.array([[-1.0, 5.0], [-5.0, -1.0]])
+    repeated = scipy.linalg.block_diag(pair, pair)
+    repeated[0, 2] = 1e-3
+    assert fr._refined_modes(repeated) is None
+    assert fr._refined_modes(np.array([[-2.0, 1.0], [0.0, -2.0]])) is None
+    block = np.array([[-3.0, 2.0, 0.5], [-2.0, -3.0, 1.0], [0.0, 0.0, -7.0]])
+    lam, x = fr._refined_modes(block)
+    assert np.sum(lam.imag == 0) == 1 and np.all(x[:, lam.imag == 0].imag == 0)
+    assert np.max(np.abs(block @ x - x * lam)) < 1e-14 * np.abs(block).max()
 
 
 def test_defective_matrix_is_solved_as_one_cluster():

@@ -25,17 +25,19 @@ So the modal form used here is built in three steps:
    of their common space) stay coupled, as one cluster.
 3. H(s) = D + sum r_k w_k(s) for a chunk of frequencies, with every residue r_k real:
    a real pole's own, a pair's real and imaginary parts (weights 1 / (s - p) +
-   1 / (s - conj p) and i (1 / (s - p) - 1 / (s - conj p))), and for a cluster of up
-   to SMALL_CLUSTER modes C_i B_j with its real block's resolvent entries as weights;
-   so the product is two real products, half the work of a complex one. A larger
-   cluster adds C_c (s I - T_c)^-1 B_c, by LU solves of its block.
+   1 / (s - conj p) and i (1 / (s - p) - 1 / (s - conj p))); so the product is two
+   real products, half the work of a complex one. A cluster of up to SMALL_CLUSTER
+   modes is summed over its own modes where their eigenvectors are a basis (condition
+   up to PAIR_CONDITION, refined by a Newton step of their own below COUPLED), else
+   by C_i B_j with its real block's resolvent entries as weights. A larger cluster
+   adds C_c (s I - T_c)^-1 B_c, by LU solves of its block.
 
 Against refined LU solves at all 2000 frequencies (0.01-1000 Hz), per channel:
-quad2005_local with every signal (102 states, 99 x 78) 4e-13 (3e-11 when its cluster
-entered by the triangle of its complex Schur form), where the same form without the
-Newton step is 2e-6; the double stage (clusters of 72 and 36 modes)
-1.1e-10; the damped quad 5e-15; bsc_reference (302 states, V of condition 5e7)
-8e-11 at the probes. What no decomposition of this kind survives is a cluster whose
+quad2005_local with every signal (102 states, 99 x 78) 3.5e-13 (its block of 7 modes
+by its resolvent 3.7e-13, by the triangle of its real Schur form 3e-11, by its
+unrefined modes 5e-11), where the same form without the Newton step is 2e-6; the
+double stage (clusters of 72 and 36 modes) 1.2e-10; the damped quad 5e-15;
+bsc_reference (302 states, V of condition 5e7) 8e-11 at the probes. What no decomposition of this kind survives is a cluster whose
 part is far larger than the response it sums to (seen on bsc_reference with
 DECOUPLING = 100: a cluster of 256 modes whose part reaches 2.4e9, and probes 0.56 to
 1.0 off per channel); the check below finds it and sends the decade to the Schur form.
@@ -59,10 +61,10 @@ each calling BLAS in one thread: the frequencies in tasks of TASK, and the refer
 solves at the probes in one task that runs while the calling thread builds the modal
 form (numpy's batched solve, which loops in C without the GIL). On quad2005_local
 from its drives to its motions and readouts (102 states, 63 x 48, 2000 frequencies,
-two threads) that is 0.08 s: the Schur form 3 ms, the modal form 16 ms beside 25 ms
-of probe solves, then the frequencies, whose real products (1.75e9 multiply-adds,
-3.2 ms per task of 128 in one thread) are two thirds of their time and writing the
-97 MB answer most of the rest.
+two threads) that is 0.076 s: the Schur form 3 ms, the modal form 16 ms beside 25 ms
+of probe solves, then the frequencies, whose real products (1.25e9 multiply-adds,
+2.9 ms per task of 128 in one thread) are half their time and writing the 97 MB
+answer most of the rest.
 """
 
 from __future__ import annotations
@@ -87,7 +89,7 @@ DECOUPLING = 1e3  # largest Sylvester solution accepted when two blocks are deco
 COUPLED = 1e-5    # decoupling in the Newton step above this: the two blocks stay one cluster
 PAIR_CONDITION = 1e3  # a 2 x 2 block with a worse eigenvector basis is a cluster
 SCALE_SAMPLE = 4   # a channel's largest value is sought at every 4th frequency (and at the poles)
-SMALL_CLUSTER = 8  # clusters up to this size enter the matrix product by their resolvent's entries
+SMALL_CLUSTER = 8  # clusters up to this size enter the matrix product by their modes or resolvent's entries
 TASK = 128        # frequencies per thread's task, and per matrix product of the modal form
 PRODUCT = 2 ** 20  # numbers of the modal form's matrix product held at once per thread (8 MB)
 WORK_PER_THREAD = 2e7  # F n (n + p m) up to which one thread does all (a thread costs 0.5 ms to start)
@@ -542,16 +544,19 @@ class _ModalForm:
             if len(index) == 1:
                 real.append((block[0, 0], left[:, index[0]], right[index[0]]))
                 continue
-            if len(index) == 2:
-                lam, x = np.linalg.eig(block)
-                if lam[0].imag != 0 and np.linalg.cond(x) <= PAIR_CONDITION:
-                    q = int(np.argmax(lam.imag))
-                    pairs.append((lam[q], left[:, index] @ x[:, q], np.linalg.inv(x)[q] @ right[index]))
-                    continue
-            if len(index) <= SMALL_CLUSTER:
-                # every entry of the block's own resolvent: on quad2005_local that is
-                # 2e-13 per channel, where the triangle of its Schur form's (fewer
-                # residues) gave 3e-11
+            modes = _refined_modes(block) if len(index) <= SMALL_CLUSTER else None
+            if modes is not None:
+                lam, x = modes
+                shapes, inverse = left[:, index] @ x, np.linalg.solve(x, right[index])
+                for q in range(len(lam)):
+                    if lam[q].imag > 0:        # its conjugate is the pair's other half
+                        pairs.append((lam[q], shapes[:, q], inverse[q]))
+                    elif lam[q].imag == 0:
+                        real.append((lam[q].real, shapes[:, q].real, inverse[q].real))
+            elif len(index) <= SMALL_CLUSTER:
+                # every entry of the block's own resolvent: on quad2005_local's cluster
+                # of 7 that is 4e-13 per channel, where the triangle of its real Schur
+                # form's (fewer residues) gave 3e-11
                 small.append((block, index))
             else:
                 self.clusters.append(_Cluster(block, left[:, index], right[index]))
@@ -597,6 +602,30 @@ class _ModalForm:
             flat.real, flat.imag = products[:count], products[count:2 * count]
             for cluster in self.clusters:
                 chunk += cluster.response(part)
+
+
+def _refined_modes(block: np.ndarray):
+    """The eigenvalues and eigenvectors of a small real block, refined by one Newton
+    step with the residual in extended precision (as the whole form is); None where
+    they are no basis to sum by: a condition above PAIR_CONDITION, or a step above
+    COUPLED (repeated or nearly repeated modes, whose eigenvectors one double
+    precision solve does not fix). Unrefined, quad2005_local's cluster of 7 (condition
+    94, two modes 2e-3 1/s apart) summed over its modes is 5e-11 off per channel;
+    refined, 3.4e-13."""
+    lam, x = np.linalg.eig(block)
+    if np.linalg.cond(x) > PAIR_CONDITION:
+        return None
+    residual = block.astype(np.longdouble) @ x.astype(np.clongdouble) - x * lam.astype(np.clongdouble)
+    k = np.linalg.solve(x, residual.astype(complex))          # X^-1 T X = diag(lam) + K
+    apart = ~np.eye(len(lam), dtype=bool)
+    with np.errstate(divide="ignore", invalid="ignore"):
+        step = np.where(apart, k / np.where(apart, lam[None, :] - lam[:, None], 1.0), 0.0)
+    if not np.all(np.isfinite(step)) or np.max(np.abs(step)) > COUPLED:
+        return None
+    real = lam.imag == 0
+    lam, x = lam + np.diag(k), x + x @ step
+    lam[real], x[:, real] = lam[real].real, x[:, real].real    # a real mode stays real
+    return lam, x
 
 
 def _outer_rows(lefts, rights, shape: tuple[int, int], dtype=float) -> np.ndarray:
