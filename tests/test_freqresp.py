@@ -111,9 +111,9 @@ def test_the_newton_step_resolves_the_modes_under_high_gain_damping_loops(monkey
     h, info = frequency_response(a, b, c, d, f, method="modal", report=True)
     assert info.largest_cluster == 0 and per_channel_error(h, ref) < 1e-12
 
-    def unrefined(block):
-        lam, x = np.linalg.eig(block)
-        return (lam, x) if np.linalg.cond(x) <= fr.PAIR_CONDITION else None
+    def unrefined(blocks):
+        lam, x = np.linalg.eig(blocks)
+        return lam, x, np.linalg.cond(x) <= fr.PAIR_CONDITION
 
     monkeypatch.setattr(fr, "_refined_modes", unrefined)
     assert per_channel_error(frequency_response(a, b, c, d, f, method="modal"), ref) > 1e-11
@@ -126,11 +126,17 @@ def test_small_blocks_are_summed_over_their_modes_only_where_those_are_a_basis()
     pair = np.array([[-1.0, 5.0], [-5.0, -1.0]])
     repeated = scipy.linalg.block_diag(pair, pair)
     repeated[0, 2] = 1e-3
-    assert fr._refined_modes(repeated) is None
-    assert fr._refined_modes(np.array([[-2.0, 1.0], [0.0, -2.0]])) is None
+    distinct = scipy.linalg.block_diag(pair, pair + np.diag([-1.0, -1.0]))
+    distinct[0, 2] = 0.5
+    jordan = np.array([[-2.0, 1.0], [0.0, -2.0]])
+    assert not fr._refined_modes(jordan[None])[2][0]
+    lam, x, usable = fr._refined_modes(np.array([repeated, distinct]))
+    assert list(usable) == [False, True]
+    assert np.max(np.abs(distinct @ x[1] - x[1] * lam[1])) < 1e-14 * np.abs(distinct).max()
     block = np.array([[-3.0, 2.0, 0.5], [-2.0, -3.0, 1.0], [0.0, 0.0, -7.0]])
-    lam, x = fr._refined_modes(block)
-    assert np.sum(lam.imag == 0) == 1 and np.all(x[:, lam.imag == 0].imag == 0)
+    lam, x, usable = fr._refined_modes(block[None])
+    lam, x = lam[0], x[0]
+    assert usable[0] and np.sum(lam.imag == 0) == 1 and np.all(x[:, lam.imag == 0].imag == 0)
     assert np.max(np.abs(block @ x - x * lam)) < 1e-14 * np.abs(block).max()
 
 

@@ -537,16 +537,19 @@ class _ModalForm:
         right -= decouple @ right
         t = np.where(same, t + k, 0.0)
         self.shape = (c.shape[0], b.shape[1])
+        groups = [np.flatnonzero(member == g) for g in range(member.max() + 1)]
+        modes = {}                 # group -> its refined modes, where they are a basis
+        for size in {len(index) for index in groups if 1 < len(index) <= SMALL_CLUSTER}:
+            which = [g for g, index in enumerate(groups) if len(index) == size]
+            lam, x, usable = _refined_modes(np.array([t[np.ix_(groups[g], groups[g])] for g in which]))
+            modes.update({g: (lam[j], x[j]) for j, g in enumerate(which) if usable[j]})
         real, pairs, small, self.clusters = [], [], [], []    # (pole, left, right) and blocks
-        for g in range(member.max() + 1):
-            index = np.flatnonzero(member == g)
+        for g, index in enumerate(groups):
             block = t[np.ix_(index, index)]
             if len(index) == 1:
                 real.append((block[0, 0], left[:, index[0]], right[index[0]]))
-                continue
-            modes = _refined_modes(block) if len(index) <= SMALL_CLUSTER else None
-            if modes is not None:
-                lam, x = modes
+            elif g in modes:
+                lam, x = modes[g]
                 shapes, inverse = left[:, index] @ x, np.linalg.solve(x, right[index])
                 for q in range(len(lam)):
                     if lam[q].imag > 0:        # its conjugate is the pair's other half
@@ -604,28 +607,30 @@ class _ModalForm:
                 chunk += cluster.response(part)
 
 
-def _refined_modes(block: np.ndarray):
-    """The eigenvalues and eigenvectors of a small real block, refined by one Newton
-    step with the residual in extended precision (as the whole form is); None where
-    they are no basis to sum by: a condition above PAIR_CONDITION, or a step above
-    COUPLED (repeated or nearly repeated modes, whose eigenvectors one double
-    precision solve does not fix). Unrefined, quad2005_local's cluster of 7 (condition
-    94, two modes 2e-3 1/s apart) summed over its modes is 5e-11 off per channel;
-    refined, 3.4e-13."""
-    lam, x = np.linalg.eig(block)
-    if np.linalg.cond(x) > PAIR_CONDITION:
-        return None
-    residual = block.astype(np.longdouble) @ x.astype(np.clongdouble) - x * lam.astype(np.clongdouble)
-    k = np.linalg.solve(x, residual.astype(complex))          # X^-1 T X = diag(lam) + K
-    apart = ~np.eye(len(lam), dtype=bool)
-    with np.errstate(divide="ignore", invalid="ignore"):
-        step = np.where(apart, k / np.where(apart, lam[None, :] - lam[:, None], 1.0), 0.0)
-    if not np.all(np.isfinite(step)) or np.max(np.abs(step)) > COUPLED:
-        return None
-    real = lam.imag == 0
-    lam, x = lam + np.diag(k), x + x @ step
-    lam[real], x[:, real] = lam[real].real, x[:, real].real    # a real mode stays real
-    return lam, x
+def _refined_modes(blocks: np.ndarray):
+    """The eigenvalues (k x n) and eigenvectors (k x n x n) of small real blocks of one
+    size (k x n x n), each refined by one Newton step with the residual in extended
+    precision (as the whole form is), and which of the blocks they are a basis to sum
+    by: not those of a condition above PAIR_CONDITION, nor those whose step is above
+    COUPLED (repeated or nearly repeated modes, whose eigenvectors one double precision
+    solve does not fix). Unrefined, quad2005_local's cluster of 7 (condition 94, two
+    modes 2e-3 1/s apart) summed over its modes is 5e-11 off per channel; refined,
+    3.5e-13."""
+    lam, x = (part.astype(complex) for part in np.linalg.eig(blocks))   # real when every mode is
+    usable = np.linalg.cond(x) <= PAIR_CONDITION      # the others are not solved with
+    basis, values = x[usable], lam[usable]
+    residual = (blocks[usable].astype(np.longdouble) @ basis.astype(np.clongdouble)
+                - basis * values[:, None, :].astype(np.clongdouble))
+    k = np.linalg.solve(basis, residual.astype(complex))          # X^-1 T X = diag(lam) + K
+    apart = ~np.eye(blocks.shape[1], dtype=bool)
+    with np.errstate(divide="ignore", invalid="ignore"):      # repeated modes: not used
+        step = np.where(apart, k / np.where(apart, values[:, None, :] - values[:, :, None], 1.0), 0.0)
+        refined, moved = values + np.diagonal(k, axis1=1, axis2=2), basis + basis @ step
+    real = values.imag == 0                                       # a real mode stays real
+    lam[usable] = np.where(real, refined.real, refined)
+    x[usable] = np.where(real[:, None, :], moved.real, moved)
+    usable[usable] = np.max(np.abs(step), axis=(1, 2)) <= COUPLED     # False where not finite
+    return lam, x, usable
 
 
 def _outer_rows(lefts, rights, shape: tuple[int, int], dtype=float) -> np.ndarray:
