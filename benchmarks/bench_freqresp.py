@@ -77,7 +77,7 @@ def errors(h: np.ndarray, ref: np.ndarray) -> tuple[float, float]:
     return float(per_channel.max()), float(element.max())
 
 
-def main(repeat: int = 5) -> None:
+def main(repeat: int = 7) -> None:
     freqs = np.logspace(-2, 3, 2000)
     print(f"{'model':34} {'n':>4} {'in':>3} {'out':>3}  {'ours (s)':>8} {'threads':>7} {'1 thread':>8} "
           f"{'method':>6} {'channel':>8} {'element':>8}  {'control (s)':>11} {'channel':>8} {'element':>8}"
@@ -106,5 +106,5 @@ def main(repeat: int = 5) -> None:
 
 if __name__ == "__main__":
     parser = argparse.ArgumentParser(description=__doc__)
-    parser.add_argument("--repeat", type=int, default=5)
+    parser.add_argument("--repeat", type=int, default=7)
     main(parser.parse_args().repeat)

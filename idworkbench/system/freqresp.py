@@ -61,8 +61,8 @@ each calling BLAS in one thread: the frequencies in tasks of TASK, and the refer
 solves at the probes in one task that runs while the calling thread builds the modal
 form (numpy's batched solve, which loops in C without the GIL). On quad2005_local
 from its drives to its motions and readouts (102 states, 63 x 48, 2000 frequencies,
-two threads) that is 0.076 s: the Schur form 3 ms, the modal form 16 ms beside 25 ms
-of probe solves, then the frequencies, whose real products (1.25e9 multiply-adds,
+two threads) that is 0.076 s: the Schur form 3 ms, the modal form 14 ms beside 30 ms
+of probe solves (both slower side by side than alone: 13 and 23 ms), then the frequencies, whose real products (1.25e9 multiply-adds,
 2.9 ms per task of 128 in one thread) are half their time and writing the 97 MB
 answer most of the rest.
 """
