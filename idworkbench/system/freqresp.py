@@ -557,9 +557,9 @@ class _ModalForm:
                     elif lam[q].imag == 0:
                         real.append((lam[q].real, shapes[:, q].real, inverse[q].real))
             elif len(index) <= SMALL_CLUSTER:
-                # every entry of the block's own resolvent: on quad2005_local's cluster
-                # of 7 that is 4e-13 per channel, where the triangle of its real Schur
-                # form's (fewer residues) gave 3e-11
+                # every entry of the block's own resolvent (repeated modes: the double
+                # stage's identical loops); quad2005_local's block of 7 entered so is
+                # 3.7e-13 per channel, by the triangle of its real Schur form 3e-11
                 small.append((block, index))
             else:
                 self.clusters.append(_Cluster(block, left[:, index], right[index]))
