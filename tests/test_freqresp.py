@@ -241,3 +241,26 @@ def test_the_newton_steps_extended_products_skip_zeros_and_keep_extended_precisi
     a = lightly_damped(6, 1, 1, 2)[0] + np.diag(np.r_[-3.0, -5.0, np.zeros(10)])
     schur = fr._RealSchur.of(a, np.ones((12, 1)), np.ones((1, 12)))
     assert np.allclose(np.sort_complex(schur.poles), np.sort_complex(np.linalg.eigvals(a)), rtol=1e-9, atol=0)
+
+
+def test_a_frequency_at_a_pole_is_not_finite_and_does_not_blind_the_check():
+    """0 Hz asked of a model with a free mode (an integrator beside quad2005_local's
+    loops): H there is not finite, the LU reference there is not judged, and the
+    channel scale is taken from the finite values, so the check still sees every
+    channel: the other frequencies are right, and a tolerance no path meets still
+    sends every decade to LU."""
+    import idworkbench as iw
+    from idworkbench.system.signals import build
+    cl = build(iw.load_model("quad2005_local")).closed_loop()
+    n = cl.nstates
+    a = np.block([[cl.A, np.zeros((n, 1))], [np.zeros((1, n)), np.zeros((1, 1))]])
+    b, c, d = np.vstack([cl.B[:, :48], np.ones((1, 48))]), np.hstack([cl.C[:40], np.ones((40, 1))]), cl.D[:40, :48]
+    f = np.r_[0.0, np.logspace(-2, 3, 400)]
+    with np.errstate(divide="ignore", invalid="ignore"):
+        h, report = frequency_response(a, b, c, d, f, report=True)
+        ref = frequency_response(a, b, c, d, f, method="direct")
+        strict = frequency_response(a, b, c, d, f, tolerance=0.0, report=True)[1]
+    assert not np.any(np.isfinite(h[0])) and np.all(np.isfinite(h[1:]))
+    assert report.method == "modal" and 0 < report.checked_error < 1e-10
+    assert per_channel_error(h[1:], ref[1:]) < 1e-9
+    assert strict.method == "direct" and strict.direct_bands == strict.bands

@@ -163,18 +163,26 @@ def frequency_response(a, b, c, d, freqs_hz, *, tolerance: float = 2e-10,
 
 class _Threads:
     """The threads a response is computed in: ``count`` of them in ``pool``, or the
-    calling thread alone (pool None)."""
+    calling thread alone (pool None). The pool's threads keep the caller's handling
+    of floating-point errors (np.errstate is per thread): a frequency at a pole
+    divides by zero wherever it is computed."""
 
     def __init__(self, pool: ThreadPoolExecutor | None, count: int):
-        self.pool, self.count = pool, count
+        self.pool, self.count, self.errors = pool, count, np.geterr()
+
+    def _as_caller(self, fn):
+        def run(*args):
+            with np.errstate(**self.errors):
+                return fn(*args)
+        return run
 
     def map(self, fn, items) -> list:
-        return list(self.pool.map(fn, items)) if self.pool is not None else [fn(item) for item in items]
+        return list(self.pool.map(self._as_caller(fn), items)) if self.pool is not None else [fn(i) for i in items]
 
     def submit(self, fn, *args) -> Future:
         """fn(*args) started in a thread of the pool, or computed at once without one."""
         if self.pool is not None:
-            return self.pool.submit(fn, *args)
+            return self.pool.submit(self._as_caller(fn), *args)
         done = Future()
         done.set_result(fn(*args))
         return done
@@ -260,6 +268,11 @@ def _channel_scale(h: np.ndarray, sample: np.ndarray) -> np.ndarray:
     for start in range(0, len(sample), 16):      # 16 frequencies: the temporaries stay in cache
         part = h[sample[start:start + 16]]
         np.maximum(squared, np.max(part.real ** 2 + part.imag ** 2, axis=0), out=squared)
+    if not np.all(np.isfinite(squared)):         # a frequency at a pole is no channel's scale
+        squared = np.zeros(h.shape[1:])
+        for start in range(0, len(sample), 16):
+            part = np.abs(h[sample[start:start + 16]]) ** 2
+            np.fmax(squared, np.max(np.where(np.isfinite(part), part, 0.0), axis=0), out=squared)
     return np.sqrt(squared)
 
 
@@ -322,9 +335,7 @@ class _Direct:
             step = max(1, HELD // (n * n))
             for start in range(0, len(s), step):
                 m = s[start:start + step, None, None] * np.eye(n) - a
-                x = np.linalg.solve(m, np.broadcast_to(b, (len(m),) + b.shape))
-                x += np.linalg.solve(m, b - m @ x)
-                target[start:start + step] = c @ x + d
+                target[start:start + step] = c @ _refined_solves(m, np.broadcast_to(b, (len(m),) + b.shape)) + d
             return
         a_long, b_long, c_long = a.astype(np.longdouble), b.astype(np.clongdouble), c.astype(np.longdouble)
         for k, sk in enumerate(s):   # refined until the correction is at rounding level (at most 3 steps)
@@ -337,6 +348,20 @@ class _Direct:
                 if np.max(np.abs(step)) <= 1e-17 * np.max(np.abs(xl)):
                     break
             target[k] = (c_long @ xl).astype(complex) + d    # C x cancels too
+
+
+def _refined_solves(m: np.ndarray, b: np.ndarray) -> np.ndarray:
+    """m^-1 b for a stack of matrices, refined by one step; NaN where a matrix is
+    singular (a frequency at a pole, such as 0 Hz with a free mass or an integrator),
+    found by halving the stack, since numpy's batched solve refuses the whole of it."""
+    try:
+        x = np.linalg.solve(m, b)
+        return x + np.linalg.solve(m, b - m @ x)
+    except np.linalg.LinAlgError:
+        if len(m) == 1:
+            return np.full(b.shape, np.nan, dtype=complex)
+        half = len(m) // 2
+        return np.concatenate([_refined_solves(m[:half], b[:half]), _refined_solves(m[half:], b[half:])])
 
 
 class _SchurForm:
@@ -710,7 +735,9 @@ class _Probes:
             if len(index) == 0:
                 out.append(0.0)
                 continue
-            miss = np.abs(h[index] - self.reference[np.searchsorted(self.union, index)])
+            reference = self.reference[np.searchsorted(self.union, index)]
+            with np.errstate(invalid="ignore"):     # at a pole (reference not finite): not judged
+                miss = np.where(np.isfinite(reference), np.abs(h[index] - reference), 0.0)
             out.append(float(np.max(np.max(miss, axis=0)[kept] / channel_scale[kept])) if np.any(kept)
                        else float(np.max(miss)))
         return out
