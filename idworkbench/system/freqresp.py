@@ -37,10 +37,11 @@ quad2005_local with every signal (102 states, 99 x 78) 3.5e-13 (its block of 7 m
 by its resolvent 3.7e-13, by the triangle of its real Schur form 3e-11, by its
 unrefined modes 5e-11), where the same form without the Newton step is 2e-6; the
 double stage (clusters of 72 and 36 modes) 1.2e-10; the damped quad 5e-15;
-bsc_reference (302 states, V of condition 5e7) 8e-11 at the probes. What no decomposition of this kind survives is a cluster whose
-part is far larger than the response it sums to (seen on bsc_reference with
-DECOUPLING = 100: a cluster of 256 modes whose part reaches 2.4e9, and probes 0.56 to
-1.0 off per channel); the check below finds it and sends the decade to the Schur form.
+bsc_reference (302 states, V of condition 5e7) 8e-11 at the probes. What no
+decomposition of this kind survives is a cluster whose part is far larger than the
+response it sums to (seen on bsc_reference with DECOUPLING = 100: a cluster of 256
+modes whose part reaches 2.4e9, and probes 0.56 to 1.0 off per channel); the check
+below finds it and sends the decade to the Schur form.
 
 The result is checked against direct solves at probe frequencies (spread evenly in
 each decade, and nearest the least damped poles, where errors are worst), channel by
@@ -62,9 +63,9 @@ solves at the probes in one task that runs while the calling thread builds the m
 form (numpy's batched solve, which loops in C without the GIL). On quad2005_local
 from its drives to its motions and readouts (102 states, 63 x 48, 2000 frequencies,
 two threads) that is 0.076 s: the Schur form 3 ms, the modal form 14 ms beside 30 ms
-of probe solves (both slower side by side than alone: 13 and 23 ms), then the frequencies, whose real products (1.25e9 multiply-adds,
-2.9 ms per task of 128 in one thread) are half their time and writing the 97 MB
-answer most of the rest.
+of probe solves (both slower side by side than alone: 13 and 23 ms), then the
+frequencies, whose real products (1.25e9 multiply-adds, 2.9 ms per task of 128 in
+one thread) are half their time and writing the 97 MB answer most of the rest.
 """
 
 from __future__ import annotations
@@ -75,7 +76,7 @@ from concurrent.futures import Future, ThreadPoolExecutor
 
 import numpy as np
 import scipy.linalg
-from scipy.linalg.lapack import dtrexc, dtrsyl
+from scipy.linalg.lapack import dtrexc, dtrsyl, zgetrf, zgetrs
 from scipy.sparse.csgraph import connected_components
 from threadpoolctl import ThreadpoolController, threadpool_limits
 
@@ -263,17 +264,22 @@ def _replace(h: np.ndarray, bands, which, form, s, threads) -> None:
 
 def _channel_scale(h: np.ndarray, sample: np.ndarray) -> np.ndarray:
     """Each channel's largest magnitude over the frequencies ``sample`` (indices), in
-    chunks of frequencies (no temporary as large as h)."""
+    chunks of frequencies (no temporary as large as h); a frequency at a pole, where
+    H is not finite, is no channel's scale, and is passed over."""
+    squared = _largest_squared(h, sample, finite=False)
+    if not np.all(np.isfinite(squared)):
+        squared = _largest_squared(h, sample, finite=True)
+    return np.sqrt(squared)
+
+
+def _largest_squared(h: np.ndarray, sample: np.ndarray, finite: bool) -> np.ndarray:
     squared = np.zeros(h.shape[1:])
     for start in range(0, len(sample), 16):      # 16 frequencies: the temporaries stay in cache
         part = h[sample[start:start + 16]]
-        np.maximum(squared, np.max(part.real ** 2 + part.imag ** 2, axis=0), out=squared)
-    if not np.all(np.isfinite(squared)):         # a frequency at a pole is no channel's scale
-        squared = np.zeros(h.shape[1:])
-        for start in range(0, len(sample), 16):
-            part = np.abs(h[sample[start:start + 16]]) ** 2
-            np.fmax(squared, np.max(np.where(np.isfinite(part), part, 0.0), axis=0), out=squared)
-    return np.sqrt(squared)
+        part = part.real ** 2 + part.imag ** 2
+        np.maximum(squared, np.max(np.where(np.isfinite(part), part, 0.0) if finite else part, axis=0),
+                   out=squared)
+    return squared
 
 
 def _sample(s: np.ndarray, poles: np.ndarray, every: int = SCALE_SAMPLE) -> np.ndarray:
@@ -307,9 +313,16 @@ class _Direct:
     is enough for the suspensions (3e-12 per channel on bsc_reference's closed loop,
     where an unrefined LU is 5e-5 off); a lightly damped system in a random Gaussian
     basis (60 states) needs the extended residual (2e-11, where double refinement
-    stays at 1e-7)."""
+    stays at 1e-7). A frequency at a pole (a singular s I - A) gives NaN.
 
-    def __init__(self, a, b, c, d, extended: bool | None = None):
+    ``beside``: the probes' solves, which run beside the modal form's construction:
+    refined in double by numpy's batched solve, which loops in C without the GIL but
+    factors each matrix twice (quad2005_local's 24 probes: 24 ms alone where one LU
+    each takes 18 ms, but 29 ms for form and probes side by side where the Python loop
+    over LU factors takes 34). Elsewhere each matrix is factored once (at 302 states
+    the batched solves took 1.8x as long)."""
+
+    def __init__(self, a, b, c, d, extended: bool | None = None, beside: bool = False):
         self.shape = d.shape
         self.transposed = b.shape[1] > c.shape[0]
         if self.transposed:
@@ -318,6 +331,7 @@ class _Direct:
         self.d = d
         n = a.shape[0]
         self.extended = n * n * b.shape[1] <= EXTENDED_WORK if extended is None else extended
+        self.beside = beside and not self.extended
 
     @staticmethod
     def task_size(count: int, threads: int) -> int:
@@ -328,22 +342,29 @@ class _Direct:
         a, b, c, d = self.a, self.b, self.c, self.d
         target = out.transpose(0, 2, 1) if self.transposed else out
         n = len(a)
-        if not self.extended:
-            # numpy's batched solve loops in C without the GIL, so it runs beside the
-            # modal form's construction; refining by a second solve factors each
-            # matrix twice, which costs less than a Python loop over LU factors
+        if self.beside:
             step = max(1, HELD // (n * n))
             for start in range(0, len(s), step):
                 m = s[start:start + step, None, None] * np.eye(n) - a
                 target[start:start + step] = c @ _refined_solves(m, np.broadcast_to(b, (len(m),) + b.shape)) + d
             return
-        a_long, b_long, c_long = a.astype(np.longdouble), b.astype(np.clongdouble), c.astype(np.longdouble)
-        for k, sk in enumerate(s):   # refined until the correction is at rounding level (at most 3 steps)
-            lu = scipy.linalg.lu_factor(sk * np.eye(n) - a, check_finite=False)
-            xl = scipy.linalg.lu_solve(lu, b, check_finite=False).astype(np.clongdouble)
+        given = b.astype(complex)
+        if self.extended:
+            a_long, b_long, c_long = a.astype(np.longdouble), b.astype(np.clongdouble), c.astype(np.longdouble)
+        for k, sk in enumerate(s):
+            m = sk * np.eye(n) - a
+            lu, pivots, info = zgetrf(m)
+            if info > 0:                     # s at a pole
+                target[k] = np.nan
+                continue
+            x = zgetrs(lu, pivots, given)[0]
+            if not self.extended:
+                target[k] = c @ (x + zgetrs(lu, pivots, given - m @ x)[0]) + d
+                continue
+            xl = x.astype(np.clongdouble)    # refined until the correction is at rounding level
             for _ in range(3):
                 residual = (b_long - (np.clongdouble(sk) * xl - a_long @ xl)).astype(complex)
-                step = scipy.linalg.lu_solve(lu, residual, check_finite=False)
+                step = zgetrs(lu, pivots, residual)[0]
                 xl = xl + step
                 if np.max(np.abs(step)) <= 1e-17 * np.max(np.abs(xl)):
                     break
@@ -724,7 +745,8 @@ class _Probes:
         self.index = [band[_probes(s[band], poles, count)] if len(band) else band for band in bands]
         self.union = np.unique(np.concatenate(self.index))
         self.reference = np.empty((len(self.union),) + d.shape, dtype=complex)
-        self.solving = threads.submit(_Direct(a, b, c, d, extended).fill, s[self.union], self.reference)
+        self.solving = threads.submit(_Direct(a, b, c, d, extended, beside=True).fill, s[self.union],
+                                      self.reference)
 
     def errors(self, h: np.ndarray, channel_scale: np.ndarray) -> list[float]:
         """The largest per-channel error of h at each band's probes."""
