@@ -24,6 +24,8 @@ import numpy as np
 from scipy.linalg import block_diag
 from scipy.optimize import least_squares
 
+from .realization import alternate
+from .scaling import ChannelScaling, channel_scaling
 from .subspace import Identified, Mode, zoh_continuous, modal_parameters
 
 
@@ -96,12 +98,14 @@ def _jacobian(x: np.ndarray, pairs: np.ndarray, reals: np.ndarray, q: np.ndarray
 def refine(model: Identified, freqs_hz: np.ndarray, response: np.ndarray,
            uncertainty: np.ndarray | None = None, *, max_iterations: int = 50) -> Refinement:
     """Refine ``model`` (from :func:`sysid.subspace.identify`) on the data it came from."""
-    h = np.asarray(response, complex)
+    # in scaled units (sysid.scaling), as the model was identified
+    scaling = channel_scaling(response)
+    h = scaling.scale(response)
     w_rad = 2 * np.pi * np.asarray(freqs_hz, float)
     sampled = model.discrete is not None
     x = np.exp(1j * w_rad / model.sample_rate) if sampled else 1j * w_rad
-    sigma = np.ones(h.shape) if uncertainty is None else uncertainty
-    w = 1.0 / np.maximum(np.abs(h) * sigma, 1e-300)
+    noise = scaling.noise(h, uncertainty)
+    w = np.ones(h.shape) if noise is None else 1.0 / np.maximum(noise, 1e-300)
     lam = np.linalg.eigvals(model.discrete[0]) if sampled else model.poles()
     pairs = lam[lam.imag > 1e-9 * np.abs(lam)]
     reals = lam[np.abs(lam.imag) <= 1e-9 * np.abs(lam)].real
@@ -127,9 +131,9 @@ def refine(model: Identified, freqs_hz: np.ndarray, response: np.ndarray,
     cov = np.linalg.pinv(fit.jac.T @ fit.jac) * float(fit.fun @ fit.fun) / dof
     pr, rr = unpack(fit.x)
     coef, _ = _solve_linear(_basis(x, pr, rr), h, w)
-    refined = _realize(pr, rr, coef, x, h, w, model.sample_rate if sampled else None)
+    refined = _realize(pr, rr, coef, x, h, w, scaling, model.sample_rate if sampled else None)
     n_points = h.size
-    chi2 = lambda m: float(np.sum(np.abs((m.response(freqs_hz) - h) * w) ** 2)) / n_points
+    chi2 = lambda m: float(np.sum(np.abs((scaling.scale(m.response(freqs_hz)) - h) * w) ** 2)) / n_points
     before, after = chi2(model), chi2(refined)
     if not after < before:
         return Refinement(model, modal_parameters(model), before, before, fit.nfev, False,
@@ -139,10 +143,11 @@ def refine(model: Identified, freqs_hz: np.ndarray, response: np.ndarray,
                       before, after, fit.nfev)
 
 
-def _realize(pairs, reals, coef, x, h, w, sample_rate: float | None) -> Identified:
+def _realize(pairs, reals, coef, x, h, w, scaling: ChannelScaling, sample_rate: float | None) -> Identified:
     """A real state-space model of the same order: per pair a 2 x 2 modal block with
     the residue's dominant rank-one factors, then B and D refitted by least squares
-    (in z for sampled data, and the continuous model from it as identification does)."""
+    (in z for sampled data, and the continuous model from it as identification does);
+    fitted to the scaled data ``h``, returned in the data's units."""
     blocks, cols = [], []
     for k, lam in enumerate(pairs):
         residue = coef[2 * k] + 1j * coef[2 * k + 1]          # R of 1/(x - lam), see _basis
@@ -158,37 +163,12 @@ def _realize(pairs, reals, coef, x, h, w, sample_rate: float | None) -> Identifi
         cols.append((u[:, 0] * np.sqrt(sv[0]))[:, None])
     a = block_diag(*blocks)
     c = np.hstack(cols)
-    # H = C (xI - A)^-1 B + D is linear in (B, D) for a given C, and in (C, D) for a
-    # given B: alternate, so that the rank-one start of C does not limit the fit
-    lam_a, v = np.linalg.eig(a)
-    vinv = np.linalg.inv(v)
-    resolvent = 1 / (x[:, None] - lam_a[None, :])                       # (nf, n) in the modal basis
-    b, d = _fit_linear(c @ v, resolvent, vinv, h, w)
-    for _ in range(REALIZATION_SWEEPS):
-        # transposed, H^T = B^T V^-T diag(r) V^T C^T + D^T has the same form in C^T
-        ct, dt = _fit_linear((vinv @ b).T, resolvent, v.T, h.transpose(0, 2, 1), w.transpose(0, 2, 1))
-        c = ct.T
-        b, d = _fit_linear(c @ v, resolvent, vinv, h, w)
+    # alternate, so that the rank-one start of C does not limit the fit
+    b, c, d = alternate(a, c, x, h, w, REALIZATION_SWEEPS)
+    b, c, d = scaling.unscale(b, c, d)
     if sample_rate is None:
         return Identified(a, b, c, d, np.zeros(0), 0.0)
     return Identified(*zoh_continuous(a, b, c, d, sample_rate), np.zeros(0), 0.0, sample_rate, (a, b, c, d))
-
-
-def _fit_linear(left: np.ndarray, resolvent: np.ndarray, right: np.ndarray, h: np.ndarray, w: np.ndarray):
-    """Real X and D minimizing the weighted misfit of H_k = left diag(resolvent_k)
-    right X + D, input column by input column (X, D real)."""
-    nf, p, m = h.shape
-    n = right.shape[1]
-    phi = np.concatenate([(left[None] * resolvent[:, None, :]) @ right, np.broadcast_to(np.eye(p), (nf, p, p))],
-                         axis=2)
-    x, d = np.empty((n, m)), np.empty((p, m))
-    for i in range(m):
-        wk = w[:, :, i].reshape(-1)
-        lhs = phi.reshape(-1, n + p) * wk[:, None]
-        rhs = h[:, :, i].reshape(-1) * wk
-        sol = np.linalg.lstsq(np.vstack([lhs.real, lhs.imag]), np.concatenate([rhs.real, rhs.imag]), rcond=None)[0]
-        x[:, i], d[:, i] = sol[:n], sol[n:]
-    return x, d
 
 
 def _modes_with_uncertainty(model: Identified, pairs, cov, npair, sample_rate: float | None) -> list[Mode]:

@@ -15,7 +15,10 @@ continuous-time state-space model (A, B, C, D) of a chosen order n:
    noise covariance of G's rows (McKelvey's weighted subspace).
 3. C is its first block row, A_d solves the shift equation in least squares.
 4. B_d and D_d follow from linear least squares on H_k = D + C (z_k I - A_d)^-1 B, each
-   row weighted by 1 / (|H_k| sigma_k) when uncertainties are given.
+   point weighted by 1 / its noise when uncertainties are given; then C and D are
+   refitted for that B, and B and D again (:mod:`sysid.realization`).
+All of it on the data scaled channel by channel (:mod:`sysid.scaling`), so that the
+model does not depend on units or on how many decades separate the channels.
 5. The discrete model is mapped back: A = alpha (A_d - I)(A_d + I)^-1, and so on.
 """
 
@@ -28,8 +31,14 @@ import scipy.linalg
 from threadpoolctl import threadpool_limits
 
 from .errors import IdentificationError
+from .realization import alternate
+from .scaling import ChannelScaling, channel_scaling
 
-PHYSICAL_DAMPING = 0.2    # damping ratio below which a stable pole can be a mechanical mode
+PHYSICAL_DAMPING = 0.4    # damping ratio below which a stable pole can be a mechanical mode (the
+                          # quad's damped top-mass modes reach 0.35)
+MIN_PRESENCE = 4          # orders a physical pole recurs at, at least ...
+LONG_LIVED = 1 / 3        # ... and from where it first appears, this fraction of the diagram's orders
+REALIZATION_SWEEPS = 1    # weighted C refits after the subspace step's (sysid.realization)
 
 
 @dataclass(frozen=True)
@@ -61,11 +70,19 @@ class Identified:
             cv, vb = c @ v, np.linalg.solve(v, b)
             return (cv[None] / (z[:, None, None] - lam[None, None, :])) @ vb + d[None]
         s = 2j * np.pi * np.asarray(freqs_hz, dtype=float)
-        return np.moveaxis(self.statespace().horner(s), -1, 0)
+        lam, v = np.linalg.eig(self.A)
+        cv, vb = self.C @ v, np.linalg.solve(v, self.B)
+        return (cv[None] / (s[:, None, None] - lam[None, None, :])) @ vb + self.D[None]
 
-    def statespace(self, inputs=None, outputs=None):
+    def to_statespace(self, inputs=None, outputs=None):
+        """The model as a python-control StateSpace (continuous; for sampled data, the
+        zero-order-hold equivalent)."""
         import control
         return control.ss(self.A, self.B, self.C, self.D, inputs=inputs, outputs=outputs)
+
+    def to_dict(self) -> dict:
+        return {"A": self.A.tolist(), "B": self.B.tolist(), "C": self.C.tolist(), "D": self.D.tolist(),
+                "order": self.order, "sample_rate": self.sample_rate}
 
 
 def identify(freqs_hz: np.ndarray, response: np.ndarray, order: int, *, block_rows: int | None = None,
@@ -110,11 +127,14 @@ def _check_support(order: int, block_rows: int, frequencies: int) -> None:
 @dataclass(frozen=True)
 class Projection:
     """The data projected once: its left singular vectors hold the observability range
-    of every order up to q p, so a stabilization diagram needs only one SVD."""
+    of every order up to q p, so a stabilization diagram needs only one SVD. The data
+    are held in scaled units (:mod:`sysid.scaling`), ``noise`` is their absolute
+    standard deviation there (None: unweighted)."""
 
     z: np.ndarray
     response: np.ndarray
-    uncertainty: np.ndarray | None
+    noise: np.ndarray | None
+    scaling: ChannelScaling
     alpha: float
     block_rows: int
     left: np.ndarray               # left singular vectors of the projected G
@@ -129,6 +149,8 @@ class Projection:
         'covariance' (also the noise covariance of G's rows, McKelvey's weighted
         subspace: the SVD of L^-1 G_perp with L L^T that covariance, each output's
         noise level then counting apart)."""
+        if weighting not in ("scalar", "covariance"):
+            raise IdentificationError(f"unknown weighting {weighting!r}: 'scalar' or 'covariance'")
         w = 2 * np.pi * np.asarray(freqs_hz, dtype=float)
         nf, p, m = h.shape
         if q < 2:
@@ -137,34 +159,56 @@ class Projection:
         if sample_rate is not None and np.any(w >= np.pi * sample_rate):
             raise IdentificationError(f"frequencies at or above Nyquist ({sample_rate / 2:g} Hz) for sampled data")
         z = np.exp(1j * w / sample_rate) if sample_rate else (alpha + 1j * w) / (alpha - 1j * w)
-        weight = _weights(h, uncertainty)                   # one scalar per frequency
+        scaling = channel_scaling(h)
+        hs = scaling.scale(h)
+        noise = scaling.noise(hs, uncertainty)
+        weight = _weights(noise, nf)                        # one scalar per frequency
         # Data matrices: frequency k contributes columns [z^i H_k] and [z^i I_m], i < q.
         powers = z[None, :] ** np.arange(q)[:, None]        # q x nf
-        g = (powers[:, None, :, None] * (weight[:, None, None] * h).transpose(1, 0, 2)[None]).reshape(q * p, nf * m)
+        g = (powers[:, None, :, None] * (weight[:, None, None] * hs).transpose(1, 0, 2)[None]).reshape(q * p, nf * m)
         wm = (powers[:, None, :, None] * (weight[:, None, None] * np.eye(m)[None, :, :]).transpose(1, 0, 2)[None]
               ).reshape(q * m, nf * m)
         stacked = np.vstack([np.hstack([wm.real, wm.imag]), np.hstack([g.real, g.imag])])
         # LQ factorization: the G rows' part orthogonal to the W rows is the lower-right block
         r = np.linalg.qr(stacked.T, mode="r").T
         projected = r[q * m:, q * m:]
-        if weighting == "covariance" and uncertainty is not None:
-            chol = np.linalg.cholesky(_row_covariance(h, uncertainty, weight, powers))
+        if weighting == "covariance" and noise is not None:
+            chol = np.linalg.cholesky(_row_covariance(noise, weight, powers))
             u, sv, _ = np.linalg.svd(scipy.linalg.solve_triangular(chol, projected, lower=True))
             u = np.linalg.qr(chol @ u)[0]                  # an orthonormal basis of the same ranges
-        elif weighting in ("scalar", "covariance"):
-            u, sv, _ = np.linalg.svd(projected)
         else:
-            raise IdentificationError(f"unknown weighting {weighting!r}: 'scalar' or 'covariance'")
-        return cls(z, h, uncertainty, alpha, q, u, sv, sample_rate)
+            u, sv, _ = np.linalg.svd(projected)
+        return cls(z, hs, noise, scaling, alpha, q, u, sv, sample_rate)
 
-    def model(self, order: int, stable: bool = False) -> Identified:
+    def _shift(self, order: int):
+        """The discrete A and C of ``order`` states from the observability matrix."""
         p = self.response.shape[1]
         observability = self.left[:, :order]
-        c_d = observability[:p]
-        a_d = np.linalg.lstsq(observability[:-p], observability[p:], rcond=None)[0]
+        return np.linalg.lstsq(observability[:-p], observability[p:], rcond=None)[0], observability[:p]
+
+    def poles(self, order: int) -> list[Pole]:
+        """The continuous poles of ``order`` states (upper half-plane and real), with
+        their shapes at the outputs in the data's units."""
+        a_d, c_d = self._shift(order)
+        mu, v = np.linalg.eig(a_d)
+        lam = np.log(mu.astype(complex)) * self.sample_rate if self.sample_rate else self.alpha * (mu - 1) / (mu + 1)
+        shapes = self.scaling.output[:, None] * (c_d @ v)
+        out = []
+        for k in np.argsort(np.abs(lam)):
+            if lam[k].imag < 0:
+                continue
+            wn = abs(lam[k])
+            out.append(Pole(wn / (2 * np.pi), -lam[k].real / wn if wn > 0 else np.nan,
+                            shapes[:, k] / max(np.linalg.norm(shapes[:, k]), 1e-300)))
+        return out
+
+    def model(self, order: int, stable: bool = False) -> Identified:
+        a_d, c_d = self._shift(order)
         if stable:
             a_d = _reflect_unstable(a_d)
-        b_d, d_d = _fit_b_d(a_d, c_d, self.z, self.response, self.uncertainty)
+        w = np.ones(self.response.shape) if self.noise is None else 1.0 / np.maximum(self.noise, 1e-300)
+        b_d, c_d, d_d = alternate(a_d, c_d, self.z, self.response, w, REALIZATION_SWEEPS)
+        b_d, c_d, d_d = self.scaling.unscale(b_d, c_d, d_d)
         if self.sample_rate:
             a, b, c, d = zoh_continuous(a_d, b_d, c_d, d_d, self.sample_rate)
             return Identified(a, b, c, d, self.singular_values, self.alpha, self.sample_rate,
@@ -173,15 +217,15 @@ class Projection:
         return Identified(a, b, c, d, self.singular_values, self.alpha)
 
 
-def _row_covariance(h: np.ndarray, uncertainty: np.ndarray, weight: np.ndarray, powers: np.ndarray) -> np.ndarray:
+def _row_covariance(noise: np.ndarray, weight: np.ndarray, powers: np.ndarray) -> np.ndarray:
     """The real part of the noise covariance of G's q p rows (power-major), for
-    independent noise of standard deviation |H| sigma on every point, under the scalar
+    independent noise of standard deviation ``noise`` on every point, under the scalar
     column weights: row (i, o) and row (i', o) share sum_k w_k^2 v_ko z_k^i conj(z_k^i'),
     different outputs nothing."""
-    nf, p, m = h.shape
+    nf, p, m = noise.shape
     q = powers.shape[0]
     with np.errstate(invalid="ignore"):
-        var = np.nan_to_num(weight[:, None] ** 2 * np.sum((np.abs(h) * uncertainty) ** 2, axis=2), posinf=0.0)
+        var = np.nan_to_num(weight[:, None] ** 2 * np.sum(noise ** 2, axis=2), posinf=0.0)
     per_output = np.einsum("ik,ko,jk->oij", powers, var, powers.conj()).real            # (p, q, q)
     full = np.zeros((q, p, q, p))
     for o in range(p):
@@ -190,33 +234,12 @@ def _row_covariance(h: np.ndarray, uncertainty: np.ndarray, weight: np.ndarray, 
     return full + 1e-12 * np.trace(full) / len(full) * np.eye(len(full))
 
 
-def _weights(h: np.ndarray, uncertainty: np.ndarray | None) -> np.ndarray:
-    if uncertainty is None:
-        return np.ones(h.shape[0])
-    # absolute uncertainty |H| sigma, one number per frequency: their RMS
-    absolute = np.sqrt(np.mean((np.abs(h) * uncertainty) ** 2, axis=(1, 2)))
+def _weights(noise: np.ndarray | None, frequencies: int) -> np.ndarray:
+    """One weight per frequency: 1 / the RMS absolute noise over the channels."""
+    if noise is None:
+        return np.ones(frequencies)
+    absolute = np.sqrt(np.mean(noise ** 2, axis=(1, 2)))
     return 1.0 / np.maximum(absolute, 1e-300 + 1e-12 * np.max(absolute))
-
-
-def _fit_b_d(a_d, c_d, z, h, uncertainty):
-    nf, p, m = h.shape
-    n = a_d.shape[0]
-    # rows: H_k[:, j] = C (z_k - A)^-1 b_j + d_j, stacked over k and output, real and imag
-    phi = np.empty((nf, p, n + p), complex)
-    # C (z - A)^-1 = (C V) diag(1 / (z - lambda)) V^-1, for all frequencies at once
-    lam, v = np.linalg.eig(a_d)
-    cv, vinv = c_d @ v, np.linalg.inv(v)
-    phi[:, :, :n] = ((cv[None, :, :] / (z[:, None, None] - lam[None, None, :])) @ vinv)
-    phi[:, :, n:] = np.eye(p)
-    rows = np.ones((nf, p, m)) if uncertainty is None else 1.0 / np.maximum(np.abs(h) * uncertainty, 1e-300)
-    b_d, d_d = np.empty((n, m)), np.empty((p, m))
-    for j in range(m):
-        wk = rows[:, :, j].reshape(-1)
-        lhs = (phi.reshape(nf * p, n + p)) * wk[:, None]
-        rhs = h[:, :, j].reshape(-1) * wk
-        sol = np.linalg.lstsq(np.vstack([lhs.real, lhs.imag]), np.concatenate([rhs.real, rhs.imag]), rcond=None)[0]
-        b_d[:, j], d_d[:, j] = sol[:n], sol[n:]
-    return b_d, d_d
 
 
 def _reflect_unstable(a_d: np.ndarray) -> np.ndarray:
@@ -272,34 +295,59 @@ def modal_parameters(model: Identified) -> list[Mode]:
 
 
 @dataclass(frozen=True)
+class Pole:
+    """A pole of one order of the stabilization diagram, with its shape at the outputs
+    from the observability matrix alone (no B, D fit: the diagram's orders cost an
+    eigenvalue problem each)."""
+
+    frequency_hz: float
+    damping_ratio: float
+    shape: np.ndarray
+
+
+@dataclass(frozen=True)
 class StablePole:
-    """A pole seen across orders: its frequency and damping at the highest order."""
+    """A pole seen across orders: its frequency and damping at the highest order, and
+    their spread (standard deviation) over the orders it was seen at, an uncertainty
+    of the identification itself."""
 
     frequency_hz: float
     damping_ratio: float
     orders: tuple[int, ...]       # the orders at which it appeared
     physical: bool
+    frequency_spread_hz: float = float("nan")
+    damping_spread: float = float("nan")
+    frequencies_hz: tuple[float, ...] = ()     # at each of its orders
+
+    def frequency_at(self, order: int) -> float:
+        """Its frequency in the model of ``order`` (NaN where it was not seen)."""
+        return self.frequencies_hz[self.orders.index(order)] if order in self.orders else float("nan")
 
 
 @dataclass(frozen=True)
 class Stabilization:
-    """Identified poles against model order, with the physical ones told apart."""
+    """Identified poles against model order, with the physical ones told apart; the
+    model of any of its orders from the one projection."""
 
     orders: list[int]
-    poles: list[list[Mode]]       # per order
-    models: list[Identified]
+    poles: list[list[Pole]]       # per order
     clusters: list[StablePole]
+    projection: Projection
 
     def physical(self) -> list[StablePole]:
         return [c for c in self.clusters if c.physical]
 
     def model(self, order: int) -> Identified:
-        return self.models[self.orders.index(order)]
+        if order not in self.orders:
+            raise IdentificationError(f"order {order} is not in the diagram's orders {self.orders[0]}-{self.orders[-1]}")
+        return self.projection.model(order)
 
     def to_dict(self) -> dict:
         return {"orders": list(self.orders),
                 "poles": [{"frequency_hz": c.frequency_hz, "damping_ratio": c.damping_ratio,
-                           "orders": list(c.orders), "physical": c.physical} for c in self.clusters]}
+                           "orders": list(c.orders), "physical": c.physical,
+                           "frequency_spread_hz": _finite(c.frequency_spread_hz),
+                           "damping_spread": _finite(c.damping_spread)} for c in self.clusters]}
 
     def plot(self, path=None, band_hz: tuple[float, float] | None = None):
         """Poles against model order: physical ones (recurring, stable) filled, spurious
@@ -308,8 +356,8 @@ class Stabilization:
         from matplotlib.figure import Figure
         fig = Figure(figsize=(7.0, 6.4), layout="constrained")
         ax, sv = fig.subplots(2, 1)
-        for order, modes in zip(self.orders, self.poles):
-            f = np.array([m.frequency_hz for m in modes])
+        for order, poles in zip(self.orders, self.poles):
+            f = np.array([pole.frequency_hz for pole in poles])
             if band_hz:
                 f = f[(f >= band_hz[0]) & (f <= band_hz[1])]
             ax.plot(f, np.full(len(f), order), "x", color="0.6", ms=3)
@@ -321,7 +369,7 @@ class Stabilization:
         ax.set_ylabel("model order")
         ax.legend(fontsize="small", loc="upper left")
         ax.grid(True, alpha=0.3)
-        values = self.models[-1].singular_values
+        values = self.projection.singular_values[:2 * self.orders[-1]]
         sv.semilogy(np.arange(1, len(values) + 1), values / values[0], ".-", color="tab:blue")
         sv.set_xlabel("singular value index")
         sv.set_ylabel("singular value (relative)")
@@ -329,6 +377,10 @@ class Stabilization:
         if path is not None:
             fig.savefig(path, dpi=130)
         return fig
+
+
+def _finite(x: float) -> float | None:
+    return float(x) if np.isfinite(x) else None
 
 
 def mac(a: np.ndarray, b: np.ndarray) -> float:
@@ -340,10 +392,24 @@ def stabilization(freqs_hz, response, orders, *, uncertainty=None, frequency_tol
                   damping_tolerance=0.5, mac_threshold=0.9, presence=0.5,
                   sample_rate: float | None = None, weighting: str = "covariance") -> Stabilization:
     """Identify at each order and cluster the poles: a pole is physical when it is
-    in the data's band, stable (positive damping below :data:`PHYSICAL_DAMPING`), recurs within ``frequency_tolerance`` (and
-    its damping within ``damping_tolerance``, relative: damping estimates move more
-    than frequencies) with a shape of MAC above ``mac_threshold`` in at least
-    ``presence`` of the orders; the spurious poles every order also produces do not.
+    in the data's band, stable (damping below :data:`PHYSICAL_DAMPING`, and positive
+    or within the data's resolution of zero), recurs within ``frequency_tolerance``
+    (and its damping within ``damping_tolerance``, relative: damping estimates move
+    more than frequencies, or within the resolution) with a shape of MAC above
+    ``mac_threshold``, at least :data:`MIN_PRESENCE` times and in at least ``presence``
+    of the orders from the first it appeared at to the highest, and stays: that span
+    is at least :data:`LONG_LIVED` of the diagram, and it is seen at one of the three
+    highest orders. A mode that needs many states appears late and stays; the
+    spurious poles every order produces do not recur, and those that an order well
+    above the system's fits to the noise come late and go (on quad2005_damped, 6
+    drives to 24 motions, orders 2-100: the true modes from order 12-48 to 100, 27-45
+    times; spurious ones from 58-92, 4-16 times).
+
+    The resolution is the damping whose half-power bandwidth is half the local line
+    spacing, spacing / (2 f): a mode less damped than that (quad2005_damped's PUM
+    bounce, damping 1.5e-7 at 8.76 Hz, against 2.4e-3 at 800 lines over 0.2-10 Hz) has
+    its frequency measured and its damping not, and its damping spread is at least
+    the resolution.
 
     The many small problems run with one BLAS thread: a threaded BLAS slows them on a
     shared machine (the DaISy subframe, orders 10-60, 2 cores with a test run beside
@@ -360,25 +426,38 @@ def _stabilization(freqs_hz, response, orders, uncertainty, frequency_tolerance,
     q = default_block_rows(max(orders), h.shape[1])
     _check_support(max(orders), q, len(freqs_hz))
     projection = Projection.of(freqs_hz, h, q, uncertainty, sample_rate, weighting)
-    models = [projection.model(n) for n in orders]
-    poles = [[md for md in modal_parameters(m) if md.frequency_hz > 0] for m in models]
-    clusters: list[list[tuple[int, Mode]]] = []
-    for n, modes in zip(orders, poles):
-        for md in modes:
+    poles = [[pole for pole in projection.poles(n) if pole.frequency_hz > 0] for n in orders]
+    f = np.sort(np.asarray(freqs_hz, float))
+    spacing = np.diff(f) if len(f) > 1 else np.ones(1)
+
+    def resolution(pole: Pole) -> float:
+        """The damping the data cannot tell from zero: half a line spacing's bandwidth."""
+        return float(np.interp(pole.frequency_hz, f[:-1] if len(f) > 1 else f, spacing)) / (2 * pole.frequency_hz)
+
+    clusters: list[list[tuple[int, Pole]]] = []
+    for n, found in zip(orders, poles):
+        for pole in found:
             for cluster in clusters:
                 last = cluster[-1][1]
-                if (cluster[-1][0] != n and abs(md.frequency_hz / last.frequency_hz - 1) < frequency_tolerance
-                        and abs(md.damping_ratio - last.damping_ratio) <= damping_tolerance * abs(last.damping_ratio)
-                        and mac(md.shape, last.shape) > mac_threshold):
-                    cluster.append((n, md))
+                if (cluster[-1][0] != n and abs(pole.frequency_hz / last.frequency_hz - 1) < frequency_tolerance
+                        and abs(pole.damping_ratio - last.damping_ratio)
+                        <= max(damping_tolerance * abs(last.damping_ratio), resolution(last))
+                        and mac(pole.shape, last.shape) > mac_threshold):
+                    cluster.append((n, pole))
                     break
             else:
-                clusters.append([(n, md)])
+                clusters.append([(n, pole)])
     out = []
     for cluster in clusters:
         seen = tuple(n for n, _ in cluster)
         last = cluster[-1][1]
-        physical = (len(seen) >= presence * len(orders) and 0 < last.damping_ratio < PHYSICAL_DAMPING
+        span = sum(1 for n in orders if n >= seen[0])
+        physical = (len(seen) >= max(MIN_PRESENCE, presence * span) and span >= LONG_LIVED * len(orders)
+                    and seen[-1] in orders[-3:]
+                    and -resolution(last) < last.damping_ratio < PHYSICAL_DAMPING
                     and band[0] <= last.frequency_hz <= band[1])
-        out.append(StablePole(last.frequency_hz, last.damping_ratio, seen, physical))
-    return Stabilization(orders, poles, models, sorted(out, key=lambda c: c.frequency_hz))
+        spread = (np.std([p.frequency_hz for _, p in cluster]),
+                  max(np.std([p.damping_ratio for _, p in cluster]), resolution(last)))
+        out.append(StablePole(last.frequency_hz, last.damping_ratio, seen, physical, *map(float, spread),
+                              tuple(p.frequency_hz for _, p in cluster)))
+    return Stabilization(orders, poles, sorted(out, key=lambda c: c.frequency_hz), projection)
