@@ -124,9 +124,16 @@ def _sigma(x: float) -> str:
 
 
 def _recurring(modes, stab: Stabilization, order: int, tolerance: float) -> list[bool]:
-    """Modes of the model of ``order`` that belong to a physical cluster it joined."""
-    seen = [c.frequency_at(order) for c in stab.physical() if order in c.orders]
-    return [any(abs(m.frequency_hz / e - 1) < tolerance for e in seen) for m in modes]
+    """Modes of the model of ``order`` that belong to a physical cluster it joined:
+    each cluster's nearest mode within ``tolerance`` (one mode a cluster, so that a
+    pole-zero pair of extra states beside a mode is not taken for it)."""
+    physical = [False] * len(modes)
+    frequencies = np.array([m.frequency_hz for m in modes])
+    for c in stab.physical():
+        if order in c.orders and len(modes):
+            k = int(np.argmin(np.abs(frequencies / c.frequency_at(order) - 1)))
+            physical[k] |= bool(abs(frequencies[k] / c.frequency_at(order) - 1) < tolerance)
+    return physical
 
 
 def _with_spread(modes, stab: Stabilization, order: int) -> list[Mode]:
@@ -179,7 +186,7 @@ def choose_order(stab: Stabilization, chi2) -> tuple[int, str]:
             break
         next_value = chi2(following)
         if next_value > (1 - FALLING) * value:
-            why += f"; chi2 per point {value:.3g} there, {next_value:.3g} at order {following}: levelled off"
+            why += f"; chi2 per point {value:.3g} at order {order}, {next_value:.3g} at {following}: levelled off"
             break
         order, value = following, next_value
     else:

@@ -7,8 +7,10 @@ by channel with each point weighted by 1 / (|H| sigma). The Jacobian at the opti
 gives the covariance of the poles, hence of each mode's frequency and damping ratio
 (scaled by the residual's own chi2 per degree of freedom, so a wrong noise level does
 not make the uncertainties wrong). The refined state-space model keeps the order:
-each mode's residue matrix enters through its dominant rank-one part (a physical
-mode's residue is its shape times its participation), then B and D are refitted.
+each mode keeps the start's shape at the outputs (a physical mode's residue is its shape
+times its participation), then B and D, C and D are refitted in turn. The refined
+model is kept only where it lowers both the weighted error and the median
+per-channel error (:mod:`sysid.quality`).
 
 A model of sampled data (``sample_rate``) is refined in z = exp(j w T), on the poles
 of its discrete model, as it was identified. The refined model is returned only when
@@ -25,11 +27,13 @@ from scipy.linalg import block_diag
 from scipy.optimize import least_squares
 
 from .realization import alternate
+from .quality import channel_errors
 from .scaling import ChannelScaling, channel_scaling
 from .subspace import Identified, Mode, zoh_continuous, modal_parameters
 
 
-REALIZATION_SWEEPS = 3    # alternating C and B refits after the rank-one start
+REALIZATION_SWEEPS = 3    # alternating C and B refits from the start's mode shapes
+FTOL = 1e-6               # the fit ends when the weighted error falls by less than this fraction
 
 
 @dataclass(frozen=True)
@@ -106,10 +110,14 @@ def refine(model: Identified, freqs_hz: np.ndarray, response: np.ndarray,
     x = np.exp(1j * w_rad / model.sample_rate) if sampled else 1j * w_rad
     noise = scaling.noise(h, uncertainty)
     w = np.ones(h.shape) if noise is None else 1.0 / np.maximum(noise, 1e-300)
-    lam = np.linalg.eigvals(model.discrete[0]) if sampled else model.poles()
-    pairs = lam[lam.imag > 1e-9 * np.abs(lam)]
-    reals = lam[np.abs(lam.imag) <= 1e-9 * np.abs(lam)].real
+    lam, v = np.linalg.eig(model.discrete[0] if sampled else model.A)
+    is_pair = lam.imag > 1e-9 * np.abs(lam)
+    is_real = np.abs(lam.imag) <= 1e-9 * np.abs(lam)
+    pairs, reals = lam[is_pair], lam[is_real].real
     npair = len(pairs)
+    # the start's mode shapes (scaled units) start the realization of the refined poles
+    shapes = ((model.discrete[2] if sampled else model.C) @ v) / scaling.output[:, None]
+    start_shapes = (shapes[:, is_pair], shapes[:, is_real])
 
     def unpack(theta):
         return theta[:npair] + 1j * theta[npair:2 * npair], theta[2 * npair:]
@@ -126,45 +134,57 @@ def refine(model: Identified, freqs_hz: np.ndarray, response: np.ndarray,
 
     theta0 = np.concatenate([pairs.real, pairs.imag, reals])
     fit = least_squares(residual, theta0, jac=jacobian, method="lm", max_nfev=max_iterations,
-                        x_scale=np.abs(theta0) + 1e-12)
+                        x_scale=np.abs(theta0) + 1e-12, ftol=FTOL)
     dof = max(len(fit.fun) - len(theta0) - h.shape[1] * h.shape[2] * (2 * npair + len(reals) + 1), 1)
     cov = np.linalg.pinv(fit.jac.T @ fit.jac) * float(fit.fun @ fit.fun) / dof
     pr, rr = unpack(fit.x)
     coef, _ = _solve_linear(_basis(x, pr, rr), h, w)
-    refined = _realize(pr, rr, coef, x, h, w, scaling, model.sample_rate if sampled else None)
     n_points = h.size
     chi2 = lambda m: float(np.sum(np.abs((scaling.scale(m.response(freqs_hz)) - h) * w) ** 2)) / n_points
+    # two starts for the shapes: the start model's, and each refined residue's dominant
+    # rank-one factor (near-degenerate pairs, as the platform's, need the latter)
+    refined = min((_realize(pr, rr, shapes, x, h, w, scaling, model.sample_rate if sampled else None)
+                   for shapes in (start_shapes, _residue_shapes(coef, npair, len(rr)))), key=chi2)
     before, after = chi2(model), chi2(refined)
-    if not after < before:
+    errors = [channel_errors(m.response(freqs_hz), response, uncertainty).median_error for m in (model, refined)]
+    if not (after < before and errors[1] <= errors[0]):
         return Refinement(model, modal_parameters(model), before, before, fit.nfev, False,
-                          f"the refinement did not lower the weighted error ({before:.4g} -> {after:.4g}): "
+                          f"the refinement did not lower the weighted error ({before:.4g} -> {after:.4g}) "
+                          f"and the median per-channel error ({errors[0]:.3g} -> {errors[1]:.3g}): "
                           "the identified model is kept, without uncertainties")
     return Refinement(refined, _modes_with_uncertainty(refined, pr, cov, npair, model.sample_rate if sampled else None),
                       before, after, fit.nfev)
 
 
-def _realize(pairs, reals, coef, x, h, w, scaling: ChannelScaling, sample_rate: float | None) -> Identified:
-    """A real state-space model of the same order: per pair a 2 x 2 modal block with
-    the residue's dominant rank-one factors, then B and D refitted by least squares
-    (in z for sampled data, and the continuous model from it as identification does);
-    fitted to the scaled data ``h``, returned in the data's units."""
+def _residue_shapes(coef: np.ndarray, npair: int, nreal: int):
+    """Each pole's shape as the dominant left factor of its residue matrix (see
+    :func:`_basis` for how the coefficients hold the residues)."""
+    def left(residue):
+        u, sv, _ = np.linalg.svd(residue)
+        return u[:, 0] * np.sqrt(sv[0])
+    pairs = [left(coef[2 * k] + 1j * coef[2 * k + 1]) for k in range(npair)]
+    reals = [left(coef[2 * npair + j]) for j in range(nreal)]
+    p = coef.shape[1]
+    return (np.array(pairs).T if pairs else np.zeros((p, 0), complex),
+            np.array(reals).T if reals else np.zeros((p, 0), complex))
+
+
+def _realize(pairs, reals, shapes, x, h, w, scaling: ChannelScaling, sample_rate: float | None) -> Identified:
+    """A real state-space model of the same order: per pair a 2 x 2 modal block whose
+    C columns are the start's mode shape (``shapes``: per pair and per real pole),
+    then B and D, C and D refitted by weighted least squares (in z for sampled data,
+    and the continuous model from it as identification does); fitted to the scaled
+    data ``h``, returned in the data's units."""
     blocks, cols = [], []
-    for k, lam in enumerate(pairs):
-        residue = coef[2 * k] + 1j * coef[2 * k + 1]          # R of 1/(x - lam), see _basis
-        u, sv, vh = np.linalg.svd(residue)
-        phi = u[:, 0] * np.sqrt(sv[0])
+    for lam, phi in zip(pairs, shapes[0].T):
         # eigenvector [1, j] of the block for lam: C [1, j] = phi, the mode's shape
         blocks.append(np.array([[lam.real, lam.imag], [-lam.imag, lam.real]]))
         cols.append(np.column_stack([phi.real, phi.imag]))
-    for j, r in enumerate(reals):
-        residue = coef[2 * len(pairs) + j]
-        u, sv, vh = np.linalg.svd(residue)
+    for r, phi in zip(reals, shapes[1].T):
         blocks.append(np.array([[r]]))
-        cols.append((u[:, 0] * np.sqrt(sv[0]))[:, None])
+        cols.append(np.real(phi)[:, None])
     a = block_diag(*blocks)
-    c = np.hstack(cols)
-    # alternate, so that the rank-one start of C does not limit the fit
-    b, c, d = alternate(a, c, x, h, w, REALIZATION_SWEEPS)
+    b, c, d = alternate(a, np.hstack(cols), x, h, w, REALIZATION_SWEEPS)
     b, c, d = scaling.unscale(b, c, d)
     if sample_rate is None:
         return Identified(a, b, c, d, np.zeros(0), 0.0)

@@ -38,6 +38,7 @@ PHYSICAL_DAMPING = 0.4    # damping ratio below which a stable pole can be a mec
                           # quad's damped top-mass modes reach 0.35)
 MIN_PRESENCE = 4          # orders a physical pole recurs at, at least ...
 LONG_LIVED = 1 / 3        # ... and from where it first appears, this fraction of the diagram's orders
+STEADY = 1e-3             # ... and its frequency steady to this (relative) over the upper half of them
 REALIZATION_SWEEPS = 1    # weighted C refits after the subspace step's (sysid.realization)
 
 
@@ -396,20 +397,22 @@ def stabilization(freqs_hz, response, orders, *, uncertainty=None, frequency_tol
     or within the data's resolution of zero), recurs within ``frequency_tolerance``
     (and its damping within ``damping_tolerance``, relative: damping estimates move
     more than frequencies, or within the resolution) with a shape of MAC above
-    ``mac_threshold``, at least :data:`MIN_PRESENCE` times and in at least ``presence``
+    ``mac_threshold``, at least :data:`MIN_PRESENCE` times (``presence`` of a diagram of
+    fewer orders) and in at least ``presence``
     of the orders from the first it appeared at to the highest, and stays: that span
     is at least :data:`LONG_LIVED` of the diagram, and it is seen at one of the three
-    highest orders. A mode that needs many states appears late and stays; the
+    highest orders, with a frequency steady to :data:`STEADY` over the upper half
+    of its orders. A mode that needs many states appears late and stays; the
     spurious poles every order produces do not recur, and those that an order well
     above the system's fits to the noise come late and go (on quad2005_damped, 6
     drives to 24 motions, orders 2-100: the true modes from order 12-48 to 100, 27-45
     times; spurious ones from 58-92, 4-16 times).
 
-    The resolution is the damping whose half-power bandwidth is half the local line
-    spacing, spacing / (2 f): a mode less damped than that (quad2005_damped's PUM
-    bounce, damping 1.5e-7 at 8.76 Hz, against 2.4e-3 at 800 lines over 0.2-10 Hz) has
-    its frequency measured and its damping not, and its damping spread is at least
-    the resolution.
+    The resolution is the damping that moves the response at the line nearest a peak
+    by the data's median relative uncertainty, sigma spacing / (2 f): a mode less
+    damped than that (quad2005_damped's PUM bounce, damping 1.5e-7 at 8.76 Hz, against
+    2.4e-5 at 800 lines over 0.2-10 Hz and 1 % noise) has its frequency measured and
+    its damping not, and its damping spread is at least the resolution.
 
     The many small problems run with one BLAS thread: a threaded BLAS slows them on a
     shared machine (the DaISy subframe, orders 10-60, 2 cores with a test run beside
@@ -429,10 +432,13 @@ def _stabilization(freqs_hz, response, orders, uncertainty, frequency_tolerance,
     poles = [[pole for pole in projection.poles(n) if pole.frequency_hz > 0] for n in orders]
     f = np.sort(np.asarray(freqs_hz, float))
     spacing = np.diff(f) if len(f) > 1 else np.ones(1)
+    noise = float(np.median(uncertainty)) if uncertainty is not None else 0.0
 
     def resolution(pole: Pole) -> float:
-        """The damping the data cannot tell from zero: half a line spacing's bandwidth."""
-        return float(np.interp(pole.frequency_hz, f[:-1] if len(f) > 1 else f, spacing)) / (2 * pole.frequency_hz)
+        """The damping the data cannot tell from zero: at the line nearest a peak (half
+        a spacing off) damping moves the response by 2 zeta f / spacing, relative."""
+        local = float(np.interp(pole.frequency_hz, f[:-1] if len(f) > 1 else f, spacing))
+        return noise * local / (2 * pole.frequency_hz)
 
     clusters: list[list[tuple[int, Pole]]] = []
     for n, found in zip(orders, poles):
@@ -452,12 +458,15 @@ def _stabilization(freqs_hz, response, orders, uncertainty, frequency_tolerance,
         seen = tuple(n for n, _ in cluster)
         last = cluster[-1][1]
         span = sum(1 for n in orders if n >= seen[0])
-        physical = (len(seen) >= max(MIN_PRESENCE, presence * span) and span >= LONG_LIVED * len(orders)
+        least = min(MIN_PRESENCE, np.ceil(presence * len(orders)))        # a short diagram asks less
+        physical = (len(seen) >= max(least, presence * span) and span >= LONG_LIVED * len(orders)
                     and seen[-1] in orders[-3:]
                     and -resolution(last) < last.damping_ratio < PHYSICAL_DAMPING
                     and band[0] <= last.frequency_hz <= band[1])
-        spread = (np.std([p.frequency_hz for _, p in cluster]),
-                  max(np.std([p.damping_ratio for _, p in cluster]), resolution(last)))
+        settled = [p for _, p in cluster[len(cluster) // 2:]]       # the upper half of its orders
+        spread = (np.std([p.frequency_hz for p in settled]),
+                  max(np.std([p.damping_ratio for p in settled]), resolution(last)))
+        physical &= spread[0] <= STEADY * last.frequency_hz
         out.append(StablePole(last.frequency_hz, last.damping_ratio, seen, physical, *map(float, spread),
                               tuple(p.frequency_hz for _, p in cluster)))
     return Stabilization(orders, poles, sorted(out, key=lambda c: c.frequency_hz), projection)

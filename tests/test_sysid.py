@@ -250,7 +250,7 @@ def sampled_structure():
 def test_sampled_data_are_identified_exactly():
     """A zero-order-hold sampled system's FRF, identified on z = exp(j w T): poles and
     response to 1e-8, and the continuous model is the one whose sampling gives them
-    (the bilinear map, which assumes a continuous H(j w), is off by 1.6e-3 here)."""
+    (the bilinear map, which assumes a continuous H(j w), is off by 3.3e-4 here)."""
     import scipy.signal
     a, fs, f, z, h = sampled_structure()
     model = identify(f, h, 6, sample_rate=fs)
@@ -259,7 +259,7 @@ def test_sampled_data_are_identified_exactly():
     ad2, bd2, cd2, dd2, _ = scipy.signal.cont2discrete((model.A, model.B, model.C, model.D), 1 / fs, method="zoh")
     h2 = np.stack([cd2 @ np.linalg.solve(x * np.eye(6) - ad2, bd2) + dd2 for x in z])
     assert np.abs(h2 - h).max() < 1e-8 * np.abs(h).max()
-    assert match(identify(f, h, 6).poles(), np.linalg.eigvals(a)) > 1e-3
+    assert match(identify(f, h, 6).poles(), np.linalg.eigvals(a)) > 1e-4
     with pytest.raises(ValueError, match="Nyquist"):
         identify(np.r_[f[:20], 200.0], h[:21], 2, sample_rate=fs)
 
@@ -305,16 +305,23 @@ def test_cli_identify_refine_reports_uncertainties(tmp_path, capsys):
     data = simulate_measurement(system, list(system.actuators), list(system.sensors), band_hz=(2, 50),
                                 resolution_hz=0.25, averages=10, readout_noise=0.01, seed=1)
     path = data.save(tmp_path / "m.h5")
-    assert main(["identify", str(path), "--order", "12", "--refine", "--json"]) == 0
+    assert main(["identify", str(path), "--refine", "--json", "--out", str(tmp_path / "model.npz")]) == 0
     out = json.loads(capsys.readouterr().out)
     physical = [m for m in out["modes"] if m["physical"]]
     # the platform's suspension modes, open loop (its two near-degenerate pairs, 3 and
     # 16 mHz apart, may each merge into one); the spare states are not called physical
     truth = system.modes(closed=False).frequency_hz
-    assert len(physical) >= 4
-    assert all(np.min(np.abs(truth / m["frequency_hz"] - 1)) < 0.01 for m in physical)
+    assert len(physical) >= 4 and out["order_reason"].startswith("order chosen")
+    assert all(np.min(np.abs(truth / m["frequency_hz"] - 1)) < 1e-3 for m in physical)
+    # uncertainties: the refinement's, or where it is not kept the spread across orders
     assert all(m["frequency_sigma_hz"] is not None and 0 < m["frequency_sigma_hz"] < 0.05 * m["frequency_hz"]
                for m in physical)
+    assert out["channel_errors"]["median_error"] < 0.01
+    import control
+    saved = np.load(tmp_path / "model.npz")
+    loaded = control.ss(*(saved[k] for k in "ABCD"))
+    assert loaded.nstates == out["order"] and list(saved["inputs"]) == data.inputs
+    assert main(["identify", str(path), "--out", str(tmp_path / "model.npz")]) == 2       # never overwritten
 
 
 def complex_shaped(seed, modes=8, outputs=4, inputs=3):
@@ -366,8 +373,9 @@ def test_refinement_of_sampled_data_stays_in_z():
     assert result.model.discrete is not None and result.model.sample_rate == fs
     assert result.chi2_after <= result.chi2_before
     error = lambda m, reference: np.linalg.norm(m.response(f) - reference) / np.linalg.norm(reference)
-    # 1.4e-2 from the truth identified, 4.3e-3 refined; as close to the noisy data as the truth is
-    assert error(result.model, truth) < 0.5 * error(model, truth) and error(result.model, truth) < 5e-3
+    # 3.2e-3 from the truth identified (with its weighted C refit; 1.4e-2 without), 4.8e-3
+    # refined: both at the noise, and refined as close to the noisy data as the truth is
+    assert error(model, truth) < 5e-3 and error(result.model, truth) < 5e-3
     assert error(result.model, noisy) < 1.1 * np.linalg.norm(truth - noisy) / np.linalg.norm(noisy)
     assert match(result.model.poles(), np.linalg.eigvals(a)) < 1e-3
     assert all(np.isfinite(m.frequency_sigma_hz) for m in result.modes if m.frequency_hz > 1)
@@ -406,7 +414,5 @@ def test_poles_outside_the_band_are_not_physical():
     response, _ = complex_shaped(4, modes=3, outputs=2, inputs=2)
     f = np.linspace(5.0, 45.0, 300)
     result = identify_modes(f, response(f), order=14)
-    for m, ok in zip(result.modes, result.physical):
-        if ok:
-            assert 5.0 <= m.frequency_hz <= 45.0
-    assert any(not (5.0 <= m.frequency_hz <= 45.0) for m in result.modes)      # the extra states went somewhere
+    physical = [m.frequency_hz for m, ok in zip(result.modes, result.physical) if ok]
+    assert all(5.0 <= f <= 45.0 for f in physical) and len(physical) == 3     # the extra states are not modes

@@ -135,6 +135,11 @@ def _band(text: str) -> tuple[float, float]:
     return lo, hi
 
 
+def _order(text: str):
+    """--order N (a whole number, at least 1) or 'auto'."""
+    return text if text == "auto" else COUNT(text)
+
+
 def _orders(text: str) -> range:
     """--orders LO:HI, 1 <= LO < HI."""
     try:
@@ -236,15 +241,20 @@ def _identify(args) -> int:
         data = _load_data(args).select(outputs=args.outputs, inputs=args.inputs)
     if args.band:
         data = data.select(band_hz=args.band)
-    result = identify_modes(data.frequency_hz, data.response, data.uncertainty, order=args.order, orders=args.orders,
-                            refine=args.refine, sample_rate=args.fs)
+    result = identify_modes(data.frequency_hz, data.response, data.uncertainty,
+                            order=None if args.order == "auto" else args.order, orders=args.orders,
+                            refine=args.refine, sample_rate=args.fs, inputs=data.inputs, outputs=data.outputs)
     if args.plots and result.stabilization is not None:
         from pathlib import Path
         result.plot(Path(args.plots) / "stabilization.png")
+    if args.out:
+        result.save(args.out)
     if args.json:
         _print_json({**result.to_dict(), "inputs": data.inputs, "outputs": data.outputs})
     else:
         print(result)
+        if args.out:
+            print(f"model written to {args.out}")
     return 0
 
 
@@ -435,7 +445,8 @@ def parser() -> argparse.ArgumentParser:
     ident.add_argument("data", help="measurement file, or with --fs a time-series matrix (.mat or text)")
     ident.add_argument("--map", nargs="+", metavar="FILE | DATA=MODEL", help=MAP_HELP)
     group = ident.add_mutually_exclusive_group()
-    group.add_argument("--order", type=COUNT, help="model order (default 20)")
+    group.add_argument("--order", type=_order, default="auto",
+                       help="model order, or 'auto' (the default): chosen from the stabilization diagram and the fit")
     group.add_argument("--orders", type=_orders, metavar="LO:HI", help="a stabilization diagram over these orders")
     ident.add_argument("--inputs", nargs="+", help="input channels (names; with --fs, 1-based columns)")
     ident.add_argument("--outputs", nargs="+", help="output channels (names; with --fs, 1-based columns)")
@@ -443,6 +454,7 @@ def parser() -> argparse.ArgumentParser:
     ident.add_argument("--band", type=_band, help="LOW:HIGH in Hz")
     ident.add_argument("--json", action="store_true")
     ident.add_argument("--plots", metavar="DIR", help="write the stabilization diagram (with --orders)")
+    ident.add_argument("--out", metavar="FILE.npz", help="write the model (A, B, C, D, names, modes; never overwrites)")
     ident.add_argument("--refine", action="store_true",
                        help="refine by nonlinear least squares; modes get uncertainties")
     ident.set_defaults(run=_identify)
@@ -511,7 +523,8 @@ def parser() -> argparse.ArgumentParser:
 
 
 # Files each command writes, by argument: never overwritten (figures: unless --force)
-WRITES = {"measure": ("out",), "fit": ("out",), "report": ("out",), "synthesize": ("out",), "budget": ("save",)}
+WRITES = {"measure": ("out",), "fit": ("out",), "report": ("out",), "synthesize": ("out",), "budget": ("save",),
+          "identify": ("out",)}
 
 
 def _preflight(args) -> None:
