@@ -1,5 +1,8 @@
 """Identification speed: a 28 x 2 FRF at 1000 frequencies at order 40 (goal: under 2 s),
-its refinement (goal: under 30 s), and a full stabilization diagram from order 10 to 60.
+its refinement (goal: under 30 s), and a full stabilization diagram from order 10 to 60;
+then a whole suspension (quad2005_damped, 6 top drives to 24 stage motions, 800 lines
+over 0.2-10 Hz, 1 % noise) with the order chosen (goal: under 30 s) and refined (goal:
+under 60 s), with one BLAS thread.
 
 The data are the DaISy steel subframe's (shared/data/daisy), H1-estimated at 0.5 Hz
 resolution over 10-510 Hz (1000 lines); without shared/ a synthetic 28 x 2 structure of
@@ -56,6 +59,32 @@ def main() -> None:
     full = time.perf_counter() - start
     print(f"  stabilization, orders 10-60: {full:6.2f} s ({len(stab.orders)} orders), "
           f"{len(stab.physical())} physical poles, {len(stab.clusters) - len(stab.physical())} spurious clusters")
+
+    suspension()
+
+
+def suspension() -> None:
+    from threadpoolctl import threadpool_limits
+    import idworkbench as iw
+    from sysid.modal import identify_modes
+    system = iw.build(iw.load_model("quad2005_damped"))
+    drives = ["m0_drive_L", "m0_drive_T", "m0_drive_V", "m0_drive_R", "m0_drive_P", "m0_drive_Y"]
+    motions = [f"{st}_{d}" for st in ("top", "uim", "pum", "tst") for d in ("x", "y", "z", "roll", "pitch", "yaw")]
+    f = np.geomspace(0.2, 10, 800)
+    h = system.response(drives, motions, f, closed=True)
+    rng = np.random.default_rng(1)
+    h = h * (1 + 0.01 * (rng.standard_normal(h.shape) + 1j * rng.standard_normal(h.shape)) / np.sqrt(2))
+    sigma = np.full(h.shape, 0.01)
+    print("quad2005_damped: 24 x 6 FRF at 800 frequencies, 1 % noise, one BLAS thread")
+    with threadpool_limits(limits=1, user_api="blas"):
+        for refine in (False, True):
+            start = time.perf_counter()
+            result = identify_modes(f, h, sigma, refine=refine)
+            took = time.perf_counter() - start
+            print(f"  {'order chosen and refined' if refine else 'order chosen':25}: {took:6.2f} s (goal "
+                  f"{60 if refine else 30} s), order {result.order}, {sum(result.physical)} physical modes, "
+                  f"per-channel error median {result.channel_errors.median_error:.4f}"
+                  + (f"; {'refined' if result.refined else 'refinement not kept'}" if refine else ""))
 
 
 if __name__ == "__main__":
