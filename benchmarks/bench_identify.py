@@ -77,14 +77,14 @@ def suspension() -> None:
     sigma = np.full(h.shape, 0.01)
     print("quad2005_damped: 24 x 6 FRF at 800 frequencies, 1 % noise, one BLAS thread")
     with threadpool_limits(limits=1, user_api="blas"):
-        for refine in (False, True):
+        for refined in (False, True):
             start = time.perf_counter()
-            result = identify_modes(f, h, sigma, refine=refine)
+            result = identify_modes(f, h, sigma, refine=refined)
             took = time.perf_counter() - start
-            print(f"  {'order chosen and refined' if refine else 'order chosen':25}: {took:6.2f} s (goal "
-                  f"{60 if refine else 30} s), order {result.order}, {sum(result.physical)} physical modes, "
+            print(f"  {'order chosen and refined' if refined else 'order chosen':25}: {took:6.2f} s (goal "
+                  f"{60 if refined else 30} s), order {result.order}, {sum(result.physical)} physical modes, "
                   f"per-channel error median {result.channel_errors.median_error:.4f}"
-                  + (f"; {'refined' if result.refined else 'refinement not kept'}" if refine else ""))
+                  + (f"; {'refined' if result.refined else 'refinement not kept'}" if refined else ""))
 
 
 if __name__ == "__main__":

@@ -12,7 +12,8 @@ each mode told physical or spurious and the fit judged channel by channel
 - one order given alone cannot show recurrence, so its modes are classified by the
   same diagram over that order and :data:`NEIGHBOURS` orders above it in steps of 2
   (below it, the modes that need every state are missing): a mode is physical when
-  it lies within 1 % of a physical cluster that the order itself joined;
+  it is the nearest, within 1 %, to a physical cluster that the order itself joined
+  (one mode a cluster);
 - a refined mode is physical when the unrefined mode it came from (within 1 % in
   frequency) was.
 
@@ -30,8 +31,8 @@ import numpy as np
 from .errors import IdentificationError
 from .quality import ChannelErrors, channel_errors
 from .refine import refine as refine_model
-from .subspace import (Identified, Mode, Stabilization, StablePole, default_block_rows, identify,
-                       modal_parameters, stabilization)
+from .subspace import (Identified, Mode, Stabilization, _finite, default_block_rows, identify, modal_parameters,
+                       stabilization)
 
 NEIGHBOURS = 2          # orders above a single one that classify its modes (steps of 2)
 AUTO_MAX_ORDER = 100    # the highest order the automatic choice looks at (the quads need 52-60)
@@ -94,10 +95,12 @@ class ModalIdentification:
         physical); ``control.ss(*(f[k] for k in "ABCD"))`` loads it into python-control.
         Never overwrites a file."""
         path = Path(path)
-        if path.exists():
-            raise IdentificationError(f"{path} exists: identified models are never written over")
         modes = self.modes
-        with path.open("xb") as stream:
+        try:
+            stream = path.open("xb")
+        except FileExistsError:
+            raise IdentificationError(f"{path} exists: identified models are never written over") from None
+        with stream:
             np.savez(stream, A=self.model.A, B=self.model.B, C=self.model.C, D=self.model.D,
                      inputs=np.array(self.inputs or [f"u{i + 1}" for i in range(self.model.B.shape[1])]),
                      outputs=np.array(self.outputs or [f"y{o + 1}" for o in range(self.model.C.shape[0])]),
@@ -113,10 +116,6 @@ class ModalIdentification:
         """The model as a python-control StateSpace with the data's signal names."""
         return self.model.to_statespace(inputs=list(self.inputs) if self.inputs else None,
                                         outputs=list(self.outputs) if self.outputs else None)
-
-
-def _finite(x: float) -> float | None:
-    return float(x) if np.isfinite(x) else None
 
 
 def _sigma(x: float) -> str:
@@ -157,10 +156,11 @@ def _inherited(modes, before, physical_before) -> list[bool]:
     return out
 
 
-def highest_supported_order(frequencies: int, outputs: int, limit: int = AUTO_MAX_ORDER) -> int:
-    """The highest even order up to ``limit`` whose default block rows the data support."""
-    top = limit - limit % 2
-    while top > 2 and default_block_rows(top, outputs) >= frequencies:
+def highest_supported_order(frequencies: int, outputs: int, limit: int = AUTO_MAX_ORDER, lowest: int = 2) -> int:
+    """The highest order ``limit``, ``limit`` - 2, ... down to ``lowest`` whose default
+    block rows the data support (``lowest`` where none is)."""
+    top = limit
+    while top > lowest and default_block_rows(top, outputs) >= frequencies:
         top -= 2
     return top
 
@@ -168,8 +168,9 @@ def highest_supported_order(frequencies: int, outputs: int, limit: int = AUTO_MA
 def choose_order(stab: Stabilization, chi2) -> tuple[int, str]:
     """The order from the data: the smallest order of the diagram at which every
     physical pole is present (the most of them, where no order has all), then up in
-    steps of :data:`AUTO_STEP` while the fit's chi2 per point (``chi2(order)``) is
-    above the noise (:data:`NOISE_CHI2`) and still falls by :data:`FALLING` a step,
+    steps of :data:`AUTO_STEP` while the fit's chi2 per point (``chi2(order)``, NaN
+    where the data have no uncertainties: then the first order stands) is above the
+    noise (:data:`NOISE_CHI2`) and still falls by :data:`FALLING` a step,
     :data:`AUTO_STEPS` steps at most. Returns the order and why, in words."""
     physical = stab.physical()
     present = [sum(n in c.orders for c in physical) for n in stab.orders]
@@ -180,6 +181,8 @@ def choose_order(stab: Stabilization, chi2) -> tuple[int, str]:
               else f"{best} of its {len(physical)} physical poles at most, first at order {start}" if physical
               else "no pole recurs, the highest order is kept"))
     order, value = start, chi2(start)
+    if not np.isfinite(value):
+        return order, why + "; no uncertainties, so the fit is not judged against the noise"
     for _ in range(AUTO_STEPS):
         following = order + AUTO_STEP
         if value <= NOISE_CHI2 or following not in stab.orders:
@@ -228,7 +231,7 @@ def identify_modes(freqs_hz: np.ndarray, response: np.ndarray, uncertainty: np.n
 
         def chi2(n: int) -> float:
             models[n] = stab.model(n)
-            return channel_errors(models[n].response(f), h, sigma).median_chi2 if sigma is not None else 0.0
+            return channel_errors(models[n].response(f), h, sigma).median_chi2       # NaN without uncertainties
 
         if orders is not None:
             chosen = stab.orders[-1]
@@ -244,9 +247,7 @@ def identify_modes(freqs_hz: np.ndarray, response: np.ndarray, uncertainty: np.n
         model = identify(f, h, chosen, uncertainty=sigma, sample_rate=sample_rate, weighting=weighting)
         modes = modal_parameters(model)
         # the orders above, as far as the data supports them (the order itself it does)
-        top = chosen + 2 * NEIGHBOURS
-        while top > chosen and default_block_rows(top, h.shape[1]) >= len(f):
-            top -= 2
+        top = highest_supported_order(len(f), h.shape[1], chosen + 2 * NEIGHBOURS, lowest=chosen)
         stab = stabilization(f, h, range(chosen, top + 1, 2), uncertainty=sigma,
                              sample_rate=sample_rate, weighting=weighting)
         physical = _recurring(modes, stab, chosen, 0.01)

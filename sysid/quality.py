@@ -97,7 +97,7 @@ def channel_errors(model_response: np.ndarray, response: np.ndarray,
         else:
             sigma = np.where(finite, uncertainty, 0.0)
             noise = (np.abs(h) * sigma).max(axis=0) / peak
-            scaled_noise = scaling.noise(scaling.scale(np.where(finite, h, 0.0)), np.where(finite, sigma, 1.0))
+            scaled_noise = scaling.noise(scaling.scale(np.where(finite, h, 0.0)), sigma)
             misfit = np.where(finite, np.abs(scaling.scale(np.where(finite, model - h, 0.0))) / scaled_noise, 0.0)
             chi2 = np.sum(misfit ** 2, axis=0) / np.maximum(finite.sum(axis=0), 1)
     nan = np.where(judged, 1.0, np.nan)

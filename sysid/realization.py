@@ -16,27 +16,19 @@ from __future__ import annotations
 import numpy as np
 
 
-def fit_b_d(a: np.ndarray, c: np.ndarray, x: np.ndarray, h: np.ndarray, w: np.ndarray):
-    """B and D minimizing the weighted misfit for given A and C."""
-    lam, v = np.linalg.eig(a)
-    return _fit_linear(c @ v, 1 / (x[:, None] - lam[None, :]), np.linalg.inv(v), h, w)
-
-
-def fit_c_d(a: np.ndarray, b: np.ndarray, x: np.ndarray, h: np.ndarray, w: np.ndarray):
-    """C and D minimizing the weighted misfit for given A and B: the transposed model
-    H^T = B^T V^-T diag(r) V^T C^T + D^T has the form of :func:`fit_b_d`'s."""
-    lam, v = np.linalg.eig(a)
-    ct, dt = _fit_linear((np.linalg.solve(v, b)).T, 1 / (x[:, None] - lam[None, :]), v.T,
-                         h.transpose(0, 2, 1), w.transpose(0, 2, 1))
-    return ct.T, dt.T
-
-
 def alternate(a: np.ndarray, c: np.ndarray, x: np.ndarray, h: np.ndarray, w: np.ndarray, sweeps: int):
-    """B, C, D from a start C: B and D fitted, then ``sweeps`` times C and D, B and D."""
-    b, d = fit_b_d(a, c, x, h, w)
+    """B, C, D from a start C: B and D fitted for it, then ``sweeps`` times C and D for
+    that B, B and D for that C. In A's eigenbasis, H_k = (C V) diag(r_k) V^-1 B + D;
+    the transposed model H^T = B^T V^-T diag(r_k) V^T C^T + D^T has the same form in C^T."""
+    lam, v = np.linalg.eig(a)
+    vinv = np.linalg.inv(v)
+    resolvent = 1 / (x[:, None] - lam[None, :])
+    ht, wt = h.transpose(0, 2, 1), w.transpose(0, 2, 1)
+    b, d = _fit_linear(c @ v, resolvent, vinv, h, w)
     for _ in range(sweeps):
-        c, d = fit_c_d(a, b, x, h, w)
-        b, d = fit_b_d(a, c, x, h, w)
+        ct, _ = _fit_linear((vinv @ b).T, resolvent, v.T, ht, wt)
+        c = ct.T
+        b, d = _fit_linear(c @ v, resolvent, vinv, h, w)
     return b, c, d
 
 

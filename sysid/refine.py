@@ -3,12 +3,15 @@ error, and the modal parameters' uncertainties from it.
 
 Variable projection (Golub & Pereyra): the poles are the only nonlinear parameters;
 for given poles the residues and the direct term are linear and solved exactly, channel
-by channel with each point weighted by 1 / (|H| sigma). The Jacobian at the optimum
+by channel, in the scaled units identification uses, each point weighted by 1 / its
+noise (:mod:`sysid.scaling`: |H| sigma, floored at the dynamic range). The Jacobian at the optimum
 gives the covariance of the poles, hence of each mode's frequency and damping ratio
 (scaled by the residual's own chi2 per degree of freedom, so a wrong noise level does
 not make the uncertainties wrong). The refined state-space model keeps the order:
-each mode keeps the start's shape at the outputs (a physical mode's residue is its shape
-times its participation), then B and D, C and D are refitted in turn. The refined
+each mode's shape at the outputs starts from the start model's or from its refined
+residue's dominant rank-one factor, whichever realizes better (a physical mode's
+residue is its shape times its participation), then B and D, C and D are refitted in
+turn. The refined
 model is kept only where it lowers both the weighted error and the median
 per-channel error (:mod:`sysid.quality`).
 

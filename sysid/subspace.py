@@ -64,16 +64,13 @@ class Identified:
         return np.linalg.eigvals(self.A)
 
     def response(self, freqs_hz: np.ndarray) -> np.ndarray:
-        if self.discrete is not None:
-            a, b, c, d = self.discrete
-            z = np.exp(2j * np.pi * np.asarray(freqs_hz, float) / self.sample_rate)
-            lam, v = np.linalg.eig(a)
-            cv, vb = c @ v, np.linalg.solve(v, b)
-            return (cv[None] / (z[:, None, None] - lam[None, None, :])) @ vb + d[None]
-        s = 2j * np.pi * np.asarray(freqs_hz, dtype=float)
-        lam, v = np.linalg.eig(self.A)
-        cv, vb = self.C @ v, np.linalg.solve(v, self.B)
-        return (cv[None] / (s[:, None, None] - lam[None, None, :])) @ vb + self.D[None]
+        """H[f, output, input] at ``freqs_hz``: in s, or in z for a model of sampled data."""
+        w = 2j * np.pi * np.asarray(freqs_hz, float)
+        a, b, c, d = self.discrete if self.discrete is not None else (self.A, self.B, self.C, self.D)
+        x = np.exp(w / self.sample_rate) if self.discrete is not None else w
+        lam, v = np.linalg.eig(a)
+        cv, vb = c @ v, np.linalg.solve(v, b)
+        return (cv[None] / (x[:, None, None] - lam[None, None, :])) @ vb + d[None]
 
     def to_statespace(self, inputs=None, outputs=None):
         """The model as a python-control StateSpace (continuous; for sampled data, the
@@ -194,14 +191,8 @@ class Projection:
         mu, v = np.linalg.eig(a_d)
         lam = np.log(mu.astype(complex)) * self.sample_rate if self.sample_rate else self.alpha * (mu - 1) / (mu + 1)
         shapes = self.scaling.output[:, None] * (c_d @ v)
-        out = []
-        for k in np.argsort(np.abs(lam)):
-            if lam[k].imag < 0:
-                continue
-            wn = abs(lam[k])
-            out.append(Pole(wn / (2 * np.pi), -lam[k].real / wn if wn > 0 else np.nan,
-                            shapes[:, k] / max(np.linalg.norm(shapes[:, k]), 1e-300)))
-        return out
+        return [Pole(frequency, damping, shapes[:, k] / max(np.linalg.norm(shapes[:, k]), 1e-300))
+                for k, frequency, damping in _by_frequency(lam)]
 
     def model(self, order: int, stable: bool = False) -> Identified:
         a_d, c_d = self._shift(order)
@@ -279,19 +270,24 @@ class Mode:
     damping_sigma: float = float("nan")
 
 
+def _by_frequency(lam: np.ndarray):
+    """(index, frequency Hz, damping ratio) of each pole in the upper half-plane or
+    on the real axis, by increasing frequency."""
+    for k in np.argsort(np.abs(lam)):
+        if lam[k].imag >= 0:
+            wn = abs(lam[k])
+            yield k, wn / (2 * np.pi), -lam[k].real / wn if wn > 0 else np.nan
+
+
 def modal_parameters(model: Identified) -> list[Mode]:
     """One mode per complex pole pair (and per real pole), sorted by frequency."""
     lam, v = np.linalg.eig(model.A)
     left = np.linalg.inv(v)
     modes = []
-    for k in np.argsort(np.abs(lam)):
-        if lam[k].imag < 0:
-            continue
-        wn = abs(lam[k])
+    for k, frequency, damping in _by_frequency(lam):
         shape = model.C @ v[:, k]
         norm = np.linalg.norm(shape)
-        modes.append(Mode(wn / (2 * np.pi), -lam[k].real / wn if wn > 0 else np.nan,
-                          shape / norm if norm > 0 else shape, np.outer(shape, left[k] @ model.B)))
+        modes.append(Mode(frequency, damping, shape / norm if norm > 0 else shape, np.outer(shape, left[k] @ model.B)))
     return modes
 
 

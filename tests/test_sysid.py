@@ -417,3 +417,15 @@ def test_poles_outside_the_band_are_not_physical():
     result = identify_modes(f, response(f), order=14)
     physical = [m.frequency_hz for m, ok in zip(result.modes, result.physical) if ok]
     assert all(5.0 <= f <= 45.0 for f in physical) and len(physical) == 3     # the extra states are not modes
+
+
+def test_an_order_chosen_without_uncertainties_does_not_claim_the_noise():
+    """Without uncertainties there is no noise to reach: the chosen order says so, and
+    the chi2 is not reported as at the noise."""
+    from sysid.modal import identify_modes
+    response, lam = complex_shaped(3, modes=3, outputs=2, inputs=2)
+    f = np.linspace(1.0, 50.0, 300)
+    result = identify_modes(f, response(f))
+    assert "not judged against the noise" in result.order_reason and "at the noise" not in result.order_reason
+    physical = sorted(m.frequency_hz for m, ok in zip(result.modes, result.physical) if ok)
+    np.testing.assert_allclose(physical, np.sort(np.abs(lam)) / (2 * np.pi), rtol=1e-6)
