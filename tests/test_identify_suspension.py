@@ -81,3 +81,54 @@ def test_the_answer_does_not_depend_on_units():
         np.testing.assert_allclose(np.sort(other.model.poles()), np.sort(base.model.poles()), rtol=1e-6)
         np.testing.assert_allclose(other.channel_errors.error[base.channel_errors.judged],
                                    base.channel_errors.error[base.channel_errors.judged], rtol=1e-6)
+
+
+def vector_fit_modes(h, complex_poles=24, real_poles=4, iterations=10):
+    """An independent reference: Gustavsen-Semlyen vector fitting (scikit-rf), common
+    poles for every channel that is not rounding, each channel divided by its peak (the
+    fit weights responses by their norm). Returns the frequencies (Hz) and damping
+    ratios of its complex poles."""
+    import warnings
+    import skrf
+    from skrf.vectorFitting import VectorFitting
+
+    peak = np.abs(h).max(axis=0)
+    channels = np.argwhere(peak > 1e-6 * peak.max())
+    side = int(np.ceil(np.sqrt(len(channels))))       # skrf fits a square network
+    s = np.zeros((len(F), side, side), complex)
+    for k, (o, i) in enumerate(channels):
+        s[:, k // side, k % side] = h[:, o, i] / peak[o, i]
+    fit = VectorFitting(skrf.Network(frequency=skrf.Frequency.from_f(F, unit="hz"), s=s))
+    fit.max_iterations = iterations
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")             # its convergence warning at the iteration limit
+        fit.vector_fit(n_poles_real=real_poles, n_poles_cmplx=complex_poles, init_pole_spacing="log",
+                       fit_constant=True, enforce_dc=False)
+    p = fit.poles[fit.poles.imag > 0]
+    return np.abs(p) / (2 * np.pi), -p.real / np.abs(p)
+
+
+def test_modes_agree_with_vector_fitting(identified):
+    """Another method on the same data (vector fitting, scikit-rf) finds the same modes:
+    every true mode with damping below 0.1 is within 2 % of one of its poles and of
+    ours, and ours are closer to the truth: the rms of the relative frequency errors and
+    of the resolvable damping errors is the smaller. Measured (quad2005_damped /
+    quad2005_local): vector fitting's frequencies rms 2.2e-3 / 4.4e-3, worst 6.6e-3 /
+    1.2e-2, dampings rms 4 % / 20 %; ours rms 6.8e-5 / 7.1e-5, worst 1.9e-4, dampings
+    rms 0.15 % / 0.12 %."""
+    name, h, _, f_true, z_true, result = identified
+    ours = np.array([(m.frequency_hz, m.damping_ratio) for m, ok in zip(result.modes, result.physical) if ok])
+    vf_f, vf_z = vector_fit_modes(h)
+    nearest = lambda found, f: int(np.argmin(np.abs(found / f - 1)))
+    errors = {"ours": [], "vf": []}
+    for f, z in zip(f_true, z_true):
+        k, j = nearest(ours[:, 0], f), nearest(vf_f, f)
+        assert abs(vf_f[j] / f - 1) < 0.02 and abs(ours[k, 0] / vf_f[j] - 1) < 0.02, (name, f, vf_f[j], ours[k, 0])
+        resolvable = z > 1e-4
+        errors["ours"].append((ours[k, 0] / f - 1, ours[k, 1] / z - 1 if resolvable else 0.0))
+        errors["vf"].append((vf_f[j] / f - 1, vf_z[j] / z - 1 if resolvable else 0.0))
+    rms = {key: np.sqrt(np.mean(np.square(v), axis=0)) for key, v in errors.items()}
+    worst = {key: np.abs(v).max(axis=0) for key, v in errors.items()}
+    print(f"{name}: relative error (frequency, damping) rms / max: ours {rms['ours']} / {worst['ours']}, "
+          f"vector fitting {rms['vf']} / {worst['vf']}")
+    assert np.all(rms["ours"] < rms["vf"])
