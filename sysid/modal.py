@@ -82,6 +82,21 @@ class ModalIdentification:
                   for m, ok in zip(self.modes, self.physical)]
         return "\n".join(lines)
 
+    def settled_hz(self) -> np.ndarray:
+        """Each mode's frequency (Hz) where its physical cluster of the stabilization
+        diagram settled (:attr:`sysid.subspace.StablePole.settled_hz`), the mode's own
+        where it has none (an order given alone, a refined model). On the quad (6 top
+        drives to 12 stage motions, 300 lines) the chosen order's pole of the test
+        mass's x mode sat 5.8e-3 below the truth, pulled by a spurious neighbour; its
+        cluster settled within 1e-4."""
+        own = np.array([m.frequency_hz for m in self.modes])
+        out = own.copy()
+        if self.stabilization is None or self.refined:
+            return out
+        for c in self.stabilization.physical():
+            out[np.abs(own / c.frequency_at(self.order) - 1) < 1e-9] = c.settled_hz
+        return out
+
     def plot(self, path=None, band_hz: tuple[float, float] | None = None):
         """The stabilization diagram (an identification over a range of orders, or at an
         order chosen from the data, has one)."""

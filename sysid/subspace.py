@@ -38,7 +38,9 @@ PHYSICAL_DAMPING = 0.4    # damping ratio below which a stable pole can be a mec
                           # quad's damped top-mass modes reach 0.35)
 MIN_PRESENCE = 4          # orders a physical pole recurs at, at least ...
 LONG_LIVED = 1 / 3        # ... and from where it first appears, this fraction of the diagram's orders
-STEADY = 1e-3             # ... and its frequency steady to this (relative) over the upper half of them
+STEADY = 3e-4             # ... and its frequency steady to this over the upper half of them: the
+                          # median relative deviation from their median (robust to the few orders
+                          # at which a spurious neighbour pulls a true mode)
 REALIZATION_SWEEPS = 1    # weighted C refits after the subspace step's (sysid.realization)
 
 
@@ -316,6 +318,12 @@ class StablePole:
     damping_spread: float = float("nan")
     frequencies_hz: tuple[float, ...] = ()     # at each of its orders
 
+    @property
+    def settled_hz(self) -> float:
+        """Where it settled: the median of its frequencies over the upper half of its
+        orders (less pulled by a spurious neighbour at one order than any one pole)."""
+        return _settled(self.frequencies_hz)[0] if self.frequencies_hz else self.frequency_hz
+
     def frequency_at(self, order: int) -> float:
         """Its frequency in the model of ``order`` (NaN where it was not seen)."""
         return self.frequencies_hz[self.orders.index(order)] if order in self.orders else float("nan")
@@ -376,6 +384,14 @@ class Stabilization:
         return fig
 
 
+def _settled(frequencies) -> tuple[float, float]:
+    """The median of the upper half of a pole's frequencies across orders, and their
+    median relative deviation from it."""
+    upper = np.asarray(frequencies[len(frequencies) // 2:], float)
+    centre = float(np.median(upper))
+    return centre, float(np.median(np.abs(upper / centre - 1)))
+
+
 def _finite(x: float) -> float | None:
     return float(x) if np.isfinite(x) else None
 
@@ -393,8 +409,11 @@ def stabilization(freqs_hz, response, orders, *, uncertainty=None, frequency_tol
     or within the data's resolution of zero), recurs within ``frequency_tolerance``
     (and its damping within ``damping_tolerance``, relative: damping estimates move
     more than frequencies, or within the resolution) with a shape of MAC above
-    ``mac_threshold``, at least :data:`MIN_PRESENCE` times (``presence`` of a diagram of
-    fewer orders) and in at least ``presence``
+    ``mac_threshold`` (at each order every cluster takes the nearest pole that joins
+    it, nearest pairs first: on the quad measured far from its model a spurious pole
+    met first had taken over the test mass's x mode from order 56 up, and the mode's
+    own track was cut in two), at least :data:`MIN_PRESENCE` times (``presence`` of a
+    diagram of fewer orders) and in at least ``presence``
     of the orders from the first it appeared at to the highest, and stays: that span
     is at least :data:`LONG_LIVED` of the diagram, and it is seen at one of the three
     highest orders, with a frequency steady to :data:`STEADY` over the upper half
@@ -436,19 +455,26 @@ def _stabilization(freqs_hz, response, orders, uncertainty, frequency_tolerance,
         local = float(np.interp(pole.frequency_hz, f[:-1] if len(f) > 1 else f, spacing))
         return noise * local / (2 * pole.frequency_hz)
 
+    def joins(pole: Pole, last: Pole) -> bool:
+        return (abs(pole.frequency_hz / last.frequency_hz - 1) < frequency_tolerance
+                and abs(pole.damping_ratio - last.damping_ratio)
+                <= max(damping_tolerance * abs(last.damping_ratio), resolution(last))
+                and mac(pole.shape, last.shape) > mac_threshold)
+
     clusters: list[list[tuple[int, Pole]]] = []
     for n, found in zip(orders, poles):
-        for pole in found:
-            for cluster in clusters:
-                last = cluster[-1][1]
-                if (cluster[-1][0] != n and abs(pole.frequency_hz / last.frequency_hz - 1) < frequency_tolerance
-                        and abs(pole.damping_ratio - last.damping_ratio)
-                        <= max(damping_tolerance * abs(last.damping_ratio), resolution(last))
-                        and mac(pole.shape, last.shape) > mac_threshold):
-                    cluster.append((n, pole))
-                    break
-            else:
-                clusters.append([(n, pole)])
+        # each cluster takes the nearest pole of this order that joins it, nearest pairs
+        # first: a spurious pole that comes first must not take over a true mode's track
+        options = sorted((abs(pole.frequency_hz / cluster[-1][1].frequency_hz - 1), c, k)
+                         for c, cluster in enumerate(clusters) for k, pole in enumerate(found)
+                         if joins(pole, cluster[-1][1]))
+        taken_clusters, taken_poles = set(), set()
+        for _, c, k in options:
+            if c not in taken_clusters and k not in taken_poles:
+                clusters[c].append((n, found[k]))
+                taken_clusters.add(c)
+                taken_poles.add(k)
+        clusters += [[(n, pole)] for k, pole in enumerate(found) if k not in taken_poles]
     out = []
     for cluster in clusters:
         seen = tuple(n for n, _ in cluster)
@@ -462,7 +488,7 @@ def _stabilization(freqs_hz, response, orders, uncertainty, frequency_tolerance,
         settled = [p for _, p in cluster[len(cluster) // 2:]]       # the upper half of its orders
         spread = (np.std([p.frequency_hz for p in settled]),
                   max(np.std([p.damping_ratio for p in settled]), resolution(last)))
-        physical &= spread[0] <= STEADY * last.frequency_hz
+        physical &= _settled([p.frequency_hz for _, p in cluster])[1] <= STEADY
         out.append(StablePole(last.frequency_hz, last.damping_ratio, seen, physical, *map(float, spread),
                               tuple(p.frequency_hz for _, p in cluster)))
     return Stabilization(orders, poles, sorted(out, key=lambda c: c.frequency_hz), projection)

@@ -25,11 +25,11 @@ def quad():
     return iw.freeze_design(iw.load_model("quad2005"))
 
 
-def measured(truth, seed=0):
-    """6 top-mass drives to the top and test-mass motions, 300 lines 0.1-20 Hz, 1 %
-    noise above a floor of 1e-4 of each channel's peak."""
+def measured(truth, seed=0, outputs=MOTIONS):
+    """6 top-mass drives to the top and test-mass motions (or ``outputs``), 300 lines
+    0.1-20 Hz, 1 % noise above a floor of 1e-4 of each channel's peak."""
     f = np.geomspace(0.1, 20, 300)
-    h = iw.build(truth).response(DRIVES, MOTIONS, f)
+    h = iw.build(truth).response(DRIVES, outputs, f)
     peak = np.max(np.abs(h), axis=0)
     sigma = 0.01 * np.abs(h) + 1e-4 * peak[None]
     rng = np.random.default_rng(seed)
@@ -37,7 +37,7 @@ def measured(truth, seed=0):
     with np.errstate(divide="ignore", invalid="ignore"):
         relative = sigma / np.abs(noisy)
     relative[:, peak < 1e-6 * np.max(peak, axis=0, keepdims=True)] = np.inf     # channels the quad does not couple
-    return TransferData(f, noisy, MOTIONS, DRIVES, relative)
+    return TransferData(f, noisy, list(outputs), DRIVES, relative)
 
 
 def test_identified_modes_pair_with_the_models_and_fit_a_mass_error(quad):
@@ -125,3 +125,42 @@ def test_a_quad_far_away_is_updated_as_a_block_from_its_modes(quad):
     def unmatched(comparison):      # the data's peaks the model misses (noise makes a few, truth or not)
         return [(r.status, round(r.data_hz, 3)) for r in comparison.resonances if r.status != "matched" and r.data_hz]
     assert after.consistent and unmatched(after) == unmatched(true_fit)
+
+
+def test_the_whole_quad_pairs_its_modes_on_all_24_outputs(quad):
+    """Every stage motion measured (24 outputs, channels decades apart in metres and
+    radians): the modes are identified at the order the data choose and paired one to
+    one, 22 of the 24 in the band (the PUM bounce and roll, undamped at 8.7 and
+    12.5 Hz, leave no identifiable trace in 300 lines), each within 2e-4 of the truth
+    (measured: 1.7e-4 at worst), with at most one measured mode left unpartnered
+    (measured: a spurious twin of the PUM y mode); the test mass's +2 % is then fitted
+    from the modes alone. Pairing needs the outputs on one scale: in metres and radians
+    the top mass's x mode (3.40 Hz) agrees with its model by MAC 0.37, below the
+    pairing's 0.5; scaled, above 0.9."""
+    from idworkbench.fitting.pairing import pair_modes
+    from sysid.modal import identify_modes
+    from sysid.scaling import channel_scaling
+    every = [f"{b}_{d}" for b in ("top", "uim", "pum", "tst") for d in ("x", "y", "z", "roll", "pitch", "yaw")]
+    truth = quad.with_values({"stages.tst.mass": quad.get("stages.tst.mass") * 1.02})
+    data = measured(truth, outputs=every)
+    targets = modal_targets(quad, data)
+    true_hz = iw.build(truth).mechanics.modes().frequency_hz
+    in_band = true_hz[(true_hz > 0.1) & (true_hz < 20)]
+    assert len(in_band) == 24 and len(targets.model_hz) >= 22
+    assert len(set(targets.measured_hz)) == len(targets.measured_hz)             # one to one
+    nearest = np.array([true_hz[np.argmin(np.abs(true_hz - f))] for f in targets.measured_hz])
+    assert np.max(np.abs(np.array(targets.measured_hz) / nearest - 1)) < 2e-4
+    assert len(targets.unpartnered_hz) <= 1
+    mass = next(e for e in candidate_effects(quad, data) if e.name == "mass error of tst")
+    theta, _ = modal_fit(targets, quad, mass, np.array([0.05]), np.array([-1.0]))
+    assert theta[0] == pytest.approx(0.02, abs=5e-4)
+    # the same pairing in the data's units and with the outputs on one scale
+    usable = data.usable
+    response = np.where(usable, data.response, 0.0)
+    found = identify_modes(data.frequency_hz, response, np.where(usable, data.uncertainty, 1e6))
+    physical = [m for m, ok in zip(found.modes, found.physical) if ok]
+    top_x = lambda pairs: next(p for p in pairs if p.dominant == "top.x" and 3 < p.model_hz < 4)
+    raw = top_x(pair_modes(iw.build(quad), physical, every, band_hz=(0.1, 20)))
+    scaled = top_x(pair_modes(iw.build(quad), physical, every, band_hz=(0.1, 20),
+                              output_scale=channel_scaling(response).output))
+    assert raw.identified_hz is None and scaled.identified_hz is not None and scaled.mac > 0.9

@@ -166,7 +166,7 @@ def test_physical_parameters_are_updated_from_identified_modes():
     assert report.sigma[0] / 3.06e5 < 0.01
 
 
-@pytest.mark.xfail(strict=True, reason="issue 28 open: the steadiness rule (1e-3) drops the CD arm's two modes (they drift 1-3e-3 over orders 4-30); 3e-3 keeps them but admits a platform noise pole")
+@pytest.mark.xfail(strict=True, reason="the steadiness rule (median deviation 3e-4 over the upper half of the orders) keeps one of the CD arm's poles (1.5e-4); the others deviate 8.6e-4 to 1.5e-3, as much as the simulated platform's noise poles (7.7e-4 to 2.8e-3)")
 def test_daisy_cd_player_arm(shared):
     """The CD player arm (2 inputs, 2 outputs, normalized frequency: DaISy gives no
     sample rate). Recurring poles are found across orders. Fitted without weights

@@ -6,11 +6,15 @@ On the quad (6 top drives to 12 stage motions, 300 lines 0.1-20 Hz, 1 % noise) w
 the test mass 2 % heavy, chi2 per point is 1.6e4 at the model, 3.1e3 at +1 %, 38 at
 +1.75 %, 0.98 at +2 % and 1.9e3 at +2.25 %; the first-order step from the model is
 +0.06 %. The modal frequencies move smoothly. So the measured modes are identified
-once (frequency-domain subspace, :func:`sysid.subspace.identify`) and paired with the
-model's by frequency and MAC (:func:`idworkbench.fitting.pairing.pair_modes`), and each
+once, at the order the data choose, and only the physical ones kept
+(:func:`sysid.modal.identify_modes`), then paired with the model's by frequency and
+MAC with the outputs on one scale (:func:`idworkbench.fitting.pairing.pair_modes`), and each
 candidate's parameters are fitted to the paired frequencies (ln f),
-with the candidate's prior as a Tikhonov term. On that quad the identified
-frequencies are within 1e-3 of the truth's (most within 1e-4) in 0.25 s.
+with the candidate's prior as a Tikhonov term. On that quad 22 of its 24 modes in the
+band pair (the PUM bounce and roll, undamped, leave no trace in 300 lines), within
+1.8e-4 of the truth, in 1.0 s; measured at all 24 stage motions the same 22 within
+1.7e-4 in 2.3 s. Each at the frequency its cluster of the stabilization diagram
+settled at: the chosen order's own pole of the test mass's x mode was 5.8e-3 off.
 
 :func:`idworkbench.fitting.diagnose.diagnose` uses it when its best refit misses the
 noise (the modal fit screens every candidate, and starts each refit where it fits the
@@ -29,12 +33,13 @@ transfer functions decides it.
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 
 import numpy as np
 
 from sysid.errors import IdentificationError
-from sysid.subspace import identify, modal_parameters
+from sysid.modal import identify_modes
+from sysid.scaling import channel_scaling
 
 from ..errors import ModelError, WorkbenchError
 from ..data.measurement import TransferData
@@ -46,7 +51,6 @@ from .pairing import pair_modes, sensor_shapes
 
 FREQUENCY_SIGMA = 1e-3   # relative uncertainty of an identified frequency (measured: 1e-5 to 1e-3)
 FOLLOW = 0.15            # a target is followed among the model's modes within this relative frequency
-EXTRA_ORDER = 12         # states identified beyond two per model mode in the band (noise, filters)
 ITERATIONS = 30          # Levenberg-Marquardt Jacobians on the paired frequencies at most (the
                          # quad 7 parameters off, in a block of 23: 3 Gauss-Newton steps left
                          # chi2 per point at 1.5e3, 30 at 16)
@@ -63,7 +67,8 @@ class ModalTargets:
     """The measured modes paired with the model's: the model's frequencies (Hz) at the
     pairing, the measured frequencies and the measured shapes at ``outputs``; and the
     measured modes that have no partner in the model (where an unmodelled resonance
-    may be)."""
+    may be). Shapes are compared output by output divided by ``output_scale`` (the
+    data's channel scales, in the outputs' units)."""
 
     model_hz: tuple[float, ...]
     measured_hz: tuple[float, ...]
@@ -71,6 +76,7 @@ class ModalTargets:
     outputs: tuple[str, ...]
     closed: bool = False
     unpartnered_hz: tuple[float, ...] = ()     # measured modes in the band no model mode pairs with
+    output_scale: tuple[float, ...] | None = None
 
     def misfit(self, model: Model, effect: Effect | None = None, theta=()) -> np.ndarray:
         """(ln f_model - ln f_measured) / FREQUENCY_SIGMA of each measured mode, against
@@ -82,11 +88,13 @@ class ModalTargets:
             modes = system.modes(closed=True) if self.closed else system.mechanics.modes()
         except (ModelError, EquilibriumError):
             return np.full(len(self.measured_hz), PENALTY)
-        shapes = sensor_shapes(system, modes, self.outputs)
+        scale = np.ones(len(self.outputs)) if self.output_scale is None else np.array(self.output_scale)
+        shapes = sensor_shapes(system, modes, self.outputs) / scale[:, None]
         shapes = shapes / np.maximum(np.linalg.norm(shapes, axis=0), 1e-300)
         found = modes.frequency_hz
         followed = []
         for f, shape in zip(self.measured_hz, self.measured_shapes):
+            shape = shape / scale
             near = np.flatnonzero(np.abs(found / f - 1) <= FOLLOW)
             if len(near) == 0:
                 near = np.array([np.argmin(np.abs(found - f))])
@@ -96,19 +104,20 @@ class ModalTargets:
 
 def modal_targets(model: Model, data: TransferData, closed: bool = False) -> ModalTargets | None:
     """Identify the measured modes and pair them with ``model``'s; None when the data
-    give no pair (too few frequencies for the order, outputs the pairing cannot map)."""
+    give no pair (too few frequencies, outputs the pairing cannot map)."""
     system = build(model)
-    modes = system.modes(closed=True) if closed else system.mechanics.modes()
     band = (float(data.frequency_hz.min()), float(data.frequency_hz.max()))
-    in_band = int(np.sum((modes.frequency_hz >= band[0]) & (modes.frequency_hz <= band[1])))
     usable = data.usable
     response = np.where(usable, data.response, 0.0)
     # unusable points are weighted out, not dropped: a dead channel is unusable at every frequency
     uncertainty = np.where(usable, data.uncertainty, 1e6)
     try:
-        identified = identify(data.frequency_hz, response, 2 * in_band + EXTRA_ORDER, uncertainty=uncertainty)
-        measured = modal_parameters(identified)
-        pairs = pair_modes(system, measured, data.outputs, band_hz=band, closed=closed)
+        identified = identify_modes(data.frequency_hz, response, uncertainty)
+        # each physical mode at the frequency its cluster settled at across orders
+        measured = [replace(m, frequency_hz=float(f))
+                    for m, f, ok in zip(identified.modes, identified.settled_hz(), identified.physical) if ok]
+        scale = channel_scaling(response).output
+        pairs = pair_modes(system, measured, data.outputs, band_hz=band, closed=closed, output_scale=scale)
     except (IdentificationError, WorkbenchError, np.linalg.LinAlgError):
         return None
     pairs = [p for p in pairs if p.identified_hz is not None]
@@ -119,7 +128,8 @@ def modal_targets(model: Model, data: TransferData, closed: bool = False) -> Mod
     unpartnered = tuple(m.frequency_hz for m in measured if m.frequency_hz not in partnered
                         and band[0] <= m.frequency_hz <= band[1] and 0 < m.damping_ratio < RESONANCE_DAMPING)
     return ModalTargets(tuple(p.model_hz for p in pairs), tuple(p.identified_hz for p in pairs),
-                        tuple(shape[p.identified_hz] for p in pairs), tuple(data.outputs), closed, unpartnered)
+                        tuple(shape[p.identified_hz] for p in pairs), tuple(data.outputs), closed, unpartnered,
+                        tuple(map(float, scale)))
 
 
 def modal_fit(targets: ModalTargets, model: Model, effect: Effect, prior: np.ndarray,
