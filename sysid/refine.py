@@ -125,23 +125,30 @@ def refine(model: Identified, freqs_hz: np.ndarray, response: np.ndarray,
     def unpack(theta):
         return theta[:npair] + 1j * theta[npair:2 * npair], theta[2 * npair:]
 
+    # the poles are fitted on the channels that carry a signal: a negligible channel is
+    # zero in scaled units, its free residues fit it exactly and add nothing but cost
+    # (on the whole quad 104 of 144 channels; 3.6 times fewer rows)
+    signal = ~scaling.negligible
+    hs, ws = h[:, signal][:, :, None], w[:, signal][:, :, None]
+
     def residual(theta):
         pr, rr = unpack(theta)
-        _, res = _solve_linear(_basis(x, pr, rr), h, w)
+        _, res = _solve_linear(_basis(x, pr, rr), hs, ws)
         return np.concatenate([res.real.ravel(), res.imag.ravel()])
 
     def jacobian(theta):
         pr, rr = unpack(theta)
-        _, _, q, coef = _solve_linear(_basis(x, pr, rr), h, w, with_q=True)
-        return _jacobian(x, pr, rr, q, coef, w)
+        _, _, q, coef = _solve_linear(_basis(x, pr, rr), hs, ws, with_q=True)
+        return _jacobian(x, pr, rr, q, coef, ws)
 
     theta0 = np.concatenate([pairs.real, pairs.imag, reals])
     fit = least_squares(residual, theta0, jac=jacobian, method="lm", max_nfev=max_iterations,
                         x_scale=np.abs(theta0) + 1e-12, ftol=FTOL)
-    dof = max(len(fit.fun) - len(theta0) - h.shape[1] * h.shape[2] * (2 * npair + len(reals) + 1), 1)
+    dof = max(len(fit.fun) - len(theta0) - int(signal.sum()) * (2 * npair + len(reals) + 1), 1)
     cov = np.linalg.pinv(fit.jac.T @ fit.jac) * float(fit.fun @ fit.fun) / dof
     pr, rr = unpack(fit.x)
-    coef, _ = _solve_linear(_basis(x, pr, rr), h, w)
+    coef = np.zeros((2 * npair + len(rr) + 1,) + h.shape[1:])
+    coef[:, signal] = _solve_linear(_basis(x, pr, rr), hs, ws)[0][:, :, 0]
     n_points = h.size
     chi2 = lambda m: float(np.sum(np.abs((scaling.scale(m.response(freqs_hz)) - h) * w) ** 2)) / n_points
     # two starts for the shapes: the start model's, and each refined residue's dominant
