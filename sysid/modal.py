@@ -217,13 +217,15 @@ def choose_order(stab: Stabilization, chi2) -> tuple[int, str]:
 def identify_modes(freqs_hz: np.ndarray, response: np.ndarray, uncertainty: np.ndarray | None = None, *,
                    order: int | None = None, orders: range | None = None, refine: bool = False,
                    sample_rate: float | None = None, weighting: str = "covariance",
-                   inputs=None, outputs=None) -> ModalIdentification:
+                   inputs=None, outputs=None, max_order: int = AUTO_MAX_ORDER) -> ModalIdentification:
     """Identify ``response[f, output, input]`` at one ``order``, over ``orders`` (the
     model of the highest), or, with neither, at the order :func:`choose_order` picks
     from a diagram up to :data:`AUTO_MAX_ORDER`; refine it if asked, classify its
     modes and judge its channels. Frequencies at which any channel is non-finite or
     unmeasured (infinite uncertainty) are left out. ``inputs`` / ``outputs``: the
-    channels' names, for the result's text, JSON and file."""
+    channels' names, for the result's text, JSON and file. ``max_order``: the top of
+    the automatic choice's diagram (a caller that knows how many modes to expect
+    spares the orders far above them)."""
     if order is not None and orders is not None:
         raise IdentificationError("give an order or a range of orders, not both")
     f = np.asarray(freqs_hz, dtype=float)
@@ -239,7 +241,7 @@ def identify_modes(freqs_hz: np.ndarray, response: np.ndarray, uncertainty: np.n
         raise IdentificationError("the response is zero at every frequency: nothing to identify")
     reason = ""
     if order is None:
-        top = highest_supported_order(len(f), h.shape[1]) if orders is None else max(orders)
+        top = highest_supported_order(len(f), h.shape[1], max_order) if orders is None else max(orders)
         stab = stabilization(f, h, orders if orders is not None else range(2, top + 1, 2), uncertainty=sigma,
                              sample_rate=sample_rate, weighting=weighting)
         models = {}

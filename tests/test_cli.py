@@ -106,6 +106,13 @@ def test_measure_compare_diagnose_fit_loop(capsys, tmp_path):
     code, _, err = run(capsys, "fit", "stanford_platform", str(data), "--effect", "gain", "--out",
                        str(tmp_path / "x.toml"))
     assert code == 2 and "matches" in err
+    # the loop to the noise: one step here, the model written, the steps in the JSON
+    looped = tmp_path / "looped.toml"
+    code, out, _ = run(capsys, "fit", "stanford_platform", str(data), "--until-noise", "--out", str(looped),
+                       "--json", "--serial")
+    doc = json.loads(out)
+    assert code == 0 and doc["consistent"] and doc["stopped"].startswith("at the noise") and looped.exists()
+    assert [s["effects"] for s in doc["steps"]] == [["sensor gain error of geo_v3"]]
 
 
 def test_identify_from_time_series_and_from_a_measurement(capsys, tmp_path, shared):

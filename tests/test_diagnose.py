@@ -127,23 +127,6 @@ def test_a_hidden_resonance_is_named_at_its_frequency_and_size(nominal, pool):
 
 
 @pytest.mark.slow     # 30 s; the default run fits many effects at once in the independent block test
-def test_two_hidden_effects_are_both_found_by_repeating_the_loop(nominal, pool):
-    truth = nominal.with_values({"stages.platform.com.y": 0.006, "actuators.vc_h2.gain": 20.0 * 1.04}, recut=True)
-    data = measure(truth, 101)
-    model, names = nominal, []
-    for _ in range(2):
-        best = diagnose(model, data, executor=pool).best
-        assert best is not None
-        names.append(best.effect.name)
-        model, _ = fit_effects(model, data, [best.effect])
-    assert set(names) == {"centre-of-mass offset of platform", "actuator gain error of vc_h2"}
-    chi2_true = compare(iw.build(truth), data).chi2_per_point
-    assert model.history[-1]["chi2_after"] <= 1.5 * chi2_true
-    assert [h["chi2_after"] for h in model.history] == sorted((h["chi2_after"] for h in model.history), reverse=True)
-    assert model.get("actuators.vc_h2.gain") == pytest.approx(20.8, rel=1e-3)
-    assert model.get("stages.platform.com.y") == pytest.approx(0.006, abs=2e-5)
-
-
 @pytest.mark.parametrize("seed", [7, 8])
 def test_no_hidden_effect_is_consistent(nominal, pool, seed):
     result = diagnose(nominal, measure(nominal, seed), executor=pool)

@@ -215,6 +215,8 @@ def _fit(args) -> int:
     from ..fitting.diagnose import fit
     from ..model.modelfile import save_model
     out = Path(args.out)          # checked before any work: new, in a writable folder
+    if args.until_noise:
+        return _loop(args, out)
     fitted, candidates = fit(load_model(args.model), _load_data(args), args.effect, closed=args.closed,
                              kinds=args.kinds, executor=None if args.serial else "local",
                              progress=_progress("ranking candidates"))
@@ -229,6 +231,25 @@ def _fit(args) -> int:
     if args.plot:
         from ..plots import error_history
         error_history(fitted.history, args.plot)
+    return 0
+
+
+def _loop(args, out) -> int:
+    """``idwb fit --until-noise``: the loop to the noise or its stated stop."""
+    from ..fitting.loop import run_loop
+    from ..model.modelfile import save_model
+    result = run_loop(load_model(args.model), _load_data(args), closed=args.closed, max_steps=args.steps,
+                      executor=None if args.serial else "local", progress=_progress("ranking candidates"),
+                      on_step=None if args.json else print)
+    save_model(result.model, out)
+    if args.json:
+        _print_json({"out": str(out), **result.to_dict()})
+    else:
+        print(f"chi2 per point {result.chi2_before:.4g} -> {result.chi2_after:.4g}: {result.stopped}; "
+              f"written to {out}")
+    if args.plot:
+        from ..plots import error_history
+        error_history(result.model.history, args.plot)
     return 0
 
 
@@ -434,10 +455,15 @@ def parser() -> argparse.ArgumentParser:
                            help="at most this many candidates refitted (those within reach of the best)")
             c.add_argument("--scheduler", metavar="tcp://HOST:PORT", help="a Dask scheduler to evaluate candidates on")
         if name == "fit":
-            c.add_argument("--effect", nargs="+", metavar="NAME", help="effects to add (default: the best of diagnose)")
-            c.add_argument("--kinds", nargs="+", metavar="KIND",
-                           help="add every effect of these kinds at once (e.g. mass stiffness length breakoff: "
-                                "a model far from the data in many parameters)")
+            how = c.add_mutually_exclusive_group()
+            how.add_argument("--effect", nargs="+", metavar="NAME", help="effects to add (default: the best of diagnose)")
+            how.add_argument("--kinds", nargs="+", metavar="KIND",
+                             help="add every effect of these kinds at once (e.g. mass stiffness length breakoff: "
+                                  "a model far from the data in many parameters)")
+            how.add_argument("--until-noise", action="store_true",
+                             help="repeat diagnose and fit until the noise, with block updates from the modes "
+                                  "where single effects stall; the last model is written")
+            c.add_argument("--steps", type=COUNT, default=8, help="with --until-noise: at most this many steps")
             c.add_argument("--out", required=True, help="new model file (never overwrites)")
             c.add_argument("--plot", metavar="FILE", help="plot the error history falling")
 

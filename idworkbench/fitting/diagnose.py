@@ -39,8 +39,8 @@ from ..physics.assembly import freeze_design
 from ..physics.equilibrium import EquilibriumError
 from ..system.signals import build
 from .compare import CONSISTENT, Comparison, compare_arrays, json_value, model_response, residuals
-from .effects import (PLAUSIBLE, Effect, Parameter, Resonator, candidate_effects, earlier_effects, find_effects,
-                      joint)
+from .effects import (PLAUSIBLE, Effect, Parameter, Resonator, candidate_effects, earlier_effects, effect_targets,
+                      find_effects, joint)
 from .modal_start import ModalTargets, modal_fit, modal_targets
 
 EXPLAINS = 0.95           # share of the excess chi2 a real effect removes (one of several)
@@ -157,21 +157,22 @@ class Problem:
     modes: ModalTargets | None = None     # the measured modes paired with the model's
 
     def residual(self, effect: Effect | None = None, theta: Sequence[float] = ()) -> np.ndarray:
-        model = self.model if effect is None else effect.apply(self.model, theta)
-        return _weighted_residual(model, self.data, self.closed)
+        """Real and imaginary parts of the normalized residual of the model with
+        ``effect`` at ``theta``; a fit that wanders out of the physical models (a mass
+        or stiffness below zero, inertias no rigid body has, a stage that cannot hang)
+        gets a large residual instead of an exception, so it turns back. Applying the
+        effect is inside that guard too: a re-balanced or combined effect builds and
+        checks its model as it applies (a UIM with principal moments 0.539, 0.034,
+        0.449 had ended a whole diagnosis)."""
+        try:
+            model = self.model if effect is None else effect.apply(self.model, theta)
+            r = residuals(model_response(build(model), self.data, closed=self.closed), self.data)
+        except (ModelError, EquilibriumError):
+            return np.full(2 * int(self.data.usable.sum()), PENALTY)
+        return _stacked(r, self.data)
 
 
 PENALTY = 1e4   # residual of a non-physical model (say, inertias no rigid body has)
-
-
-def _weighted_residual(model: Model, data: TransferData, closed: bool) -> np.ndarray:
-    """Real and imaginary parts of the normalized residual; a fit that wanders out of
-    the physical models gets a large residual instead of an exception, so it turns back."""
-    try:
-        r = residuals(model_response(build(model), data, closed=closed), data)
-    except (ModelError, EquilibriumError):
-        return np.full(2 * int(data.usable.sum()), PENALTY)
-    return _stacked(r, data)
 
 
 def _stacked(r: np.ndarray, data: TransferData) -> np.ndarray:
@@ -643,7 +644,8 @@ def fit_effects(model: Model, data: TransferData, effects: Sequence[Effect], *,
     after = compare_arrays(model_response(build(fitted), data, closed=closed), data)
     history = model.history or ({"step": 0, "effects": [], "chi2_after": before.chi2_per_point,
                                  "error_after": before.error},)
-    step = {"step": len(history), "effects": new_names,
+    added_effects = [e for e in effects if e.name in new_names]
+    step = {"step": len(history), "effects": new_names, "targets": [effect_targets(e) for e in added_effects],
             "chi2_before": before.chi2_per_point, "chi2_after": after.chi2_per_point,
             "error_before": before.error, "error_after": after.error}
     fitted = dataclasses.replace(fitted, history=tuple(history) + (step,))

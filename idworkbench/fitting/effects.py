@@ -201,7 +201,22 @@ def _spring_effects(model: Model, group: list[str]) -> list[Effect]:
         # is this with its upper break-off raised
         out.append(Effect(f"break-off height error of {label}, stages re-balanced", "breakoff_rebalanced",
                           heights, Rebalanced(heights, tuple(group))))
+    if isinstance(first, Blade):
+        out.append(Effect(f"as-built stiffness error of {label} (tips sag)", "blade_as_built", (_as_built(group),)))
+        if len(group) > 1:
+            out.extend(Effect(f"as-built stiffness error of {n} alone (its tip sags)", "blade_as_built",
+                              (_as_built([n]),)) for n in group)
     return out
+
+
+def _as_built(blades: Sequence[str]) -> Parameter:
+    """A blade built softer or stiffer than designed, with the same unloaded shape: its
+    stiffness and its force at the design tip position change by one factor, so under
+    the same load its tip sags (or rises) and the stages below drop with it (the UIM
+    blades 3 % soft: 4.85 mm). The stiffness error effect is the design changed (the
+    preload kept: the tip where it was designed)."""
+    return Parameter("stiffness", tuple((f"springs.{n}.{q}", 1.0) for n in blades for q in ("stiffness", "preload")),
+                     True, 1e-3, "")
 
 
 def _perpendicular(direction: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
@@ -301,10 +316,33 @@ def find_effects(library: Sequence[Effect], names: Sequence[str]) -> list[Effect
     return chosen
 
 
+def effect_targets(effect: Effect) -> list[str]:
+    """The addresses an effect changes, sorted: what identifies it in a model's history
+    when its name no longer does."""
+    return sorted({address for p in effect.parameters for address, _ in p.targets})
+
+
 def earlier_effects(model: Model, library: Sequence[Effect]) -> tuple[Effect, ...]:
     """The effects earlier fits added (from the model's history), but not their
     resonators: those are in the model now as stages and springs of their own (and
-    the measured mode they explain has its partner, so the library has them no more)."""
-    names = list(dict.fromkeys(n for step in model.history for n in step.get("effects", [])
-                               if not n.startswith(RESONANCE)))
-    return tuple(find_effects(library, names)) if names else ()
+    the measured mode they explain has its partner, so the library has them no more).
+
+    Each is found by its name, or else by the addresses it changes (the history's
+    ``targets``): a fit can change what the library calls an effect. An asymmetry of
+    one of two identical blades makes them two groups of one, so "asymmetry: blade3_ny
+    stiffer than its 1 siblings" is then "stiffness error of blade3_ny", with the same
+    address. One the model no longer has (its springs edited away) is left out."""
+    found: dict[str, Effect] = {}
+    by_name = {e.name: e for e in library}
+    for step in model.history:
+        names = step.get("effects", [])
+        targets = step.get("targets", [None] * len(names))
+        for name, addresses in zip(names, targets):
+            if name.startswith(RESONANCE):
+                continue
+            effect = by_name.get(name) or next(
+                (e for e in library if addresses and e.kind != "resonance" and effect_targets(e) == sorted(addresses)),
+                None)
+            if effect is not None:
+                found.setdefault(effect.name, effect)
+    return tuple(found.values())

@@ -12,8 +12,8 @@ MAC with the outputs on one scale (:func:`idworkbench.fitting.pairing.pair_modes
 candidate's parameters are fitted to the paired frequencies (ln f),
 with the candidate's prior as a Tikhonov term. On that quad 22 of its 24 modes in the
 band pair (the PUM bounce and roll, undamped, leave no trace in 300 lines), within
-1.8e-4 of the truth, in 1.0 s; measured at all 24 stage motions the same 22 within
-1.7e-4 in 2.3 s. Each at the frequency its cluster of the stabilization diagram
+1.7e-4 of the truth, in 0.6 s; measured at all 24 stage motions the same 22 within
+2.4e-4 in 1.6 s. Each at the frequency its cluster of the stabilization diagram
 settled at: the chosen order's own pole of the test mass's x mode was 5.8e-3 off.
 
 :func:`idworkbench.fitting.diagnose.diagnose` uses it when its best refit misses the
@@ -58,6 +58,9 @@ CONVERGED = 1e-4         # ... ending when the misfit falls by less than this fr
 STEP = 1e-2              # finite-difference step, in prior widths
 DAMPING_TRIES = 6        # Levenberg-Marquardt: each ten times the last damping
 PENALTY = 1e4            # misfit of each pair for a model that is not physical
+DIAGRAM_MARGIN = 24      # the stabilization diagram's top: two states per model mode in the band and
+                         # this many more (noise, filters, and the orders above the system's at
+                         # which its modes show they recur; the quad's 24 modes: order 68 chosen of 72)
 RESONANCE_DAMPING = 0.05 # an unpartnered measured mode more damped than this is not a resonance
                          # of the hardware (identification's noise poles are)
 
@@ -106,13 +109,15 @@ def modal_targets(model: Model, data: TransferData, closed: bool = False) -> Mod
     """Identify the measured modes and pair them with ``model``'s; None when the data
     give no pair (too few frequencies, outputs the pairing cannot map)."""
     system = build(model)
+    modes = system.modes(closed=True) if closed else system.mechanics.modes()
     band = (float(data.frequency_hz.min()), float(data.frequency_hz.max()))
+    in_band = int(np.sum((modes.frequency_hz >= band[0]) & (modes.frequency_hz <= band[1])))
     usable = data.usable
     response = np.where(usable, data.response, 0.0)
     # unusable points are weighted out, not dropped: a dead channel is unusable at every frequency
     uncertainty = np.where(usable, data.uncertainty, 1e6)
     try:
-        identified = identify_modes(data.frequency_hz, response, uncertainty)
+        identified = identify_modes(data.frequency_hz, response, uncertainty, max_order=2 * in_band + DIAGRAM_MARGIN)
         # each physical mode at the frequency its cluster settled at across orders
         measured = [replace(m, frequency_hz=float(f))
                     for m, f, ok in zip(identified.modes, identified.settled_hz(), identified.physical) if ok]

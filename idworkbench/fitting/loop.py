@@ -1,0 +1,136 @@
+"""The loop to the end: compare, diagnose, add the best effect, refit, and again, until
+the model explains the data or a stated stop.
+
+Each step adds the diagnosis's best effect (:func:`idworkbench.fitting.diagnose.diagnose`)
+and refits it with every effect added before (:func:`~idworkbench.fitting.diagnose.fit_effects`).
+A model far from its hardware in many parameters at once makes single effects stall:
+each explains a little of a misfit that many parameters share (the 2005 quad against
+a production suspension of another design: chi2 per point 9.9e4 -> 7.9e4 -> 7.7e4
+in two single steps). So where a single step leaves chi2 above :data:`STALL` of where
+it started while far above the noise (:data:`FAR`), or the diagnosis finds no
+significant effect, the next step is the block update from the identified modes:
+every mass, stiffness, length and break-off at once
+(:func:`~idworkbench.fitting.diagnose.fit` with ``kinds``), started where the measured
+modes put them (:mod:`idworkbench.fitting.modal_start`). After a block step that helps,
+the loop goes back to single effects. It stops at the noise (chi2 per point at most
+:data:`~idworkbench.fitting.compare.CONSISTENT`), when a block step stalls too, or
+after ``max_steps``, and says which.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from typing import Callable, Sequence
+
+from ..data.measurement import TransferData
+from ..model.model import Model
+from ..physics.assembly import freeze_design
+from ..system.signals import build
+from .compare import CONSISTENT, compare_arrays, json_value, model_response
+from .diagnose import diagnose, fit, fit_effects
+from .effects import candidate_effects
+
+STALL = 0.5                 # a step that leaves chi2 above this fraction of where it began has stalled
+FAR = 10.0                  # ... when chi2 per point is still above this (near the noise a small
+                            # gain is what is left to gain)
+BLOCK_KINDS = ("mass", "stiffness", "length", "breakoff")
+MAX_STEPS = 8
+DIAGNOSIS = "diagnosis"
+BLOCK = "block update from the modes"
+
+
+@dataclass(frozen=True)
+class Step:
+    """One step of the loop: how its effects were chosen, which, and chi2 per point
+    before and after."""
+
+    number: int
+    how: str                          # DIAGNOSIS or BLOCK
+    effects: tuple[str, ...]
+    chi2_before: float
+    chi2_after: float
+    why: str = ""                     # why a block update was chosen
+
+    def to_dict(self) -> dict:
+        return {"step": self.number, "how": self.how, "effects": list(self.effects),
+                "chi2_before": json_value(self.chi2_before), "chi2_after": json_value(self.chi2_after),
+                "why": self.why}
+
+    def __str__(self) -> str:
+        names = ", ".join(self.effects) if len(self.effects) <= 3 else f"{len(self.effects)} effects"
+        return (f"step {self.number} ({self.how}): {names}; chi2 per point {self.chi2_before:.4g} -> "
+                f"{self.chi2_after:.4g}" + (f" [{self.why}]" if self.why else ""))
+
+
+@dataclass(frozen=True)
+class LoopResult:
+    model: Model                      # the last model that lowered chi2
+    steps: tuple[Step, ...]
+    chi2_before: float
+    chi2_after: float
+    stopped: str                      # why the loop ended, in words
+
+    @property
+    def consistent(self) -> bool:
+        return self.chi2_after <= CONSISTENT
+
+    def to_dict(self) -> dict:
+        return {"chi2_before": json_value(self.chi2_before), "chi2_after": json_value(self.chi2_after),
+                "consistent": self.consistent, "stopped": self.stopped,
+                "steps": [s.to_dict() for s in self.steps]}
+
+    def __str__(self) -> str:
+        return "\n".join([str(s) for s in self.steps]
+                         + [f"chi2 per point {self.chi2_before:.4g} -> {self.chi2_after:.4g}: {self.stopped}"])
+
+
+def run_loop(model: Model, data: TransferData, *, closed: bool = False, max_steps: int = MAX_STEPS,
+             stall: float = STALL, block_kinds: Sequence[str] = BLOCK_KINDS, executor="local",
+             progress: Callable[[int, int], None] | None = None,
+             on_step: Callable[[Step], None] | None = None) -> LoopResult:
+    """Run the loop from ``model`` against ``data`` (see the module's description).
+    ``on_step`` is told of each step as it ends (the command line prints it)."""
+    current = freeze_design(model)
+    start = chi2 = compare_arrays(model_response(build(current), data, closed=closed), data).chi2_per_point
+    steps: list[Step] = []
+    kinds = [k for k in block_kinds if k in {e.kind for e in candidate_effects(current, data)}]
+    why = ""                                   # set when the next step is to be a block update
+    stopped = f"stopped after {max_steps} steps, above the noise"
+    for number in range(1, max_steps + 1):
+        if chi2 <= CONSISTENT:
+            stopped = f"at the noise (chi2 per point {chi2:.4g} <= {CONSISTENT})"
+            break
+        if not why:
+            best = diagnose(current, data, closed=closed, executor=executor, progress=progress).best
+            if best is None:
+                why = "the diagnosis finds no significant single effect"
+        if why and not kinds:
+            stopped = f"{why}, and the model has no parameters of the block's kinds ({', '.join(block_kinds)})"
+            break
+        if why:
+            fitted, candidates = fit(current, data, kinds=kinds, closed=closed, executor=None)
+            how = BLOCK
+        else:
+            fitted, candidates = fit_effects(current, data, [best.effect], closed=closed)
+            how = DIAGNOSIS
+        after = float(fitted.history[-1]["chi2_after"])
+        step = Step(number, how, tuple(c.effect.name for c in candidates
+                                       if how == BLOCK or c.effect.name == best.effect.name), chi2, after, why)
+        steps.append(step)
+        if on_step is not None:
+            on_step(step)
+        if after < chi2:
+            current = fitted
+        stalled = after > stall * chi2 and after > FAR
+        if how == BLOCK and stalled:
+            stopped = (f"the block update from the modes stalled too (chi2 per point {chi2:.4g} -> {after:.4g}): "
+                       "the model misses something neither single effects nor its own parameters explain")
+            chi2 = min(chi2, after)
+            break
+        why = (f"the last single effect took chi2 per point from {chi2:.4g} only to {after:.4g}"
+               if how == DIAGNOSIS and stalled else "")
+        chi2 = min(chi2, after)
+    else:
+        if chi2 <= CONSISTENT:
+            stopped = f"at the noise (chi2 per point {chi2:.4g} <= {CONSISTENT})"
+    return LoopResult(current, tuple(steps), start, chi2, stopped)

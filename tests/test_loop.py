@@ -1,0 +1,124 @@
+"""The loop to the end (issue 29): compare, diagnose, add, refit until the noise; a model
+written after any step diagnoses and fits again; a candidate that cannot be built is a
+penalty, never the end of a diagnosis."""
+
+import json
+import os
+from concurrent.futures import ProcessPoolExecutor
+
+import numpy as np
+import pytest
+
+import idworkbench as iw
+from idworkbench.data.measurement import TransferData
+from idworkbench.data.simulate import simulate_measurement
+from idworkbench.fitting.compare import compare
+from idworkbench.fitting.diagnose import PENALTY, Problem, fit_effects
+from idworkbench.fitting.effects import candidate_effects, earlier_effects, effect_targets, find_effects, joint
+from idworkbench.fitting.loop import BLOCK, DIAGNOSIS, run_loop
+from idworkbench.model.modelfile import read_model, write_model
+
+MEASUREMENT = dict(band_hz=(2, 50), resolution_hz=0.25, averages=10, readout_noise=0.01)
+
+
+@pytest.fixture(scope="module")
+def platform():
+    return iw.freeze_design(iw.load_model("stanford_platform"))
+
+
+@pytest.fixture(scope="module")
+def pool():
+    with ProcessPoolExecutor(max(1, os.cpu_count() or 1)) as executor:
+        yield executor
+
+
+def measure(model, seed, **measurement):
+    system = iw.build(model)
+    return simulate_measurement(system, list(system.actuators), list(system.sensors), seed=seed,
+                                **(MEASUREMENT | measurement))
+
+
+def test_a_model_written_after_an_asymmetry_fit_diagnoses_and_fits_again(platform):
+    """An asymmetry splits its group of identical springs: the name the history kept
+    ("asymmetry: spring1 stiffer than its 2 siblings") is no longer in the library of
+    the fitted model, which calls the same parameter "stiffness error of spring1".
+    The history keeps the addresses too, through the model file, so the next step
+    refits it beside the new effect; every name the new library gives is found by it."""
+    asymmetry = find_effects(candidate_effects(platform), ["asymmetry: spring1 stiffer"])[0]
+    truth = asymmetry.apply(platform, [0.04]).with_values({"stages.platform.com.y": 0.005}, recut=True)
+    data = measure(truth, 11)
+    fitted, _ = fit_effects(platform, data, [asymmetry])
+    assert fitted.history[-1]["targets"] == [effect_targets(asymmetry)]
+    reread = read_model(write_model(fitted))
+    library = candidate_effects(reread, data)
+    assert asymmetry.name not in {e.name for e in library}
+    assert all(find_effects(library, [e.name]) == [e] for e in library)
+    earlier = earlier_effects(reread, library)
+    assert [e.name for e in earlier] == ["stiffness error of spring1"]
+    assert effect_targets(earlier[0]) == effect_targets(asymmetry)
+    offset = find_effects(library, ["centre-of-mass offset of platform"])
+    following, candidates = fit_effects(reread, data, offset)
+    assert {c.effect.name for c in candidates} == {"stiffness error of spring1", "centre-of-mass offset of platform"}
+    chi2_true = compare(iw.build(truth), data).chi2_per_point
+    assert following.history[-1]["chi2_after"] <= 1.1 * chi2_true
+
+
+def test_a_candidate_that_cannot_be_built_is_a_penalty():
+    """A combined effect that makes a stage no rigid body can be (the UIM's two smaller
+    moments shrunk below the third) and then re-balances the stages (which builds and
+    checks the model as the effect is applied): the residual is the penalty, no
+    exception ends the diagnosis."""
+    quad = iw.freeze_design(iw.load_model("quad2005"))
+    drives = [f"top_{d}_force" for d in ("x", "y", "z", "roll", "pitch", "yaw")]
+    motions = [f"{b}_{d}" for b in ("top", "tst") for d in ("x", "y", "z", "roll", "pitch", "yaw")]
+    f = np.geomspace(0.3, 10, 40)
+    h = iw.build(quad).response(drives, motions, f)
+    data = TransferData(f, h, motions, drives, np.full(h.shape, 0.01))
+    library = candidate_effects(quad, data)
+    inertia = find_effects(library, ["inertia errors of uim"])[0]
+    rebalanced = next(e for e in library if e.kind == "breakoff_rebalanced")
+    combined = joint([inertia, rebalanced])
+    moments = np.array(quad.get("stages.uim.inertia"), float)
+    big = int(np.argmax(moments))
+    shrink = np.where(np.arange(3) == big, 0.0, -0.9)          # the two smaller moments to a tenth
+    theta = np.concatenate([shrink, np.zeros(len(rebalanced.parameters))])
+    with pytest.raises(iw.ModelError):
+        combined.apply(quad, theta)
+    residual = Problem(quad, data).residual(combined, theta)
+    assert residual.shape == (2 * h.size,) and np.all(residual == PENALTY)
+
+
+def test_the_loop_runs_to_the_noise_and_says_so(platform, pool):
+    """Two effects hidden in the platform: the loop names and adds one per step, each
+    step refitting the earlier ones, and stops at the noise, at the truth's chi2 with
+    both values found."""
+    truth = platform.with_values({"stages.platform.com.y": 0.006, "actuators.vc_h2.gain": 20.0 * 1.04}, recut=True)
+    data = measure(truth, 101)
+    result = run_loop(platform, data, executor=pool)
+    print(result)
+    assert result.consistent and result.stopped.startswith("at the noise")
+    assert [s.how for s in result.steps] == [DIAGNOSIS, DIAGNOSIS]
+    assert {s.effects[0] for s in result.steps} == {"centre-of-mass offset of platform", "actuator gain error of vc_h2"}
+    assert result.chi2_after <= 1.1 * compare(iw.build(truth), data).chi2_per_point
+    history = [h["chi2_after"] for h in result.model.history]
+    assert history == sorted(history, reverse=True) and "steps" in json.dumps(result.to_dict())
+    assert result.model.get("actuators.vc_h2.gain") == pytest.approx(20.8, rel=1e-3)
+    assert result.model.get("stages.platform.com.y") == pytest.approx(0.006, abs=2e-5)
+
+
+def test_a_stalled_loop_switches_to_the_block_update(platform, pool):
+    """Where a step gains less than the stall factor (here every step: stall = 0) while
+    far above the noise, the next is the block update of every mass and stiffness from
+    the modes, and it says why; the mass 2 % heavy and the springs 3 % stiffer at once
+    reach the noise (measured: a diagnosis step to the inertia, chi2 per point 2.5e6 ->
+    1e4, then the block to 1.23)."""
+    stiffness = find_effects(candidate_effects(platform), ["stiffness error of spring1 ... (3 alike)"])[0]
+    changes = {"stages.platform.mass": platform.get("stages.platform.mass") * 1.02}
+    changes.update({address: float(platform.get(address)) * 1.03 for address in effect_targets(stiffness)})
+    truth = platform.with_values(changes, recut=True)
+    data = measure(truth, 21, band_hz=(3, 30), resolution_hz=0.5)        # 55 lines: a quicker loop
+    result = run_loop(platform, data, executor=pool, stall=0.0, block_kinds=("mass", "stiffness"), max_steps=3)
+    print(result)
+    blocks = [s for s in result.steps if s.how == BLOCK]
+    assert result.steps[0].how == DIAGNOSIS and blocks and blocks[0].why.startswith("the last single effect took chi2")
+    assert result.consistent and result.chi2_after < 1.1 * compare(iw.build(truth), data).chi2_per_point
