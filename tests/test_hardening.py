@@ -40,6 +40,9 @@ def run(capsys, *argv):
     (["compare", "stanford_platform", "{d}", "--map", "geo_v1=nosuch"], "no model output for the data channel named 'nosuch'"),
     (["identify", "{d}", "--order", "100000"], "more than the data's"),
     (["identify", "{d}", "--order", "0"], "must be at least 1"),
+    (["diagnose", "stanford_platform", "{d}", "--refit", "0"], "must be at least 1"),
+    (["fit", "stanford_platform", "{d}", "--out", "{t}/x.png", "--plot", "{t}/x.png"], "name the same file"),
+    (["fit", "stanford_platform", "{d}", "--out", "{t}/x.toml", "--plot", "{t}/./x.toml"], "name the same file"),
     (["identify", "{t}/none.txt", "--fs", "256", "--inputs", "1", "--outputs", "2"], "none.txt: no such time-series file"),
     (["model", "{t}"], "is a folder"),
     (["synthesize", "{t}/empty.npz"], "empty.npz: cannot read a plant"),
@@ -177,3 +180,25 @@ def test_unreachable_unstable_states_are_named_by_their_eigenvalues():
     plant = GeneralizedPlant(np.array([[2.0]]), z, z, z, z, np.eye(1), z, z, z, name="lone")
     with pytest.raises(SynthesisError, match=r"(unstable modes not reachable from u: 2|eigenvalues 2)"):
         synthesize(plant)
+
+
+def test_a_state_space_filter_on_a_transducer_is_its_response():
+    """A filter given by its matrices ({a, b, c, d}, documented for every filter) on an
+    actuator or a sensor: the system's response is the same as with the zpk filter of
+    that response (a first-order low-pass at 10 rad/s), also through the model file.
+    It had ended in AttributeError ('StateSpaceFilter' object has no attribute
+    'zeros_hz')."""
+    from idworkbench.model.filters import Filter, StateSpaceFilter
+    from idworkbench.model.modelfile import read_model, write_model
+    model = iw.load_model("stanford_platform")
+    actuator, sensor = list(model.actuators)[0], list(model.sensors)[0]
+    low_pass = {"matrices": StateSpaceFilter(((-10.0,),), ((10.0,),), ((1.0,),), ((0.0,),)),
+                "roots": Filter(poles_hz=(10 / (2 * np.pi),))}
+    f = np.geomspace(1, 50, 20)
+    responses = {}
+    for form, filt in low_pass.items():
+        changed = model.with_values({f"actuators.{actuator}.filter": filt, f"sensors.{sensor}.filter": filt},
+                                    recut=True)
+        system = iw.build(read_model(write_model(changed)))
+        responses[form] = system.response([actuator], [sensor], f)
+    assert np.max(np.abs(responses["matrices"] - responses["roots"])) <= 1e-12 * np.max(np.abs(responses["roots"]))

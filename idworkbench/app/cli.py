@@ -451,7 +451,7 @@ def parser() -> argparse.ArgumentParser:
         else:
             c.add_argument("--serial", action="store_true", help="evaluate candidates in this process only")
         if name == "diagnose":
-            c.add_argument("--refit", type=int, default=12,
+            c.add_argument("--refit", type=COUNT, default=12,
                            help="at most this many candidates refitted (those within reach of the best)")
             c.add_argument("--scheduler", metavar="tcp://HOST:PORT", help="a Dask scheduler to evaluate candidates on")
         if name == "fit":
@@ -560,6 +560,16 @@ def _preflight(args) -> None:
     from pathlib import Path
     files = [getattr(args, k) for k in WRITES.get(args.command, ()) if getattr(args, k, None)]
     figures = [args.plot] if getattr(args, "plot", None) else []
+    # two outputs of one command never share a path: the second would replace the first
+    # (`fit --out x.png --plot x.png` wrote the model, then the figure over it)
+    targets = [(flag, Path(value)) for flag, value in
+               [(f"--{k}", getattr(args, k)) for k in WRITES.get(args.command, ())] + [("--plot", getattr(args, "plot", None))]
+               if value]
+    for k, (flag, path) in enumerate(targets):
+        for other, there in targets[:k]:
+            if os.path.abspath(path) == os.path.abspath(there):
+                raise WorkbenchError(f"{other} and {flag} name the same file: one would overwrite the other",
+                                     file=str(path), expected="a different path for each output")
     for path in map(Path, files + figures):
         folder = path.parent if str(path.parent) else Path(".")
         if not folder.is_dir() or not os.access(folder, os.W_OK):

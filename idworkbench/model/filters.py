@@ -59,9 +59,12 @@ class Filter:
         s = 1j * TWO_PI * np.asarray(freq_hz, dtype=float)
         return np.polyval(num, s) / np.polyval(den, s)
 
-    def times(self, other: "Filter") -> "Filter":
+    def times(self, other: "Filter | StateSpaceFilter") -> "Filter | StateSpaceFilter":
         """The product; identical zero and pole factors cancel exactly (a geophone's
-        calibration filter undoing its proof-mass resonance leaves no states behind)."""
+        calibration filter undoing its proof-mass resonance leaves no states behind).
+        With a filter given by its matrices, the product is one too."""
+        if isinstance(other, StateSpaceFilter):
+            return other.times(self)           # SISO factors commute
         zeros, poles = _cancel(self.zeros_hz + other.zeros_hz, self.poles_hz + other.poles_hz)
         rzeros, rpoles = _cancel(self.resonant_zeros + other.resonant_zeros,
                                  self.resonant_poles + other.resonant_poles)
@@ -89,16 +92,33 @@ class StateSpaceFilter:
     b: tuple[tuple[float, ...], ...]
     c: tuple[tuple[float, ...], ...]
     d: tuple[tuple[float, ...], ...]
+    gain: float = 1.0     # what it counts for in a bank's geometry: the product of the gains of
+                          # the factors given as roots (a transducer's own gain); the matrices
+                          # hold the whole response
 
     @property
     def relative_degree(self) -> int:
         return 0          # proper by construction
+
+    def times(self, other: "Filter | StateSpaceFilter") -> "StateSpaceFilter":
+        """The series connection with ``other`` (a proper filter of either form)."""
+        a1, b1, c1, d1 = self.matrices()
+        a2, b2, c2, d2 = other.matrices()
+        n1, n2 = len(a1), len(a2)
+        a = np.block([[a1, np.zeros((n1, n2))], [b2 @ c1, a2]])
+        b = np.vstack([b1, b2 @ d1])
+        c = np.hstack([d2 @ c1, c2])
+        as_tuples = lambda m: tuple(tuple(float(x) for x in row) for row in m)
+        return StateSpaceFilter(as_tuples(a), as_tuples(b), as_tuples(c), as_tuples(d2 @ d1),
+                                self.gain * other.gain)
 
     def statespace(self) -> control.StateSpace:
         return control.ss(*self.matrices())
 
     def matrices(self) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
         n = len(self.a)
+        if n == 0:
+            return np.zeros((0, 0)), np.zeros((0, 1)), np.zeros((1, 0)), np.array(self.d, dtype=float).reshape(1, 1)
         return tuple(np.array(m, dtype=float).reshape(shape) for m, shape in
                      ((self.a, (n, n)), (self.b, (n, 1)), (self.c, (1, n)), (self.d, (1, 1))))
 
