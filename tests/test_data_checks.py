@@ -89,6 +89,19 @@ def test_data_without_information_is_never_consistent(system, platform, spoil, w
         iw.fit(platform, data, executor=None)
 
 
+@pytest.mark.parametrize("sigma, random", [(1e6, False), (1e300, False), (10.0, True), ([[1.5], [0.01]], False)])
+def test_data_uncertain_beyond_100_percent_is_never_consistent(system, sigma, random):
+    """A channel uncertain by more than 100 % at every point holds no information:
+    uncertainty 1e6 had given chi2 1.8e-13, 1e300 gave 0, and random responses with
+    1000 % uncertainty passed as consistent. Named, like a channel of zeros."""
+    h = system.response(["vc_v1"], ["geo_v1", "geo_v2"], F, closed=False)
+    if random:
+        h = np.random.default_rng(0).normal(size=h.shape) * np.abs(h).max()
+    result = iw.compare(system, transfer(system, h, sigma=np.broadcast_to(np.array(sigma, float), h.shape[1:])))
+    assert not result.consistent and "holds no information" in result.nothing_to_judge
+    assert "channel geo_v1 <- vc_v1" in result.nothing_to_judge
+
+
 def test_non_finite_points_are_masked_and_counted(system):
     h = system.response(["vc_v1"], ["geo_v1", "geo_v2"], F, closed=False)
     h[:7, 0, 0] = np.nan

@@ -31,6 +31,8 @@ from ..system.signals import System
 MAX_SIGMA = 0.5      # points less certain than this carry no weight in the error figure
 CONSISTENT = 1.5     # chi2 per point below which a model counts as explaining the data
 MIN_POINTS = 10      # usable points below which there is nothing to judge
+UNINFORMATIVE = 1.0  # a channel uncertain by more than this (relative) at every point says nothing:
+                     # uncertainty 1e6 everywhere had made any model "consistent" (chi2 1.8e-13)
 
 
 def json_value(value):
@@ -195,6 +197,11 @@ def _nothing_to_judge(data: TransferData, model: np.ndarray) -> str | None:
                 why = ("all zero" if np.all(h[np.isfinite(h)] == 0) and np.isfinite(h).any()
                        else "no finite value" if not np.isfinite(h).any() else "no usable point")
                 return f"channel {name_out} <- {name_in} has no usable point ({why})"
+            sigma = data.uncertainty[:, o, i][usable[:, o, i]]
+            if len(sigma) and np.min(sigma) > UNINFORMATIVE:
+                return (f"channel {name_out} <- {name_in} is uncertain by more than {UNINFORMATIVE:.0%} at every "
+                        f"point (at least {np.min(sigma):.3g}, relative): it holds no information (leave it out, "
+                        "or mark it unmeasured)")
     return None
 
 
