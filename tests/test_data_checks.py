@@ -102,6 +102,14 @@ def test_data_uncertain_beyond_100_percent_is_never_consistent(system, sigma, ra
     assert "channel geo_v1 <- vc_v1" in result.nothing_to_judge
 
 
+@pytest.mark.parametrize("outputs, said", [(["geo_v1", "geo_v1"], "channel 'geo_v1' appears more than once"),
+                                            (["geo_v1", 5], "outputs holds a name that is not text: 5")])
+def test_channel_names_are_text_and_each_once(outputs, said):
+    with pytest.raises(iw.WorkbenchError, match=f"probe.h5 at 'outputs': {said}"):
+        iw.TransferData(F, np.ones((len(F), 2, 1), complex), outputs, ["vc_v1"], np.full((len(F), 2, 1), 0.01),
+                        source="probe.h5")
+
+
 def test_non_finite_points_are_masked_and_counted(system):
     h = system.response(["vc_v1"], ["geo_v1", "geo_v2"], F, closed=False)
     h[:7, 0, 0] = np.nan

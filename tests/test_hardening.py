@@ -41,6 +41,8 @@ def run(capsys, *argv):
     (["identify", "{d}", "--order", "100000"], "more than the data's"),
     (["identify", "{d}", "--order", "0"], "must be at least 1"),
     (["diagnose", "stanford_platform", "{d}", "--refit", "0"], "must be at least 1"),
+    (["measure", "stanford_platform", "--inputs", "vc_v1", "vc_v1", "--out", "{t}/dup.h5"],
+     "channel 'vc_v1' appears more than once in the inputs"),
     (["fit", "stanford_platform", "{d}", "--out", "{t}/x.png", "--plot", "{t}/x.png"], "name the same file"),
     (["fit", "stanford_platform", "{d}", "--out", "{t}/x.toml", "--plot", "{t}/./x.toml"], "name the same file"),
     (["identify", "{t}/none.txt", "--fs", "256", "--inputs", "1", "--outputs", "2"], "none.txt: no such time-series file"),

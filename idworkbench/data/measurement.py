@@ -52,6 +52,14 @@ class TransferData:
             if getattr(self, name) is not None:
                 object.__setattr__(self, name, np.asarray(getattr(self, name)))
         file = self.source or self.metadata.get("source")
+        for key, names in (("outputs", self.outputs), ("inputs", self.inputs)):
+            if not all(isinstance(n, str) for n in names):
+                raise DataError(f"{key} holds a name that is not text: {next(n for n in names if not isinstance(n, str))!r}",
+                                file=file, key=key, expected="channel names as text")
+            twice = sorted({n for n in names if list(names).count(n) > 1})
+            if twice:
+                raise DataError(f"channel {twice[0]!r} appears more than once in the {key}", file=file, key=key,
+                                expected="each channel once (a second column of one channel would be fitted twice)")
         f = self.frequency_hz.astype(float)
         shape = (len(f), len(self.outputs), len(self.inputs))
         for name in ("response", "uncertainty", "coherence"):
