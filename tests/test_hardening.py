@@ -204,3 +204,19 @@ def test_a_state_space_filter_on_a_transducer_is_its_response():
         system = iw.build(read_model(write_model(changed)))
         responses[form] = system.response([actuator], [sensor], f)
     assert np.max(np.abs(responses["matrices"] - responses["roots"])) <= 1e-12 * np.max(np.abs(responses["roots"]))
+
+
+@pytest.mark.parametrize("call, said", [
+    (lambda: iw.load_model(None), "a model is named by a file path or a built-in name, not NoneType"),
+    (lambda: iw.load_model(5), "not int 5"),
+    (lambda: iw.TransferData.load(None), "a measurement is named by a file path, not NoneType"),
+    (lambda: iw.build(iw.load_model("platform")).response(["platform_x_force"], ["platform_x"], "abc"),
+     "frequencies 'abc' are not numbers"),
+    (lambda: iw.TransferData(["1", "2"], np.ones((2, 1, 1)), ["a"], ["b"], np.full((2, 1, 1), 0.01)),
+     "frequency_hz holds text values"),
+    (lambda: iw.TransferData([1.0, 2.0], np.array([[["x"]], [["y"]]]), ["a"], ["b"], np.full((2, 1, 1), 0.01)),
+     "response holds text values"),
+])
+def test_api_calls_with_wrong_types_get_a_clear_error(call, said):
+    with pytest.raises(iw.WorkbenchError, match=re.escape(said)):
+        call()

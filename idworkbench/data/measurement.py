@@ -48,10 +48,14 @@ class TransferData:
         """Data that cannot be judged is refused here, for every reader alike; a
         point with a non-finite or zero response, or an infinite uncertainty, is kept
         but unusable (:attr:`usable`)."""
+        file = self.source or self.metadata.get("source")
         for name in ("frequency_hz", "response", "uncertainty", "coherence"):
             if getattr(self, name) is not None:
-                object.__setattr__(self, name, np.asarray(getattr(self, name)))
-        file = self.source or self.metadata.get("source")
+                value = np.asarray(getattr(self, name))
+                if value.dtype.kind not in "biufc":
+                    raise DataError(f"{name} holds {value.dtype.kind == 'U' and 'text' or value.dtype} values",
+                                    file=file, key=name, expected="numbers")
+                object.__setattr__(self, name, value)
         for key, names in (("outputs", self.outputs), ("inputs", self.inputs)):
             if not all(isinstance(n, str) for n in names):
                 raise DataError(f"{key} holds a name that is not text: {next(n for n in names if not isinstance(n, str))!r}",
@@ -166,6 +170,9 @@ class TransferData:
     @classmethod
     def load(cls, path: str | Path) -> "TransferData":
         """Read a file written by :meth:`save`, or import .txt/.csv/.mat/.xml (DTT) by extension."""
+        if not isinstance(path, (str, Path)):
+            raise DataError(f"a measurement is named by a file path, not {type(path).__name__} {path!r}",
+                            expected="the path of a measurement file")
         path = Path(path)
         if not path.exists():
             raise DataError("no such measurement file", file=str(path))

@@ -57,6 +57,9 @@ def builtin_names() -> list[str]:
 def load_model(source: str | Path, *, relative_to: Path | None = None, extending: tuple[str, ...] = ()) -> Model:
     """A model from a file path, or from the name of a built-in model (``quad2005``).
     ``extending``: the files whose ``extends`` led here, to find a cycle."""
+    if not isinstance(source, (str, Path)):
+        raise ModelError(f"a model is named by a file path or a built-in name, not {type(source).__name__} {source!r}",
+                         expected="a path or one of " + ", ".join(builtin_names()))
     path = Path(source)
     if relative_to is not None and not path.is_absolute():
         path = relative_to / path

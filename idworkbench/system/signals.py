@@ -27,7 +27,7 @@ import control
 import numpy as np
 
 from ..model.elements import DOF6, DOF_LABELS, VELOCITY_SENSORS, Actuator, Blend, Loop, Sensor
-from ..errors import unknown_name
+from ..errors import WorkbenchError, unknown_name
 from ..model.filters import Filter, complementary_pair
 from .freqresp import frequency_response
 from ..physics.mechanics import Mechanics, Signal, linearize
@@ -152,7 +152,7 @@ class System:
         outs = [output] if isinstance(output, str) else list(output)
         i = _indices(ins, list(sys.input_labels), "input")
         o = _indices(outs, list(sys.output_labels), "output")
-        h = frequency_response(sys.A, sys.B[:, i], sys.C[o, :], sys.D[np.ix_(o, i)], freqs_hz)
+        h = frequency_response(sys.A, sys.B[:, i], sys.C[o, :], sys.D[np.ix_(o, i)], _frequencies(freqs_hz))
         return h[:, 0, 0] if isinstance(input, str) and isinstance(output, str) else h
 
     def modes(self, *, closed: bool = True, open: Iterable[str] = ()) -> Modes:
@@ -189,6 +189,18 @@ def build(model: Model, banks: Mapping[str, BankMatrix] | None = None) -> System
     plant = _assemble_plant(mech, sensors, actuators, banks, blends, model)
     _check_loops(loops, plant, model)
     return System(model, mech, sensors, actuators, banks, blends, loops, open_loop=plant)
+
+
+def _frequencies(freqs_hz) -> np.ndarray:
+    """Frequencies (Hz) as a float array, or a clear error."""
+    try:
+        f = np.asarray(freqs_hz, dtype=float)
+    except (TypeError, ValueError):
+        raise WorkbenchError(f"frequencies {freqs_hz!r} are not numbers", key="freqs_hz",
+                             expected="frequencies in Hz (a number or an array of numbers)") from None
+    if not np.all(np.isfinite(f)):
+        raise WorkbenchError("frequencies must be finite", key="freqs_hz", expected="finite frequencies in Hz")
+    return f
 
 
 def _lag(time_constant: float) -> Filter:
