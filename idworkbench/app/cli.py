@@ -82,6 +82,7 @@ def _number(kind: str, low: float, inclusive: bool):
 
 
 COUNT, POSITIVE, NONNEGATIVE = _number("int", 1, True), _number("float", 0, False), _number("float", 0, True)
+SEED = _number("int", 0, True)
 
 
 def _transfer(args) -> int:
@@ -425,7 +426,7 @@ def parser() -> argparse.ArgumentParser:
     ms.add_argument("model", help=model_help)
     ms.add_argument("--out", required=True, help="HDF5 file to write (never overwritten)")
     ms.add_argument("--set", nargs="+", metavar="ADDRESS=VALUE", help="change the model first (the hidden effect)")
-    ms.add_argument("--seed", type=int, default=0)
+    ms.add_argument("--seed", type=SEED, default=0)
     ms.add_argument("--noise", type=NONNEGATIVE, default=0.01,
                     help="white readout noise at each output, as a fraction of its RMS (default 0.01)")
     ms.add_argument("--inputs", nargs="+", help="drives to excite (default: every actuator)")

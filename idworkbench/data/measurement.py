@@ -22,7 +22,7 @@ import control
 import numpy as np
 import scipy.signal
 
-from ..errors import DataError
+from ..errors import DataError, unknown_name
 
 FORMAT = "idworkbench.TransferData/1"
 COHERENCE_RESOLUTION = 1.2e-7   # of a coherence stored in single precision, as DTT stores it
@@ -133,8 +133,12 @@ class TransferData:
                band_hz: tuple[float, float] | None = None) -> "TransferData":
         outputs = list(outputs or self.outputs)
         inputs = list(inputs or self.inputs)
-        o = [self.outputs.index(n) for n in outputs]
-        i = [self.inputs.index(n) for n in inputs]
+        for what, names, known in (("output", outputs, self.outputs), ("input", inputs, self.inputs)):
+            missing = [n for n in names if n not in known]
+            if missing:
+                raise unknown_name(f"{what} in the data", missing[0], known, file=self.source or self.metadata.get("source"))
+        o = [list(self.outputs).index(n) for n in outputs]
+        i = [list(self.inputs).index(n) for n in inputs]
         keep = np.ones(len(self.frequency_hz), bool) if band_hz is None else \
             (self.frequency_hz >= band_hz[0]) & (self.frequency_hz <= band_hz[1])
 

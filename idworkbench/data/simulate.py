@@ -20,6 +20,7 @@ from typing import Mapping, Sequence
 
 import numpy as np
 
+from ..limits import check_allocation
 from ..model.elements import Value
 from ..model.model import Model
 from ..physics.assembly import freeze_design
@@ -59,6 +60,8 @@ def simulate_measurement(system: System, inputs: Sequence[str], outputs: Sequenc
     df = resolution_hz or band_hz[0]
     fs = 2 ** int(np.ceil(np.log2(4 * band_hz[1])))
     period = 2 ** int(np.ceil(np.log2(fs / df)))           # samples per period (and segment)
+    check_allocation("the simulated records", len(inputs) * period * averages * (len(inputs) + len(outputs)), 8,
+                     expected="fewer averages, a coarser resolution or a narrower band")
     lines = np.fft.rfftfreq(period, 1 / fs)
     excited = (lines >= band_hz[0] * 0.999) & (lines <= band_hz[1] * 1.001)
     noise_inputs = [f"{o}_noise" for o in outputs if o in system.sensors]
