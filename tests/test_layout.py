@@ -15,7 +15,7 @@ import idworkbench as iw
 
 ROOT = Path(__file__).resolve().parents[1]
 # The stages of the pipeline inside idworkbench, in order: each imports only from
-# earlier stages (and from errors, builtin and plots, which import no stage).
+# earlier stages (and from errors, limits, builtin and plots, which import no stage).
 STAGES = {"model": 1, "physics": 2, "system": 3, "data": 4, "fitting": 5, "controls": 5, "analysis": 5, "app": 6}
 
 
