@@ -224,3 +224,15 @@ def test_a_state_space_filter_on_a_transducer_is_its_response():
 def test_api_calls_with_wrong_types_get_a_clear_error(call, said):
     with pytest.raises(iw.WorkbenchError, match=re.escape(said)):
         call()
+
+
+@pytest.mark.parametrize("model, change, said", [
+    ("quad2005", {"springs.wire1_py.loss_angle": -1e-3}, "loss angle -0.001 rad is negative"),
+    ("quad2005", {"springs.blade1_py.damping": -1.0}, "negative damping"),
+    ("double_stage", {"controls.blend1_v1.crossover_hz": -0.1}, "crossover -0.1 Hz is not positive"),
+])
+def test_values_that_feed_energy_or_make_no_sense_are_refused(model, change, said):
+    """A negative loss angle had given negatively damped modes nothing marked unstable;
+    a negative blend crossover was accepted."""
+    with pytest.raises(iw.ModelError, match=re.escape(said)):
+        iw.build(iw.load_model(model).with_values(change, recut=True))

@@ -313,6 +313,10 @@ class Numbers:
                 self._check_transducer(section, name, element)
         for name, bank in self.banks.items():
             self._check_bank(name, bank)
+        for name, law in self.controls.items():
+            if isinstance(law, Blend) and not law.crossover_hz > 0:
+                raise err(f"crossover {law.crossover_hz} Hz is not positive", f"controls.{name}.crossover_hz",
+                          "a crossover frequency > 0 Hz")
 
     def _check_magnitudes(self, section: str, name: str, element) -> None:
         """Every number finite, and within what its unit allows a real suspension (a
@@ -375,6 +379,15 @@ class Numbers:
     def _check_spring(self, name: str, spring: Spring) -> None:
         key = f"springs.{name}"
         err = self.model.error
+        # a negative loss or damping feeds energy into the modes: negatively damped
+        # modes that nothing had marked unstable
+        loss = np.asarray(getattr(spring, "loss_angle", 0.0), dtype=float)
+        if np.any(loss < 0):
+            raise err(f"loss angle {loss.tolist()} rad is negative", f"{key}.loss_angle", "a loss angle >= 0 rad")
+        damping = np.asarray(getattr(spring, "damping", 0.0), dtype=float)
+        diagonal = np.diag(damping.reshape(6, 6)) if damping.size == 36 else damping
+        if np.any(diagonal < 0):
+            raise err(f"negative damping {diagonal.tolist()}", f"{key}.damping", "damping >= 0 (on the diagonal)")
 
         def stage_ref(field_name: str, value: str | None):
             if value is not None and value not in self.stages:
