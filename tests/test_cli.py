@@ -51,6 +51,13 @@ def test_transfer_function_json_and_plot(capsys, tmp_path):
     assert code == 0 and "opened: damp_v1" in out
     code, _, err = run(capsys, "tf", "stanford_platform", "--input", "vc_v9", "--output", "geo_v1")
     assert code == 2 and "no input named 'vc_v9'" in err
+    assert doc["stable"] and doc["unstable_modes_hz"] == []
+    # a loop with its sign turned: the response of an unstable closed loop is said to be one
+    unstable = tmp_path / "unstable.toml"
+    unstable.write_text('[model]\nname = "unstable"\nextends = "stanford_platform"\n\n[parameters]\n'
+                        'damping_gain = -1e6\n')
+    code, out, _ = run(capsys, "tf", str(unstable), "--input", "vc_v1", "--output", "geo_v1", "--freqs", "1")
+    assert code == 0 and "UNSTABLE: 12 unstable mode(s)" in out.splitlines()[0]
 
 
 def test_bad_model_file_is_reported_with_its_place(capsys, tmp_path):

@@ -95,6 +95,11 @@ def _transfer(args) -> int:
     unit_out = next((s.unit for s in outputs if s.name == args.output), "")
     unit = f"{unit_out or '1'}/{unit_in or '1'}"
     loops = "open loop" if not closed else ("closed loop" + (f", opened: {', '.join(args.open)}" if args.open else ""))
+    # a response of an unstable system is not what the hardware shows: said wherever one is shown
+    modes = system.modes(closed=closed, open=args.open or ())
+    unstable = [f"{f:.4g} Hz" for f, ok in zip(modes.frequency_hz, modes.stable) if not ok]
+    stability = (f"UNSTABLE: {len(unstable)} unstable mode(s) ({', '.join(unstable[:4])}); this response is not "
+                 "what the hardware shows" if unstable else "stable")
     if args.plot:
         from ..plots import bode
         bode(freqs, [h], [f"{args.input} -> {args.output}"], unit=unit,
@@ -102,10 +107,12 @@ def _transfer(args) -> int:
     if args.json:
         _print_json({"model": system.model.name, "input": args.input, "output": args.output,
                      "unit": unit, "closed_loop": closed, "opened": args.open or [],
+                     "stable": not unstable, "unstable_modes_hz": [float(f) for f, ok in
+                                                                   zip(modes.frequency_hz, modes.stable) if not ok],
                      "frequency_hz": freqs.tolist(), "real": h.real.tolist(), "imag": h.imag.tolist(),
                      "magnitude": np.abs(h).tolist(), "phase_deg": np.degrees(np.angle(h)).tolist()})
     else:
-        print(f"{system.model.name}: {args.input} -> {args.output} [{unit}], {loops}")
+        print(f"{system.model.name}: {args.input} -> {args.output} [{unit}], {loops}, {stability}")
         print(f"{'frequency (Hz)':>15} {'magnitude':>13} {'phase (deg)':>12}")
         for f, v in zip(freqs, h):
             print(f"{f:>15.6g} {abs(v):>13.6g} {np.degrees(np.angle(v)):>12.2f}")
