@@ -20,6 +20,7 @@ Existing files are never overwritten.
 from __future__ import annotations
 
 import json
+import re
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -197,8 +198,20 @@ def _sos_design(gain: float, norm: np.ndarray) -> str:
     return f"sos({gain:.16e}, [{values}])"
 
 
+def check_foton_prefix(prefix: str) -> str:
+    """A Foton module name prefix: letters, digits and underscores, from a letter (a
+    space or a ';' in a module name breaks the file)."""
+    if not re.fullmatch(r"[A-Za-z][A-Za-z0-9_]*", prefix):
+        raise SynthesisError(f"Foton module prefix {prefix!r}: letters, digits and underscores only, "
+                             "starting with a letter")
+    return prefix
+
+
 def write_foton(filters: list[DiscreteFilter], path: str | Path, prefix: str = "CTRL") -> Path:
-    """A Foton filter file with one module per element (``PREFIX_OUTPUT_INPUT``)."""
+    """A Foton filter file with one module per element (``PREFIX_OUTPUT_INPUT``; other
+    characters of the signal names than letters, digits and underscores become
+    underscores)."""
+    check_foton_prefix(prefix)
     path = Path(path)
     if path.exists():
         raise FileExistsError(f"{path} exists; choose another name")
@@ -208,7 +221,7 @@ def write_foton(filters: list[DiscreteFilter], path: str | Path, prefix: str = "
     blocks, modules = [], []
     for f in filters:
         chunks = [f.sos[i:i + SECTIONS_PER_FILTER] for i in range(0, len(f.sos), SECTIONS_PER_FILTER)]
-        base = f"{prefix}_{f.output}_{f.input}".upper().replace(".", "_")
+        base = re.sub(r"[^A-Z0-9_]", "_", f"{prefix}_{f.output}_{f.input}".upper())
         for m in range(0, len(chunks), FILTERS_PER_MODULE):
             name = base if m == 0 else f"{base}_{m // FILTERS_PER_MODULE + 1}"
             modules.append(name)

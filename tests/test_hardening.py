@@ -41,6 +41,7 @@ def run(capsys, *argv):
     (["identify", "{d}", "--order", "100000"], "more than the data's"),
     (["identify", "{d}", "--order", "0"], "must be at least 1"),
     (["diagnose", "stanford_platform", "{d}", "--refit", "0"], "must be at least 1"),
+    (["synthesize", "quad2005_control", "--prefix", "a b;c"], "letters, digits and underscores only"),
     (["measure", "stanford_platform", "--seed", "-1", "--out", "{t}/s.h5"], "-1 must be at least 0"),
     (["measure", "stanford_platform", "--averages", "1000000000000", "--out", "{t}/s.h5"], "over the limit of 0.5 GiB"),
     (["measure", "stanford_platform", "--resolution", "1e-9", "--out", "{t}/s.h5"], "over the limit of 0.5 GiB"),

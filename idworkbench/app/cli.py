@@ -159,6 +159,15 @@ def _orders(text: str) -> range:
     return range(lo, hi + 1, max(1, (hi - lo) // 10))
 
 
+def _foton_prefix(text: str) -> str:
+    from synthesis.errors import SynthesisError
+    from synthesis.export import check_foton_prefix
+    try:
+        return check_foton_prefix(text)
+    except SynthesisError as exc:
+        raise argparse.ArgumentTypeError(str(exc)) from None
+
+
 def _measure(args) -> int:
     from ..data.simulate import measure_model
     data = measure_model(load_model(args.model), _assignments(args.set), inputs=args.inputs, outputs=args.outputs,
@@ -503,7 +512,7 @@ def parser() -> argparse.ArgumentParser:
     sy.add_argument("--export", choices=["foton", "json", "mat", "npz"], help="export the controller")
     sy.add_argument("--out", help="file to export to (never overwritten)")
     sy.add_argument("--fs", type=float, default=16384.0, help="sample rate of the export, Hz (default 16384)")
-    sy.add_argument("--prefix", default="CTRL", help="Foton module name prefix")
+    sy.add_argument("--prefix", default="CTRL", type=_foton_prefix, help="Foton module name prefix")
     sy.add_argument("--time-limit", type=float, default=600.0,
                     help="stop the design after this many seconds (default 600), with the best verified "
                          "controller if a search has one, else the reason")
