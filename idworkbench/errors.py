@@ -78,11 +78,15 @@ def read_toml(path, what: str) -> dict:
     import re
     import tomllib
     from pathlib import Path
+    from .limits import check_file
     source = str(path)
     try:
-        return tomllib.loads(Path(path).read_text())
+        return tomllib.loads(check_file(path, what).read_text())
     except OSError as err:
         raise ModelError(f"cannot read the {what}: {err.strerror}", file=source) from err
+    except UnicodeDecodeError as err:
+        raise ModelError(f"the {what} is not text (byte {err.start} is not UTF-8)", file=source,
+                         expected="a TOML file") from None
     except tomllib.TOMLDecodeError as err:
         match = re.search(r"line (\d+)", str(err))
         raise ModelError(f"not valid TOML: {err}", file=source,

@@ -8,9 +8,35 @@ or model needs.
 
 from __future__ import annotations
 
+import stat
+from pathlib import Path
+
 from .errors import WorkbenchError
 
 ARRAY_BYTES = 512 * 2 ** 20      # the largest working array one request may allocate
+FILE_BYTES = 256 * 2 ** 20       # the largest file a reader opens (`extends = "/dev/zero"` had read
+                                 # until memory ran out: 5.5 GB in 14-29 s)
+
+
+def check_file(path, what: str) -> Path:
+    """``path`` if it is a regular file of at most :data:`FILE_BYTES` (or does not
+    exist, or is a folder: the reader says so in its own words); a device, a pipe or
+    a file too large is refused before a byte is read."""
+    p = Path(path)
+    try:
+        info = p.stat()
+    except OSError:
+        return p
+    if stat.S_ISDIR(info.st_mode):
+        return p
+    if not stat.S_ISREG(info.st_mode):
+        raise WorkbenchError(f"the {what} is not a regular file (a device or a pipe)", file=str(p),
+                             expected="a regular file")
+    if info.st_size > FILE_BYTES:
+        raise WorkbenchError(f"the {what} is {info.st_size / 2 ** 20:.0f} MiB, over the limit of "
+                             f"{FILE_BYTES / 2 ** 20:.0f} MiB (idworkbench.limits.FILE_BYTES)", file=str(p),
+                             expected="a smaller file")
+    return p
 
 
 def check_allocation(what: str, count: int, item_bytes: int, *, key: str | None = None, expected: str) -> None:

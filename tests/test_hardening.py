@@ -237,3 +237,26 @@ def test_values_that_feed_energy_or_make_no_sense_are_refused(model, change, sai
     a negative blend crossover was accepted."""
     with pytest.raises(iw.ModelError, match=re.escape(said)):
         iw.build(iw.load_model(model).with_values(change, recut=True))
+
+
+def test_devices_binary_files_and_file_contents(files, capsys):
+    """A model that extends /dev/zero, a channel map that is /dev/zero and a budget
+    whose ASD file is /dev/zero had read until memory ran out; a binary model file was
+    a codec error; a budget's ASD file that is some other text file had its content
+    quoted in the error. Each is now a located error, before a byte is read where it
+    can be, and no error quotes what a file holds."""
+    tmp, data = files
+    (tmp / "zero.toml").write_text('[model]\nname = "z"\nextends = "/dev/zero"\n')
+    (tmp / "binary.toml").write_bytes(bytes(range(128, 256)))
+    (tmp / "secret.txt").write_text("root:x:0:0:root:/root:/bin/bash\n")
+    (tmp / "budget.toml").write_text('target = "platform_z"\n[sources.ground]\ninputs = ["ground_z"]\n'
+                                     'file = "secret.txt"\n')
+    for argv, said in [(["model", str(tmp / "zero.toml")], "/dev/zero: the model file is not a regular file"),
+                       (["model", str(tmp / "binary.toml")], "the model file is not text (byte 0 is not UTF-8)"),
+                       (["compare", "stanford_platform", str(data), "--map", "/dev/zero"],
+                        "the channel map is not a regular file"),
+                       (["budget", "stanford_platform", "--spec", str(tmp / "binary.toml")], "is not text"),
+                       (["budget", "stanford_platform", "--spec", str(tmp / "budget.toml")],
+                        "cannot read the ASD file")]:
+        code, err = run(capsys, *argv)
+        assert code == 2 and said in err and "root:x" not in err, (argv, err)

@@ -41,6 +41,7 @@ top of the band down.
 from __future__ import annotations
 
 import json
+import re
 from dataclasses import dataclass, field
 from fnmatch import fnmatchcase
 from pathlib import Path
@@ -51,6 +52,7 @@ import numpy as np
 from .. import builtin
 from .ground import MODELS as GROUND_MODELS, ground_displacement_asd
 from ..errors import ModelError, read_toml
+from ..limits import check_file
 from ..system.signals import NoiseModel, System
 
 SOURCE_KEYS = {"inputs", "asd", "corner_hz", "slope", "standard", "file", "channel", "scale", "integrate"}
@@ -302,10 +304,14 @@ def _spectrum(table: dict, key: str, source: str, folder: Path) -> Spectrum:
         data = np.column_stack([measured.frequency_hz, measured.asd])
     else:
         try:
-            data = np.loadtxt(path, ndmin=2)
-        except (OSError, ValueError) as err:
-            raise ModelError(f"cannot read the ASD file {path}: {err}", file=source, key=f"{key}.file",
-                             expected="two columns: frequency (Hz), ASD") from err
+            data = np.loadtxt(check_file(path, "ASD file"), ndmin=2)
+        except (OSError, ValueError, UnicodeDecodeError) as err:
+            # where, never what: the error must not quote a file a spec may point anywhere
+            where = re.search(r"at row (\d+)", str(err))
+            raise ModelError(f"cannot read the ASD file {path}"
+                             + (f": line {int(where.group(1)) + 1} is not two numbers" if where else
+                                ": not a text file of numbers"), file=source, key=f"{key}.file",
+                             expected="two columns: frequency (Hz), ASD") from None
     if data.shape[1] < 2 or np.any(data[:, :2] <= 0):
         raise ModelError(f"{path}: expected two positive columns", file=source, key=f"{key}.file",
                          expected="frequency (Hz), ASD")

@@ -37,6 +37,7 @@ from .. import builtin
 from . import expressions
 from .elements import CONTROL_KINDS, DESIGN, SPRING_KINDS, Actuator, Bank, Sensor, Stage, kind_of
 from ..errors import ModelError
+from ..limits import check_file
 from .filters import Filter, StateSpaceFilter
 from .model import SECTIONS, Model, Source
 from .mount import Mount, mounted
@@ -82,9 +83,12 @@ def load_model(source: str | Path, *, relative_to: Path | None = None, extending
         raise ModelError(f"extends forms a cycle: {cycle}", file=str(path), key="model.extends",
                          expected="a chain of models that ends in one without extends")
     try:
-        text = path.read_text()
-    except (OSError, UnicodeDecodeError) as err:
-        raise ModelError(f"cannot read the model file: {err}", file=str(path)) from None
+        text = check_file(path, "model file").read_text()
+    except OSError as err:
+        raise ModelError(f"cannot read the model file: {err.strerror}", file=str(path)) from None
+    except UnicodeDecodeError as err:
+        raise ModelError(f"the model file is not text (byte {err.start} is not UTF-8)", file=str(path),
+                         expected="a TOML model file") from None
     return read_model(text, str(path), extending=extending + (resolved,))
 
 
