@@ -215,7 +215,7 @@ def compare_arrays(model: np.ndarray, data: TransferData, *, system: System | No
     usable = data.usable
     r = residuals(model, data)
     chi2 = np.abs(r) ** 2 / 2
-    weight = np.where(usable & (data.uncertainty < MAX_SIGMA), 1 / np.maximum(data.uncertainty, 1e-6) ** 2, 0.0)
+    weight = np.where(usable & (data.uncertainty < MAX_SIGMA), (1 / np.maximum(data.uncertainty, 1e-6)) ** 2, 0.0)
     with np.errstate(divide="ignore", invalid="ignore"):
         ratio = model / data.response
     ratio = np.where(np.isfinite(ratio), ratio, 1.0)
