@@ -87,6 +87,10 @@ class GeneralizedPlant:
             if d.size != s[0] * s[1]:
                 raise PlantError(f"{k} has shape {d.shape}, expected {s} from A, B1, B2, C1 and C2")
             ds[k] = d.reshape(s)
+        for k, m in {"A": a, "B1": b1, "B2": b2, "C1": c1, "C2": c2, **ds}.items():
+            if not np.all(np.isfinite(m)):
+                bad = np.argwhere(~np.isfinite(m))[0]
+                raise PlantError(f"{k}[{bad[0]}, {bad[1]}] is {m[tuple(bad)]}: a plant's matrices must be finite")
         return cls(a, b1, b2, c1, c2, **ds, **names)
 
     def statespace(self) -> control.StateSpace:

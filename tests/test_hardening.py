@@ -42,6 +42,8 @@ def run(capsys, *argv):
     (["identify", "{d}", "--order", "0"], "must be at least 1"),
     (["diagnose", "stanford_platform", "{d}", "--refit", "0"], "must be at least 1"),
     (["synthesize", "quad2005_control", "--prefix", "a b;c"], "letters, digits and underscores only"),
+    (["synthesize", "quad2005_control", "--export", "foton", "--fs", "0", "--out", "{t}/c.txt"], "0 must be above 0"),
+    (["synthesize", "{t}/nan.npz"], "A[0, 0] is nan: a plant's matrices must be finite"),
     (["measure", "stanford_platform", "--seed", "-1", "--out", "{t}/s.h5"], "-1 must be at least 0"),
     (["measure", "stanford_platform", "--averages", "1000000000000", "--out", "{t}/s.h5"], "over the limit of 0.5 GiB"),
     (["measure", "stanford_platform", "--resolution", "1e-9", "--out", "{t}/s.h5"], "over the limit of 0.5 GiB"),
@@ -57,6 +59,8 @@ def run(capsys, *argv):
 def test_bad_arguments_are_refused_before_any_work(files, capsys, args, said):
     tmp, data = files
     (tmp / "empty.npz").write_bytes(b"")
+    np.savez(tmp / "nan.npz", A=[[np.nan]], B1=[[1.0]], B2=[[1.0]], C1=[[1.0]], C2=[[1.0]], D11=[[0.0]],
+             D12=[[1.0]], D21=[[1.0]])
     argv = [a.replace("{t}", str(tmp)).replace("{d}", str(data)) for a in args]
     try:
         code, err = run(capsys, *argv)
@@ -260,3 +264,12 @@ def test_devices_binary_files_and_file_contents(files, capsys):
                         "cannot read the ASD file")]:
         code, err = run(capsys, *argv)
         assert code == 2 and said in err and "root:x" not in err, (argv, err)
+
+
+def test_an_unreachable_scheduler_is_said_in_time(files, capsys, monkeypatch):
+    """`--scheduler tcp://127.0.0.1:1` had ended in an OSError traceback after 30 s."""
+    import idworkbench.fitting.diagnose as diagnosis
+    monkeypatch.setattr(diagnosis, "SCHEDULER_TIMEOUT", 1.0)
+    _, data = files
+    code, err = run(capsys, "diagnose", "stanford_platform", str(data), "--scheduler", "tcp://127.0.0.1:1")
+    assert code == 2 and "cannot reach the Dask scheduler at tcp://127.0.0.1:1 within 1 s" in err

@@ -511,7 +511,7 @@ def parser() -> argparse.ArgumentParser:
     sy.add_argument("--json", action="store_true")
     sy.add_argument("--export", choices=["foton", "json", "mat", "npz"], help="export the controller")
     sy.add_argument("--out", help="file to export to (never overwritten)")
-    sy.add_argument("--fs", type=float, default=16384.0, help="sample rate of the export, Hz (default 16384)")
+    sy.add_argument("--fs", type=POSITIVE, default=16384.0, help="sample rate of the export, Hz (default 16384)")
     sy.add_argument("--prefix", default="CTRL", type=_foton_prefix, help="Foton module name prefix")
     sy.add_argument("--time-limit", type=float, default=600.0,
                     help="stop the design after this many seconds (default 600), with the best verified "

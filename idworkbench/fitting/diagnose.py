@@ -48,6 +48,7 @@ ROBUST = 10.0             # residual (in sigma) beyond which a point stops steer
 SIGNIFICANCE = 1e-3       # family-wise false-alarm probability for calling an effect real
 REACH = 30.0              # refit every candidate whose first-order excess chi2 is within this factor of the best's
 EQUIVALENT = 1.1          # when the best explains the data, challengers whose first-order score is within this factor of its are refitted too
+SCHEDULER_TIMEOUT = 10.0  # seconds to reach a Dask scheduler (its default is 30)
 MODAL_REFITS = 3          # effects refitted for moving the model's modes best, beside the first-order ranking
 HELD = 0.5                # a parameter whose posterior width is above this share of its prior: not identifiable
 
@@ -368,7 +369,12 @@ def _executor(executor) -> tuple[Executor | None, Callable[[], None]]:
         return pool, pool.shutdown
     if isinstance(executor, str) and executor.startswith("tcp://"):
         from distributed import Client      # dask.distributed: work that outgrows one machine
-        client = Client(executor)
+        try:
+            client = Client(executor, timeout=SCHEDULER_TIMEOUT)
+        except OSError as err:
+            raise WorkbenchError(f"cannot reach the Dask scheduler at {executor} within {SCHEDULER_TIMEOUT:g} s "
+                                 f"({type(err).__name__})", key="scheduler",
+                                 expected="the address of a running scheduler (dask scheduler prints it)") from None
         return client.get_executor(), client.close
     raise WorkbenchError(f"executor {executor!r}: expected 'local', None, 'tcp://host:port' or an Executor")
 
