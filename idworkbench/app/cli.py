@@ -575,19 +575,17 @@ def _preflight(args) -> None:
     nothing there is overwritten (figures only with --force)."""
     import os
     from pathlib import Path
-    files = [getattr(args, k) for k in WRITES.get(args.command, ()) if getattr(args, k, None)]
-    figures = [args.plot] if getattr(args, "plot", None) else []
+    outputs = [(f"--{k}", getattr(args, k, None)) for k in WRITES.get(args.command, ()) + ("plot",)]
+    outputs = [(flag, value) for flag, value in outputs if value]
+    files = [value for flag, value in outputs if flag != "--plot"]
     # two outputs of one command never share a path: the second would replace the first
     # (`fit --out x.png --plot x.png` wrote the model, then the figure over it)
-    targets = [(flag, Path(value)) for flag, value in
-               [(f"--{k}", getattr(args, k)) for k in WRITES.get(args.command, ())] + [("--plot", getattr(args, "plot", None))]
-               if value]
-    for k, (flag, path) in enumerate(targets):
-        for other, there in targets[:k]:
-            if os.path.abspath(path) == os.path.abspath(there):
+    for k, (flag, value) in enumerate(outputs):
+        for other, there in outputs[:k]:
+            if os.path.abspath(value) == os.path.abspath(there):
                 raise WorkbenchError(f"{other} and {flag} name the same file: one would overwrite the other",
-                                     file=str(path), expected="a different path for each output")
-    for path in map(Path, files + figures):
+                                     file=str(value), expected="a different path for each output")
+    for path in (Path(value) for _, value in outputs):
         folder = path.parent if str(path.parent) else Path(".")
         if not folder.is_dir() or not os.access(folder, os.W_OK):
             raise WorkbenchError("cannot write here: the folder does not exist or is not writable", file=str(path),

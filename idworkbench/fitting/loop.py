@@ -7,8 +7,8 @@ A model far from its hardware in many parameters at once makes single effects st
 each explains a little of a misfit that many parameters share (the 2005 quad against
 a production suspension of another design: chi2 per point 9.9e4 -> 7.9e4 -> 7.7e4
 in two single steps). So where a single step leaves chi2 above :data:`STALL` of where
-it started while far above the noise (:data:`FAR`), or the diagnosis finds no
-significant effect, the next step is the block update from the identified modes:
+it started while far above the noise (:data:`FAR`), or does not lower it at all, or
+the diagnosis finds no significant effect, the next step is the block update from the identified modes:
 every mass, stiffness, length and break-off at once
 (:func:`~idworkbench.fitting.diagnose.fit` with ``kinds``), started where the measured
 modes put them (:mod:`idworkbench.fitting.modal_start`). After a block step that helps,
@@ -98,7 +98,6 @@ def run_loop(model: Model, data: TransferData, *, closed: bool = False, max_step
     stopped = f"stopped after {max_steps} steps, above the noise"
     for number in range(1, max_steps + 1):
         if chi2 <= CONSISTENT:
-            stopped = f"at the noise (chi2 per point {chi2:.4g} <= {CONSISTENT})"
             break
         if not why:
             best = diagnose(current, data, closed=closed, executor=executor, progress=progress).best
@@ -121,16 +120,15 @@ def run_loop(model: Model, data: TransferData, *, closed: bool = False, max_step
             on_step(step)
         if after < chi2:
             current = fitted
-        stalled = after > stall * chi2 and after > FAR
+        # a step that did not lower chi2 has stalled wherever it is (repeating it gains nothing)
+        stalled = after >= chi2 or (after > stall * chi2 and after > FAR)
+        before, chi2 = chi2, min(chi2, after)
         if how == BLOCK and stalled:
-            stopped = (f"the block update from the modes stalled too (chi2 per point {chi2:.4g} -> {after:.4g}): "
+            stopped = (f"the block update from the modes stalled too (chi2 per point {before:.4g} -> {after:.4g}): "
                        "the model misses something neither single effects nor its own parameters explain")
-            chi2 = min(chi2, after)
             break
-        why = (f"the last single effect took chi2 per point from {chi2:.4g} only to {after:.4g}"
+        why = (f"the last single effect took chi2 per point from {before:.4g} only to {after:.4g}"
                if how == DIAGNOSIS and stalled else "")
-        chi2 = min(chi2, after)
-    else:
-        if chi2 <= CONSISTENT:
-            stopped = f"at the noise (chi2 per point {chi2:.4g} <= {CONSISTENT})"
+    if chi2 <= CONSISTENT:
+        stopped = f"at the noise (chi2 per point {chi2:.4g} <= {CONSISTENT})"
     return LoopResult(current, tuple(steps), start, chi2, stopped)
