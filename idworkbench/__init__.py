@@ -15,6 +15,7 @@ from .data.measurement import TransferData
 from .errors import ModelError, WorkbenchError
 from .fitting.compare import Comparison, compare
 from .fitting.diagnose import Diagnosis, diagnose, fit, fit_effects
+from .fitting.loop import LoopResult, run_loop
 from .model import modelfile
 from .model.elements import DESIGN, Blade, GeneralSpring, Stage, Wire
 from .model.model import Model
@@ -27,7 +28,7 @@ from .system.signals import System, build
 
 __all__ = [
     "builtin", "TransferData", "ModelError", "WorkbenchError", "Comparison", "compare", "Diagnosis",
-    "diagnose", "fit", "fit_effects", "modelfile", "DESIGN", "Blade", "GeneralSpring", "Stage", "Wire",
+    "diagnose", "fit", "fit_effects", "LoopResult", "run_loop", "modelfile", "DESIGN", "Blade", "GeneralSpring", "Stage", "Wire",
     "Model", "builtin_names", "load_model", "read_model", "save_model", "write_model", "freeze_design",
     "Equilibrium", "EquilibriumError", "Mechanics", "Signal", "linearize", "Modes", "System", "build",
 ]

@@ -133,7 +133,7 @@ def test_a_block_of_effects_updates_many_parameters_at_once(model):
                                   **{i: 1.006 * CUT[i] for i in range(8, 12)}},
                          lower_dz={i: 1.5e-3 for i in range(8, 12)}, youngs={i: 0.96 * E for i in range(4)})
     data = T.measure(truth, 0)
-    fitted, candidates = fit(model, data, kinds=["mass", "stiffness", "length", "breakoff"], executor=None)
+    fitted, candidates = fit(model, data, kinds=["mass", "stiffness", "length", "breakoff"])
     step = fitted.history[-1]
     assert step["chi2_before"] > 30
     assert step["chi2_after"] <= 1.5 * compare(iw.build(model), T.measure(T.Truth(), 0)).chi2_per_point
@@ -164,7 +164,7 @@ def test_a_far_away_block_starts_from_the_modes(model, seed):
                                   **{i: 1.015 * CUT[i] for i in range(8, 12)}},
                          lower_dz={i: 3e-3 for i in range(8, 12)}, youngs={i: 0.90 * E for i in range(4)})
     data = T.measure(truth, seed)
-    fitted, candidates = fit(model, data, kinds=["mass", "stiffness", "length", "breakoff"], executor=None)
+    fitted, candidates = fit(model, data, kinds=["mass", "stiffness", "length", "breakoff"])
     step = fitted.history[-1]
     assert step["chi2_before"] / step["chi2_after"] >= 50
     assert all(np.all(np.abs(c.theta) <= PLAUSIBLE * np.array([p.prior for p in c.effect.parameters]))

@@ -122,3 +122,19 @@ def test_a_stalled_loop_switches_to_the_block_update(platform, pool):
     blocks = [s for s in result.steps if s.how == BLOCK]
     assert result.steps[0].how == DIAGNOSIS and blocks and blocks[0].why.startswith("the last single effect took chi2")
     assert result.consistent and result.chi2_after < 1.1 * compare(iw.build(truth), data).chi2_per_point
+
+
+def test_a_fit_of_any_refitted_candidate_reaches_the_diagnosis_refit(platform, pool):
+    """`idwb fit --effect X` refits X from each start the diagnosis may have used (its
+    first-order step, and where the measured modes put it), so it ends at least where
+    the diagnosis's refit of X did, for every candidate the diagnosis refitted (two
+    effects hidden: the best does not reach the noise, so the diagnosis refits every
+    candidate within reach a second time, from the modes)."""
+    truth = platform.with_values({"stages.platform.com.y": 0.006, "stages.platform.mass": platform.get("stages.platform.mass") * 1.01}, recut=True)
+    data = measure(truth, 5)
+    diagnosis = iw.diagnose(platform, data, executor=pool)
+    refitted = [c for c in diagnosis.candidates if c.theta is not None]
+    assert len(refitted) >= 3 and refitted[0].chi2_after > 1.5
+    for c in refitted[:4]:
+        _, fitted = fit_effects(platform, data, [c.effect], executor=pool)
+        assert fitted[0].chi2_after <= c.chi2_after * (1 + 1e-9), (c.effect.name, fitted[0].chi2_after, c.chi2_after)

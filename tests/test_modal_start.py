@@ -107,7 +107,7 @@ def test_a_quad_far_away_is_updated_as_a_block_from_its_modes(quad):
     changes.update({a: quad.get(a) + d for a, d in FAR_AWAY_SHIFT.items()})
     truth = quad.with_values(changes)
     data = measured(truth)
-    fitted, candidates = fit(quad, data, kinds=["mass", "stiffness", "length", "breakoff"], executor=None)
+    fitted, candidates = fit(quad, data, kinds=["mass", "stiffness", "length", "breakoff"])
     step = fitted.history[-1]
     true_fit = compare(iw.build(truth), data)
     assert step["chi2_before"] / step["chi2_after"] >= 100 and step["chi2_after"] <= 1.1 * true_fit.chi2_per_point

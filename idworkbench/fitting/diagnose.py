@@ -30,13 +30,13 @@ from typing import Callable, Iterable, Sequence
 import numpy as np
 import scipy.optimize
 import scipy.stats
-from threadpoolctl import threadpool_limits
 
 from ..data.measurement import TransferData
 from ..errors import DataError, ModelError, WorkbenchError
 from ..model.model import Model
 from ..physics.assembly import freeze_design
 from ..physics.equilibrium import EquilibriumError
+from ..system.freqresp import blas_controller
 from ..system.signals import build
 from .compare import CONSISTENT, Comparison, compare_arrays, json_value, model_response, residuals
 from .effects import (PLAUSIBLE, Effect, Parameter, Resonator, candidate_effects, earlier_effects, effect_targets,
@@ -51,6 +51,9 @@ EQUIVALENT = 1.1          # when the best explains the data, challengers whose f
 SCHEDULER_TIMEOUT = 10.0  # seconds to reach a Dask scheduler (its default is 30)
 MODAL_REFITS = 3          # effects refitted for moving the model's modes best, beside the first-order ranking
 HELD = 0.5                # a parameter whose posterior width is above this share of its prior: not identifiable
+FEW_FROM_BOTH = 6         # a fit step of at most this many parameters runs from its first-order and its modal
+                          # start, and keeps the better end (a block runs from the better start only: from the
+                          # quad's first-order start a block of 23 stalled at 28x the noise after 598 s)
 
 
 @dataclass(frozen=True)
@@ -248,7 +251,7 @@ def diagnose(model: Model, data: TransferData, *, effects: Iterable[Effect] | No
     r0 = _stacked(base.residual, data)
     chi2_0 = float(r0 @ r0) / len(r0)
 
-    pool, close = _executor(executor)
+    pool, close = open_executor(executor)
     try:
         jacobians = _map(_sensitivity, [(problem, e, r0) for e in effects], pool, progress)
         ranked = _rank(effects, jacobians, r0)
@@ -356,8 +359,9 @@ def _rank(effects: list[Effect], jacobians: list[np.ndarray], r0: np.ndarray) ->
     return sorted(ranked, key=lambda x: x[0])
 
 
-def _executor(executor) -> tuple[Executor | None, Callable[[], None]]:
-    """The executor to use and how to release it (only what this call opened)."""
+def open_executor(executor) -> tuple[Executor | None, Callable[[], None]]:
+    """The executor to use for ``executor`` (see :func:`diagnose`) and how to release
+    it (only what this call opened)."""
     if executor is None or isinstance(executor, Executor):
         return executor, lambda: None
     if executor == "local":
@@ -384,7 +388,7 @@ def _in_one_blas_thread(function, task):
     compete with the others for the cores (any executor: ours, the caller's, Dask's).
     Measured on the Stanford platform's diagnosis with two workers on two cores: 1.5 s
     with one BLAS thread each, 9-30 s with the default threads."""
-    with threadpool_limits(limits=1, user_api="blas"):
+    with blas_controller().limit(limits=1, user_api="blas"):
         return function(task)
 
 
@@ -412,22 +416,41 @@ class _JointFit:
         return min(1.0, float(scipy.stats.chi2.sf(max(drop, 0.0), parameters)) * tests)
 
 
+@dataclass(frozen=True)
+class _Posterior:
+    """What a fit minimizes: the data's residual, then the prior's as residuals of its
+    own (theta / prior, a Tikhonov term: a MAP fit). Picklable, so that the columns of
+    its Jacobian can be computed in other processes."""
+
+    problem: Problem
+    effect: Effect
+    prior: np.ndarray
+
+    def __call__(self, theta: np.ndarray) -> np.ndarray:
+        return np.concatenate([self.problem.residual(self.effect, theta), theta / self.prior])
+
+
 def _fit_jointly(problem: "Problem", effects: Sequence[Effect], r0: np.ndarray,
-                 start: np.ndarray | None = None) -> _JointFit:
+                 start: np.ndarray | None = None, pool: Executor | None = None,
+                 every_start: bool = False) -> _JointFit:
     """Fit the effects' parameters together from ``start`` (default: the robust
-    first-order step of all of them)."""
+    first-order step of all of them) or, with the measured modes, from where their
+    frequencies put them if that costs less; with ``every_start``, from both (for up to
+    FEW_FROM_BOTH parameters) and keep the better end. The Jacobian's columns are
+    computed in ``pool`` if given."""
     together = joint(effects)
     prior = _priors(together)
     if start is None:
         start = _first_order_step(_sensitivity((problem, together, r0)), r0, prior)
     scales = np.array([p.scale for p in together.parameters])
     lower = np.array([p.lower for p in together.parameters])
-    start = _physical_start(problem, together, np.clip(start, -PLAUSIBLE * prior, PLAUSIBLE * prior))
-    if problem.modes is not None:         # or where the paired modal frequencies put them, if better
-        modal = modal_fit(problem.modes, problem.model, together, prior, lower)[0]
-        start = min((start, modal), key=lambda t: _cost(problem, together, t, prior))
-    # the prior as residuals of its own: theta / prior, a Tikhonov term (MAP fit)
-    fit = _robust_fit(lambda t: np.concatenate([problem.residual(together, t), t / prior]), start, scales, lower)
+    starts = [_physical_start(problem, together, np.clip(start, -PLAUSIBLE * prior, PLAUSIBLE * prior))]
+    if problem.modes is not None:         # and where the paired modal frequencies put them
+        starts.append(modal_fit(problem.modes, problem.model, together, prior, lower)[0])
+        if not every_start or len(prior) > FEW_FROM_BOTH or np.allclose(starts[0], starts[1]):
+            starts = [min(starts, key=lambda t: _cost(problem, together, t, prior))]
+    fit = min((_robust_fit(_Posterior(problem, together, prior), s, scales, lower, pool) for s in starts),
+              key=lambda result: result.cost)
     data_part = fit.fun[:len(r0)]
     before, after = float(r0 @ r0), float(data_part @ data_part)
     inflation = max(1.0, after / (len(r0) - len(start)))   # misfit beyond the noise widens the errors
@@ -478,11 +501,11 @@ def _refit(problem: Problem, effect: Effect, start: np.ndarray, r0: np.ndarray, 
                      fit.chi2_after / n_real, p_value, significant, channels, plausible, held, penalty, n_real)
 
 
-def _robust_fit(residual, start: np.ndarray, scales: np.ndarray, lower: np.ndarray):
+def _robust_fit(residual, start: np.ndarray, scales: np.ndarray, lower: np.ndarray, pool: Executor | None = None):
     """Bounded least squares that first ignores the points a far-off start cannot
     explain yet (soft-L1 loss at ROBUST sigma), then polishes with the plain chi2."""
     start = np.maximum(start, lower + 1e-3 * scales)           # strictly inside the bounds
-    residual = _Remembered(residual, 1e-2 * scales)
+    residual = _Remembered(residual, 1e-2 * scales, pool)
     options = dict(x_scale=scales, jac=residual.jacobian, method="trf", bounds=(lower, np.inf))
     # The rough stage only has to reach the right basin: a few steps. A right effect
     # then converges in a few more; a wrong one would wander (each step also costs a
@@ -497,10 +520,11 @@ class _Remembered:
     differences of fixed size (a hundredth of each parameter's scale). scipy's relative steps vanish
     as a parameter passes through zero, where the model's change drowns in rounding:
     a fit that lands on zero then sees no slope and stops there (seen: a wire length
-    error fitted 0 where -1.7 mm was right)."""
+    error fitted 0 where -1.7 mm was right). The columns are computed in ``pool`` when
+    one is given (a block of 23 parameters spends most of its time there)."""
 
-    def __init__(self, residual, steps: np.ndarray):
-        self.residual, self.steps, self.last = residual, steps, (None, None)
+    def __init__(self, residual, steps: np.ndarray, pool: Executor | None = None):
+        self.residual, self.steps, self.pool, self.last = residual, steps, pool, (None, None)
 
     def __call__(self, theta: np.ndarray) -> np.ndarray:
         value = self.residual(theta)
@@ -509,12 +533,9 @@ class _Remembered:
 
     def jacobian(self, theta: np.ndarray) -> np.ndarray:
         f0 = self.last[1] if self.last[0] == theta.tobytes() else self.residual(theta)
-        columns = []
-        for k, h in enumerate(self.steps):
-            shifted = theta.copy()
-            shifted[k] += h
-            columns.append((self.residual(shifted) - f0) / h)
-        return np.array(columns).T
+        shifted = theta + np.diag(self.steps)
+        values = _map(self.residual, list(shifted), self.pool, lambda done, total: None)
+        return np.array([(f - f0) / h for f, h in zip(values, self.steps)]).T
 
 
 def _uncertainties(jac: np.ndarray) -> np.ndarray:
@@ -628,13 +649,14 @@ def _unexplained(comparison) -> list[str]:
 
 # --- adding effects: the loop compare, diagnose, add, refit ----------------------------
 def fit_effects(model: Model, data: TransferData, effects: Sequence[Effect], *,
-                closed: bool = False) -> tuple[Model, list[Candidate]]:
+                closed: bool = False, executor: Executor | str | None = None) -> tuple[Model, list[Candidate]]:
     """Add the effects to the (design-frozen) model and refit their parameters jointly
     with those of every effect an earlier step added (from the model's history), so
     that an effect fitted first cannot keep what a later one explains. Returns the new
     model, with the step appended to its history, and the fitted candidates; they are
     significant when the step's likelihood-ratio test (on the added parameters)
-    passes at :data:`SIGNIFICANCE`."""
+    passes at :data:`SIGNIFICANCE`. ``executor`` as for :func:`diagnose` (the fit's
+    Jacobians are computed there; serial by default)."""
     base = freeze_design(model)
     new_names = [e.name for e in effects]
     effects = [e for e in earlier_effects(base, candidate_effects(base, data, resonances_hz=()))
@@ -645,18 +667,27 @@ def fit_effects(model: Model, data: TransferData, effects: Sequence[Effect], *,
     # a first-order step from the model leads into a false minimum)
     problem = Problem(base, data, closed, modal_targets(base, data, closed))
     r0 = _stacked(before.residual, data)
-    fit = _fit_jointly(problem, effects, r0)
+    # the earlier effects start where they were fitted, the new ones at their first-order
+    # step, and again from the modes: each start a diagnosis may have refitted from, so
+    # that a fit of its best effect reaches at least its refit
+    added_effects = [e for e in effects if e.name in new_names]
+    added = joint(added_effects)
+    start = np.concatenate([np.zeros(sum(len(e.parameters) for e in effects if e.name not in new_names)),
+                            _first_order_step(_sensitivity((problem, added, r0)), r0, _priors(added))])
+    pool, close = open_executor(executor)
+    try:
+        fit = _fit_jointly(problem, effects, r0, start, pool=pool, every_start=True)
+    finally:
+        close()
     fitted = fit.together.apply(base, fit.theta)
     after = compare_arrays(model_response(build(fitted), data, closed=closed), data)
     history = model.history or ({"step": 0, "effects": [], "chi2_after": before.chi2_per_point,
                                  "error_after": before.error},)
-    added_effects = [e for e in effects if e.name in new_names]
     step = {"step": len(history), "effects": new_names, "targets": [effect_targets(e) for e in added_effects],
             "chi2_before": before.chi2_per_point, "chi2_after": after.chi2_per_point,
             "error_before": before.error, "error_after": after.error}
     fitted = dataclasses.replace(fitted, history=tuple(history) + (step,))
-    added = sum(len(e.parameters) for e in effects if e.name in new_names)
-    p_value = fit.p_value(added)
+    p_value = fit.p_value(len(added.parameters))
     splits = np.cumsum([len(e.parameters) for e in effects])[:-1]
     out = [Candidate(effect, after.chi2_per_point, before.error, before.chi2_per_point, theta, s,
                      after.error, after.chi2_per_point, p_value, p_value < SIGNIFICANCE)
@@ -692,4 +723,4 @@ def fit(model: Model, data: TransferData, effect_names: Sequence[str] | None = N
             raise WorkbenchError("the diagnosis finds no significant effect to add",
                                  expected="an effect named by hand (idwb fit --effect NAME)")
         effects = [best.effect]
-    return fit_effects(model, data, effects, closed=closed)
+    return fit_effects(model, data, effects, closed=closed, executor=executor)

@@ -27,7 +27,7 @@ from ..model.model import Model
 from ..physics.assembly import freeze_design
 from ..system.signals import build
 from .compare import CONSISTENT, compare_arrays, json_value, model_response
-from .diagnose import diagnose, fit, fit_effects
+from .diagnose import diagnose, fit, fit_effects, open_executor
 from .effects import candidate_effects
 
 STALL = 0.5                 # a step that leaves chi2 above this fraction of where it began has stalled
@@ -89,8 +89,17 @@ def run_loop(model: Model, data: TransferData, *, closed: bool = False, max_step
              progress: Callable[[int, int], None] | None = None,
              on_step: Callable[[Step], None] | None = None) -> LoopResult:
     """Run the loop from ``model`` against ``data`` (see the module's description).
-    ``on_step`` is told of each step as it ends (the command line prints it)."""
-    current = freeze_design(model)
+    ``executor`` as for :func:`~idworkbench.fitting.diagnose.diagnose`, opened once for
+    every step; ``on_step`` is told of each step as it ends (the command line prints it)."""
+    pool, close = open_executor(executor)
+    try:
+        return _loop(freeze_design(model), data, closed, max_steps, stall, block_kinds, pool, progress, on_step)
+    finally:
+        close()
+
+
+def _loop(current: Model, data: TransferData, closed: bool, max_steps: int, stall: float,
+          block_kinds: Sequence[str], pool, progress, on_step) -> LoopResult:
     start = chi2 = compare_arrays(model_response(build(current), data, closed=closed), data).chi2_per_point
     steps: list[Step] = []
     kinds = [k for k in block_kinds if k in {e.kind for e in candidate_effects(current, data)}]
@@ -100,17 +109,17 @@ def run_loop(model: Model, data: TransferData, *, closed: bool = False, max_step
         if chi2 <= CONSISTENT:
             break
         if not why:
-            best = diagnose(current, data, closed=closed, executor=executor, progress=progress).best
+            best = diagnose(current, data, closed=closed, executor=pool, progress=progress).best
             if best is None:
                 why = "the diagnosis finds no significant single effect"
         if why and not kinds:
             stopped = f"{why}, and the model has no parameters of the block's kinds ({', '.join(block_kinds)})"
             break
         if why:
-            fitted, candidates = fit(current, data, kinds=kinds, closed=closed, executor=None)
+            fitted, candidates = fit(current, data, kinds=kinds, closed=closed, executor=pool)
             how = BLOCK
         else:
-            fitted, candidates = fit_effects(current, data, [best.effect], closed=closed)
+            fitted, candidates = fit_effects(current, data, [best.effect], closed=closed, executor=pool)
             how = DIAGNOSIS
         after = float(fitted.history[-1]["chi2_after"])
         step = Step(number, how, tuple(c.effect.name for c in candidates

@@ -13,6 +13,7 @@ and rebuilding is cheap), and ``model.evaluate()`` turns every expression into a
 from __future__ import annotations
 
 import dataclasses
+import functools
 import math
 from dataclasses import dataclass, field
 from typing import Any, Iterable, Mapping
@@ -101,9 +102,8 @@ class Model:
     def get(self, address: str) -> float | np.ndarray:
         """The evaluated value at ``address`` (a float, or an array for a vector field)."""
         raw = self.raw(address)
-        scope = self.parameter_values()
         try:
-            return _evaluate_value(raw, scope)
+            return _evaluate_value(raw, self._scope)
         except ModelError as exc:
             raise self._locate(exc, address) from None
 
@@ -162,7 +162,10 @@ class Model:
         name = address.split(".")[1]
         table = dict(getattr(self, section))
         table[name] = new_element
-        return dataclasses.replace(self, **{section: table})
+        changed = dataclasses.replace(self, **{section: table})
+        if "_scope" in self.__dict__:          # the parameters are the same: so are their values
+            changed.__dict__["_scope"] = self.__dict__["_scope"]
+        return changed
 
     def addresses(self) -> list[str]:
         """Every numeric address of the model, scalars and vector components."""
@@ -211,6 +214,14 @@ class Model:
 
     # --- evaluation ----------------------------------------------------------------
     def parameter_values(self) -> dict[str, float]:
+        """Every parameter's value (a copy: the caller may change it)."""
+        return dict(self._scope)
+
+    @functools.cached_property
+    def _scope(self) -> dict[str, float]:
+        """The parameters evaluated once per model (a model never changes; a fit reads
+        its values tens of thousands of times, and evaluating them all took 60 % of a
+        block update of the quad)."""
         try:
             return expressions.evaluate_parameters(self.parameters)
         except ModelError as exc:
@@ -219,7 +230,7 @@ class Model:
     def evaluate(self) -> "Numbers":
         """Every value as a number, checked: references resolve, masses and inertias are
         physical. Raises ModelError naming the file, key path and line."""
-        scope = self.parameter_values()
+        scope = self._scope
 
         def numeric(element, section: str, name: str):
             changes = {}

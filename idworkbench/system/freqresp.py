@@ -72,13 +72,14 @@ from __future__ import annotations
 
 import contextlib
 import dataclasses
+import functools
 from concurrent.futures import Future, ThreadPoolExecutor
 
 import numpy as np
 import scipy.linalg
 from scipy.linalg.lapack import dtrexc, dtrsyl, zgetrf, zgetrs
 from scipy.sparse.csgraph import connected_components
-from threadpoolctl import ThreadpoolController, threadpool_limits
+from threadpoolctl import ThreadpoolController
 
 PROBES = 4        # evenly spread probe frequencies per decade, beside as many at the poles
 FEW = 8           # at most this many inputs or outputs ...
@@ -152,7 +153,7 @@ def frequency_response(a, b, c, d, freqs_hz, *, tolerance: float = 2e-10,
     # Small BLAS calls wait for the pool's threads to wake (measured: 4 ms per 60 x 60
     # product, 30 us in one thread), so BLAS runs in one thread and the frequencies
     # are shared among threads of our own.
-    controller = ThreadpoolController()
+    controller = blas_controller()
     available = max([info["num_threads"] for info in controller.info() if info["user_api"] == "blas"], default=1)
     work = len(s) * a.shape[0] * (a.shape[0] + d.size)
     workers = int(min(available, max(1, work // WORK_PER_THREAD)))
@@ -160,6 +161,14 @@ def frequency_response(a, b, c, d, freqs_hz, *, tolerance: float = 2e-10,
             (ThreadPoolExecutor(workers) if workers > 1 else contextlib.nullcontext()) as pool:
         h, info = _respond(a, b, c, d, freqs_hz, s, tolerance, method, _Threads(pool, workers))
     return (h, dataclasses.replace(info, threads=workers)) if report else h
+
+
+@functools.cache
+def blas_controller() -> ThreadpoolController:
+    """The BLAS libraries this process has loaded, found once: the search reads every
+    loaded library's symbols (2 ms, measured: a tenth of a diagnosis on the Stanford
+    platform went to it), while their thread counts are read and set live."""
+    return ThreadpoolController()
 
 
 class _Threads:
@@ -301,7 +310,7 @@ def _balanced(a, b, c):
 
 def _direct(a, b, c, d, s, extended: bool | None = None):
     """Refined LU solves at s, in the calling thread, BLAS in one thread (see _Direct)."""
-    with threadpool_limits(limits=1, user_api="blas"):
+    with blas_controller().limit(limits=1, user_api="blas"):
         return _evaluate(_Direct(a, b, c, d, extended), s, _Threads(None, 1))[0]
 
 
