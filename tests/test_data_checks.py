@@ -161,10 +161,24 @@ gain = 4.0
                        ('[channels.a]\nsignal = "x"\ngain = 0\n', "at 'channels.a.gain': gain 0"),
                        ('[[rules]]\npattern = "(?P<a>x"\nsignal = "{a}"\n', "at 'rules\\[0\\].pattern': not a regular"),
                        ('[[rules]]\npattern = "(?P<a>x)"\nsignal = "{b}"\n', "at 'rules\\[0\\].signal'"),
-                       ('[channel]\n', "unknown section")):
+                       ('[channel]\n', "unknown section"),
+                       # a template asks for text only: no widths (a gigabyte of padding) or attributes
+                       ('[[rules]]\npattern = "(?P<a>x)"\nsignal = "{a:>1000000000}"\n', "field {a:>1000000000}"),
+                       ('[[rules]]\npattern = "(?P<a>x)"\nsignal = "{a.real}"\n', "not a named group"),
+                       ('[[rules]]\npattern = "(?P<a>x)\\\\1"\nsignal = "{a}"\n', "RE2 syntax"),
+                       ("channels = 'x'\n", "at 'channels': channels is not a table"),
+                       ("rules = [1, 2]\n", "at 'rules\\[0\\]': a rule is not a table"),
+                       ('[[rules]]\npattern = "(?P<a>x)"\nsignal = "{a}"\nrename = 5\n', "rules\\[0\\].rename"),
+                       ('[[rules]]\npattern = 5\nsignal = "{a}"\n', "needs pattern as text"),
+                       ('[channels.a]\nsignal = "x"\nresonant_poles = [5]\n', "at 'channels.a': bad calibration"),
+                       ('[channels.a]\nsignal = "x"\npoles_hz = [nan]\n', "at 'channels.a': bad calibration")):
         bad.write_text(text)
         with pytest.raises(iw.WorkbenchError, match=said):
             read_channel_map(bad)
+    # a pattern that backtracks exponentially in Python's engine ('(a+)+b': 2.1 s at 24
+    # characters, x8 per 2 more): RE2 answers at once, here on a 5,000-character name
+    bad.write_text('[[rules]]\npattern = "(?P<a>(a+)+b)"\nsignal = "{a}"\n')
+    assert read_channel_map(bad).lookup("a" * 5000)[0] == "a" * 5000
     twice = channel_map(["H1:ISI-TEST_GEO_V1_IN1_DQ=geo_v1", "H1:ISI-TEST_GEO_V2_IN1_DQ=geo_v1"])
     with pytest.raises(iw.WorkbenchError, match="several data outputs map to geo_v1"):
         twice.apply(raw)

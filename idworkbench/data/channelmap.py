@@ -32,12 +32,13 @@ factor: a comparison fits it (its shape is compared), a diagnosis refuses it.
 
 from __future__ import annotations
 
-import re
+import string
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Mapping, Sequence
 
 import numpy as np
+import re2        # linear-time matching: a user's pattern can never take exponential time
 
 from ..errors import DataError, read_toml, unknown_name
 from ..model.filters import Filter
@@ -61,8 +62,12 @@ class Calibration:
 
 @dataclass(frozen=True)
 class Rule:
-    pattern: re.Pattern
-    signal: str                          # a format string over the pattern's named groups
+    """A regular expression over data channel names (RE2 syntax: matched in time linear
+    in the name, so no pattern hangs the reader; '(a+)+b' had taken 2.1 s at 24
+    characters and x8 per 2 more with Python's engine) and the model signal it maps to."""
+
+    pattern: "re2._Regexp"
+    template: tuple[tuple[str, str | None], ...]   # (literal text, named group or None), in turn
     rename: Mapping[str, Mapping[str, str]]
     calibration: Calibration
 
@@ -71,7 +76,39 @@ class Rule:
         if match is None:
             return None
         groups = {k: self.rename.get(k, {}).get(v, v) for k, v in match.groupdict().items()}
-        return self.signal.format(**groups)
+        return "".join(text + (groups[name] or "" if name else "") for text, name in self.template)
+
+
+def _template(signal: str, groups: Sequence[str], source: str, where: str) -> tuple[tuple[str, str | None], ...]:
+    """A signal template: text with {group} for a named group of the pattern, nothing
+    else (str.format's widths and attributes would let a map ask for a gigabyte:
+    '{a:>1000000000}')."""
+    try:
+        parts = list(string.Formatter().parse(signal))
+    except ValueError as err:
+        raise DataError(f"the signal template is not text with {{group}} fields: {err}", file=source,
+                        key=where) from None
+    template = []
+    for text, name, spec, conversion in parts:
+        if name is not None and (name not in groups or spec or conversion):
+            raise DataError(f"the signal template's field {{{name}{'!' + conversion if conversion else ''}"
+                            f"{':' + spec if spec else ''}}} is not a named group of the pattern", file=source,
+                            key=where, expected="{NAME} for a group (?P<NAME>...) of the pattern: "
+                                                + (", ".join(groups) or "it has none"))
+        template.append((text, name))
+    return tuple(template)
+
+
+def _rename(table, groups: Sequence[str], source: str, where: str) -> dict[str, dict[str, str]]:
+    if not isinstance(table, dict) or not all(isinstance(v, dict) and all(isinstance(x, str) for x in v.values())
+                                              for v in table.values()):
+        raise DataError("rename is not a table of tables of names", file=source, key=where,
+                        expected="rename = { GROUP = { MATCHED = \"new\", ... } }")
+    unknown = [g for g in table if g not in groups]
+    if unknown:
+        raise DataError(f"rename names {', '.join(unknown)}, not a named group of the pattern", file=source,
+                        key=where, expected=", ".join(groups) or "a pattern with named groups")
+    return table
 
 
 @dataclass(frozen=True)
@@ -124,8 +161,17 @@ def _calibration(table: Mapping, where: str, source: str) -> Calibration:
             raise DataError("a free gain takes no filter", file=source, key=where, expected='gain = "free" alone')
         return Calibration(free=True)
     try:
-        fil = Filter(float(gain), *(tuple(tuple(x) if isinstance(x, list) else float(x) for x in table.get(k, ()))
-                                    for k in FILTER_KEYS))
+        for k in FILTER_KEYS:
+            entries = table.get(k, [])
+            pairs = k.startswith("resonant")
+            if not isinstance(entries, list) or not all(
+                    isinstance(x, list) and len(x) == 2 if pairs else not isinstance(x, (list, dict, str))
+                    for x in entries):
+                raise TypeError(f"{k} = {str(entries)[:40]}")
+        fil = Filter(float(gain), *(tuple(tuple(float(v) for v in x) if isinstance(x, list) else float(x)
+                                          for x in table.get(k, ())) for k in FILTER_KEYS))
+        if not all(np.all(np.isfinite(c)) for c in fil.polynomials()):
+            raise ValueError("its zeros, poles and gain must be finite numbers")
     except (TypeError, ValueError) as err:
         raise DataError(f"bad calibration: {err}", file=source, key=where,
                         expected='gain = number or "free", zeros_hz / poles_hz = [Hz, ...], '
@@ -142,6 +188,10 @@ def read_channel_map(path: str | Path) -> ChannelMap:
     unknown = set(data) - {"channels", "rules"}
     if unknown:
         raise DataError(f"unknown section(s) {', '.join(sorted(unknown))}", file=source, expected="channels, rules")
+    for section, kind in (("channels", dict), ("rules", list)):
+        if not isinstance(data.get(section, kind()), kind):
+            raise DataError(f"{section} is not a {'table' if kind is dict else 'list of tables'}", file=source,
+                            key=section, expected="[channels.NAME] tables" if kind is dict else "[[rules]] tables")
     channels = {}
     for name, table in data.get("channels", {}).items():
         where = f"channels.{name}"
@@ -153,24 +203,29 @@ def read_channel_map(path: str | Path) -> ChannelMap:
                             expected=", ".join(sorted(CHANNEL_KEYS)))
         channels[name] = (table["signal"], _calibration(table, where, source))
     rules = []
+    options = re2.Options()
+    options.log_errors = False             # the error is ours to report, located
     for k, table in enumerate(data.get("rules", [])):
         where = f"rules[{k}]"
-        missing = [k for k in ("pattern", "signal") if k not in table]
+        if not isinstance(table, dict):
+            raise DataError("a rule is not a table", file=source, key=where, expected="[[rules]] with pattern, signal")
+        missing = [k for k in ("pattern", "signal") if not isinstance(table.get(k), str)]
         if missing:
-            raise DataError(f"needs {', '.join(missing)}", file=source, key=where,
+            raise DataError(f"needs {', '.join(missing)} as text", file=source, key=where,
                             expected="pattern (a regular expression with named groups) and signal")
+        extra = set(table) - CHANNEL_KEYS - {"pattern", "rename"}
+        if extra:
+            raise DataError(f"unknown key(s) {', '.join(sorted(extra))}", file=source, key=where,
+                            expected=", ".join(sorted(CHANNEL_KEYS | {"pattern", "rename"})))
         try:
-            pattern = re.compile(table["pattern"])
-        except re.error as err:
-            raise DataError(f"not a regular expression: {err}", file=source, key=f"{where}.pattern") from None
-        signal = str(table["signal"])
-        try:
-            signal.format(**{g: "" for g in pattern.groupindex})
-        except (KeyError, IndexError, ValueError) as err:
-            raise DataError(f"the signal template does not fit the pattern's named groups: {err}", file=source,
-                            key=f"{where}.signal") from None
-        rename = table.get("rename", {})
-        rules.append(Rule(pattern, signal, rename,
+            pattern = re2.compile(table["pattern"], options)
+        except re2.error as err:
+            message = err.args[0].decode(errors="replace") if err.args and isinstance(err.args[0], bytes) else err
+            raise DataError(f"not a regular expression: {message}", file=source, key=f"{where}.pattern",
+                            expected="RE2 syntax (Python's, without backreferences and lookarounds)") from None
+        groups = list(pattern.groupindex)
+        rules.append(Rule(pattern, _template(table["signal"], groups, source, f"{where}.signal"),
+                          _rename(table.get("rename", {}), groups, source, f"{where}.rename"),
                           _calibration({k: v for k, v in table.items() if k not in ("pattern", "signal", "rename")},
                                        where, source)))
     return ChannelMap(channels, tuple(rules), source)
