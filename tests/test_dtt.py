@@ -3,6 +3,8 @@ exports where there is one, and against the raw spectra where there is none."""
 
 from __future__ import annotations
 
+import functools
+
 import numpy as np
 import pytest
 
@@ -133,3 +135,52 @@ def test_real_suspension_file_against_the_built_in_quad(dtt, tmp_path):
     # resonances only where the data was measured: the pendulum's own are below the band
     assert all(r.model_hz is None or r.model_hz > 45 for r in result.resonances)
     assert any(r.status == "missing in model" and 120 < r.data_hz < 125 for r in result.resonances)
+
+
+def _results(text: str) -> list[tuple[int, int]]:
+    """Start and end of each result block of a DTT file's text."""
+    import re
+    return [(m.start(), m.end()) for m in re.finditer(r'  <LIGO_LW Name="Result\[\d+\]".*?\n  </LIGO_LW>\n', text, re.S)]
+
+
+def _coherence_times(block: str, factor: float, points: int = 46) -> str:
+    """A swept-sine coherence result with its values (after its ``points`` frequencies)
+    multiplied by ``factor``."""
+    import base64
+    head, rest = block.split('base64">', 1)
+    stream, tail = rest.split("</Stream>", 1)
+    values = np.frombuffer(base64.b64decode("".join(stream.split())), "<f4").copy()
+    values[points:] *= factor
+    return head + 'base64">\n' + base64.b64encode(values.astype("<f4").tobytes()).decode() + "\n      </Stream>" + tail
+
+
+def test_damaged_dtt_files_are_located_and_impossible_coherences_unused(dtt, tmp_path):
+    """A result with a wrong point count, a file without its coherences (dttxml: an
+    IndexError and a KeyError), bad base64: each a located error naming what could not
+    be read. A coherence above 1 (a real DARM loop file reached 2.0) is no coherence:
+    those lines get no uncertainty (unusable, counted), where clipped to 1 they had
+    been given the smallest of all."""
+    text = (dtt / SWEPT).read_text()
+    blocks = [text[a:b] for a, b in _results(text)]
+    transfer = next(b for b in blocks if '"Subtype" Type="int">3<' in b)
+    coherences = [b for b in blocks if '"Subtype" Type="int">5<' in b]
+    assert len(coherences) == 3
+    damaged = {"count": text.replace(transfer, transfer.replace('"N" Type="int">46<', '"N" Type="int">460<')),
+               "coherence": functools.reduce(lambda t, b: t.replace(b, ""), coherences, text),
+               "base64": text.replace(transfer, transfer.replace('base64">\n', 'base64">\nA', 1))}
+    said = {"count": "cannot read the coherence of .* operands could not be broadcast",
+            "coherence": "cannot read the coherence of H1:LSC-DARM1_IN1 / H1:LSC-DARM1_EXC \\(KeyError",
+            "base64": "cannot read it as a DTT XML file: buffer size must be a multiple"}
+    for name, damaged_text in damaged.items():
+        path = tmp_path / f"{name}.xml"
+        path.write_text(damaged_text)
+        with pytest.raises(iw.WorkbenchError, match=f"{name}.xml: {said[name]}"):
+            read_dtt(path)
+    assert read_dtt(dtt / SWEPT).metadata["coherence_above_1_points"] == 0
+    path = tmp_path / "above_one.xml"
+    # 2 % up: the lines above 0.98 go past 1, the others stay coherences
+    path.write_text(functools.reduce(lambda t, b: t.replace(b, _coherence_times(b, 1.02)), coherences, text))
+    data, clean = read_dtt(path), read_dtt(dtt / SWEPT)
+    above = np.asarray(clean.coherence) * 1.02 > 1 + 1e-5
+    assert data.metadata["coherence_above_1_points"] == above.sum() and 0 < above.sum() < above.size
+    assert not data.usable[above].any() and data.usable[~above].all()

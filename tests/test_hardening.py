@@ -175,6 +175,44 @@ def test_bad_measurement_files_are_located(tmp_path, capsys):
                         np.full((2, 1, 1), 0.01))
 
 
+def _edited(tmp_path, name, edit):
+    """A good measurement file, saved and then edited in HDF5 terms by ``edit``."""
+    import h5py
+    f = np.geomspace(1, 10, 5)
+    h = np.ones((5, 1, 1), complex)
+    path = iw.TransferData(f, h, ["geo_v1"], ["vc_v1"], np.full(h.shape, 0.01)).save(tmp_path / f"{name}.h5")
+    with h5py.File(path, "r+") as h5:
+        edit(h5)
+    return path
+
+
+def _replaced(name, **dataset):
+    def edit(h5):
+        del h5[name]
+        h5.create_dataset(name, **dataset)
+    return edit
+
+
+@pytest.mark.parametrize("name, edit, said", [
+    ("metadata", lambda h5: h5.attrs.__setitem__("metadata", "{nope"), "'metadata': attribute 'metadata' is not JSON"),
+    ("numbers", lambda h5: h5.attrs.__setitem__("outputs", "[1]"), "'outputs': .* a list holding more than names"),
+    ("text", lambda h5: h5.attrs.__setitem__("inputs", '"vc_v1"'), "'inputs': attribute 'inputs' is JSON str"),
+    ("averages", lambda h5: h5.attrs.__setitem__("averages", "ten"), "'averages': .* whole number of averages"),
+    ("nan", lambda h5: h5.attrs.__setitem__("averages", float("nan")), "'averages': .* whole number of averages"),
+    ("strings", _replaced("response", data=np.array([b"a"] * 5)), "'response': 'response' is of type"),
+    ("scalar", _replaced("frequency_hz", data=3.0), "no frequencies \\(an array of shape \\(\\)\\)"),
+    ("group", lambda h5: (h5.__delitem__("response"), h5.create_group("response")), "'response' is a group"),
+    # a compressed dataset of a few KB that would expand to 11.9 GiB is refused before it is read
+    ("expands", _replaced("response", shape=(20000, 200, 200), dtype=complex, compression="gzip",
+                          chunks=(100, 100, 100)), "would need 11.9 GiB, over the limit"),
+])
+def test_measurement_files_that_are_not_what_they_say(tmp_path, name, edit, said):
+    path = _edited(tmp_path, name, edit)
+    assert path.stat().st_size < 1e6
+    with pytest.raises(iw.WorkbenchError, match=said):
+        iw.TransferData.load(path)
+
+
 def test_infinite_mass_is_located(tmp_path):
     path = tmp_path / "m.toml"
     path.write_text('[model]\nextends = "quad2005"\n[parameters]\nm_tst = inf\n')

@@ -138,3 +138,37 @@ def test_a_fit_of_any_refitted_candidate_reaches_the_diagnosis_refit(platform, p
     for c in refitted[:4]:
         _, fitted = fit_effects(platform, data, [c.effect], executor=pool)
         assert fitted[0].chi2_after <= c.chi2_after * (1 + 1e-9), (c.effect.name, fitted[0].chi2_after, c.chi2_after)
+
+
+@pytest.mark.slow         # 110 s on two cores (measured; the issue asks under 10 minutes)
+def test_a_quad_of_another_design_reaches_the_noise_through_the_loop_alone():
+    """The built-in quad against a quad built to another design: ten groups of
+    parameters changed at once (all four masses, the three blade pairs, the top and
+    UIM-PUM wire lengths, the PUM and test-mass break-offs; chi2 per point 9.2e4).
+    The loop alone, from the nominal model, reaches the truth's chi2, every fitted
+    parameter within its plausible range and every change found to 5 %. Measured: a
+    break-off step to 551, the diagnosis then finds no significant single effect, the
+    block update to 0.981 (truth 0.981)."""
+    from test_modal_start import FAR_AWAY, FAR_AWAY_SHIFT, measured
+    quad = iw.freeze_design(iw.load_model("quad2005"))
+    factors = {**FAR_AWAY, "stages.tst.mass": 1.02, **{f"springs.blade3_{s}.stiffness": 0.96 for s in ("py", "ny")}}
+    shifts = {**FAR_AWAY_SHIFT, **{f"springs.wire1_{s}.length": 3e-3 for s in ("py", "ny")},
+              **{f"springs.wire3_{c}.lower_position.z": -1.5e-3 for c in ("px_py", "px_ny", "nx_py", "nx_ny")}}
+    changes = {a: quad.get(a) * f for a, f in factors.items()}
+    changes.update({a: quad.get(a) + d for a, d in shifts.items()})
+    truth = quad.with_values(changes)
+    data = measured(truth)
+    result = run_loop(quad, data)
+    print(result)
+    assert result.consistent and result.chi2_after <= 1.1 * compare(iw.build(truth), data).chi2_per_point
+    library = candidate_effects(quad, data)
+    for effect in library:
+        if effect.kind not in ("mass", "stiffness", "length", "breakoff"):
+            continue
+        for p in effect.parameters:
+            address = p.targets[0][0]
+            nominal, fitted, true = (float(m.get(address)) for m in (quad, result.model, truth))
+            size = (lambda v: v / nominal - 1) if p.relative else (lambda v: v - nominal)
+            assert abs(size(fitted)) <= 3 * p.prior, (effect.name, size(fitted))          # plausible
+            assert abs(size(fitted) - size(true)) <= max(0.05 * abs(size(true)), 0.05 * p.prior), \
+                (effect.name, size(fitted), size(true))

@@ -36,6 +36,7 @@ from ..errors import DataError
 from .measurement import TransferData, uncertainty_from_coherence
 
 NULL_PROBABILITY = 0.01
+COHERENCE_ROUNDING = 1e-5   # how far above 1 a float32 coherence of a perfect line can round
 EXCITED_LEVEL = 0.1
 REFERENCE = re.compile(r"\(REF\d+\)$")
 
@@ -92,33 +93,70 @@ def read_dtt(path: str | Path, inputs: Sequence[str] | None = None) -> TransferD
         raise DataError(f"no channel {', '.join(unknown)} in the measurement", file=str(path), key="inputs",
                         expected=f"among {', '.join(sorted(every))}")
     outputs = sorted(every - set(inputs))
-    first = acc.xfer(outputs[0], inputs[0])
-    f = np.asarray(first.FHz, dtype=float)
+    f, averages = _frequencies(acc, outputs[0], inputs[0], path)
     keep = f > 0                        # DTT's broadband results start with the DC line
     response = np.full((int(keep.sum()), len(outputs), len(inputs)), np.nan, complex)
     coherence = np.full(response.shape, np.nan)
-    averages = int(first.averages)
     for i, name_in in enumerate(inputs):
         for o, name_out in enumerate(outputs):
-            x = acc.xfer(name_out, name_in)
-            if len(x.FHz) != len(f) or not np.allclose(x.FHz, f):
-                raise DataError(f"{name_out} / {name_in} was measured on other frequencies", file=str(path))
-            response[:, o, i] = np.asarray(x.xfer, complex)[keep]
-            coherence[:, o, i] = np.asarray(x.coh, float)[keep]
-            averages = min(averages, int(x.averages))
-    # float32 coherences of a perfect line can round above 1
-    coherence = np.where(np.isfinite(coherence) & (coherence > 0), np.minimum(coherence, 1.0), np.nan)
+            h, gamma2, count = _transfer_function(acc, name_out, name_in, f, path)
+            response[:, o, i], coherence[:, o, i] = h[keep], gamma2[keep]
+            averages = min(averages, count)
+    coherence = np.where(np.isfinite(coherence) & (coherence > 0), coherence, np.nan)
+    # float32 coherences of a perfect line round above 1 by a few 1e-7; beyond that the
+    # value is no coherence (a real DARM loop file reaches 2.0), so the uncertainty of
+    # that line is unknown: clipped to 1, it had been given the smallest of all
+    impossible = coherence > 1 + COHERENCE_ROUNDING
+    coherence = np.where(impossible, np.nan, np.minimum(coherence, 1.0))
     sigma = uncertainty_from_coherence(coherence, averages)
-    unmeasured = ~(coherence > null_coherence(averages))
+    unmeasured = ~(coherence > null_coherence(averages)) & ~impossible
     if not swept:
         for i, name_in in enumerate(inputs):
-            drive = np.asarray(acc.asd(name_in).asd, dtype=float).ravel()[keep]
-            unmeasured[:, :, i] |= (drive < EXCITED_LEVEL * np.percentile(drive, 99))[:, None]
-    sigma = np.where(unmeasured, np.inf, sigma)
+            drive = _read(lambda: np.asarray(acc.asd(name_in).asd, dtype=float).ravel(), path,
+                          f"the power spectrum of the excitation {name_in}")
+            if drive.shape != f.shape:
+                raise DataError(f"the power spectrum of {name_in} has {drive.size} points where its transfer "
+                                f"functions have {f.size}", file=str(path), key=name_in)
+            unmeasured[:, :, i] |= (drive[keep] < EXCITED_LEVEL * np.percentile(drive[keep], 99))[:, None]
+    sigma = np.where(unmeasured | impossible, np.inf, sigma)
     return TransferData(f[keep], response, outputs, list(inputs), sigma, coherence, averages,
                         metadata={"source": str(path), "format": "DTT XML",
                                   "kind": "swept sine" if swept else "broadband",
-                                  "references": references(path), "unmeasured_points": int(unmeasured.sum())})
+                                  "references": references(path), "unmeasured_points": int(unmeasured.sum()),
+                                  "coherence_above_1_points": int(impossible.sum())})
+
+
+def _read(get, path: Path, what: str):
+    """What dttxml returns for ``what``, or an error naming it: a file that lacks a
+    result or holds a wrong point count makes dttxml raise KeyError or IndexError."""
+    try:
+        return get()
+    except (KeyError, IndexError, ValueError, TypeError, AttributeError) as exc:
+        raise DataError(f"cannot read {what} ({type(exc).__name__}: {str(exc)[:80]})", file=str(path),
+                        expected="a complete diaggui export: each result with as many points as its header "
+                                 "says, and the coherences (and for broadband the power spectra) beside "
+                                 "the transfer functions") from None
+
+
+def _frequencies(acc, name_out: str, name_in: str, path: Path) -> tuple[np.ndarray, int]:
+    first = _read(lambda: acc.xfer(name_out, name_in), path, f"the transfer function {name_out} / {name_in}")
+    return (_read(lambda: np.asarray(first.FHz, dtype=float).ravel(), path, f"the frequencies of {name_out} / {name_in}"),
+            _read(lambda: int(first.averages), path, f"the averages of {name_out} / {name_in}"))
+
+
+def _transfer_function(acc, name_out: str, name_in: str, f: np.ndarray, path: Path):
+    """Response, coherence and averages of one pair, each checked against ``f``."""
+    what = f"the transfer function {name_out} / {name_in}"
+    x = _read(lambda: acc.xfer(name_out, name_in), path, what)
+    freqs = _read(lambda: np.asarray(x.FHz, dtype=float).ravel(), path, f"the frequencies of {what}")
+    if len(freqs) != len(f) or not np.allclose(freqs, f):
+        raise DataError(f"{name_out} / {name_in} was measured on other frequencies", file=str(path))
+    h = _read(lambda: np.asarray(x.xfer, complex).ravel(), path, what)
+    gamma2 = _read(lambda: np.asarray(x.coh, float).ravel(), path, f"the coherence of {name_out} / {name_in}")
+    for values, name in ((h, what), (gamma2, f"the coherence of {name_out} / {name_in}")):
+        if values.shape != f.shape:
+            raise DataError(f"{name} has {values.size} points where its frequencies are {f.size}", file=str(path))
+    return h, gamma2, _read(lambda: int(x.averages), path, f"the averages of {what}")
 
 
 @dataclass(frozen=True)

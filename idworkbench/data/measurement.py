@@ -23,6 +23,7 @@ import numpy as np
 import scipy.signal
 
 from ..errors import DataError, unknown_name
+from ..limits import check_allocation
 
 FORMAT = "idworkbench.TransferData/1"
 COHERENCE_RESOLUTION = 1.2e-7   # of a coherence stored in single precision, as DTT stores it
@@ -65,14 +66,15 @@ class TransferData:
                 raise DataError(f"channel {twice[0]!r} appears more than once in the {key}", file=file, key=key,
                                 expected="each channel once (a second column of one channel would be fitted twice)")
         f = self.frequency_hz.astype(float)
+        if f.ndim != 1 or len(f) == 0:
+            raise DataError(f"no frequencies (an array of shape {f.shape})" if f.ndim != 1 else "no frequencies",
+                            file=file, key="frequency_hz", expected="at least one frequency, in a 1-d array")
         shape = (len(f), len(self.outputs), len(self.inputs))
         for name in ("response", "uncertainty", "coherence"):
             value = getattr(self, name)
             if value is not None and value.shape != shape:
                 raise DataError(f"{name} has shape {value.shape}", file=file, key=name,
                                 expected=f"(frequencies, outputs, inputs) = {shape}")
-        if f.ndim != 1 or len(f) == 0:
-            raise DataError("no frequencies", file=file, key="frequency_hz", expected="at least one frequency")
         bad = np.flatnonzero(~np.isfinite(f) | (f <= 0))
         if len(bad):
             raise DataError(f"frequency point {bad[0] + 1} of {len(f)} is {f[bad[0]]:g} Hz", file=file,
@@ -200,15 +202,53 @@ class TransferData:
                 if missing:
                     raise DataError(f"lacks {', '.join(missing)}", file=str(path),
                                     expected="an HDF5 file written by TransferData.save")
-                coherence = h5["coherence"][()] if "coherence" in h5 else None
-                averages = int(h5.attrs["averages"]) if "averages" in h5.attrs else None
-                names = {k: json.loads(h5.attrs[k]) for k in ("outputs", "inputs", "output_units", "input_units")}
-                return cls(h5["frequency_hz"][()], h5["response"][()], names["outputs"], names["inputs"],
-                           h5["uncertainty"][()], coherence, averages, names["output_units"],
-                           names["input_units"], json.loads(h5.attrs["metadata"]), source=str(path))
+                arrays = {k: _h5_array(h5, k, path) for k in ("frequency_hz", "response", "uncertainty", "coherence")
+                          if k in h5}
+                names = {k: _h5_json(h5, k, path, list) for k in ("outputs", "inputs", "output_units", "input_units")}
+                return cls(arrays["frequency_hz"], arrays["response"], names["outputs"], names["inputs"],
+                           arrays["uncertainty"], arrays.get("coherence"), _h5_averages(h5, path),
+                           names["output_units"], names["input_units"], _h5_json(h5, "metadata", path, dict),
+                           source=str(path))
         except OSError as exc:
             raise DataError(f"cannot read {path} as HDF5: {exc}", file=str(path),
                              expected="an HDF5 file written by TransferData.save, or .txt/.csv/.mat") from None
+
+
+def _h5_array(h5, name: str, path: Path) -> np.ndarray:
+    """A numeric dataset, its size checked before it is read (a compressed dataset of a
+    few KB can expand to GiB: a 6.7 KB file had asked for 7.45 GiB)."""
+    import h5py
+    item = h5[name]
+    if not isinstance(item, h5py.Dataset) or item.dtype.kind not in "biufc":
+        raise DataError(f"'{name}' is {'a group' if isinstance(item, h5py.Group) else f'of type {item.dtype}'}",
+                        file=str(path), key=name, expected="a numeric dataset, as TransferData.save writes")
+    check_allocation(f"dataset '{name}' of {path}", item.size, item.dtype.itemsize, key=name,
+                     expected="a measurement of a size a workbench can hold")
+    return item[()]
+
+
+def _h5_json(h5, name: str, path: Path, kind: type):
+    """A JSON attribute of the expected kind (a list of names, or the metadata table)."""
+    try:
+        value = json.loads(h5.attrs[name])
+    except (TypeError, ValueError) as err:
+        raise DataError(f"attribute '{name}' is not JSON text: {type(err).__name__}", file=str(path), key=name,
+                        expected="the JSON TransferData.save writes") from None
+    if not isinstance(value, kind) or (kind is list and not all(isinstance(v, str) for v in value)):
+        held = "a list holding more than names" if isinstance(value, list) else f"JSON {type(value).__name__}"
+        raise DataError(f"attribute '{name}' is {held}", file=str(path), key=name,
+                        expected="a list of names (text)" if kind is list else "a JSON object")
+    return value
+
+
+def _h5_averages(h5, path: Path) -> int | None:
+    if "averages" not in h5.attrs:
+        return None
+    value = h5.attrs["averages"]
+    if not (np.ndim(value) == 0 and np.issubdtype(np.asarray(value).dtype, np.integer) and value >= 1):
+        raise DataError(f"attribute 'averages' is {str(value)[:40]!r}", file=str(path), key="averages",
+                        expected="a whole number of averages, at least 1")
+    return int(value)
 
 
 def uncertainty_from_coherence(coherence: np.ndarray, averages: int) -> np.ndarray:
