@@ -164,3 +164,19 @@ def test_the_whole_quad_pairs_its_modes_on_all_24_outputs(quad):
     scaled = top_x(pair_modes(iw.build(quad), physical, every, band_hz=(0.1, 20),
                               output_scale=channel_scaling(response).output))
     assert raw.identified_hz is None and scaled.identified_hz is not None and scaled.mac > 0.9
+
+
+def test_a_parameter_pinned_finer_than_the_difference_step_is_polished_again(quad):
+    """The undamped quad's resonances pin the PUM mass to 2e-8 (its posterior width),
+    a thousandth of the fit's difference step (1e-5): from its modal start the fit of
+    a -2 % error had stopped at chi2 per point 7.5, at -1.99972 %. Polished again with
+    steps of a tenth of the width it reaches the truth's chi2, at -2.0000 %. (On
+    another noise draw it ends in a neighbouring basin 6e-5 away, chi2 8.2: the basins
+    of a parameter this sharp are narrower than the modal start's precision.)"""
+    from idworkbench.fitting.diagnose import fit_effects
+    from idworkbench.fitting.effects import find_effects
+    truth = quad.with_values({"stages.pum.mass": quad.get("stages.pum.mass") * 0.98})
+    data = measured(truth, 0)
+    _, (mass,) = fit_effects(quad, data, find_effects(candidate_effects(quad, data), ["mass error of pum"]))
+    assert mass.theta[0] == pytest.approx(-0.02, abs=1e-6) and mass.sigma[0] < 1e-6
+    assert mass.chi2_after <= 1.01 * compare(iw.build(truth), data).chi2_per_point

@@ -512,7 +512,18 @@ def _robust_fit(residual, start: np.ndarray, scales: np.ndarray, lower: np.ndarr
     # finite-difference Jacobian), so both are capped.
     rough = scipy.optimize.least_squares(residual, start, loss="soft_l1", f_scale=ROBUST,
                                          max_nfev=5 * (len(start) + 1), **options)
-    return scipy.optimize.least_squares(residual, rough.x, max_nfev=15 * (len(start) + 1), **options)
+    fit = scipy.optimize.least_squares(residual, rough.x, max_nfev=15 * (len(start) + 1), **options)
+    # A lightly damped resonance pins its parameter far finer than the difference step:
+    # the undamped quad's PUM mass has a basin 1e-5 wide, so the fit stopped at chi2
+    # 7.5 at -1.99972 % (truth -2 %: 0.98). Where the posterior width is below ten
+    # steps, polish again with steps of a tenth of it.
+    width = _uncertainties(fit.jac)
+    fine = np.where(np.isfinite(width), np.clip(0.1 * width, 1e-6 * scales, residual.steps), residual.steps)
+    if np.any(fine < residual.steps):
+        residual.steps = fine
+        polished = scipy.optimize.least_squares(residual, fit.x, max_nfev=15 * (len(start) + 1), **options)
+        fit = polished if polished.cost <= fit.cost else fit
+    return fit
 
 
 class _Remembered:
