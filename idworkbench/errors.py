@@ -78,10 +78,13 @@ def read_toml(path, what: str) -> dict:
     import re
     import tomllib
     from pathlib import Path
-    from .limits import check_file
+    from .limits import check_file, check_nesting
     source = str(path)
     try:
-        return tomllib.loads(check_file(path, what).read_text())
+        document = tomllib.loads(check_file(path, what).read_text())
+    except RecursionError:
+        raise ModelError(f"the {what} nests tables or arrays deeper than TOML's reader can follow", file=source,
+                         expected="a flatter file") from None
     except OSError as err:
         raise ModelError(f"cannot read the {what}: {err.strerror}", file=source) from err
     except UnicodeDecodeError as err:
@@ -91,6 +94,8 @@ def read_toml(path, what: str) -> dict:
         match = re.search(r"line (\d+)", str(err))
         raise ModelError(f"not valid TOML: {err}", file=source,
                          line=int(match.group(1)) if match else None) from err
+    check_nesting(document, what, source)
+    return document
 
 
 def user_errors() -> tuple[type[Exception], ...]:

@@ -16,6 +16,30 @@ from .errors import WorkbenchError
 ARRAY_BYTES = 512 * 2 ** 20      # the largest working array one request may allocate
 FILE_BYTES = 256 * 2 ** 20       # the largest file a reader opens (`extends = "/dev/zero"` had read
                                  # until memory ran out: 5.5 GB in 14-29 s)
+NESTING = 32                     # tables and arrays in a TOML file nested at most this deep (a model
+                                 # file needs 4; 3,000 had ended in a RecursionError)
+CHAIN = 200                      # parameters referring to parameters at most this deep
+STAGES = 500                     # stages in a model: 3,000 degrees of freedom (5,000 stages had
+                                 # taken 24 GB before the machine stopped them)
+FILTER_ORDER = 64                # zeros or poles of one filter (2,000 poles had overflowed)
+
+
+def check_nesting(document, what: str, file: str | None) -> None:
+    """Refuse a parsed TOML document nested deeper than :data:`NESTING`, naming the
+    key path where it goes too deep (walked without recursion)."""
+    level = [("", document)]
+    for depth in range(NESTING + 1):
+        deeper = []
+        for key, value in level:
+            items = value.items() if isinstance(value, dict) else enumerate(value) if isinstance(value, list) else ()
+            deeper.extend((f"{key}.{k}" if isinstance(value, dict) else f"{key}[{k}]", v) for k, v in items
+                          if isinstance(v, (dict, list)))
+        if not deeper:
+            return
+        level = deeper
+    raise WorkbenchError(f"the {what} nests tables or arrays deeper than {NESTING} levels "
+                         "(idworkbench.limits.NESTING)", file=file, key=level[0][0].lstrip(".") or None,
+                         expected="a flatter file")
 
 
 def check_file(path, what: str) -> Path:

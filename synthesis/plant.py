@@ -30,6 +30,8 @@ import numpy as np
 from .errors import PlantError, SynthesisError
 
 KEYS = ("A", "B1", "B2", "C1", "C2", "D11", "D12", "D21", "D22")
+PLANT_BYTES = 256 * 2 ** 20    # the largest array a plant file may hold, uncompressed (a plant an LMI can
+                               # solve is far smaller: 1,000 states are 8 MB)
 
 
 @dataclass(frozen=True)
@@ -127,10 +129,20 @@ def load_plant(path: str | Path) -> GeneralizedPlant:
     try:
         if path.suffix == ".npz":
             with np.load(path, allow_pickle=False) as f:
+                # compressed members can expand far beyond the file (7 MB had asked for
+                # 6.7 GiB): each is checked, uncompressed, before it is read
+                for k in f.files:
+                    size = f.zip.getinfo(f"{k}.npy").file_size
+                    if size > PLANT_BYTES:
+                        raise PlantError(f"{path}: array {k} holds {size / 2 ** 30:.3g} GiB, over the limit "
+                                         f"of {PLANT_BYTES / 2 ** 30:.3g} GiB (synthesis.plant.PLANT_BYTES)")
                 arrays = {k: f[k] for k in f.files}
             names = {k: tuple(str(s) for s in arrays.pop(k)) for k in
                      ("disturbances", "controls", "performance", "measurements") if k in arrays}
         elif path.suffix == ".json":
+            if path.stat().st_size > PLANT_BYTES:
+                raise PlantError(f"{path}: {path.stat().st_size / 2 ** 30:.3g} GiB, over the limit of "
+                                 f"{PLANT_BYTES / 2 ** 30:.3g} GiB (synthesis.plant.PLANT_BYTES)")
             data = json.loads(path.read_text())
             arrays = {k: np.array(v, dtype=float) for k, v in data.items() if k in KEYS}
             names = {k: tuple(data[k]) for k in ("disturbances", "controls", "performance",

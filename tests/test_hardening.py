@@ -123,6 +123,31 @@ def test_model_values_that_cannot_be_are_located(tmp_path, line, said):
     assert re.search(r"\.toml:\d+ at '", str(err.value))          # the file, the line and the key
 
 
+_CHAIN = "".join(f'p{i} = "p{i + 1} + 0"\n' for i in range(3000)) + "p3000 = 1\n"
+_STAGES = "".join(f"[stages.s{i}]\nmass = 1\ninertia = [1, 1, 1]\nposition = [0, 0, {i}]\nfixed = true\n"
+                  for i in range(600))
+_SENSOR = ('[sensors.extra]\nkind = "geophone"\nstage = "top"\nposition = [0, 0, 0]\ndirection = [0, 0, 1]\n'
+           'gain = 1\nunit = "V"\nnatural_frequency = 1\ndamping_ratio = 0.7\n')
+
+
+@pytest.mark.parametrize("text, said", [
+    # nested beyond what Python's TOML reader can follow (it raised RecursionError) ...
+    ("[parameters]\nx = " + "{a = " * 3000 + "1" + "}" * 3000 + "\n", "deeper than TOML's reader can follow"),
+    ("[parameters]\nx = " + "[" * 100000 + "]" * 100000 + "\n", "deeper than TOML's reader can follow"),
+    # ... and beyond the limits
+    ("[parameters]\nx = " + "[" * 40 + "1" + "]" * 40 + "\n", "deeper than 32 levels (idworkbench.limits.NESTING)"),
+    ("[parameters]\n" + _CHAIN, "at 'parameters.p0': parameters refer to parameters more than 200 deep"),
+    (_STAGES, "at 'stages': the model has 605 stages, over the limit of 500"),
+    (_SENSOR + "filter = { poles_hz = [" + ", ".join(["1.0"] * 2000) + "] }\n",
+     "at 'sensors.extra.filter': the filter has 2000 poles, over the limit of 64"),
+])
+def test_model_files_beyond_the_limits_are_refused(tmp_path, text, said):
+    path = tmp_path / "big.toml"
+    path.write_text('[model]\nextends = "quad2005"\n' + text)
+    with pytest.raises(iw.ModelError, match=re.escape(said)):
+        iw.load_model(path)
+
+
 def test_extends_cycles_are_found_and_named(tmp_path):
     (tmp_path / "a.toml").write_text('[model]\nextends = "b.toml"\n')
     (tmp_path / "b.toml").write_text('[model]\nextends = "a.toml"\n')
@@ -311,3 +336,20 @@ def test_an_unreachable_scheduler_is_said_in_time(files, capsys, monkeypatch):
     _, data = files
     code, err = run(capsys, "diagnose", "stanford_platform", str(data), "--scheduler", "tcp://127.0.0.1:1")
     assert code == 2 and "cannot reach the Dask scheduler at tcp://127.0.0.1:1 within 1 s" in err
+
+
+def test_a_small_plant_file_that_would_expand_to_gigabytes_is_refused(tmp_path, capsys):
+    """A compressed .npz of 0.5 MB whose A would be 0.5 GiB of zeros: refused from the
+    zip directory, before a byte of it is inflated."""
+    path = tmp_path / "plant.npz"
+    import zipfile
+    header = np.lib.format.header_data_from_array_1_0(np.zeros((1, 1)))
+    header["shape"] = (8192, 8192)
+    with zipfile.ZipFile(path, "w", zipfile.ZIP_DEFLATED) as archive, archive.open("A.npy", "w", force_zip64=True) as f:
+        np.lib.format.write_array_header_1_0(f, header)
+        zeros = bytes(2 ** 24)
+        for _ in range(8192 * 8192 * 8 // len(zeros)):
+            f.write(zeros)
+    assert path.stat().st_size < 1e6
+    assert main(["synthesize", str(path)]) == 2
+    assert "array A holds 0.5 GiB, over the limit of 0.25 GiB (synthesis.plant.PLANT_BYTES)" in capsys.readouterr().err

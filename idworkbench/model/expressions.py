@@ -14,6 +14,7 @@ from functools import lru_cache
 from typing import Mapping
 
 from ..errors import ModelError
+from ..limits import CHAIN
 
 FUNCTIONS = {
     "sqrt": math.sqrt, "sin": math.sin, "cos": math.cos, "tan": math.tan,
@@ -162,6 +163,10 @@ def evaluate_parameters(parameters: Mapping[str, float | str]) -> dict[str, floa
             raise ModelError(f"parameters refer to each other in a cycle: {cycle}",
                              key=f"parameters.{name}")
         raw = parameters[name]
+        if len(visiting) >= CHAIN:
+            raise ModelError(f"parameters refer to parameters more than {CHAIN} deep "
+                             f"({' -> '.join(visiting[:3])} -> ...) (idworkbench.limits.CHAIN)",
+                             key=f"parameters.{visiting[0]}", expected="shorter chains of parameters")
         visiting.append(name)
         try:
             if isinstance(raw, str):

@@ -36,8 +36,8 @@ import tomli_w
 from .. import builtin
 from . import expressions
 from .elements import CONTROL_KINDS, DESIGN, SPRING_KINDS, Actuator, Bank, Sensor, Stage, kind_of
-from ..errors import ModelError
-from ..limits import check_file
+from ..errors import ModelError, WorkbenchError
+from ..limits import FILTER_ORDER, STAGES, check_file, check_nesting
 from .filters import Filter, StateSpaceFilter
 from .model import SECTIONS, Model, Source
 from .mount import Mount, mounted
@@ -102,10 +102,17 @@ def read_model(text: str, file: str | None = None, *, extending: tuple[str, ...]
 
     try:
         doc = tomllib.loads(text)
+    except RecursionError:
+        raise ModelError("the model file nests tables or arrays deeper than TOML's reader can follow",
+                         file=file, expected="a flatter file") from None
     except tomllib.TOMLDecodeError as exc:
         match = re.search(r"line (\d+)", str(exc))
         raise ModelError(f"not valid TOML: {exc}", file=file,
                          line=int(match.group(1)) if match else None) from None
+    try:
+        check_nesting(doc, "model file", file)
+    except WorkbenchError as exc:
+        raise fail(exc.message, exc.key, exc.expected) from None
     _known_keys(doc, TOP_LEVEL, "", fail)
     head = _table(doc.get("model", {}), "model", fail)
     _known_keys(head, MODEL_KEYS, "model", fail)
@@ -163,6 +170,10 @@ def read_model(text: str, file: str | None = None, *, extending: tuple[str, ...]
             inherited[1][section].update(sub_tables[section])
     params = {**inherited[0], **params}
     tables = {section: {**inherited[1][section], **tables[section]} for section in SECTIONS}
+    if len(tables["stages"]) > STAGES:
+        raise fail(f"the model has {len(tables['stages'])} stages, over the limit of {STAGES} "
+                   "(idworkbench.limits.STAGES)", "stages", "a model a workbench can solve (6 degrees of freedom "
+                   "per stage, dense matrices)")
     default = base if base is not None else Model()
     history = head.get("history", list(default.history))
     if not isinstance(history, list) or not all(isinstance(h, dict) for h in history):
@@ -322,8 +333,16 @@ def _filter(raw, key: str, fail) -> Filter | StateSpaceFilter:
             raise fail(f"{name} is not an array of [f, Q] pairs", f"{key}.{name}", "[[f_Hz, Q], ...]")
         return tuple(_value(p, f"{key}.{name}", (2,), False, fail) for p in items)
 
-    return Filter(_value(table.get("gain", 1.0), f"{key}.gain", (), False, fail),
-                  roots("zeros_hz"), roots("poles_hz"), pairs("resonant_zeros"), pairs("resonant_poles"))
+    parts = {name: roots(name) for name in ("zeros_hz", "poles_hz")} | \
+            {name: pairs(name) for name in ("resonant_zeros", "resonant_poles")}
+    for kind in ("zeros", "poles"):
+        order = len(parts[f"{kind}_hz"]) + 2 * len(parts[f"resonant_{kind}"])
+        if order > FILTER_ORDER:
+            raise fail(f"the filter has {order} {kind}, over the limit of {FILTER_ORDER} "
+                       "(idworkbench.limits.FILTER_ORDER)", key,
+                       "a filter of lower order (a longer one loses its precision in polynomial form)")
+    return Filter(_value(table.get("gain", 1.0), f"{key}.gain", (), False, fail), parts["zeros_hz"],
+                  parts["poles_hz"], parts["resonant_zeros"], parts["resonant_poles"])
 
 
 def _statespace_filter(table: dict, key: str, fail) -> StateSpaceFilter:
