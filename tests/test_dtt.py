@@ -137,6 +137,26 @@ def test_real_suspension_file_against_the_built_in_quad(dtt, tmp_path):
     assert any(r.status == "missing in model" and 120 < r.data_hz < 125 for r in result.resonances)
 
 
+def test_the_readmes_command_runs_on_the_real_suspension_file(dtt, tmp_path, capsys):
+    """`idwb compare quad2005_damped SUS.xml --map sus.toml` as the README writes it: the
+    file's three other outputs are neither mapped nor model signals, so they are left
+    out with a note (it had stopped at the first of them); --outputs chooses by model
+    name; a map entry for a channel the file lacks is said."""
+    from idworkbench.app.cli import main
+    (tmp_path / "sus.toml").write_text(SUS_MAP + '\n[channels."H1:NOT-IN_THE_FILE"]\nsignal = "tst_y"\n')
+    args = ["compare", "quad2005_damped", str(dtt / SUS), "--map", str(tmp_path / "sus.toml"), "--json"]
+    assert main(args) == 0
+    out, err = capsys.readouterr()
+    others = sorted(set(read_dtt(dtt / SUS).outputs) - {"H1:CAL-DELTAL_EXTERNAL_DQ"})
+    assert len(others) == 3 and f"data outputs {', '.join(others)} are neither mapped nor model signals" in err
+    assert "map entries for H1:NOT-IN_THE_FILE name no channel of the data" in err
+    import json
+    result = json.loads(out)
+    assert [(c["output"], c["input"]) for c in result["channels"]] == [("tst_x", "uim_x_force")]
+    assert main(args + ["--outputs", "tst_y"]) == 2
+    assert "no output in the data named 'tst_y'" in capsys.readouterr().err
+
+
 def _results(text: str) -> list[tuple[int, int]]:
     """Start and end of each result block of a DTT file's text."""
     import re

@@ -353,3 +353,23 @@ def test_a_small_plant_file_that_would_expand_to_gigabytes_is_refused(tmp_path, 
     assert path.stat().st_size < 1e6
     assert main(["synthesize", str(path)]) == 2
     assert "array A holds 0.5 GiB, over the limit of 0.25 GiB (synthesis.plant.PLANT_BYTES)" in capsys.readouterr().err
+
+
+@pytest.mark.parametrize("header, said", [
+    ("# freq real imag coh\n# averages: ten\n", "tf.txt:2: averages 'ten'"),
+    ("# freq real imag coh\n# averages: 0\n", "tf.txt:2: averages '0'"),
+    ("# freq real imag coh\n", "a coherence column, but no number of averages"),
+])
+def test_text_headers_that_say_too_little_or_wrongly(tmp_path, header, said):
+    """A malformed '# averages:' header had been ignored; a coherence column without
+    one had been ignored too, and 1 % assumed without a word."""
+    path = tmp_path / "tf.txt"
+    path.write_text(header + "1 1 0 0.9\n2 1 0 0.9\n")
+    with pytest.raises(iw.WorkbenchError, match=re.escape(said)):
+        iw.TransferData.load(path)
+
+
+def test_an_assumed_uncertainty_is_said(tmp_path):
+    path = tmp_path / "tf.txt"
+    path.write_text("# freq real imag\n1 1 0\n2 1 0\n")
+    assert "median uncertainty 1.00% (assumed: the file gives no coherence and averages)" in str(iw.TransferData.load(path))

@@ -178,19 +178,26 @@ def _measure(args) -> int:
     return 0
 
 
-def _load_data(args):
-    """The measurement, through the channel map when there is one (--map)."""
-    from ..data.channelmap import channel_map
+def _load_data(args, model=None):
+    """The measurement, through the channel map when there is one (--map): data
+    channels it neither maps nor finds among the ``model``'s signals are left out, with
+    a note; then the channels chosen by --outputs / --inputs (model signal names)."""
+    from ..data.channelmap import channel_map, notes
     from ..data.measurement import TransferData
     data = TransferData.load(args.data)
     mapping = channel_map(args.map)
-    return mapping.apply(data) if mapping else data
+    if mapping:
+        system = None if model is None else build(model)
+        data = mapping.apply(data, None if system is None else system.input_names() + system.output_names())
+        for note in notes(data):
+            print(f"idwb: note: {note}", file=sys.stderr)
+    return data.select(outputs=getattr(args, "outputs", None), inputs=getattr(args, "inputs", None))
 
 
 def _compare(args) -> int:
     from ..fitting.compare import compare
-    system = build(load_model(args.model))
-    result = compare(system, _load_data(args), closed=args.closed)
+    model = load_model(args.model)
+    result = compare(build(model), _load_data(args, model), closed=args.closed)
     plots = result.plots(args.plots) if args.plots else []
     if args.json:
         _print_json({**result.to_dict(), "plots": [str(p) for p in plots]})
@@ -218,7 +225,8 @@ def _progress(label: str):
 def _diagnose(args) -> int:
     from ..fitting.diagnose import diagnose
     executor = None if args.serial else (args.scheduler or "local")
-    result = diagnose(load_model(args.model), _load_data(args), refit=args.refit, closed=args.closed,
+    model = load_model(args.model)
+    result = diagnose(model, _load_data(args, model), refit=args.refit, closed=args.closed,
                       executor=executor, progress=_progress("ranking candidates"))
     if args.json:
         _print_json(result.to_dict())
@@ -234,7 +242,8 @@ def _fit(args) -> int:
     out = Path(args.out)          # checked before any work: new, in a writable folder
     if args.until_noise:
         return _loop(args, out)
-    fitted, candidates = fit(load_model(args.model), _load_data(args), args.effect, closed=args.closed,
+    model = load_model(args.model)
+    fitted, candidates = fit(model, _load_data(args, model), args.effect, closed=args.closed,
                              kinds=args.kinds, executor=None if args.serial else "local",
                              progress=_progress("ranking candidates"))
     save_model(fitted, out)
@@ -255,7 +264,8 @@ def _loop(args, out) -> int:
     """``idwb fit --until-noise``: the loop to the noise or its stated stop."""
     from ..fitting.loop import run_loop
     from ..model.modelfile import save_model
-    result = run_loop(load_model(args.model), _load_data(args), closed=args.closed, max_steps=args.steps,
+    model = load_model(args.model)
+    result = run_loop(model, _load_data(args, model), closed=args.closed, max_steps=args.steps,
                       executor=None if args.serial else "local", progress=_progress("ranking candidates"),
                       on_step=None if args.json else print)
     save_model(result.model, out)
@@ -276,7 +286,7 @@ def _identify(args) -> int:
     if args.fs:
         data = read_time_series(args.data, args.fs, args.inputs, args.outputs)
     else:
-        data = _load_data(args).select(outputs=args.outputs, inputs=args.inputs)
+        data = _load_data(args)
     if args.band:
         data = data.select(band_hz=args.band)
     result = identify_modes(data.frequency_hz, data.response, data.uncertainty,
@@ -461,6 +471,8 @@ def parser() -> argparse.ArgumentParser:
         c.add_argument("data", help="measurement file (.h5 from idwb measure, .txt, .csv, .mat, DTT .xml)")
         c.add_argument("--map", nargs="+", metavar="FILE | DATA=MODEL", help=MAP_HELP)
         c.add_argument("--closed", action="store_true", help="the data was taken with the loops closed")
+        c.add_argument("--outputs", nargs="+", metavar="SIGNAL", help="only these outputs of the data (model names)")
+        c.add_argument("--inputs", nargs="+", metavar="SIGNAL", help="only these inputs of the data (model names)")
         c.add_argument("--json", action="store_true")
         c.set_defaults(run=runner)
         if name == "compare":
@@ -585,6 +597,9 @@ def _preflight(args) -> None:
             if os.path.abspath(value) == os.path.abspath(there):
                 raise WorkbenchError(f"{other} and {flag} name the same file: one would overwrite the other",
                                      file=str(value), expected="a different path for each output")
+    for flag, value in outputs:
+        if flag == "--plot":
+            _check_figure_format(Path(value))
     for path in (Path(value) for _, value in outputs):
         folder = path.parent if str(path.parent) else Path(".")
         if not folder.is_dir() or not os.access(folder, os.W_OK):
@@ -597,11 +612,29 @@ def _preflight(args) -> None:
     plots = getattr(args, "plots", None)
     if plots:
         folder = Path(plots)
-        if not (folder.parent if str(folder.parent) else Path(".")).is_dir():
+        parent = folder.parent if str(folder.parent) else Path(".")
+        if not parent.is_dir():
             raise WorkbenchError("the folder for the figures cannot be made: its parent does not exist", file=str(folder))
         if folder.is_dir() and any(folder.iterdir()) and not args.force:
             raise FileExistsError(f"{folder} holds files already; choose another folder (or --force to overwrite figures)")
-        folder.mkdir(exist_ok=True)
+        try:
+            folder.mkdir(exist_ok=True)
+        except OSError as err:
+            raise WorkbenchError(f"the folder for the figures cannot be made ({err.strerror})", file=str(folder),
+                                 expected="a folder in a writable place") from None
+        if not os.access(folder, os.W_OK):
+            raise WorkbenchError("the folder for the figures is not writable", file=str(folder),
+                                 expected="a writable folder")
+
+
+def _check_figure_format(path) -> None:
+    """A figure's file type is one matplotlib writes (checked before any work: `tf --plot
+    x.xyz` had computed, then ended in matplotlib's ValueError)."""
+    from matplotlib.backend_bases import FigureCanvasBase
+    formats = FigureCanvasBase.get_supported_filetypes()
+    if path.suffix.lstrip(".").lower() not in formats:
+        raise WorkbenchError(f"figures cannot be written as {path.suffix or 'a file without a type'}", file=str(path),
+                             expected="a name ending in " + ", ".join(f".{k}" for k in sorted(formats)))
 
 
 def main(argv: list[str] | None = None) -> int:

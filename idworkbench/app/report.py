@@ -266,7 +266,8 @@ def standard_report(kind: str, model_name: str | None, *, data: str | None = Non
         from ..fitting.diagnose import diagnose
         from ..data.measurement import TransferData
         measured = TransferData.load(data)
-        measured = channel_map.apply(measured) if channel_map else measured
+        if channel_map:
+            measured = channel_map.apply(measured, system.input_names() + system.output_names())
         comparison_section(report, compare(system, measured), diagnose(model, measured), model.history or None)
     if kind == "identify":
         from sysid.modal import identify_modes

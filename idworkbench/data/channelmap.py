@@ -32,6 +32,7 @@ factor: a comparison fits it (its shape is compared), a diagnosis refuses it.
 
 from __future__ import annotations
 
+import dataclasses
 import string
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -127,9 +128,32 @@ class ChannelMap:
                 return signal, rule.calibration
         return channel, Calibration()
 
-    def apply(self, data: TransferData) -> TransferData:
+    def maps(self, channel: str) -> bool:
+        """Whether this map names ``channel`` (by a channel entry or a rule)."""
+        return channel in self.channels or any(rule.signal_for(channel) is not None for rule in self.rules)
+
+    def apply(self, data: TransferData, signals: Sequence[str] | None = None) -> TransferData:
         """The data renamed to model signals and calibrated into model units; the
-        transfer functions through a free gain are listed in ``metadata["free_gain"]``."""
+        transfer functions through a free gain are listed in ``metadata["free_gain"]``.
+
+        With the model's ``signals``, a data channel the map does not name and that is
+        no model signal is left out (a DTT file records more channels than a map
+        cares about: the README's suspension file has three), listed in
+        ``metadata["unmapped"]``; channel entries that name no data channel are listed
+        in ``metadata["unused_map_entries"]``. :func:`notes` says both in words."""
+        if signals is not None:
+            known = set(signals)
+            left = {what: [c for c in names if not self.maps(c) and c not in known]
+                    for what, names in (("outputs", data.outputs), ("inputs", data.inputs))}
+            if left["outputs"] or left["inputs"]:
+                kept = {what: [c for c in names if c not in left[what]]
+                        for what, names in (("outputs", data.outputs), ("inputs", data.inputs))}
+                if not kept["outputs"] or not kept["inputs"]:
+                    raise DataError(f"the map names none of the data's {'outputs' if not kept['outputs'] else 'inputs'}, "
+                                    "and none is a model signal", file=self.source,
+                                    expected="an entry or a rule for the channels to compare")
+                data = data.select(outputs=kept["outputs"], inputs=kept["inputs"])
+                data = dataclasses.replace(data, metadata={**data.metadata, "unmapped": left})
         outs = [self.lookup(o) for o in data.outputs]
         ins = [self.lookup(i) for i in data.inputs]
         for names, what in (([s for s, _ in outs], "outputs"), ([s for s, _ in ins], "inputs")):
@@ -149,9 +173,25 @@ class ChannelMap:
                                  "inputs": dict(zip(data.inputs, (s for s, _ in ins)))}}
         if free:
             metadata["free_gain"] = free
+        unused = [c for c in self.channels if c not in data.outputs and c not in data.inputs]
+        if unused:
+            metadata["unused_map_entries"] = unused
         return TransferData(f, data.response * scale, [s for s, _ in outs], [s for s, _ in ins], data.uncertainty,
                             data.coherence, data.averages, list(data.output_units), list(data.input_units),
                             metadata, data.source)
+
+
+def notes(data: TransferData) -> list[str]:
+    """What a channel map left out or did not use, in words (for the command line)."""
+    out = []
+    for what, names in data.metadata.get("unmapped", {}).items():
+        if names:
+            out.append(f"data {what} {', '.join(names)} are neither mapped nor model signals: left out "
+                       "(name them in the map to use them)")
+    unused = data.metadata.get("unused_map_entries")
+    if unused:
+        out.append(f"map entries for {', '.join(unused)} name no channel of the data")
+    return out
 
 
 def _calibration(table: Mapping, where: str, source: str) -> Calibration:

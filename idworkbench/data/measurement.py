@@ -118,7 +118,11 @@ class TransferData:
         return (f"TransferData: {len(self.outputs)} outputs x {len(self.inputs)} inputs, "
                 f"{len(f)} frequencies {f.min():.3g}-{f.max():.3g} Hz"
                 + (f", {self.averages} averages" if self.averages else "")
-                + f"; median uncertainty {np.median(self.uncertainty):.2%}")
+                + f"; median uncertainty {np.median(self.uncertainty):.2%}"
+                + (" (assumed: the file gives no coherence and averages)"
+                   if self.metadata.get("assumed_uncertainty") else "")
+                + (f"; {self.metadata['coherence_above_1_points']} lines with a coherence above 1, unused"
+                   if self.metadata.get("coherence_above_1_points") else ""))
 
     def frd(self) -> control.FrequencyResponseData:
         """The measured response as python-control frequency-response data with the

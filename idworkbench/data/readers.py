@@ -61,19 +61,36 @@ def read_text(path: Path) -> TransferData:
         h = data[:, 1] * np.exp(1j * np.radians(data[:, 2]))
     else:
         h = data[:, 1] + 1j * data[:, 2]
-    match = re.search(r"averages:\s*(\d+)", words)
-    averages = int(match.group(1)) if match else None
+    averages = _averages(text, path)
     coherence = data[:, 3][:, None, None] if data.shape[1] > 3 else None
-    if coherence is not None and averages:
+    if coherence is not None and not averages:
+        raise DataError("a coherence column, but no number of averages to weigh it by", file=str(path),
+                        expected="a header line '# averages: N' (the averages the coherence was estimated from)")
+    if coherence is not None:
         sigma = uncertainty_from_coherence(coherence, averages)
     else:
         sigma = np.full((len(f), 1, 1), ASSUMED_UNCERTAINTY)
     try:
         return TransferData(f, h[:, None, None], [named.get("output", "out")], [named.get("input", "in")], sigma,
                             coherence, averages, metadata={"source": str(path),
-                                                           "assumed_uncertainty": coherence is None or not averages})
+                                                           "assumed_uncertainty": coherence is None})
     except DataError as err:
         raise err.located(line=lines[err.point] if err.point is not None else None) from None
+
+
+def _averages(text: str, path: Path) -> int | None:
+    """The ``# averages: N`` header, checked: a header that says averages but no whole
+    number of them at least 1 is an error at its line, not a header to ignore."""
+    for number, line in enumerate(text.splitlines(), 1):
+        comment = line.split("#", 1)[1] if "#" in line else ""
+        match = re.match(r"\s*averages\s*:\s*(.*)", comment, re.IGNORECASE)
+        if match:
+            value = match.group(1).strip()
+            if not re.fullmatch(r"\d+", value) or int(value) < 1:
+                raise DataError(f"averages {value[:20]!r}", file=str(path), line=number,
+                                expected="'# averages: N', a whole number at least 1")
+            return int(value)
+    return None
 
 
 def _names(value) -> list[str]:
@@ -115,4 +132,4 @@ def read_mat(path: Path) -> TransferData:
     sigma = (uncertainty_from_coherence(coherence, averages) if coherence is not None and averages
              else np.full(h.shape, ASSUMED_UNCERTAINTY))
     return TransferData(f.astype(float), h.astype(complex), outputs, inputs, sigma, coherence, averages,
-                        metadata={"source": str(path), "assumed_uncertainty": coherence is None or not averages})
+                        metadata={"source": str(path), "assumed_uncertainty": coherence is None})
