@@ -306,6 +306,17 @@ def test_values_that_feed_energy_or_make_no_sense_are_refused(model, change, sai
         iw.build(iw.load_model(model).with_values(change, recut=True))
 
 
+def test_a_stage_its_springs_do_not_hold_is_refused():
+    """The Stanford platform, as built, a thousand times heavier: it would hang 1.6 m
+    below its design (a model had been accepted with a 24.5 km sag). Ten times
+    heavier, it sags 15 mm and builds."""
+    platform = iw.freeze_design(iw.load_model("stanford_platform"))
+    mass = platform.get("stages.platform.mass")
+    with pytest.raises(iw.EquilibriumError, match="stage 'platform' hangs 1.63 m from its design position"):
+        iw.build(platform.with_values({"stages.platform.mass": 1000 * mass}))
+    assert iw.build(platform.with_values({"stages.platform.mass": 10 * mass})).modes().frequency_hz[0] > 0
+
+
 def test_devices_binary_files_and_file_contents(files, capsys):
     """A model that extends /dev/zero, a channel map that is /dev/zero and a budget
     whose ASD file is /dev/zero had read until memory ran out; a binary model file was
@@ -373,3 +384,17 @@ def test_an_assumed_uncertainty_is_said(tmp_path):
     path = tmp_path / "tf.txt"
     path.write_text("# freq real imag\n1 1 0\n2 1 0\n")
     assert "median uncertainty 1.00% (assumed: the file gives no coherence and averages)" in str(iw.TransferData.load(path))
+
+
+@pytest.mark.parametrize("line, said", [
+    ("points = 1000000000", "at 'points': points = 1000000000 (expected a whole number of frequencies from 2 to 100000"),
+    ("points = 1.5", "at 'points': points = 1.5"),
+    ("band_hz = [10, 1]", "at 'band_hz': band_hz = [10, 1] (expected [low, high] in Hz, 0 < low < high)"),
+    ("band_hz = 'wide'", "at 'band_hz'"),
+    ("closed = 'yes'", "at 'closed': closed = yes (expected true or false)"),
+])
+def test_budget_spec_numbers_are_checked(tmp_path, capsys, line, said):
+    spec = tmp_path / "budget.toml"
+    spec.write_text(f'target = "platform_z"\n{line}\n[sources.ground]\ninputs = ["ground_z"]\nasd = 1e-9\n')
+    assert main(["budget", "stanford_platform", "--spec", str(spec)]) == 2
+    assert said in capsys.readouterr().err

@@ -56,6 +56,7 @@ from ..limits import check_file
 from ..system.signals import NoiseModel, System
 
 SOURCE_KEYS = {"inputs", "asd", "corner_hz", "slope", "standard", "file", "channel", "scale", "integrate"}
+MAX_POINTS = 100_000   # frequencies of a budget (`points = 1e9` had asked for 7.45 GiB)
 
 
 @dataclass(frozen=True)
@@ -381,8 +382,18 @@ def read_budget_spec(path: str | Path, system: System) -> BudgetSpec:
                              "have their own", file=source, key=key)
         sources.append(Source(name, inputs, _spectrum(table, key, source, path.parent) if has_spectrum else None))
     band = data.get("band_hz", [0.1, 100.0])
-    return BudgetSpec(data["target"], sources, bool(data.get("closed", True)),
-                      (float(band[0]), float(band[1])), int(data.get("points", 400)),
+    if not (isinstance(band, list) and len(band) == 2 and all(isinstance(b, (int, float)) and not isinstance(b, bool)
+                                                               and 0 < b < np.inf for b in band) and band[0] < band[1]):
+        raise ModelError(f"band_hz = {str(band)[:40]}", file=source, key="band_hz",
+                         expected="[low, high] in Hz, 0 < low < high")
+    points = data.get("points", 400)
+    if isinstance(points, bool) or not isinstance(points, int) or not 2 <= points <= MAX_POINTS:
+        raise ModelError(f"points = {str(points)[:40]}", file=source, key="points",
+                         expected=f"a whole number of frequencies from 2 to {MAX_POINTS}")
+    closed = data.get("closed", True)
+    if not isinstance(closed, bool):
+        raise ModelError(f"closed = {str(closed)[:40]}", file=source, key="closed", expected="true or false")
+    return BudgetSpec(data["target"], sources, closed, (float(band[0]), float(band[1])), points,
                       _requirement(data["requirement"], source, path.parent) if "requirement" in data else None,
                       source)
 

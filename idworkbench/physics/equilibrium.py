@@ -96,7 +96,7 @@ def solve_equilibrium(assembly: Assembly, *, max_iterations: int = 30,
         limit = max(tolerance * weight, floor)
         history.append(_largest_residual(assembly, forces))
         if history[-1] <= limit:
-            return _report(assembly, c, iteration, history, stiffness(assembly, c))
+            return _held(_report(assembly, c, iteration, history, stiffness(assembly, c)), size)
         if iteration == max_iterations:
             break
         try:
@@ -112,6 +112,19 @@ def solve_equilibrium(assembly: Assembly, *, max_iterations: int = 30,
                      f"torque {report.residual_torque[s]:.3e} N m" for s in report.residual_force)
     raise EquilibriumError(f"static equilibrium not found in {max_iterations} Newton iterations "
                            f"(tolerance {limit:.3e} N); residual per stage:\n{rows}")
+
+
+def _held(equilibrium: Equilibrium, size: float) -> Equilibrium:
+    """The equilibrium, if every stage hangs within the model's size (its largest
+    design coordinate, at least 1 m) of where it was designed: a stage that sags
+    further is not held by its springs (a model had been accepted with a 24.5 km sag)."""
+    for stage, d in equilibrium.displacement.items():
+        sag = float(np.linalg.norm(d[:3]))
+        if sag > size:
+            raise EquilibriumError(f"stage '{stage}' hangs {sag:.3g} m from its design position, beyond the "
+                                   f"model's size ({size:.3g} m): its springs do not hold it (too soft, or a "
+                                   "value in the wrong unit)")
+    return equilibrium
 
 
 def _line_search(a: Assembly, c: Configuration, dq: np.ndarray, residual: np.ndarray,
