@@ -1,5 +1,6 @@
 """Run by tests/test_fuzz.py in a subprocess: seeded mutations of every built-in model
-file and of measurement files, each under a time limit. Prints one JSON line per case
+file, of text and HDF5 measurement files, channel maps, a DTT file (where the shared
+data is) and plant files, each under a time limit. Prints one JSON line per case
 whose outcome is neither a success nor the project's own error (or a hang)."""
 
 from __future__ import annotations
@@ -13,8 +14,11 @@ import tempfile
 import traceback
 from pathlib import Path
 
+import numpy as np
+
 import idworkbench as iw
 from idworkbench import builtin
+from idworkbench.errors import user_errors
 
 NASTY = ["0", "-1", "1e300", "-1e300", "nan", "inf", "-inf", "1e-300", "9" * 400, '""', '"x"', "[1, 2]", "true",
          '"design"', '"10**10**10"', '"' + "-" * 5000 + '1"', "{}", '"m_top *"', "[[1, 2], [3]]", '["wire"]',
@@ -87,6 +91,111 @@ def data_case(base: iw.TransferData, system, folder: Path, rng: random.Random):
     return path
 
 
+H5_NASTY = [None, "text", b"\xff\xfe", 3.0, float("nan"), -1, np.array([]), np.zeros((2, 2)), np.array([b"a", b"b"]),
+            '"x"', "[1]", "{nope", '{"a": 1}', "[]", np.full(3, np.inf), np.array([1e308, -1e308])]
+H5_TARGETS = ["frequency_hz", "response", "uncertainty", "coherence", "outputs", "inputs", "metadata", "averages",
+              "format", "output_units", "input_units"]
+
+
+def h5_case(base: iw.TransferData, system, folder: Path, rng: random.Random):
+    """A saved measurement with one or two datasets or attributes removed or replaced."""
+    import h5py
+    path = base.save(folder / f"h{rng.randrange(10**9)}.h5")
+    with h5py.File(path, "r+") as h5:
+        for _ in range(rng.randint(1, 2)):
+            target, value = rng.choice(H5_TARGETS), rng.choice(H5_NASTY)
+            for where in (h5, h5.attrs):
+                if target in where:
+                    del where[target]
+            if value is None:
+                continue
+            try:
+                if rng.random() < 0.5:
+                    h5.create_dataset(target, data=value)
+                else:
+                    h5.attrs[target] = value
+            except (TypeError, ValueError):      # h5py cannot store it: not a file a user can have
+                pass
+    iw.compare(system, iw.TransferData.load(path))
+    return path
+
+
+MAP = """[channels.coil]
+signal = "vc_v1"
+gain = 2.0
+poles_hz = [10]
+
+[[rules]]
+pattern = 'geo(?P<n>\\d)'
+signal = "geo_v{n}"
+rename = { n = { 7 = "1" } }
+gain = 1.0
+"""
+
+
+def map_case(base: iw.TransferData, system, folder: Path, rng: random.Random):
+    """A channel map with one line mutated, applied to data recorded as coil -> geo1."""
+    from idworkbench.data.channelmap import read_channel_map
+    path = folder / f"c{rng.randrange(10**9)}.toml"
+    path.write_text(mutate_text(MAP, rng))
+    raw = iw.TransferData(base.frequency_hz, base.response, ["geo1"], ["coil"], base.uncertainty, base.coherence,
+                          base.averages)
+    mapped = read_channel_map(path).apply(raw, system.input_names() + system.output_names())
+    iw.compare(system, mapped)
+    return path
+
+
+DTT = Path(__file__).resolve().parents[2] / "shared" / "data" / "dtt" / "2020-01-03_H1_DARM_OLGTF_LF_SS_5to1100Hz_15min.xml"
+
+
+def dtt_case(folder: Path, rng: random.Random):
+    """The swept-sine DTT file with a number, a stream's characters or a result changed."""
+    from idworkbench.data.dtt import read_dtt
+    text = DTT.read_text()
+    for _ in range(rng.randint(1, 3)):
+        action = rng.random()
+        if action < 0.4:
+            params = list(re.finditer(r'(<Param Name="(?:N|M|Averages|Subtype)" Type="int">)(\d+)(<)', text))
+            m = rng.choice(params)
+            text = text[:m.start(2)] + rng.choice(["0", "-1", "999999", "3", "x"]) + text[m.end(2):]
+        elif action < 0.8:
+            streams = [m.start() for m in re.finditer(r'base64">', text)]
+            k = rng.choice(streams) + 9 + rng.randrange(200)
+            text = text[:k] + rng.choice(["A", "!", "====", "", "AAAA"]) + text[k + rng.randint(0, 4):]
+        else:
+            names = list(re.finditer(r'ChannelB\[\d\]" Type="string" Unit="channel">([^<]+)<', text))
+            m = rng.choice(names)
+            text = text[:m.start(1)] + rng.choice(["", "H1:OTHER", "H1:LSC-DARM1_EXC"]) + text[m.end(1):]
+    path = folder / f"t{rng.randrange(10**9)}.xml"
+    path.write_text(text)
+    read_dtt(path)
+    return path
+
+
+PLANT_NASTY = [None, np.full((2, 2), np.nan), np.zeros((3, 3, 3)), np.array(["a", "b"]), np.zeros((0, 2)),
+               np.full((2, 2), 1e308), np.eye(7), np.array(3.0)]
+
+
+def plant_case(folder: Path, rng: random.Random):
+    """A small plant file with one matrix removed or replaced, read and checked."""
+    from synthesis.plant import GeneralizedPlant, check_assumptions, load_plant
+    nrng = np.random.default_rng(rng.randrange(2 ** 32))
+    n, arrays = 3, {}
+    arrays = dict(A=-np.eye(n) + 0.1 * nrng.standard_normal((n, n)), B1=nrng.standard_normal((n, 2)),
+                  B2=nrng.standard_normal((n, 1)), C1=nrng.standard_normal((2, n)), C2=nrng.standard_normal((1, n)),
+                  D11=np.zeros((2, 2)), D12=np.array([[0.0], [1.0]]), D21=np.array([[0.0, 1.0]]))
+    key = rng.choice(sorted(arrays))
+    value = PLANT_NASTY[rng.randrange(len(PLANT_NASTY))]
+    if value is None:
+        del arrays[key]
+    else:
+        arrays[key] = value
+    path = folder / f"p{rng.randrange(10**9)}.npz"
+    np.savez(path, **arrays)
+    check_assumptions(load_plant(path))
+    return path
+
+
 def main(seed: int, models: int, datas: int) -> None:
     rng = random.Random(seed)
     signal.signal(signal.SIGALRM, _alarm)
@@ -96,16 +205,22 @@ def main(seed: int, models: int, datas: int) -> None:
     base = simulate_measurement(platform, ["vc_v1"], ["geo_v1"], band_hz=(2.0, 20.0), averages=4, seed=seed)
     with tempfile.TemporaryDirectory() as tmp:
         folder = Path(tmp)
-        cases = [("model", files[k % len(files)]) for k in range(models)] + [("data", None)] * datas
+        others = datas // 4                     # of each of the other readers
+        cases = ([("model", files[k % len(files)]) for k in range(models)] + [("data", None)] * datas
+                 + [("h5", None), ("map", None), ("plant", None)] * others
+                 + [("dtt", DTT)] * (others if DTT.exists() else 0))
+        run = {"model": lambda path, r: model_case(path, folder, r),
+               "data": lambda path, r: data_case(base, platform, folder, r),
+               "h5": lambda path, r: h5_case(base, platform, folder, r),
+               "map": lambda path, r: map_case(base, platform, folder, r),
+               "dtt": lambda path, r: dtt_case(folder, r),
+               "plant": lambda path, r: plant_case(folder, r)}
         for kind, path in cases:
             case_rng = random.Random(rng.randrange(2 ** 32))
             signal.alarm(LIMIT_S)
             try:
-                if kind == "model":
-                    model_case(path, folder, case_rng)
-                else:
-                    data_case(base, platform, folder, case_rng)
-            except iw.WorkbenchError:
+                run[kind](path, case_rng)
+            except user_errors():
                 pass
             except Hang:
                 print(json.dumps({"kind": kind, "file": str(path), "outcome": f"no answer in {LIMIT_S} s"}))
@@ -114,7 +229,7 @@ def main(seed: int, models: int, datas: int) -> None:
                                   "message": str(exc)[:300], "where": traceback.format_exc(limit=-2)[-600:]}))
             finally:
                 signal.alarm(0)
-    print(json.dumps({"done": models + datas}))
+    print(json.dumps({"done": len(cases)}))
 
 
 if __name__ == "__main__":

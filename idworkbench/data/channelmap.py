@@ -212,7 +212,7 @@ def _calibration(table: Mapping, where: str, source: str) -> Calibration:
                                           for x in table.get(k, ())) for k in FILTER_KEYS))
         if not all(np.all(np.isfinite(c)) for c in fil.polynomials()):
             raise ValueError("its zeros, poles and gain must be finite numbers")
-    except (TypeError, ValueError) as err:
+    except (TypeError, ValueError, OverflowError) as err:
         raise DataError(f"bad calibration: {err}", file=source, key=where,
                         expected='gain = number or "free", zeros_hz / poles_hz = [Hz, ...], '
                                  "resonant_zeros / resonant_poles = [[Hz, Q], ...]") from None

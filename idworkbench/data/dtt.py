@@ -131,7 +131,7 @@ def _read(get, path: Path, what: str):
     result or holds a wrong point count makes dttxml raise KeyError or IndexError."""
     try:
         return get()
-    except (KeyError, IndexError, ValueError, TypeError, AttributeError) as exc:
+    except (KeyError, IndexError, ValueError, TypeError, AttributeError, RuntimeError) as exc:
         raise DataError(f"cannot read {what} ({type(exc).__name__}: {str(exc)[:80]})", file=str(path),
                         expected="a complete diaggui export: each result with as many points as its header "
                                  "says, and the coherences (and for broadband the power spectra) beside "

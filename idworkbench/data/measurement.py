@@ -197,9 +197,10 @@ class TransferData:
         import h5py
         try:
             with h5py.File(path, "r") as h5:
-                if h5.attrs.get("format") != FORMAT:
-                    raise DataError(f"not an idworkbench measurement (format {h5.attrs.get('format')!r})",
-                                     file=str(path), expected=FORMAT)
+                stated = h5.attrs.get("format")
+                if not (isinstance(stated, str) and stated == FORMAT):
+                    raise DataError(f"not an idworkbench measurement (format {str(stated)[:40]!r})",
+                                    file=str(path), expected=FORMAT)
                 missing = [k for k in ("frequency_hz", "response", "uncertainty") if k not in h5] + \
                           [k for k in ("outputs", "inputs", "output_units", "input_units", "metadata")
                            if k not in h5.attrs]
