@@ -387,6 +387,15 @@ def _observability(args) -> int:
     return 0
 
 
+def _blend(args) -> int:
+    from ..controls.blends import optimal_blend, read_blend_spec
+    blend = optimal_blend(**read_blend_spec(args.spec))
+    _print_json(blend.to_dict()) if args.json else print(blend)
+    if args.plot:
+        blend.plot(args.plot)
+    return 0
+
+
 def _review(args) -> int:
     from ..analysis.review import builtin_review, read_review_spec, review_design
     model = load_model(args.model)
@@ -546,6 +555,15 @@ def parser() -> argparse.ArgumentParser:
     ob.add_argument("model", help=model_help)
     ob.add_argument("--json", action="store_true")
     ob.set_defaults(run=_observability)
+
+    bl = sub.add_parser("blend", help="optimal complementary filters for sensors of one degree of freedom, "
+                                      "from their noise")
+    bl.add_argument("spec", help="blend specification (.toml): objective = 'hinf' or 'h2' (with band = [lo, hi] "
+                                 "Hz), and [sensors.NAME] tables with noise = { gain, zeros_hz, poles_hz, ... } "
+                                 "(an ASD model in the model files' filter convention) and an optional weight")
+    bl.add_argument("--plot", metavar="FILE", help="the filters and the blended noise (png, pdf, svg)")
+    bl.add_argument("--json", action="store_true")
+    bl.set_defaults(run=_blend)
 
     rv = sub.add_parser("review", help="design review of a reference design: isolation, budget and "
                                        "requirement, global loop, controllability and observability")

@@ -1,0 +1,122 @@
+"""Optimal complementary filters (issue 32): against KAGRA's kontrol on two sensors,
+against the pointwise limit and nested pairs on three, complementary to rounding, and
+from the command line."""
+
+from __future__ import annotations
+
+import itertools
+import json
+
+import control
+import numpy as np
+import pytest
+
+from idworkbench.app.cli import main
+from idworkbench.controls.blends import _norm, noise_limit, optimal_blend
+from idworkbench.errors import ModelError
+from idworkbench.model.filters import Filter
+
+# ASD models (units / sqrt(Hz)): a relative position sensor, flat; a geophone, 1e-8 at DC
+# falling as f^-2 from 0.01 Hz to 1e-12 above 1 Hz; a broadband seismometer, 1e-9 at DC
+# falling from 2 mHz to 4e-13 above 0.1 Hz
+POS = Filter(1e-10)
+GEO = Filter(1e-8, (1.0, 1.0), (0.01, 0.01))
+T240 = Filter(1e-9, (0.1, 0.1), (0.002, 0.002))
+F = np.logspace(-4, 4, 1601)
+
+
+def kontrol_hinf(noise1, noise2):
+    """kontrol's H-infinity complementary filters for the two noise models, judged by
+    our norm of the blended noise."""
+    kontrol = pytest.importorskip("kontrol")
+    n1, n2 = (control.tf(*n.polynomials()) for n in (noise1, noise2))
+    h1, h2 = kontrol.complementary_filter.synthesis.hinfcomplementary(n1, n2)
+    return _norm([control.ss(h1), control.ss(h2)], [control.ss(n1), control.ss(n2)], "hinf")
+
+
+@pytest.mark.parametrize("pair", [("pos", "geo"), ("geo", "t240")])
+def test_two_sensor_hinf_blends_match_or_beat_kontrol(pair):
+    """The same noise models through kontrol's Riccati synthesis (python-control's
+    hinfsyn): ours is at least as good in its own objective, to 0.1 %, and no better
+    than the pointwise limit no blend beats. (With a frequency weight on both noises,
+    kontrol's call did not return in 600 s; ours took 0.15 s.)"""
+    models = {"pos": POS, "geo": GEO, "t240": T240}
+    noises = {name: models[name] for name in pair}
+    blend = optimal_blend(noises, objective="hinf")
+    theirs = kontrol_hinf(*noises.values())
+    print(f"{pair}: ours {blend.achieved:.5g}, kontrol {theirs:.5g}, limit {blend.limit:.5g}")
+    assert blend.achieved <= 1.001 * theirs
+    assert blend.limit * (1 - 1e-6) <= blend.achieved <= blend.bound * (1 + 1e-6)
+    assert blend.complementarity_error(F) < 1e-9
+    assert all(np.all(np.linalg.eigvals(h.A).real < 0) for h in blend.filters)
+    peak = np.max(blend.blended_asd(np.logspace(-8, 4, 2401)))    # the norm is the blended ASD's peak (here at DC)
+    assert peak == pytest.approx(blend.achieved, rel=2e-3)
+
+
+def nested(first: tuple[str, str], third: str, noises: dict) -> float:
+    """Blend two sensors optimally, then blend that pair's blended noise with the third."""
+    pair = optimal_blend({n: noises[n] for n in first}, objective="hinf")
+    row = control.append(*[h * n for h, n in zip(pair.filters, pair.noises)])
+    blended = control.ss(row.A, row.B, np.ones((1, row.noutputs)) @ row.C, np.ones((1, row.noutputs)) @ row.D)
+    return optimal_blend({"pair": blended, third: noises[third]}, objective="hinf").achieved
+
+
+def test_three_sensors_reach_the_limit_no_nested_pair_beats():
+    """Position sensor, geophone and seismometer at once (kontrol designs pairs only):
+    the three-sensor design reaches the pointwise limit to 0.1 % and is no worse than
+    any pair blended twice (measured: 9.9518e-11 against a limit of 9.9499e-11; the
+    best nested pair reaches 9.9518e-11 too, the worst 1.009e-10: on these noises the
+    peak is where one pair decides, so three sensors gain nothing over the best nesting)."""
+    noises = {name: n.statespace() for name, n in (("pos", POS), ("geo", GEO), ("t240", T240))}
+    three = optimal_blend(noises, objective="hinf")
+    pairs = {(a, b, c): nested((a, b), c, noises) for a, b, c in itertools.permutations(noises) if a < b}
+    print(f"three {three.achieved:.5g}, nested {pairs}, limit {three.limit:.5g}")
+    assert three.achieved <= 1.001 * three.limit and three.achieved <= 1.001 * min(pairs.values())
+    assert three.complementarity_error(F) < 1e-9 and len(three.filters) == 3
+
+
+def test_an_h2_blend_lies_between_its_limit_and_its_certificate():
+    """H2 in a band (0.05-5 Hz): the blend's own H2 norm, from its filters, is above
+    what no blend beats (the pointwise, non-causal limit) and below the synthesis's
+    certificate, and agrees with a quadrature of its blended ASD."""
+    blend = optimal_blend({"pos": POS, "geo": GEO}, objective="h2", band_hz=(0.05, 5.0))
+    assert blend.limit < blend.achieved <= blend.bound
+    f = np.logspace(-6, 5, 40001)
+    quadrature = np.sqrt(2 * np.trapezoid(blend.blended_asd(f) ** 2, f))
+    assert quadrature == pytest.approx(blend.achieved, rel=1e-3)
+    assert blend.complementarity_error(F) < 1e-9
+    assert blend.limit == pytest.approx(noise_limit(blend.noises, "h2"))
+
+
+@pytest.mark.parametrize("call, said", [
+    (lambda: optimal_blend({"pos": POS}), "1 sensor(s): a blend needs two or more"),
+    (lambda: optimal_blend({"pos": POS, "geo": GEO}, objective="h2"), "an h2 blend needs its band"),
+    (lambda: optimal_blend({"pos": POS, "geo": GEO}, objective="hinf", band_hz=(1, 2)), "with objective = 'h2'"),
+    (lambda: optimal_blend({"pos": POS, "geo": Filter(1.0, (1.0,))}), "more zeros than poles"),
+    (lambda: optimal_blend({"pos": POS, "geo": Filter(1.0, (), (0.0,))}), "poles with Re >= 0"),
+])
+def test_blends_that_cannot_be(call, said):
+    with pytest.raises(ModelError, match=said.replace("(", "\\(").replace(")", "\\)")):
+        call()
+
+
+def test_the_command_line_designs_from_a_spec(tmp_path, capsys):
+    spec = tmp_path / "blend.toml"
+    spec.write_text('objective = "hinf"\n[sensors.pos]\nnoise = { gain = 1e-10 }\n'
+                    '[sensors.geo]\nnoise = { gain = 1e-8, zeros_hz = [1, 1], poles_hz = [0.01, 0.01] }\n')
+    assert main(["blend", str(spec), "--json", "--plot", str(tmp_path / "blend.png")]) == 0
+    out = json.loads(capsys.readouterr().out)
+    assert (tmp_path / "blend.png").stat().st_size > 10_000
+    assert set(out["filters"]) == {"pos", "geo"} and out["complementarity_error"] < 1e-9
+    f = np.logspace(-3, 3, 61)
+    s = 2j * np.pi * f
+    total = sum(np.polyval(h["num"], s) / np.polyval(h["den"], s) for h in out["filters"].values())
+    assert np.max(np.abs(total - 1)) < 1e-9
+    # the model-file form gives the same filter back
+    pos = out["filters"]["pos"]
+    again = Filter(pos["gain"], tuple(pos["zeros_hz"]), tuple(pos["poles_hz"]),
+                   tuple(map(tuple, pos["resonant_zeros"])), tuple(map(tuple, pos["resonant_poles"])))
+    np.testing.assert_allclose(again.response(f), np.polyval(pos["num"], s) / np.polyval(pos["den"], s), rtol=1e-6)
+    spec.write_text('objective = "hinf"\n[sensors.pos]\nnoise = { gain = 1e-10 }\n')
+    assert main(["blend", str(spec)]) == 2
+    assert "at 'sensors': needs two or more sensors" in capsys.readouterr().err
