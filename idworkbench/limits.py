@@ -9,6 +9,7 @@ or model needs.
 from __future__ import annotations
 
 import stat
+import sys
 from pathlib import Path
 
 from .errors import WorkbenchError
@@ -25,15 +26,22 @@ FILTER_ORDER = 64                # zeros or poles of one filter (2,000 poles had
 
 
 def check_nesting(document, what: str, file: str | None) -> None:
-    """Refuse a parsed TOML document nested deeper than :data:`NESTING`, naming the
-    key path where it goes too deep (walked without recursion)."""
+    """Refuse a parsed TOML document nested deeper than :data:`NESTING`, or holding a
+    whole number no float can hold (TOML's integers are unbounded: float() of one had
+    raised OverflowError in four readers), naming the key path (walked without
+    recursion)."""
     level = [("", document)]
     for depth in range(NESTING + 1):
         deeper = []
         for key, value in level:
             items = value.items() if isinstance(value, dict) else enumerate(value) if isinstance(value, list) else ()
-            deeper.extend((f"{key}.{k}" if isinstance(value, dict) else f"{key}[{k}]", v) for k, v in items
-                          if isinstance(v, (dict, list)))
+            for k, v in items:
+                path = f"{key}.{k}" if isinstance(value, dict) else f"{key}[{k}]"
+                if isinstance(v, (dict, list)):
+                    deeper.append((path, v))
+                elif isinstance(v, int) and not isinstance(v, bool) and abs(v) > sys.float_info.max:
+                    raise WorkbenchError(f"a number of {len(str(abs(v)))} digits is too large", file=file,
+                                         key=path.lstrip("."), expected=f"a number below {sys.float_info.max:.3g}")
         if not deeper:
             return
         level = deeper

@@ -1,6 +1,7 @@
 """Run by tests/test_fuzz.py in a subprocess: seeded mutations of every built-in model
 file, of text and HDF5 measurement files, channel maps, a DTT file (where the shared
-data is) and plant files, each under a time limit. Prints one JSON line per case
+data is), plant files and the built-in budget, review and synthesis specifications,
+each under a time limit. Prints one JSON line per case
 whose outcome is neither a success nor the project's own error (or a hang)."""
 
 from __future__ import annotations
@@ -46,7 +47,7 @@ def mutate_text(text: str, rng: random.Random) -> str:
         del lines[k]
     elif choice < 0.9:
         lines.insert(k, lines[k])
-    else:
+    elif any(line.startswith("[") for line in lines):
         headers = [j for j, line in enumerate(lines) if line.startswith("[")]
         j = rng.choice(headers)
         lines[j] = lines[j].replace("]", "x]", 1) if rng.random() < 0.5 else "[" + lines[j]
@@ -196,6 +197,25 @@ def plant_case(folder: Path, rng: random.Random):
     return path
 
 
+def spec_case(kind: str, folder: Path, rng: random.Random, systems: dict):
+    """A built-in budget, review or synthesis specification with one line mutated,
+    read against its model (the budget computed)."""
+    from idworkbench.analysis.budget import compute_budget, read_budget_spec
+    from idworkbench.analysis.review import read_review_spec
+    from idworkbench.controls.spec import read_spec
+    name = rng.choice(builtin.names(kind))
+    path = folder / f"s{rng.randrange(10**9)}.toml"
+    path.write_text(mutate_text(builtin.path(kind, name).read_text(), rng))
+    if kind == "budgets":
+        system = systems.setdefault(name, iw.build(iw.load_model(name)))
+        compute_budget(system, read_budget_spec(path, system))
+    elif kind == "reviews":
+        read_review_spec(path)
+    else:
+        read_spec(path)
+    return path
+
+
 def main(seed: int, models: int, datas: int) -> None:
     rng = random.Random(seed)
     signal.signal(signal.SIGALRM, _alarm)
@@ -207,14 +227,18 @@ def main(seed: int, models: int, datas: int) -> None:
         folder = Path(tmp)
         others = datas // 4                     # of each of the other readers
         cases = ([("model", files[k % len(files)]) for k in range(models)] + [("data", None)] * datas
-                 + [("h5", None), ("map", None), ("plant", None)] * others
+                 + [("h5", None), ("map", None), ("plant", None), ("budgets", None), ("reviews", None),
+                    ("specs", None)] * others
                  + [("dtt", DTT)] * (others if DTT.exists() else 0))
         run = {"model": lambda path, r: model_case(path, folder, r),
                "data": lambda path, r: data_case(base, platform, folder, r),
                "h5": lambda path, r: h5_case(base, platform, folder, r),
                "map": lambda path, r: map_case(base, platform, folder, r),
                "dtt": lambda path, r: dtt_case(folder, r),
-               "plant": lambda path, r: plant_case(folder, r)}
+               "plant": lambda path, r: plant_case(folder, r),
+               **{kind: (lambda path, r, kind=kind: spec_case(kind, folder, r, systems))
+                  for kind in ("budgets", "reviews", "specs")}}
+        systems: dict = {}
         for kind, path in cases:
             case_rng = random.Random(rng.randrange(2 ** 32))
             signal.alarm(LIMIT_S)

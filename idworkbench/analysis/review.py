@@ -58,9 +58,13 @@ def read_review_spec(path: str | Path) -> ReviewSpec:
     for key in ("budget", "ground"):
         if not isinstance(data.get(key), str):
             raise ModelError("missing or not a name", file=source, key=key, expected=f'{key} = "..."')
-    budget = builtin_budget(data["budget"]) if "/" not in data["budget"] else None
-    budget = budget or path.parent / data["budget"]
-    if not budget.exists():
+    try:
+        budget = builtin_budget(data["budget"]) if "/" not in data["budget"] else None
+        budget = budget or path.parent / data["budget"]
+        found = budget.is_file()
+    except (OSError, ValueError):             # a name no file system takes (too long, a NUL in it)
+        found = False
+    if not found:
         raise ModelError(f"no budget {data['budget']!r}", file=source, key="budget",
                          expected="a built-in budget name or a path relative to this file")
     loops = data.get("platform_loops", [])

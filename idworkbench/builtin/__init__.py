@@ -19,5 +19,6 @@ def path(kind: str, name: str) -> Path | None:
     """The built-in file ``kind/name.toml``, or None when there is none."""
     if kind not in KINDS:
         raise ValueError(f"no built-in kind {kind!r}; kinds: {', '.join(KINDS)}")
-    p = Path(str(resources.files(__name__) / kind / f"{name}.toml"))
-    return p if p.exists() else None
+    if name not in names(kind):          # any text: a name too long for a path is simply not one
+        return None
+    return Path(str(resources.files(__name__) / kind / f"{name}.toml"))

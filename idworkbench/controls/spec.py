@@ -158,10 +158,24 @@ def read_spec(path: str | Path) -> Spec:
     if objective not in ("hinf", "h2", "mixed"):
         raise ModelError(f"unknown objective {objective!r}", file=source, key="synthesis.objective",
                          expected="hinf, h2 or mixed")
+    if not isinstance(syn, dict):
+        raise ModelError("is not a table", file=source, key="synthesis", expected="[synthesis] objective, ...")
+    for key in ("disturbances", "performance"):
+        if not isinstance(data[key], dict):
+            raise ModelError("is not a table", file=source, key=key, expected="a table of signal = weight")
+    max_states = syn.get("max_states", MAX_STATES)
+    if isinstance(max_states, bool) or not isinstance(max_states, int) or max_states < 1:
+        raise ModelError(f"max_states = {str(max_states)[:40]}", file=source, key="synthesis.max_states",
+                         expected="a whole number of states, at least 1")
+    gamma_max = syn.get("gamma_max")
+    if gamma_max is not None and (isinstance(gamma_max, bool) or not isinstance(gamma_max, (int, float))
+                                  or not 0 < gamma_max < np.inf):
+        raise ModelError(f"gamma_max = {str(gamma_max)[:40]}", file=source, key="synthesis.gamma_max",
+                         expected="a positive number")
     return Spec({k: _weight(v, f"disturbances.{k}", source) for k, v in data["disturbances"].items()},
                 {k: _weight(v, f"performance.{k}", source) for k, v in data["performance"].items()},
                 list(data["measurements"]), list(data["controls"]), data.get("open"), objective,
-                syn.get("gamma_max"), int(syn.get("max_states", MAX_STATES)),
+                gamma_max, max_states,
                 tuple(_change(a, v, source) for a, v in data.get("robust", {}).items()), source)
 
 
