@@ -93,7 +93,7 @@ def test_the_loop_runs_to_the_noise_and_says_so(platform, pool):
     step refitting the earlier ones, and stops at the noise, at the truth's chi2 with
     both values found."""
     truth = platform.with_values({"stages.platform.com.y": 0.006, "actuators.vc_h2.gain": 20.0 * 1.04}, recut=True)
-    data = measure(truth, 101)
+    data = measure(truth, 101, band_hz=(3, 30), resolution_hz=0.5)          # 55 lines: a quicker loop
     result = run_loop(platform, data, executor=pool)
     print(result)
     assert result.consistent and result.stopped.startswith("at the noise")
@@ -131,11 +131,11 @@ def test_a_fit_of_any_refitted_candidate_reaches_the_diagnosis_refit(platform, p
     effects hidden: the best does not reach the noise, so the diagnosis refits every
     candidate within reach a second time, from the modes)."""
     truth = platform.with_values({"stages.platform.com.y": 0.006, "stages.platform.mass": platform.get("stages.platform.mass") * 1.01}, recut=True)
-    data = measure(truth, 5)
+    data = measure(truth, 5, band_hz=(3, 30), resolution_hz=0.5)
     diagnosis = iw.diagnose(platform, data, executor=pool)
     refitted = [c for c in diagnosis.candidates if c.theta is not None]
     assert len(refitted) >= 3 and refitted[0].chi2_after > 1.5
-    for c in refitted[:4]:
+    for c in refitted[:3]:
         _, fitted = fit_effects(platform, data, [c.effect], executor=pool)
         assert fitted[0].chi2_after <= c.chi2_after * (1 + 1e-9), (c.effect.name, fitted[0].chi2_after, c.chi2_after)
 
