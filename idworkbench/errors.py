@@ -78,7 +78,7 @@ def read_toml(path, what: str) -> dict:
     import re
     import tomllib
     from pathlib import Path
-    from .limits import check_file, check_nesting
+    from .limits import check_file, check_document
     source = str(path)
     try:
         document = tomllib.loads(check_file(path, what).read_text())
@@ -94,7 +94,7 @@ def read_toml(path, what: str) -> dict:
         match = re.search(r"line (\d+)", str(err))
         raise ModelError(f"not valid TOML: {err}", file=source,
                          line=int(match.group(1)) if match else None) from err
-    check_nesting(document, what, source)
+    check_document(document, what, source)
     return document
 
 

@@ -25,7 +25,7 @@ STAGES = 500                     # stages in a model: 3,000 degrees of freedom (
 FILTER_ORDER = 64                # zeros or poles of one filter (2,000 poles had overflowed)
 
 
-def check_nesting(document, what: str, file: str | None) -> None:
+def check_document(document, what: str, file: str | None) -> None:
     """Refuse a parsed TOML document nested deeper than :data:`NESTING`, or holding a
     whole number no float can hold (TOML's integers are unbounded: float() of one had
     raised OverflowError in four readers), naming the key path (walked without

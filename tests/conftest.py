@@ -11,3 +11,12 @@ def shared() -> Path:
     if not SHARED.exists():
         pytest.skip("../shared is not present")
     return SHARED
+
+
+@pytest.fixture(scope="module")
+def pool():
+    """A process pool on the local cores, shared by a module's diagnoses and fits."""
+    import os
+    from concurrent.futures import ProcessPoolExecutor
+    with ProcessPoolExecutor(max(1, os.cpu_count() or 1)) as executor:
+        yield executor

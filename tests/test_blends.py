@@ -56,9 +56,7 @@ def test_two_sensor_hinf_blends_match_or_beat_kontrol(pair):
 def nested(first: tuple[str, str], third: str, noises: dict) -> float:
     """Blend two sensors optimally, then blend that pair's blended noise with the third."""
     pair = optimal_blend({n: noises[n] for n in first}, objective="hinf")
-    row = control.append(*[h * n for h, n in zip(pair.filters, pair.noises)])
-    blended = control.ss(row.A, row.B, np.ones((1, row.noutputs)) @ row.C, np.ones((1, row.noutputs)) @ row.D)
-    return optimal_blend({"pair": blended, third: noises[third]}, objective="hinf").achieved
+    return optimal_blend({"pair": pair.blended_noise(), third: noises[third]}, objective="hinf").achieved
 
 
 def test_three_sensors_reach_the_limit_no_nested_pair_beats():

@@ -5,16 +5,14 @@ platform, simulates a measurement with noise (6 coils x 6 geophones, 2-50 Hz at
 0.25 Hz, 10 averages, 1 % readout noise), and diagnoses the nominal model.
 """
 
-import os
 import re
-from concurrent.futures import ProcessPoolExecutor
 
 import numpy as np
 import pytest
 
 import idworkbench as iw
 from idworkbench.fitting.compare import compare
-from idworkbench.fitting.diagnose import diagnose, fit_effects
+from idworkbench.fitting.diagnose import diagnose
 from idworkbench.fitting.effects import Resonator, candidate_effects, find_effects
 from idworkbench.fitting.modal_start import modal_targets
 from idworkbench.model.filters import Filter
@@ -32,12 +30,6 @@ SIZES = {"com_offset": (2e-3, 8e-3), "mass": (0.005, 0.02), "inertia": (0.01, 0.
 @pytest.fixture(scope="module")
 def nominal():
     return iw.freeze_design(iw.load_model("stanford_platform"))
-
-
-@pytest.fixture(scope="module")
-def pool():
-    with ProcessPoolExecutor(max(1, os.cpu_count() or 1)) as executor:
-        yield executor
 
 
 def hidden_effect(nominal, seed):

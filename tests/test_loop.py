@@ -3,8 +3,6 @@ written after any step diagnoses and fits again; a candidate that cannot be buil
 penalty, never the end of a diagnosis."""
 
 import json
-import os
-from concurrent.futures import ProcessPoolExecutor
 
 import numpy as np
 import pytest
@@ -24,12 +22,6 @@ MEASUREMENT = dict(band_hz=(2, 50), resolution_hz=0.25, averages=10, readout_noi
 @pytest.fixture(scope="module")
 def platform():
     return iw.freeze_design(iw.load_model("stanford_platform"))
-
-
-@pytest.fixture(scope="module")
-def pool():
-    with ProcessPoolExecutor(max(1, os.cpu_count() or 1)) as executor:
-        yield executor
 
 
 def measure(model, seed, **measurement):

@@ -30,16 +30,17 @@ from typing import Mapping, Sequence
 
 import control
 import numpy as np
+import scipy.linalg
 
 from ..errors import ModelError, read_toml
 from ..model.filters import TWO_PI, Filter
+from .spec import filter_table
 from synthesis.design import synthesize
 from synthesis.plant import GeneralizedPlant
 
 OBJECTIVES = ("hinf", "h2")
 SPEC_KEYS = {"objective", "band", "sensors"}
 SENSOR_KEYS = {"noise", "weight"}
-FILTER_KEYS = {"gain", "zeros_hz", "poles_hz", "resonant_zeros", "resonant_poles"}
 RELAX = 1e-3           # H-infinity: the filters certified within this share of the optimum (the
                        # synthesis's default, tuned for controllers, had left a three-sensor blend 5 % above
                        # a nested pair's)
@@ -69,13 +70,13 @@ class Blend:
         s = 1j * TWO_PI * np.asarray(freq_hz, dtype=float)
         return np.array([h(s) for h in self.filters]).reshape(len(self.filters), -1)
 
+    def blended_noise(self) -> control.StateSpace:
+        """The blended weighted noise sum_i H_i W_i N_i, one output, every noise input."""
+        return _blended(self.filters, self.noises)
+
     def blended_asd(self, freq_hz) -> np.ndarray:
         """sqrt(sum_i |H_i W_i N_i|^2) at ``freq_hz`` (Hz): the weighted blended noise."""
-        s = 1j * TWO_PI * np.asarray(freq_hz, dtype=float)
-        power = sum(np.sum(np.abs(np.atleast_2d(np.asarray(n(s))).reshape(n.ninputs, -1).T
-                                  * np.asarray(h(s)).reshape(-1, 1)) ** 2, axis=1)
-                    for h, n in zip(self.filters, self.noises))
-        return np.sqrt(power)
+        return _asd(self.blended_noise(), freq_hz)
 
     def complementarity_error(self, freq_hz=None) -> float:
         """max |sum_i H_i - 1| over ``freq_hz`` (default 1e-4 to 1e4 Hz)."""
@@ -106,11 +107,9 @@ class Blend:
         from ..plots import figure
         f = np.logspace(-3, 2, 500) if freq_hz is None else np.asarray(freq_hz, dtype=float)
         fig, (top, bottom) = figure(2, height=3.0)
-        s = 1j * TWO_PI * f
         for name, h, n in zip(self.sensors, self.response(f), self.noises):
             top.loglog(f, np.abs(h), label=f"H {name}")
-            noise = np.sqrt(np.sum(np.abs(np.asarray(n(s)).reshape(n.ninputs, -1)) ** 2, axis=0))
-            bottom.loglog(f, noise, lw=1, alpha=0.7, label=f"{name} noise")
+            bottom.loglog(f, _asd(n, f), lw=1, alpha=0.7, label=f"{name} noise")
         bottom.loglog(f, self.blended_asd(f), "k", lw=2, label="blended")
         top.set_ylabel("|H|")
         bottom.set_ylabel("weighted noise ASD (units / sqrt(Hz))")
@@ -217,8 +216,7 @@ def noise_limit(noises: Sequence[control.StateSpace], objective: str, freq_hz=No
     (causal or not): 1 / sum_i 1 / |W_i N_i|^2 in power; its peak for 'hinf', its H2
     norm sqrt(2 int_0^inf ... df) for 'h2' (on ``freq_hz``, default 1e-6 to 1e5 Hz)."""
     f = np.logspace(-6, 5, 20001) if freq_hz is None else np.asarray(freq_hz, dtype=float)
-    s = 1j * TWO_PI * f
-    power = [np.sum(np.abs(np.asarray(n(s)).reshape(n.ninputs, -1)) ** 2, axis=0) for n in noises]
+    power = [_asd(n, f) ** 2 for n in noises]
     with np.errstate(divide="ignore"):
         least = 1 / np.sum([1 / p for p in power], axis=0)
     if objective == "hinf":
@@ -226,12 +224,24 @@ def noise_limit(noises: Sequence[control.StateSpace], objective: str, freq_hz=No
     return float(np.sqrt(2 * np.trapezoid(least, f)))
 
 
+def _blended(filters: Sequence[control.StateSpace], noises: Sequence[control.StateSpace]) -> control.StateSpace:
+    """sum_i H_i n_i as one system: the row [H_1 n_1, ..., H_N n_N] over every noise input."""
+    row = control.append(*[h * n for h, n in zip(filters, noises)])
+    return control.ss(row.A, row.B, np.ones((1, row.noutputs)) @ row.C, np.ones((1, row.noutputs)) @ row.D)
+
+
+def _asd(noise: control.StateSpace, freq_hz) -> np.ndarray:
+    """The ASD of a one-output noise system driven by unit white inputs: the root sum of
+    squares over its inputs."""
+    s = 1j * TWO_PI * np.asarray(freq_hz, dtype=float)
+    return np.sqrt(np.sum(np.abs(np.asarray(noise(s)).reshape(noise.ninputs, -1)) ** 2, axis=0))
+
+
 def _norm(filters: Sequence[control.StateSpace], noises: Sequence[control.StateSpace], objective: str) -> float:
     """The objective of the blend, from its filters and the weighted noises alone: the
-    H-infinity or H2 norm of the row [H_1 W_1 N_1, ..., H_N W_N N_N]."""
+    H-infinity or H2 norm of the blended noise."""
     from synthesis.verify import h2_norm, hinf_norm
-    row = control.append(*[h * n for h, n in zip(filters, noises)])
-    summed = control.ss(row.A, row.B, np.ones((1, row.noutputs)) @ row.C, np.ones((1, row.noutputs)) @ row.D)
+    summed = _blended(filters, noises)
     if objective == "hinf":
         return hinf_norm(summed.A, summed.B, summed.C, summed.D)[0]
     return h2_norm(summed.A, summed.B, summed.C, summed.D)
@@ -257,12 +267,11 @@ def _plant(noises: list[control.StateSpace], band: control.StateSpace | None = N
     the blended noise e = n_N + u; for H2, e through the ``band`` filter, and
     CONTROL_WEIGHT u (the band-pass has no feedthrough, so u alone would reach the
     performance only through states, a singular problem)."""
-    n_states = [n.nstates for n in noises]
-    n_inputs = [n.ninputs for n in noises]
-    a = _blockdiag([n.A for n in noises], n_states, n_states)
-    b1 = _blockdiag([n.B for n in noises], n_states, n_inputs)
-    c = _blockdiag([n.C for n in noises], [1] * len(noises), n_states)        # row i: n_i's output
-    d = _blockdiag([n.D for n in noises], [1] * len(noises), n_inputs)
+    blocks = lambda key, rows, cols: scipy.linalg.block_diag(
+        *[np.reshape(getattr(n, key), (rows(n), cols(n))) for n in noises])
+    states, inputs, one = (lambda n: n.nstates), (lambda n: n.ninputs), (lambda n: 1)
+    a, b1 = blocks("A", states, states), blocks("B", states, inputs)
+    c, d = blocks("C", one, states), blocks("D", one, inputs)          # row i: n_i's output
     last = len(noises) - 1
     measured = {"C2": c[:last] - c[[last]], "D21": d[:last] - d[[last]]}
     if band is None:
@@ -278,15 +287,6 @@ def _plant(noises: list[control.StateSpace], band: control.StateSpace | None = N
          "D11": np.vstack([band.D @ d[[last]], np.zeros((1, b1.shape[1]))]),
          "D12": np.vstack([band.D, [[CONTROL_WEIGHT]]]),
          "C2": np.hstack([measured["C2"], np.zeros((last, nb))]), "D21": measured["D21"]}, name="blend")
-
-
-def _blockdiag(blocks, rows: list[int], cols: list[int]) -> np.ndarray:
-    out = np.zeros((sum(rows), sum(cols)))
-    r = c = 0
-    for block, nr, nc in zip(blocks, rows, cols):
-        out[r:r + nr, c:c + nc] = np.asarray(block, dtype=float).reshape(nr, nc)
-        r, c = r + nr, c + nc
-    return out
 
 
 def read_blend_spec(path: str | Path) -> dict:
@@ -309,9 +309,9 @@ def read_blend_spec(path: str | Path) -> dict:
         if unknown:
             raise ModelError(f"unknown key(s) {', '.join(sorted(unknown))}", file=source, key=where,
                              expected=", ".join(sorted(SENSOR_KEYS)))
-        noises[name] = _filter(table["noise"], f"{where}.noise", source)
+        noises[name] = filter_table(table["noise"], f"{where}.noise", source, "noise")
         if "weight" in table:
-            weights[name] = _filter(table["weight"], f"{where}.weight", source)
+            weights[name] = filter_table(table["weight"], f"{where}.weight", source)
     objective = data.get("objective", "hinf")
     band = data.get("band")
     if objective == "h2" and band is None:
@@ -319,25 +319,3 @@ def read_blend_spec(path: str | Path) -> dict:
     if band is not None and not (isinstance(band, list) and all(isinstance(b, (int, float)) for b in band)):
         raise ModelError(f"band = {str(band)[:40]}", file=source, key="band", expected="[low, high] in Hz")
     return {"noises": noises, "weights": weights, "objective": objective, "band_hz": band}
-
-
-def _filter(table, where: str, source: str) -> Filter:
-    if isinstance(table, (int, float)) and not isinstance(table, bool):
-        table = {"gain": table}
-    if not isinstance(table, dict) or set(table) - FILTER_KEYS:
-        raise ModelError("not a filter", file=source, key=where,
-                         expected="{ gain, zeros_hz, poles_hz, resonant_zeros, resonant_poles } (Hz)")
-    try:
-        fil = Filter(float(table.get("gain", 1.0)), tuple(float(f) for f in table.get("zeros_hz", [])),
-                     tuple(float(f) for f in table.get("poles_hz", [])),
-                     tuple((float(f), float(q)) for f, q in table.get("resonant_zeros", [])),
-                     tuple((float(f), float(q)) for f, q in table.get("resonant_poles", [])))
-        num, den = fil.polynomials()
-    except (TypeError, ValueError, OverflowError, ModelError) as err:
-        message = err.message if isinstance(err, ModelError) else str(err)
-        raise ModelError(f"bad filter: {message}", file=source, key=where,
-                         expected="finite frequencies (Hz) and [f, Q] pairs") from None
-    if not (np.all(np.isfinite(num)) and np.all(np.isfinite(den)) and fil.gain > 0):
-        raise ModelError("the filter is not finite, or its gain is not positive", file=source, key=where,
-                         expected="a positive gain and finite roots")
-    return fil

@@ -116,24 +116,33 @@ class Spec:
         return plants
 
 
-def _weight(value, where: str, source: str) -> Filter:
+def filter_table(value, where: str, source: str, what: str = "weight") -> Filter:
+    """A filter written as a number (a gain) or a table of gain, zeros_hz, poles_hz,
+    resonant_zeros and resonant_poles (Hz, [f, Q] pairs): a weight, or a noise ASD model;
+    finite, with a positive gain."""
     if isinstance(value, (int, float)) and not isinstance(value, bool):
-        return Filter(float(value))
-    if isinstance(value, dict):
-        extra = set(value) - WEIGHT_KEYS
-        if extra:
-            raise ModelError(f"unknown weight key(s) {', '.join(sorted(extra))}", file=source,
-                             key=where, expected=", ".join(sorted(WEIGHT_KEYS)))
-        try:
-            return Filter(float(value.get("gain", 1.0)), tuple(value.get("zeros_hz", ())),
-                          tuple(value.get("poles_hz", ())),
-                          tuple(tuple(r) for r in value.get("resonant_zeros", ())),
-                          tuple(tuple(r) for r in value.get("resonant_poles", ())))
-        except (TypeError, ValueError) as err:
-            raise ModelError(f"bad weight: {err}", file=source, key=where,
-                             expected="numbers, and [f, Q] pairs for resonant roots") from err
-    raise ModelError(f"a weight must be a number or a table, not {type(value).__name__}",
-                     file=source, key=where, expected="gain or { gain, zeros_hz, poles_hz }")
+        value = {"gain": value}
+    if not isinstance(value, dict):
+        raise ModelError(f"a {what} must be a number or a table, not {type(value).__name__}",
+                         file=source, key=where, expected="gain or { gain, zeros_hz, poles_hz }")
+    extra = set(value) - WEIGHT_KEYS
+    if extra:
+        raise ModelError(f"unknown {what} key(s) {', '.join(sorted(extra))}", file=source,
+                         key=where, expected=", ".join(sorted(WEIGHT_KEYS)))
+    try:
+        fil = Filter(float(value.get("gain", 1.0)), tuple(float(f) for f in value.get("zeros_hz", ())),
+                     tuple(float(f) for f in value.get("poles_hz", ())),
+                     tuple((float(f), float(q)) for f, q in value.get("resonant_zeros", ())),
+                     tuple((float(f), float(q)) for f, q in value.get("resonant_poles", ())))
+        num, den = fil.polynomials()
+    except (TypeError, ValueError, OverflowError, ModelError) as err:
+        message = err.message if isinstance(err, ModelError) else str(err)
+        raise ModelError(f"bad {what}: {message}", file=source, key=where,
+                         expected="finite frequencies (Hz), and [f, Q] pairs for resonant roots") from None
+    if not (np.all(np.isfinite(num)) and np.all(np.isfinite(den)) and fil.gain > 0):
+        raise ModelError("the filter is not finite, or its gain is not positive", file=source, key=where,
+                         expected="a positive gain and finite roots")
+    return fil
 
 
 def read_spec(path: str | Path) -> Spec:
@@ -172,8 +181,8 @@ def read_spec(path: str | Path) -> Spec:
                                   or not 0 < gamma_max < np.inf):
         raise ModelError(f"gamma_max = {str(gamma_max)[:40]}", file=source, key="synthesis.gamma_max",
                          expected="a positive number")
-    return Spec({k: _weight(v, f"disturbances.{k}", source) for k, v in data["disturbances"].items()},
-                {k: _weight(v, f"performance.{k}", source) for k, v in data["performance"].items()},
+    return Spec({k: filter_table(v, f"disturbances.{k}", source) for k, v in data["disturbances"].items()},
+                {k: filter_table(v, f"performance.{k}", source) for k, v in data["performance"].items()},
                 list(data["measurements"]), list(data["controls"]), data.get("open"), objective,
                 gamma_max, max_states,
                 tuple(_change(a, v, source) for a, v in data.get("robust", {}).items()), source)

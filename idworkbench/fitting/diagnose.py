@@ -528,7 +528,8 @@ def _robust_fit(residual, start: np.ndarray, scales: np.ndarray, lower: np.ndarr
 
 class _Remembered:
     """A residual that remembers its last value, with a Jacobian by forward
-    differences of fixed size (a hundredth of each parameter's scale). scipy's relative steps vanish
+    differences of set sizes (a hundredth of each parameter's scale; finer where
+    :func:`_robust_fit` polishes again). scipy's relative steps vanish
     as a parameter passes through zero, where the model's change drowns in rounding:
     a fit that lands on zero then sees no slope and stops there (seen: a wire length
     error fitted 0 where -1.7 mm was right). The columns are computed in ``pool`` when

@@ -37,7 +37,7 @@ from .. import builtin
 from . import expressions
 from .elements import CONTROL_KINDS, DESIGN, SPRING_KINDS, Actuator, Bank, Sensor, Stage, kind_of
 from ..errors import ModelError, WorkbenchError
-from ..limits import FILTER_ORDER, STAGES, check_file, check_nesting
+from ..limits import FILTER_ORDER, STAGES, check_file, check_document
 from .filters import Filter, StateSpaceFilter
 from .model import SECTIONS, Model, Source
 from .mount import Mount, mounted
@@ -110,7 +110,7 @@ def read_model(text: str, file: str | None = None, *, extending: tuple[str, ...]
         raise ModelError(f"not valid TOML: {exc}", file=file,
                          line=int(match.group(1)) if match else None) from None
     try:
-        check_nesting(doc, "model file", file)
+        check_document(doc, "model file", file)
     except WorkbenchError as exc:
         raise fail(exc.message, exc.key, exc.expected) from None
     _known_keys(doc, TOP_LEVEL, "", fail)
