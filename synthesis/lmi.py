@@ -459,6 +459,11 @@ def _hinf_output_feedback(plant: GeneralizedPlant, relax: float, regularization:
                           deadline: float | None) -> Design:
     require_stabilizable(plant)
     t0 = time.perf_counter()
+    # A singular plant first gets a controller in seconds: the Riccati equations of the
+    # regularized plant (COMPleib JE1, 30 states, whose SDPs did not finish in 1500 s:
+    # 4.27 in 10 s; UWV 9.9e-6 and AC18 5.428 in 2 s, where the SDPs reach 0.0351 and
+    # 5.514). The SDPs then give the exact optimum, or a better controller.
+    secured = _riccati_regularized(plant, relax) if regularization else None
     first = None
     for careful in (False, True):
         designs = []
@@ -466,8 +471,12 @@ def _hinf_output_feedback(plant: GeneralizedPlant, relax: float, regularization:
             try:
                 d = _hinf_exact(plant, relax, careful=careful, deadline=deadline, channels=channels,
                                 fast=not careful)
-            except SynthesisTimeout:
-                raise
+            except SynthesisTimeout as err:
+                if secured is None:
+                    raise
+                secured.notes.append(f"the exact SDP did not finish in the time limit ({err}): its optimum, "
+                                     "and so this controller's gap to it, is not known")
+                return dataclasses.replace(secured, solve_time_s=time.perf_counter() - t0)
             except (SynthesisError, np.linalg.LinAlgError) as err:
                 first = first or err
                 continue
@@ -480,11 +489,61 @@ def _hinf_output_feedback(plant: GeneralizedPlant, relax: float, regularization:
             d = min(designs, key=lambda x: x.gamma_achieved)
             if careful:
                 d.notes.insert(0, f"solved without chordal decomposition (with it: {first})")
+            if secured is not None and secured.gamma_achieved < d.gamma_achieved:
+                secured.notes.append(f"the exact SDP's optimum, {d.gamma_optimal:.6g}, is above this controller's "
+                                     f"norm (its own controller achieves {d.gamma_achieved:.6g}): the solver does "
+                                     "not resolve this singular plant's infimum")
+                d = secured
             return dataclasses.replace(d, solve_time_s=time.perf_counter() - t0)
     if not regularization:
         raise first
-    d = _regularization_search(plant, relax, first, deadline)
+    try:
+        d = _regularization_search(plant, relax, first, deadline)
+    except SynthesisTimeout as err:
+        if secured is None:
+            raise
+        secured.notes.append(f"the regularization search by SDP did not finish in the time limit ({err})")
+        d = secured
+    if secured is not None and secured.gamma_achieved < d.gamma_achieved:
+        d = secured
     return dataclasses.replace(d, solve_time_s=time.perf_counter() - t0)
+
+
+def _riccati_regularized(plant: GeneralizedPlant, relax: float) -> Design | None:
+    """For a singular plant (D12 or D21 not of full rank): the best controller on the
+    original plant among the central controllers of the regularized plants
+    (:func:`_regularized`, channels of unit size, eps down REGULARIZATION) by their
+    Riccati equations alone, no SDP: seconds where the SDP takes minutes. The search
+    stops when the equations fail twice or the achieved norm has not improved by 1 %
+    twice. None for a regular plant, or where no eps gives a verified controller."""
+    if riccati.regular(_condition(plant).plant):
+        return None
+    su, sy = _channel_scales(plant, True)
+    unit = _channels_scaled(plant, su, sy)
+    scale = max(np.linalg.norm(np.hstack([unit.C1, unit.D12]), 2),
+                np.linalg.norm(np.vstack([unit.B1, unit.D21]), 2), 1e-300)
+    best, failed, stalled = None, 0, 0
+    for eps in REGULARIZATION:
+        d = _hinf_riccati(_regularized(unit, eps * scale, False), relax, True, None)
+        if d is None:
+            failed += best is not None
+        else:
+            k = _channels_unscaled(d.controller, su, sy, plant)
+            check = verify(plant, k)
+            if check.stable and (best is None or check.hinf < best[1].hinf * (1 - 1e-2)):
+                best, stalled = (d, check, k, eps), 0
+            else:
+                stalled += 1
+        if failed >= 2 or stalled >= 2:
+            break
+    if best is None:
+        return None
+    d, check, k, eps = best
+    return Design(k, "hinf", "output feedback, Riccati equations of the regularized plant", d.gamma_bound,
+                  d.gamma_optimal, [check], d.solve_time_s,
+                  [f"regularized by eps = {eps:.3g} of the plant's scale on the measurements and controls "
+                   f"(channels of unit size), achieving {check.hinf:.6g} on the original plant; its certified "
+                   f"bound {d.gamma_bound:.6g} is the regularized plant's"])
 
 
 # the regularization sizes tried, relative to the plant's scale, largest first
@@ -612,9 +671,10 @@ def _hinf_riccati(plant: GeneralizedPlant, relax: float, channels: bool, deadlin
     on the two Riccati equations of the elimination LMIs (:mod:`synthesis.riccati`,
     O(n^3) per step, where one SDP costs 20 s at 30 states), the central controller
     just above it, and its certificate: a Lyapunov matrix for which the bounded-real
-    LMI at (1 + relax) times the infimum holds, checked here. None where any step
-    fails (a loop whose Lyapunov matrix cannot be checked in double precision,
-    COMPleib HE6; imaginary-axis modes, EB5): the SDP decides."""
+    LMI at (1 + relax) times the infimum holds, checked here, or where the loop has
+    nearly uncontrollable modes that make it unverifiable in double precision (COMPleib
+    HE6), one of the loop's balanced minimal part. None where any step fails
+    (imaginary-axis modes, EB5): the SDP decides."""
     t0 = time.perf_counter()
     cond = _condition(plant, channels)
     if not riccati.regular(cond.plant):
@@ -635,22 +695,30 @@ def _hinf_riccati(plant: GeneralizedPlant, relax: float, channels: bool, deadlin
         scaled = Controller(*family.controller())
         k = cond.controller(scaled, plant)
         check = verify(plant, k)                              # the conditioning keeps the norm
-        if check.stable and check.hinf < g_bound and riccati.bounded_real_certificate(
-                *_closed_loop_matrices(cond.plant, scaled), g_bound, check.hinf) is not None:
-            log.info("%s: H-infinity output feedback (Riccati equations of the elimination LMIs) in %.1f s",
-                     plant.name, time.perf_counter() - t0)
-            notes = [f"the LMIs' infimum by bisection on their Riccati equations; the central "
-                     f"controller at {1 + above:.6g} times it, certified at the bound by a "
-                     "bounded-real Lyapunov matrix (checked)"]
-            if check.hinf < g_opt:
-                # near-axis Hamiltonian eigenvalues blur the bisection's feasibility test
-                # (COMPleib AC14: 4e-7)
-                notes.append(f"the bisection's infimum, {g_opt:.8g}, is above this controller's norm: "
-                             "the infimum is given as the norm")
-                g_opt = check.hinf
-            return Design(k, "hinf", "output feedback, elimination LMIs by their Riccati equations",
-                          g_bound, g_opt, [check], time.perf_counter() - t0,
-                          notes + ([] if channels else ["solved with the channels as given"]))
+        if not (check.stable and check.hinf < g_bound):
+            continue
+        loop = _closed_loop_matrices(cond.plant, scaled)
+        certificate = "a bounded-real Lyapunov matrix (checked)"
+        if riccati.bounded_real_certificate(*loop, g_bound, check.hinf) is None:
+            minimal = riccati.minimal_part_certificate(*loop, g_bound, check.hinf)
+            if minimal is None:
+                continue
+            certificate = (f"a bounded-real Lyapunov matrix of the loop's balanced minimal part (checked; "
+                           f"{minimal.order} states kept, the {minimal.dropped} dropped bound the rest of the "
+                           f"norm by {minimal.tail:.2g})")
+        log.info("%s: H-infinity output feedback (Riccati equations of the elimination LMIs) in %.1f s",
+                 plant.name, time.perf_counter() - t0)
+        notes = [f"the LMIs' infimum by bisection on their Riccati equations; the central "
+                 f"controller at {1 + above:.6g} times it, certified at the bound by {certificate}"]
+        if check.hinf < g_opt:
+            # near-axis Hamiltonian eigenvalues blur the bisection's feasibility test
+            # (COMPleib AC14: 4e-7)
+            notes.append(f"the bisection's infimum, {g_opt:.8g}, is above this controller's norm: "
+                         "the infimum is given as the norm")
+            g_opt = check.hinf
+        return Design(k, "hinf", "output feedback, elimination LMIs by their Riccati equations",
+                      g_bound, g_opt, [check], time.perf_counter() - t0,
+                      notes + ([] if channels else ["solved with the channels as given"]))
     return None
 
 
@@ -1008,9 +1076,16 @@ def mixed_output_feedback(plant: GeneralizedPlant, *, gamma_max: float | None,
     """Minimize the H2 norm on ``h2_channels`` (disturbance names, performance names;
     None for all) subject to the H-infinity norm on ``hinf_channels`` staying below
     ``gamma_max`` (no H-infinity constraint when None: plain H2). One Lyapunov matrix
-    for both objectives, as SGC (1997) do, so the H2 value is an upper bound."""
+    for both objectives, as SGC (1997) do, so the H2 value is an upper bound.
+
+    On all channels of a regular plant the Riccati equations come first
+    (:func:`_mixed_riccati`); the SDP where they do not apply."""
     require_stabilizable(plant)
     t0 = time.perf_counter()
+    if h2_channels == (None, None) and hinf_channels == (None, None):
+        design = _mixed_riccati(plant, gamma_max)
+        if design is not None:
+            return design
     cond = _condition(plant)
     p = cond.plant
     v = _sgc_variables(p, strictly_proper=True)
@@ -1027,6 +1102,86 @@ def mixed_output_feedback(plant: GeneralizedPlant, *, gamma_max: float | None,
     if gamma_max is not None:
         design.notes.append(f"H-infinity constraint {gamma_max:g} on {hinf_channels}")
     return design
+
+
+MIXED_STEPS = 24        # bisection steps on the level of the central H-infinity controller
+
+
+def _mixed_riccati(plant: GeneralizedPlant, gamma_max: float | None) -> Design | None:
+    """H2 and mixed H2 / H-infinity by Riccati equations, for a regular plant with no
+    direct path from w to z (D11 = 0), on all its channels; None otherwise, or where an
+    equation fails (the SDP decides then).
+
+    H2: the LQG controller (:func:`synthesis.riccati.h2_controller`) is the optimum, its
+    norm computed from the closed loop's own Lyapunov equation. Mixed: that controller
+    where it meets the H-infinity bound (then it solves the mixed problem exactly);
+    else the central H-infinity controllers of the Riccati family, which tend to it as
+    their level grows: the highest level whose closed loop stays within ``gamma_max``,
+    found by bisection between ``gamma_max`` (whose central controller is below it) and
+    a level whose controller is not. Its H2 norm is not proved optimal (the H2 optimum
+    is given beside it as a lower bound); its H-infinity norm is certified by a
+    bounded-real Lyapunov matrix checked here (SGC's LMI with one Lyapunov matrix for
+    both failed in Clarabel on the quad's lightly damped plant)."""
+    t0 = time.perf_counter()
+    cond = _condition(plant)
+    p = cond.plant
+    if np.any(p.D11):
+        return None
+    pieces = riccati.h2_controller(p)
+    if pieces is None:
+        return None
+    k2 = cond.controller(Controller(*pieces), plant)
+    h2_check = verify(plant, k2)
+    if not h2_check.stable:
+        return None
+    h2_opt = h2_check.h2
+    method = "output feedback, Riccati equations"
+    if gamma_max is None:
+        return Design(k2, "h2", method + " of H2 (LQG)", h2_opt, h2_opt, [h2_check], time.perf_counter() - t0,
+                      ["the H2 optimum: the LQG controller of the two Riccati equations, its norm from the "
+                       "closed loop's Lyapunov equation"])
+    if h2_check.hinf <= gamma_max:
+        return Design(k2, "mixed", method + " of H2 (LQG)", h2_opt, h2_opt, [h2_check], time.perf_counter() - t0,
+                      [f"the H2-optimal controller meets the H-infinity bound {gamma_max:g} (its norm "
+                       f"{h2_check.hinf:.6g}): it solves the mixed problem"])
+
+    def central(level):
+        family = riccati.controller_family(p, level)
+        if family is None:
+            return None
+        scaled = Controller(*family.controller())
+        k = cond.controller(scaled, plant)
+        return scaled, k, verify(plant, k)
+
+    lo, hi = gamma_max, 2 * gamma_max
+    best = central(lo)
+    if best is None or not best[2].stable or best[2].hinf > gamma_max:
+        return None                         # gamma_max at or below the infimum: infeasible here
+    for _ in range(MIXED_STEPS):            # a level whose controller breaks the bound
+        trial = central(hi)
+        if trial is None or not trial[2].stable or trial[2].hinf > gamma_max:
+            break
+        best, lo, hi = trial, hi, 2 * hi
+    for _ in range(MIXED_STEPS):
+        mid = np.sqrt(lo * hi)
+        trial = central(mid)
+        if trial is not None and trial[2].stable and trial[2].hinf <= gamma_max:
+            best, lo = (trial if trial[2].h2 < best[2].h2 else best), mid
+        else:
+            hi = mid
+        if hi / lo - 1 < 1e-4:
+            break
+    scaled, k, check = best
+    notes = [f"the central H-infinity controller at level {lo:.6g} (the highest within the bound "
+             f"{gamma_max:g}, by bisection): H2 {check.h2:.6g} against the unconstrained H2 optimum "
+             f"{h2_opt:.6g}, which breaks the bound (H-infinity {h2_check.hinf:.6g})"]
+    certified = riccati.bounded_real_certificate(*_closed_loop_matrices(p, scaled), gamma_max, check.hinf)
+    notes.append(f"H-infinity {check.hinf:.6g} " + ("certified below the bound by a bounded-real Lyapunov matrix "
+                                                      "(checked)" if certified is not None else
+                                                      "computed by the Hamiltonian method; no Lyapunov "
+                                                      "certificate could be checked"))
+    return Design(k, "mixed", method + ": the central H-infinity controllers", check.h2, h2_opt, [check],
+                  time.perf_counter() - t0, notes)
 
 
 # ---------------------------------------------------------------------------------------

@@ -26,11 +26,13 @@ Measured on the 18 COMPleib plants that are regular, with the bound 0.2 % above 
 infimum: 13 are designed and certified here (the central controller at 1.0002 times
 the infimum, 0.03-0.15 s; AC14, 40 states, 0.9 s), as are the random plants of
 bench_synthesis (10 to 50 states, 0.06-0.7 s) and 19 of the 20 of the tests' 4 to 40
-states. The other 5 go to the SDP: for HE6 the certificate cannot be checked in
-double precision (its loop has poles from -6477 to -0.0014 1/s and its Lyapunov
-matrix a norm of 4e9), and for 4 (CDP, EB5, EB6, REA4) the bisection finds no gamma
-with stabilizing solutions (not diagnosed further, but for EB5: its conditioned plant
-has modes decaying at 1.6e-9 1/s).
+states. HE6's loop (poles from -6477 to -0.0014 1/s) has no Lyapunov matrix that can
+be checked in double precision (the one found has a norm of 4e9): 10 of its 40 states
+have Hankel singular values below 1e-12 of the largest, and the loop's balanced
+minimal part is certified instead (:func:`minimal_part_certificate`). The other 4
+(CDP, EB5, EB6, REA4) go to the SDP: the bisection finds no gamma with stabilizing
+solutions (not diagnosed further, but for EB5: its conditioned plant has modes
+decaying at 1.6e-9 1/s).
 """
 
 from __future__ import annotations
@@ -380,6 +382,54 @@ def bounded_real_certificate(a, b, c, d, gamma: float, achieved: float) -> np.nd
     return None
 
 
+MINIMAL = 1e-12     # Hankel singular values below this share of the largest are rounding
+
+
+@dataclass(frozen=True)
+class MinimalCertificate:
+    """A bounded-real certificate of a stable loop's balanced minimal part: ``lyap``
+    certifies that part's norm below gamma - ``tail`` for the ``order`` balanced states
+    kept; the ``dropped`` states' Hankel singular values bound the rest of the norm by
+    ``tail`` (twice their sum), so the whole loop's norm is below gamma."""
+
+    lyap: np.ndarray
+    order: int
+    dropped: int
+    tail: float
+
+
+def minimal_part_certificate(a, b, c, d, gamma: float, achieved: float) -> MinimalCertificate | None:
+    """:func:`bounded_real_certificate` on the balanced realization of the stable loop
+    (A, B, C, D) without its states of Hankel singular value below MINIMAL of the
+    largest, at gamma less twice their sum. A loop with nearly uncontrollable or
+    unobservable modes has no Lyapunov matrix that can be checked in double precision
+    (COMPleib HE6's central controller: 10 of its 40 states below 1e-12, a Lyapunov
+    matrix of norm 4e9), its minimal part does. None when the loop is unstable or no
+    certificate is found."""
+    if not np.all(np.linalg.eigvals(a).real < 0):
+        return None
+    try:
+        wc = sla.solve_continuous_lyapunov(a, -b @ b.T)
+        wo = sla.solve_continuous_lyapunov(a.T, -c.T @ c)
+    except (np.linalg.LinAlgError, ValueError):
+        return None
+
+    def factor(m):
+        w, v = np.linalg.eigh(_sym(m))
+        return v * np.sqrt(np.clip(w, 0, None))
+
+    lc, lo = factor(wc), factor(wo)
+    u, hsv, vt = np.linalg.svd(lo.T @ lc)
+    if not len(hsv) or hsv[0] <= 0:
+        return None
+    r = int(np.sum(hsv > MINIMAL * hsv[0]))
+    tail = float(2 * hsv[r:].sum())
+    sr = np.sqrt(hsv[:r])
+    tr, tri = lc @ vt[:r].T / sr, (u[:, :r] / sr).T @ lo.T
+    lyap = bounded_real_certificate(tri @ a @ tr, tri @ b, c @ tr, d, gamma - tail, achieved)
+    return None if lyap is None else MinimalCertificate(lyap, r, len(hsv) - r, tail)
+
+
 NEWTON_STEPS = 60
 
 
@@ -404,3 +454,29 @@ def _newton_riccati(a: np.ndarray, q: np.ndarray, w: np.ndarray) -> np.ndarray |
             return pl
         last = size
     return None
+
+
+def h2_controller(p: GeneralizedPlant) -> tuple[np.ndarray, ...] | None:
+    """The H2-optimal controller (A_k, B_k, C_k, D_k = 0) of a regular plant with D11 =
+    D22 = 0: the two Riccati equations of LQG with their cross terms (Zhou, Doyle &
+    Glover 1996, ch. 14),
+
+        A'X + XA - (X B2 + C1' D12) (D12' D12)^-1 (B2' X + D12' C1) + C1' C1 = 0,
+        A Y + Y A' - (Y C2' + B1 D21') (D21 D21')^-1 (C2 Y + D21 B1') + B1 B1' = 0,
+
+    F = -(D12' D12)^-1 (B2' X + D12' C1), L = -(Y C2' + B1 D21') (D21 D21')^-1, and the
+    controller x_k' = (A + B2 F + L C2) x_k - L y, u = F x_k. None outside the
+    assumptions or where an equation has no stabilizing solution."""
+    if not regular(p) or np.any(p.D11) or np.any(p.D22):
+        return None
+    r, rt = p.D12.T @ p.D12, p.D21 @ p.D21.T
+    try:
+        x = sla.solve_continuous_are(p.A, p.B2, _sym(p.C1.T @ p.C1), r, s=p.C1.T @ p.D12)
+        y = sla.solve_continuous_are(p.A.T, p.C2.T, _sym(p.B1 @ p.B1.T), rt, s=p.B1 @ p.D21.T)
+    except (np.linalg.LinAlgError, ValueError):
+        return None
+    f = -np.linalg.solve(r, p.B2.T @ x + p.D12.T @ p.C1)
+    el = -np.linalg.solve(rt, p.C2 @ y + p.D21 @ p.B1.T).T
+    if not (np.all(np.isfinite(f)) and np.all(np.isfinite(el))):
+        return None
+    return p.A + p.B2 @ f + el @ p.C2, -el, f, np.zeros((p.B2.shape[1], p.C2.shape[0]))

@@ -39,6 +39,7 @@ def test_an_as_built_blade_is_its_stiffness_with_its_tip_sagging(quad):
     assert np.max(np.abs(h - g)) <= 1e-6 * np.max(np.abs(h))
 
 
+@pytest.mark.slow      # the independent quad's single soft blades run in the default run
 def test_one_blade_soft_as_built_is_named(quad):
     """One UIM blade 3 % soft as built, which no design change nor break-off of both
     represents: the diagnosis names it, at its size, to the noise."""

@@ -184,6 +184,11 @@ def test_equivalent_effects_are_named_with_the_measurement_that_separates_them()
     assert "; as good: " in d.verdict and "tells them apart" in d.verdict
     other = "mass error of platform" if not names[0].startswith("mass") else "z stiffness error"
     assert re.search(re.escape(other) + r"[^;]*\([^)]*%[^)]*\): \S+ <- \S+ tells them apart", d.verdict), d.verdict
+    # the same, as numbers: the look-alike's chi2 and where the two fitted models differ
+    alike = next(a for a in d.alike if a.candidate.effect.name.startswith(other))
+    assert alike.output and alike.input and alike.difference > 0.01 and alike.frequency_hz > 0
+    assert f"chi2/pt {alike.candidate.chi2_after:.4g}" in d.verdict
+    assert d.to_dict()["alike"][0]["output"] == d.alike[0].output
     # every candidate the library has is listed, refitted or not
     from idworkbench.fitting.diagnose import _library
     assert len(d.candidates) == len(_library(nominal, data, closed=False)[0])
@@ -206,3 +211,58 @@ def test_a_block_of_unknown_kind_is_refused_with_the_kinds_there_are():
     data = simulate_measurement(iw.build(nominal), ["ground_z"], ["platform_z"], seed=1, **MEASUREMENT)
     with pytest.raises(iw.WorkbenchError, match=r"no effect of kind blades .*among .*mass.*stiffness"):
         fit(nominal, data, kinds=["mass", "blades"], executor=None)
+
+
+def test_fits_keep_masses_stiffnesses_and_lengths_physical():
+    """Physical bounds are constraints of every fit, not penalties: a mass, an inertia or
+    a stiffness no lower than a tenth of the model's, a wire no shorter than a tenth of
+    its length; the library of the quad has them on every such parameter."""
+    from idworkbench.fitting.effects import POSITIVE, SHORTEST
+    quad = iw.freeze_design(iw.load_model("quad2005"))
+    bounded = {"mass", "inertia", "stiffness", "asymmetry", "blade_as_built"}
+    checked = 0
+    for e in candidate_effects(quad):
+        for p in e.parameters:
+            if e.kind in bounded:
+                assert p.lower == POSITIVE, e.name
+                checked += 1
+            if e.kind == "length":
+                length = min(float(quad.get(a)) for a, _ in p.targets)
+                assert p.lower == pytest.approx(-(1 - SHORTEST) * length), e.name
+                checked += 1
+    assert checked > 50
+
+
+def test_a_slope_at_the_edge_of_the_physical_models_is_taken_inwards():
+    """Where a forward difference step would leave the physical models (an inertia on
+    the triangle inequality's edge), the Jacobian's column is a backward difference,
+    the slope, not the guard's PENALTY over a step."""
+    from idworkbench.fitting.diagnose import PENALTY, _Remembered
+
+    def residual(theta):        # physical for theta[0] <= 0 only
+        if theta[0] > 0:
+            return np.full(10, PENALTY)
+        return np.arange(10.0) * theta[0] + 2 * theta[1]
+
+    jac = _Remembered(residual, np.array([1e-3, 1e-3])).jacobian(np.array([0.0, 0.0]))
+    assert np.allclose(jac[:, 0], np.arange(10.0)) and np.allclose(jac[:, 1], 2.0)
+
+
+def test_where_the_stages_hang_separates_what_the_dynamics_cannot():
+    """A wire cut 2 mm short and its upper break-off moved with the stages re-balanced
+    have the same dynamics; the stages hang 2.15 mm apart (the top wires are splayed:
+    2 mm times L / h). The look-alike
+    that no transfer function separates is told apart by where its stages hang."""
+    from idworkbench.fitting.diagnose import Alike, Candidate, _centres_of_mass
+    quad = iw.freeze_design(iw.load_model("quad2005"))
+    wires = [f"springs.wire1_{s}.length" for s in ("py", "ny")]
+    short = quad.with_values({w: quad.get(w) - 2e-3 for w in wires})
+    apart = _centres_of_mass(iw.build(short))["top"] - _centres_of_mass(iw.build(quad))["top"]
+    splay = quad.get("parameters.L1") / quad.get("parameters.h1")
+    assert apart[2] == pytest.approx(2e-3 * splay, rel=5e-3) and abs(apart[0]) < 1e-9
+    length = next(e for e in candidate_effects(quad) if e.name.startswith("length error of wire1_py"))
+    c = Candidate(length, 1.0, 0.1, 50.0, theta=np.array([-2e-3]), sigma=np.array([1e-6]), error_after=0.03,
+                  chi2_after=0.99)
+    text = Alike(c, stage="top", height_difference_m=float(apart[2])).describe()
+    assert text.endswith("no transfer function of the model tells them apart by 1 %; where top hangs does "
+                         "(its centre of mass 2.15 mm apart: a static position measurement)"), text

@@ -72,7 +72,8 @@ def test_accurate_per_channel_on_the_builtin_closed_loops(name, size):
     import idworkbench as iw
     from idworkbench.system.signals import build
     cl = build(iw.load_model(name)).closed_loop()
-    f = np.logspace(-2, 3, 60 if name == "bsc_reference" else 300)    # its reference costs 302^2 per point
+    # the reference costs n^2 per point: fewer for the largest models
+    f = np.logspace(-2, 3, 60 if name in ("bsc_reference", "double_stage") else 300)
     rng = np.random.default_rng(0)
     i = rng.choice(cl.ninputs, size=min(size, cl.ninputs), replace=False)
     o = rng.choice(cl.noutputs, size=min(size, cl.noutputs), replace=False)

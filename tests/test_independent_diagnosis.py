@@ -20,8 +20,8 @@ from idworkbench.fitting.effects import PLAUSIBLE
 import independent_triple as T
 
 E = T.E_STEEL
-BASE = T.Truth()
-CUT = T.Triple(BASE).length0
+BASE = T.DESIGN
+CUT = T.design_lengths()
 
 # kind: (the truth, the effect to be named first, the true change in the model's addresses)
 LIBRARY = {
@@ -113,9 +113,7 @@ def test_the_unchanged_truth_is_consistent(model):
 
 def test_the_independent_model_agrees_with_the_workbench():
     """The two mechanics agree before anything is hidden: every mode to 1e-8."""
-    import scipy.linalg
-    mass, k, _, _ = T.Triple(BASE).linear()
-    theirs = np.sort(np.sqrt(np.abs(scipy.linalg.eigvals(k.real, mass).real)) / (2 * np.pi))
+    theirs = T.Suspension(BASE).frequencies_hz()
     ours = np.sort(iw.linearize(T.workbench_model()).modes().frequency_hz)
     assert np.max(np.abs(ours / theirs - 1)) < 1e-8
 
@@ -136,7 +134,7 @@ def test_a_block_of_effects_updates_many_parameters_at_once(model):
     fitted, candidates = fit(model, data, kinds=["mass", "stiffness", "length", "breakoff"])
     step = fitted.history[-1]
     assert step["chi2_before"] > 30
-    assert step["chi2_after"] <= 1.5 * compare(iw.build(model), T.measure(T.Truth(), 0)).chi2_per_point
+    assert step["chi2_after"] <= 1.5 * compare(iw.build(model), T.measure(BASE, 0)).chi2_per_point
     found = {c.effect.name: (c.theta, c.sigma) for c in candidates}
     expected = {"mass error of top": [0.04], "mass error of mid": [-0.03], "mass error of bot": [0.02],
                 "stiffness error of w1_0 ... (4 alike)": [-0.04],
@@ -176,7 +174,7 @@ def test_identified_modes_pair_with_the_model_at_stage_outputs(model):
     identified modes with the model's through those DOFs (before, only sensors could)."""
     from idworkbench.fitting.pairing import pair_modes
     from sysid.subspace import identify, modal_parameters
-    data = T.measure(T.Truth(), 0)
+    data = T.measure(BASE, 0)
     weights = np.where(np.isfinite(data.uncertainty), data.uncertainty, 1e6)
     modes = [m for m in modal_parameters(identify(data.frequency_hz, data.response, 36, uncertainty=weights))
              if 0 < m.damping_ratio < 0.05]

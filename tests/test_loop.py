@@ -116,6 +116,7 @@ def test_a_stalled_loop_switches_to_the_block_update(platform, pool):
     assert result.consistent and result.chi2_after < 1.1 * compare(iw.build(truth), data).chi2_per_point
 
 
+@pytest.mark.slow
 def test_a_fit_of_any_refitted_candidate_reaches_the_diagnosis_refit(platform, pool):
     """`idwb fit --effect X` refits X from each start the diagnosis may have used (its
     first-order step, and where the measured modes put it), so it ends at least where

@@ -69,8 +69,8 @@ def test_a_refit_from_the_first_order_step_stalls_and_from_the_modes_does_not(qu
     assert started.chi2_after / len(r0) < 1.1 and started.theta[0] == pytest.approx(0.02, rel=1e-3)
 
 
-@pytest.mark.parametrize("address, factor", [
-    ("stages.uim.mass", 1.03), pytest.param("stages.tst.mass", 1.02, marks=pytest.mark.slow)])
+@pytest.mark.slow          # the independent quad's masses run in the default run
+@pytest.mark.parametrize("address, factor", [("stages.uim.mass", 1.03), ("stages.tst.mass", 1.02)])
 def test_a_mass_error_of_the_quad_is_named_where_a_resonance_fitted_better(quad, address, factor):
     """Without the modal start (modal_targets giving None) the same diagnosis names "an
     unmodelled resonance near 6.8 Hz on uim" for the UIM's +3 % (chi2 per point 13.3,

@@ -143,16 +143,25 @@ def test_a_bounded_real_certificate_holds_only_above_the_norm(shared):
 def test_riccati_designs_where_they_certify_and_the_sdp_elsewhere(shared):
     """A 30-state random plant is designed by the Riccati equations (0.3 s; the SDP
     took 20 s), 2e-4 above the infimum. HE6's central controller (poles from -6477 to
-    -0.0014 1/s in the loop) has no certificate that can be checked in double
-    precision: the SDP designs it, at its reference optimum."""
+    -0.0014 1/s in the loop) has no Lyapunov matrix that can be checked in double
+    precision; the loop's balanced minimal part (30 of 40 states: the other 10 have
+    Hankel singular values below 1e-12 of the largest) has one, so HE6 takes the fast
+    path too, at its reference optimum (the SDP took 5.1 s)."""
     fast = hinf_output_feedback(random_plant(30, 0))
     assert fast.method == "output feedback, elimination LMIs by their Riccati equations"
     assert fast.stable and fast.gamma_achieved <= fast.gamma_optimal * 1.0003
     he6 = load_plant(shared / "data" / "compleib" / "HE6.npz")
-    cond = lmi._condition(he6)
-    assert riccati.infimum(cond.plant) is not None and lmi._hinf_riccati(he6, lmi.RELAX, True, None) is None
     d = hinf_output_feedback(he6)
-    assert "elimination form" in d.method and d.gamma_achieved == pytest.approx(2.3875, rel=2e-3)
+    assert d.method == "output feedback, elimination LMIs by their Riccati equations"
+    assert "balanced minimal part" in d.notes[0] and d.gamma_achieved == pytest.approx(2.3875, rel=2e-3)
+    # the certificate, checked here on the part it certifies, and the part's distance to the loop
+    cond = lmi._condition(he6)
+    family = riccati.controller_family(cond.plant, riccati.infimum(cond.plant) * (1 + lmi.RELAX / 10))
+    loop = lmi._closed_loop_matrices(cond.plant, Controller(*family.controller()))
+    achieved = verify(cond.plant, Controller(*family.controller())).hinf
+    assert riccati.bounded_real_certificate(*loop, d.gamma_bound, achieved) is None
+    minimal = riccati.minimal_part_certificate(*loop, d.gamma_bound, achieved)
+    assert minimal.dropped == 10 and minimal.tail < 1e-12
 
 
 def test_h2_output_feedback_matches_the_riccati_h2_controller():
@@ -279,26 +288,34 @@ def test_compleib_singular_plants(shared, name):
 
 def test_singular_plants_near_their_optimum(shared):
     """AC18 (measurements of 1e-2 and 5e4 beside each other) and UWV (D21 = 0, its
-    infimum near zero). A Riccati design on a regularized plant reaches 5.464 and
-    0.0351 (issue 17); the first regularization the solver got through gave 7.455 and
-    0.701. The channel scaling solves AC18 exactly; UWV's regularization is searched."""
+    infimum near zero). The central controllers of the regularized plants, by their
+    Riccati equations, reach 5.428 and 9.9e-6 in 2 s each, where the exact SDP gives
+    5.514 for AC18 and the SDP regularization search 0.0351 for UWV (the first
+    regularization the solver got through had given 7.455 and 0.701); the SDP's
+    optimum above the controller's norm is said."""
     ac18 = synthesize(load_plant(shared / "data" / "compleib" / "AC18.npz"))
-    assert ac18.stable and ac18.gamma_achieved <= 1.05 * 5.464
-    assert ac18.gamma_achieved <= 1.03 * ac18.gamma_optimal and "regularized" not in ac18.method
+    assert ac18.stable and ac18.gamma_achieved <= 5.43
+    assert any("regularized by eps" in n for n in ac18.notes)
+    assert any("the solver does not resolve this singular plant's infimum" in n for n in ac18.notes)
     uwv = synthesize(load_plant(shared / "data" / "compleib" / "UWV.npz"))
-    assert uwv.stable and uwv.gamma_achieved <= 1.05 * 0.0351
-    assert uwv.gamma_achieved <= uwv.gamma_bound * (1 + 1e-6)
-    note = next(n for n in uwv.notes if "regularized: the best of" in n)
-    assert "on the original plant" in note and "infimum" in note
+    assert uwv.stable and uwv.gamma_achieved <= 1.5e-5
+    assert any("achieving" in n and "on the original plant" in n for n in uwv.notes)
 
 
 def test_time_limit_names_the_step_or_keeps_the_best_controller(shared, monkeypatch):
-    """A design stopped by its time limit says where; a regularization search stopped
-    after a verified controller returns it, with the stop in the notes."""
-    uwv = load_plant(shared / "data" / "compleib" / "UWV.npz")
-    with pytest.raises(SynthesisTimeout, match=r"UWV\[0\]: H-infinity output feedback \(elimination\): "
+    """A design stopped by its time limit says where; a singular plant has a controller
+    before the SDPs start (the Riccati equations of its regularized plant), kept with
+    the stop in the notes; a regularization search stopped after a verified controller
+    returns it, with the stop in the notes."""
+    he6 = load_plant(shared / "data" / "compleib" / "HE6.npz")
+    with pytest.raises(SynthesisTimeout, match=r"HE6\[0\]: H-infinity output feedback \(Riccati equations\): "
                                                "not started, the time limit is reached"):
-        synthesize(uwv, time_limit=0.0)
+        synthesize(he6, time_limit=0.0)
+    uwv = load_plant(shared / "data" / "compleib" / "UWV.npz")
+    secured = synthesize(uwv, time_limit=0.0)
+    assert secured.stable and any("regularized by eps" in n for n in secured.notes)
+    assert secured.gamma_achieved <= 1.5e-5
+    assert any("the exact SDP did not finish in the time limit" in n for n in secured.notes)
     real, solved = lmi._hinf_exact, []
 
     def stopped_after_the_first_success(plant, relax, careful=False, deadline=None, channels=True, fast=True):
@@ -308,11 +325,23 @@ def test_time_limit_names_the_step_or_keeps_the_best_controller(shared, monkeypa
         solved.append(plant.name)
         return d
 
+    monkeypatch.setattr(lmi, "_elimination_optimum", lambda plant, deadline: None)
     monkeypatch.setattr(lmi, "_hinf_exact", stopped_after_the_first_success)
-    d = hinf_output_feedback(uwv)
+    d = lmi._regularization_search(uwv, lmi.RELAX, SynthesisError("singular"), None)
     assert solved == ["UWV_regularized"]
     assert d.stable and d.gamma_achieved <= d.gamma_bound * (1 + 1e-6)
     assert "the search stopped at the time limit" in d.notes[0]
+
+
+@pytest.mark.slow
+def test_je1_gets_a_verified_controller_within_the_default_time_limit(shared):
+    """COMPleib JE1 (30 states, singular: D21 = 0), whose SDPs did not finish in 1500 s:
+    within the command line's default limit (600 s) a verified controller, 4.2713 from
+    the regularized plant's Riccati equations, and what became of the SDP said."""
+    d = synthesize(load_plant(shared / "data" / "compleib" / "JE1.npz"), time_limit=600.0)
+    assert d.stable and d.gamma_achieved <= 4.28 and d.solve_time_s < 660
+    assert any("regularized by eps" in n for n in d.notes)
+    print(d)
 
 
 def test_channel_scaling_does_not_change_the_design():
@@ -691,3 +720,33 @@ def test_velocity_damping_helper_damps_and_reports_margins():
     assert zeta(modes_after).max() > 0.03 and zeta(modes_before).max() < 1e-3
     low, high, check = complementary_blend(0.5, order=2)
     assert check.complementarity_error < 1e-12 and check.low_at_10x < 0.05 and check.high_at_tenth < 0.05
+
+
+def _norms_of_own_loop(plant, k):
+    """H2 and H-infinity of the closed loop built by python-control (its LFT; the norms
+    by its Lyapunov solve and SLICOT's AB13DD), not by synthesis.verify."""
+    pytest.importorskip("slycot")
+    n, nw, nu, nz, ny = plant.sizes
+    cl = plant.statespace().lft(control.ss(k.A, k.B, k.C, k.D), nu, ny)
+    assert np.all(np.linalg.eigvals(cl.A).real < 0)
+    return float(control.norm(cl, p=2)), float(control.norm(cl, p="inf", tol=1e-8))
+
+
+def test_h2_and_mixed_designs_of_the_quad_spec_solve(quad_design):
+    """H2 and mixed H2 / H-infinity on the quad's spec (the SDP of SGC had failed in
+    Clarabel on both): H2 by its Riccati equations equals SLICOT's (SB10HD through
+    python-control's h2syn) to 1e-6; mixed at gamma 40, where the H2 optimum's norm
+    is 41.18, stays within 40 and costs under 1 % of H2 (13.4973 against 13.4857); both
+    checked on a closed loop of python-control's own."""
+    _, plant, hinf = quad_design
+    h2 = synthesize(plant, objective="h2")
+    ours_h2, ours_hinf = _norms_of_own_loop(plant, h2.controller)
+    ref = control.h2syn(plant.statespace(), plant.sizes[4], plant.sizes[2])
+    ref_h2, _ = _norms_of_own_loop(plant, Controller(ref.A, ref.B, ref.C, ref.D))
+    assert ours_h2 == pytest.approx(ref_h2, rel=1e-6) and ours_h2 == pytest.approx(h2.gamma_achieved, rel=1e-6)
+    assert ours_hinf > 40 > hinf.gamma_achieved
+    mixed = synthesize(plant, objective="mixed", gamma_max=40.0)
+    mixed_h2, mixed_hinf = _norms_of_own_loop(plant, mixed.controller)
+    assert mixed_hinf <= 40.0 * (1 + 1e-6) and mixed_hinf > 0.99 * 40
+    assert ours_h2 <= mixed_h2 <= 1.01 * ours_h2 and mixed_h2 == pytest.approx(mixed.gamma_achieved, rel=1e-6)
+    assert any("certified below the bound" in n for n in mixed.notes)

@@ -100,6 +100,7 @@ def test_daisy_steel_subframe_modes_stay_put(shared):
     assert figures["covariance"][1] < figures["scalar"][1]
 
 
+@pytest.mark.slow
 def test_daisy_subframe_refined_without_poles_outside_its_band(shared):
     """The refinement on the real subframe lowers the FRF error of the order-40 model
     (0.604 -> 0.487) and calls no pole outside the 10-500 Hz data physical."""

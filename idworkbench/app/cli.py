@@ -349,6 +349,12 @@ def _synthesize(args) -> int:
     if args.export:
         summary["export"] = export_controller(result.design.controller, args.export, args.out, sample_rate=args.fs,
                                               prefix=args.prefix, summary=summary)
+    _print_result(args, summary, result)
+    return 0 if result.succeeded else 1
+
+
+def _print_result(args, summary: dict, result) -> None:
+    """The result as JSON or as text, and what was exported (its warning on stderr)."""
     if args.json:
         _print_json(summary)
     else:
@@ -357,7 +363,6 @@ def _synthesize(args) -> int:
             print(f"exported: {summary['export']}")
     if args.export and "warning" in summary["export"]:
         print(f"idwb: warning: {summary['export']['warning']}", file=sys.stderr)
-    return 0 if result.succeeded else 1
 
 
 def _budget(args) -> int:
@@ -390,7 +395,10 @@ def _observability(args) -> int:
 def _blend(args) -> int:
     from ..controls.blends import optimal_blend, read_blend_spec
     blend = optimal_blend(**read_blend_spec(args.spec))
-    _print_json(blend.to_dict()) if args.json else print(blend)
+    summary = blend.to_dict()
+    if args.export:
+        summary["export"] = blend.export(args.export, args.out, sample_rate=args.fs, prefix=args.prefix)
+    _print_result(args, summary, blend)
     if args.plot:
         blend.plot(args.plot)
     return 0
@@ -562,6 +570,10 @@ def parser() -> argparse.ArgumentParser:
                                  "Hz), and [sensors.NAME] tables with noise = { gain, zeros_hz, poles_hz, ... } "
                                  "(an ASD model in the model files' filter convention) and an optional weight")
     bl.add_argument("--plot", metavar="FILE", help="the filters and the blended noise (png, pdf, svg)")
+    bl.add_argument("--export", choices=["foton", "json", "mat", "npz"], help="export the filters")
+    bl.add_argument("--out", metavar="FILE", help="file to export to (never overwritten)")
+    bl.add_argument("--fs", type=POSITIVE, default=16384.0, help="sample rate of the export, Hz (default 16384)")
+    bl.add_argument("--prefix", default="BLEND", type=_foton_prefix, help="Foton module name prefix")
     bl.add_argument("--json", action="store_true")
     bl.set_defaults(run=_blend)
 
@@ -658,8 +670,8 @@ def _check_figure_format(path) -> None:
 def main(argv: list[str] | None = None) -> int:
     p = parser()
     args = p.parse_args(argv)
-    if args.command == "synthesize" and args.export and not args.out:
-        p.error("synthesize --export needs --out FILE")
+    if args.command in ("synthesize", "blend") and args.export and not args.out:
+        p.error(f"{args.command} --export needs --out FILE")
     try:
         _preflight(args)
         return args.run(args)

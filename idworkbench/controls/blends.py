@@ -36,7 +36,9 @@ from ..errors import ModelError, read_toml
 from ..model.filters import TWO_PI, Filter
 from .spec import filter_table
 from synthesis.design import synthesize
+from synthesis.export import SAMPLE_RATE, export_controller
 from synthesis.plant import GeneralizedPlant
+from synthesis.verify import Controller
 
 OBJECTIVES = ("hinf", "h2")
 SPEC_KEYS = {"objective", "band", "sensors"}
@@ -101,6 +103,23 @@ class Blend:
                  f"{self.order}, complementary to {self.complementarity_error():.1e}"]
         lines += [f"  note: {n}" for n in self.notes]
         return "\n".join(lines)
+
+    def controller(self) -> Controller:
+        """The blend as one controller: the blended signal from every sensor's reading
+        (output "blend", inputs the sensors), each element its filter."""
+        systems = [control.ss(h) for h in self.filters]
+        return Controller(scipy.linalg.block_diag(*[h.A for h in systems]),
+                          scipy.linalg.block_diag(*[h.B for h in systems]),
+                          np.hstack([h.C for h in systems]), np.hstack([h.D for h in systems]),
+                          inputs=self.sensors, outputs=("blend",))
+
+    def export(self, format: str, path: str | Path, *, sample_rate: float = SAMPLE_RATE,
+               prefix: str = "BLEND") -> dict:
+        """Write the filters as a controller is written (:func:`synthesis.export.export_controller`):
+        to Foton, one module per sensor (``PREFIX_BLEND_SENSOR``), or as JSON, .mat or
+        .npz; never over an existing file."""
+        return export_controller(self.controller(), format, path, sample_rate=sample_rate, prefix=prefix,
+                                 summary={k: v for k, v in self.to_dict().items() if k != "filters"})
 
     def plot(self, path: str | Path | None = None, freq_hz=None):
         """The filters' magnitudes, and each sensor's weighted noise beside the blend."""

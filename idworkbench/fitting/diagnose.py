@@ -122,6 +122,43 @@ def _fmt(value: float, p: Parameter) -> str:
 
 
 @dataclass(frozen=True)
+class Alike:
+    """A candidate that fits the data as well as the best, and the measurement that
+    would tell the two apart: the transfer function (output <- input, measured or
+    not) where their fitted models differ most, by how much (relative) and where (Hz);
+    no output when no transfer function of the model separates them by 1 %. Then
+    where the stages hang may (the dynamics cannot tell a wire cut short from its
+    break-off moved with the stages re-balanced; a ruler can): the stage whose centre
+    of mass sits most differently in the two, and by how much (m)."""
+
+    candidate: Candidate
+    output: str | None = None
+    input: str | None = None
+    difference: float = 0.0
+    frequency_hz: float | None = None
+    stage: str | None = None
+    height_difference_m: float = 0.0
+
+    def describe(self) -> str:
+        c = self.candidate
+        head = f"{c.effect.name} ({c.sizes()}; chi2/pt {c.chi2_after:.4g})"
+        if self.output is not None:
+            return (head + f": {self.output} <- {self.input} tells them apart ({100 * self.difference:.2g} % near "
+                    f"{self.frequency_hz:.3g} Hz)")
+        head += ": no transfer function of the model tells them apart by 1 %"
+        if self.stage is not None:
+            head += (f"; where {self.stage} hangs does (its centre of mass {1e3 * self.height_difference_m:.3g} mm "
+                     "apart: a static position measurement)")
+        return head
+
+    def to_dict(self) -> dict:
+        return {"effect": self.candidate.effect.name, "chi2_after": json_value(self.candidate.chi2_after),
+                "output": self.output, "input": self.input, "difference": json_value(self.difference),
+                "frequency_hz": json_value(self.frequency_hz), "stage": self.stage,
+                "height_difference_m": json_value(self.height_difference_m)}
+
+
+@dataclass(frozen=True)
 class Diagnosis:
     chi2_before: float
     error_before: float
@@ -129,6 +166,7 @@ class Diagnosis:
     verdict: str
     unexplained: list[str]               # where the residual remains, when nothing explains it
     nothing_to_judge: str | None = None  # why the data cannot judge the model, if it cannot
+    alike: tuple[Alike, ...] = ()        # candidates the data cannot tell from the best
 
     @property
     def best(self) -> Candidate | None:
@@ -140,7 +178,8 @@ class Diagnosis:
     def to_dict(self) -> dict:
         return {"verdict": self.verdict, "chi2_before": json_value(self.chi2_before),
                 "error_before": json_value(self.error_before), "nothing_to_judge": self.nothing_to_judge,
-                "candidates": [c.to_dict() for c in self.candidates], "unexplained": self.unexplained}
+                "candidates": [c.to_dict() for c in self.candidates], "unexplained": self.unexplained,
+                "alike": [a.to_dict() for a in self.alike]}
 
     def __str__(self) -> str:
         lines = [self.verdict, "candidates (best first):"]
@@ -177,6 +216,13 @@ class Problem:
 
 
 PENALTY = 1e4   # residual of a non-physical model (say, inertias no rigid body has)
+
+
+def _non_physical(residual: np.ndarray) -> bool:
+    """Whether a residual (of the data, or with the prior's few terms after it) is the
+    guard's, for a model that cannot be built: no real residual equals PENALTY exactly
+    at half its points."""
+    return 2 * int(np.count_nonzero(residual == PENALTY)) > len(residual)
 
 
 def _stacked(r: np.ndarray, data: TransferData) -> np.ndarray:
@@ -288,8 +334,9 @@ def diagnose(model: Model, data: TransferData, *, effects: Iterable[Effect] | No
     fitted = {c.effect.name for c in refitted}       # by name: a worker returns a copy of the effect
     candidates = (_supported(sorted(refitted, key=lambda c: c.rank))
                   + [Candidate(e, p, base.error, chi2_0) for p, e, _ in ranked if e.name not in fitted])
-    verdict, unexplained = _verdict(chi2_0, candidates, base, problem)
-    return Diagnosis(chi2_0, base.error, candidates, verdict, unexplained)
+    alike = _equivalents(candidates, chi2_0, problem)
+    verdict, unexplained = _verdict(chi2_0, candidates, base, alike)
+    return Diagnosis(chi2_0, base.error, candidates, verdict, unexplained, alike=alike)
 
 
 def _library(model: Model, data: TransferData, closed: bool) -> tuple[list[Effect], ModalTargets | None]:
@@ -464,7 +511,7 @@ def _physical_start(problem: Problem, effect: Effect, start: np.ndarray) -> np.n
     first-order step from a large residual can overshoot into wires of no length):
     a fit that starts where every neighbour is non-physical sees no slope at all."""
     for _ in range(12):
-        if not np.all(problem.residual(effect, start) == PENALTY):
+        if not _non_physical(problem.residual(effect, start)):
             return start
         start = start / 2
     return np.zeros_like(start)
@@ -544,10 +591,20 @@ class _Remembered:
         return value
 
     def jacobian(self, theta: np.ndarray) -> np.ndarray:
+        """Forward differences; backward ones for a parameter whose forward step leaves
+        the physical models (an inertia on the triangle inequality's edge), whose
+        column would otherwise be the guard's PENALTY, not a slope."""
         f0 = self.last[1] if self.last[0] == theta.tobytes() else self.residual(theta)
-        shifted = theta + np.diag(self.steps)
-        values = _map(self.residual, list(shifted), self.pool, lambda done, total: None)
-        return np.array([(f - f0) / h for f, h in zip(values, self.steps)]).T
+        steps = self.steps.copy()
+        values = _map(self.residual, list(theta + np.diag(steps)), self.pool, lambda done, total: None)
+        outside = [k for k, f in enumerate(values) if _non_physical(f)]
+        if outside:
+            steps[outside] *= -1
+            back = _map(self.residual, [theta + steps[k] * np.eye(len(theta))[k] for k in outside], self.pool,
+                        lambda done, total: None)
+            for k, f in zip(outside, back):
+                values[k] = f
+        return np.array([(f - f0) / h for f, h in zip(values, steps)]).T
 
 
 def _uncertainties(jac: np.ndarray) -> np.ndarray:
@@ -575,18 +632,19 @@ def _explains(candidate: Candidate, chi2_0: float) -> bool:
     return candidate.chi2_after < CONSISTENT or (excess > 0 and (chi2_0 - candidate.chi2_after) >= EXPLAINS * excess)
 
 
-def _verdict(chi2_0: float, candidates: list[Candidate], base, problem: Problem) -> tuple[str, list[str]]:
+def _verdict(chi2_0: float, candidates: list[Candidate], base, alike: tuple[Alike, ...]) -> tuple[str, list[str]]:
     best = candidates[0] if candidates else None
+    alike_text = "; as good: " + "; ".join(a.describe() for a in alike) if alike else ""
     if chi2_0 < CONSISTENT and not (best and best.significant):
         return (f"the model is consistent with the data (chi2 per point {chi2_0:.3g}); "
                 "no candidate effect is significant", [])
     if best and best.significant and best.chi2_after < CONSISTENT:
-        return f"missing effect: {best.describe()}" + _equivalents(best, candidates[1:], problem), []
+        return f"missing effect: {best.describe()}" + alike_text, []
     where = _unexplained(base)
     if best and best.significant and _explains(best, chi2_0):
         return (f"{best.effect.name} explains most of the residual (chi2 per point {chi2_0:.3g} -> "
                 f"{best.chi2_after:.3g}); add it and diagnose again for the rest"
-                + _equivalents(best, candidates[1:], problem), where)
+                + alike_text, where)
     implausible = [c for c in candidates if c.theta is not None and not c.plausible and c.chi2_after is not None
                    and _explains(c, chi2_0)]
     closest = (f"; the closest, {best.effect.name}, only lowers chi2 per point to {best.chi2_after:.3g}"
@@ -598,28 +656,26 @@ def _verdict(chi2_0: float, candidates: list[Candidate], base, problem: Problem)
             "the unexplained part is listed below", where)
 
 
-def _equivalents(best: Candidate, others: list[Candidate], problem: Problem) -> str:
-    """The plausible candidates that fit as well as the best (total chi2 within 10, or
-    5 %), and the measurement that would tell each from it: the transfer function of
-    the model, measured or not, where their fitted models differ most."""
+def _equivalents(candidates: list[Candidate], chi2_0: float, problem: Problem) -> tuple[Alike, ...]:
+    """When the best explains the data or most of it: the (at most 3) plausible
+    candidates that fit as well (total chi2 within 10, or 5 %), each with the
+    measurement that would tell it from the best."""
+    best = candidates[0] if candidates else None
+    if best is None or not best.significant or not (best.chi2_after < CONSISTENT or _explains(best, chi2_0)):
+        return ()
     total = best.chi2_after * best.points
-    alike = [c for c in others if c.theta is not None and c.plausible and c.chi2_after is not None
+    alike = [c for c in candidates[1:] if c.theta is not None and c.plausible and c.chi2_after is not None
              and c.chi2_after * c.points - total <= max(10.0, 0.05 * total)]
-    if not alike:
-        return ""
-    parts = []
-    for c in alike[:3]:
-        parts.append(f"{c.effect.name} ({c.sizes()})" + _separating(problem, best, c))
-    return "; as good: " + "; ".join(parts)
+    return tuple(_separating(problem, best, c) for c in alike[:3])
 
 
-def _separating(problem: Problem, a: Candidate, b: Candidate) -> str:
+def _separating(problem: Problem, a: Candidate, b: Candidate) -> Alike:
     """Where the two fitted models differ most, over every transfer function the
     model has at the data's frequencies: the measurement that separates them."""
     try:
         systems = [build(c.effect.apply(problem.model, c.theta)) for c in (a, b)]
     except (ModelError, EquilibriumError):
-        return ""
+        return Alike(b)
     f = problem.data.frequency_hz
     # what one can drive and read on both (a resonator's own stage is in one of them only)
     names_i = [n for n in systems[0].input_names() if not n.endswith("_noise") and n in systems[1].input_names()]
@@ -630,10 +686,24 @@ def _separating(problem: Problem, a: Candidate, b: Candidate) -> str:
     with np.errstate(divide="ignore", invalid="ignore"):
         rel = np.where(kept, np.abs(h[0] - h[1]) / scale, 0.0)
     k, o, i = np.unravel_index(int(np.argmax(rel)), rel.shape)
-    if rel[k, o, i] < 0.01:
-        return ": no transfer function of the model tells them apart by 1 %"
-    return (f": {names_o[o]} <- {names_i[i]} tells them apart ({100 * rel[k, o, i]:.2g} % near "
-            f"{f[k]:.3g} Hz)")
+    if rel[k, o, i] >= 0.01:
+        return Alike(b, names_o[o], names_i[i], float(rel[k, o, i]), float(f[k]))
+    where = [_centres_of_mass(sys) for sys in systems]
+    apart = {n: float(np.linalg.norm(where[0][n] - where[1][n])) for n in where[0] if n in where[1]}
+    stage = max(apart, key=apart.get, default=None)
+    if stage is None or apart[stage] < STATIC_APART:
+        return Alike(b)
+    return Alike(b, stage=stage, height_difference_m=apart[stage])
+
+
+STATIC_APART = 1e-5     # m: stage positions closer than this are not told apart by a ruler
+
+
+def _centres_of_mass(system) -> dict[str, np.ndarray]:
+    """Where each free stage's centre of mass hangs at equilibrium (m, world frame)."""
+    model, eq = system.model, system.mechanics.equilibrium
+    return {n: np.asarray(model.get(f"stages.{n}.position"), float) + np.asarray(model.get(f"stages.{n}.com"), float)
+            + d[:3] for n, d in eq.displacement.items()}
 
 
 def _unexplained(comparison) -> list[str]:

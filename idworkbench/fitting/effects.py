@@ -33,6 +33,9 @@ from ..physics.assembly import freeze_design
 # stays put, and a value beyond PLAUSIBLE prior widths is reported as implausible.
 PRIOR_WIDTH = {"relative": 0.05, "m": 5e-3, "rad": np.radians(2.0), "s": 1e-3}
 PLAUSIBLE = 3.0
+POSITIVE = -0.9   # lower bound of a relative change of a mass, an inertia or a stiffness: a
+                  # fit may take it to a tenth of the model's, never through zero
+SHORTEST = 0.1    # a wire's zero-force length is fitted no shorter than this share of the model's
 RESONANCE = "unmodelled resonance near"        # how a resonance effect's name begins
 RESONANCE_PLACES = 0.05   # resonance candidates closer than this (relative) are one: the
                           # frequency parameter's prior spans 30 %, and a resonator's x, y and z
@@ -116,9 +119,9 @@ def candidate_effects(model: Model, data: TransferData | None = None, resonance_
         effects.append(Effect(f"centre-of-mass offset of {name}", "com_offset", tuple(
             Parameter(f"com.{a}", ((f"{stage}.com.{a}", 1.0),), False, 1e-3, "m") for a in XYZ)))
         effects.append(Effect(f"mass error of {name}", "mass", (
-            Parameter("mass", ((f"{stage}.mass", 1.0),), True, 1e-3, ""),)))
+            Parameter("mass", ((f"{stage}.mass", 1.0),), True, 1e-3, "", lower=POSITIVE),)))
         effects.append(Effect(f"inertia errors of {name}", "inertia", tuple(
-            Parameter(f"I{a}", ((f"{stage}.inertia.{a}", 1.0),), True, 1e-3, "") for a in INERTIA)))
+            Parameter(f"I{a}", ((f"{stage}.inertia.{a}", 1.0),), True, 1e-3, "", lower=POSITIVE) for a in INERTIA)))
         effects.append(Effect(f"tilt of the principal axes of {name}", "axes_tilt", tuple(
             Parameter(a, ((f"{stage}.inertia_axes.{a}", 1.0),), False, 1e-2, "rad")
             for a in RPY)))
@@ -168,13 +171,15 @@ def _stiffness_addresses(model: Model, name: str) -> list[str]:
 def _spring_effects(model: Model, group: list[str]) -> list[Effect]:
     label = group[0] if len(group) == 1 else f"{group[0]} ... ({len(group)} alike)"
     all_k = tuple((a, 1.0) for n in group for a in _stiffness_addresses(model, n))
-    out = [Effect(f"stiffness error of {label}", "stiffness", (Parameter("stiffness", all_k, True, 1e-3, ""),)),
+    out = [Effect(f"stiffness error of {label}", "stiffness", (Parameter("stiffness", all_k, True, 1e-3, "",
+                                                                         lower=POSITIVE),)),
            Effect(f"extra loss in {label}", "damping", (
                Parameter("loss_angle", tuple((f"springs.{n}.loss_angle", 1.0) for n in group), False, 1e-3, "rad",
                          lower=0.0, prior=1e-2),))]
     if len(group) > 1:
         out.extend(Effect(f"asymmetry: {n} stiffer than its {len(group) - 1} siblings", "asymmetry", (
-            Parameter("stiffness", tuple((a, 1.0) for a in _stiffness_addresses(model, n)), True, 1e-3, ""),))
+            Parameter("stiffness", tuple((a, 1.0) for a in _stiffness_addresses(model, n)), True, 1e-3, "",
+                      lower=POSITIVE),))
             for n in group)
     first = model.springs[group[0]]
     if isinstance(first, GeneralSpring):
@@ -184,15 +189,19 @@ def _spring_effects(model: Model, group: list[str]) -> list[Effect]:
             address = f"stiffness.{a}.{a}"
             if model.get(f"springs.{group[0]}.{address}") != 0:
                 out.append(Effect(f"{a} stiffness error of {label}", "stiffness_component", (
-                    Parameter("stiffness", tuple((f"springs.{n}.{address}", 1.0) for n in group), True, 1e-3, ""),)))
+                    Parameter("stiffness", tuple((f"springs.{n}.{address}", 1.0) for n in group), True, 1e-3, "",
+                              lower=POSITIVE),)))
                 if len(group) > 1:
                     out.extend(Effect(f"{a} stiffness error of {n} alone", "stiffness_component", (
-                        Parameter("stiffness", ((f"springs.{n}.{address}", 1.0),), True, 1e-3, ""),))
+                        Parameter("stiffness", ((f"springs.{n}.{address}", 1.0),), True, 1e-3, "",
+                                  lower=POSITIVE),))
                         for n in group)
     if isinstance(first, Wire):
         if not isinstance(model.raw(f"springs.{group[0]}.length"), str):
+            shortest = min(float(model.get(f"springs.{n}.length")) for n in group)
             out.append(Effect(f"length error of {label}", "length", (
-                Parameter("length", tuple((f"springs.{n}.length", 1.0) for n in group), False, 1e-4, "m"),)))
+                Parameter("length", tuple((f"springs.{n}.length", 1.0) for n in group), False, 1e-4, "m",
+                          lower=-(1 - SHORTEST) * shortest),)))
         heights = (
             Parameter("lower dz", tuple((f"springs.{n}.lower_position.z", 1.0) for n in group), False, 1e-4, "m"),
             Parameter("upper dz", tuple((f"springs.{n}.upper_position.z", 1.0) for n in group), False, 1e-4, "m"))
@@ -216,7 +225,7 @@ def _as_built(blades: Sequence[str]) -> Parameter:
     blades 3 % soft: 4.85 mm). The stiffness error effect is the design changed (the
     preload kept: the tip where it was designed)."""
     return Parameter("stiffness", tuple((f"springs.{n}.{q}", 1.0) for n in blades for q in ("stiffness", "preload")),
-                     True, 1e-3, "")
+                     True, 1e-3, "", lower=POSITIVE)
 
 
 def _perpendicular(direction: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
