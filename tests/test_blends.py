@@ -74,16 +74,32 @@ def test_three_sensors_reach_the_limit_no_nested_pair_beats():
 
 
 def test_an_h2_blend_lies_between_its_limit_and_its_certificate():
-    """H2 in a band (0.05-5 Hz): the blend's own H2 norm, from its filters, is above
-    what no blend beats (the pointwise, non-causal limit) and below the synthesis's
-    certificate, and agrees with a quadrature of its blended ASD."""
+    """H2 in a band (0.05-5 Hz): the blend's own H2 norm, from its filters (integrated
+    over frequency), is above what no blend beats (the pointwise, non-causal limit) and
+    below the synthesis's certificate, and agrees with the Lyapunov equation of its
+    blended noise (well conditioned for two sensors)."""
+    from synthesis.verify import h2_norm
     blend = optimal_blend({"pos": POS, "geo": GEO}, objective="h2", band_hz=(0.05, 5.0))
     assert blend.limit < blend.achieved <= blend.bound
-    f = np.logspace(-6, 5, 40001)
-    quadrature = np.sqrt(2 * np.trapezoid(blend.blended_asd(f) ** 2, f))
-    assert quadrature == pytest.approx(blend.achieved, rel=1e-3)
+    n = blend.blended_noise()
+    assert h2_norm(n.A, n.B, n.C, n.D) == pytest.approx(blend.achieved, rel=1e-3)
     assert blend.complementarity_error(F) < 1e-9
     assert blend.limit == pytest.approx(noise_limit(blend.noises, "h2"))
+
+
+def test_a_three_sensor_h2_blend_is_judged_by_its_own_spectrum():
+    """Three sensors in H2 over 0.01-10 Hz: 4.72e-12 against a limit of 4.28e-12,
+    integrated over the blended ASD and unchanged by a ten times denser grid. The
+    Lyapunov equation of the 40-state blended noise (nearly cancelling poles) gives
+    2.4e-11 on this realization and 6.9e-12 on a minimal one: it had been the
+    'achieved' figure. Measured, not asserted: the pointwise limit of the best nesting
+    (geophone and seismometer, then the position sensor) is 4.32e-12, below the
+    three-sensor result, so here three sensors at once are not shown to beat nesting."""
+    raw = {name: n.statespace() for name, n in (("pos", POS), ("geo", GEO), ("t240", T240))}
+    three = optimal_blend(raw, objective="h2", band_hz=(0.01, 10.0))
+    assert three.limit < three.achieved <= three.bound and three.achieved < 1.15 * three.limit
+    f = np.logspace(-8, 6, 200001)
+    assert np.sqrt(2 * np.trapezoid(three.blended_asd(f) ** 2, f)) == pytest.approx(three.achieved, rel=1e-5)
 
 
 @pytest.mark.parametrize("call, said", [

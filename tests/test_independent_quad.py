@@ -6,7 +6,8 @@ physics): the 6 top-mass drives to the motion of all four stages, 300 lines 0.1-
 Hz, 1 % noise above a floor. One effect is hidden in the truth's own terms, as built
 (wires cut and blades shaped for the design), at each stage: a mass +3 %, a yaw
 inertia +5 %, the centre of mass 1 mm high, a link's lower break-offs 1 mm high, a
-link's wires 0.5 % short, both blades of a link and one blade 3 % softer. The
+link's wires 0.5 % short, both blades of a link and one blade 3 % softer; and the two
+cases named wrong on another quad (the PUM 2 % light, the top pitch inertia +6 %). The
 workbench's model is the built-in quad2005 with the same loss. Each must be named
 first at its true size and reach the chi2 the true model reaches, or, where the data
 cannot decide, be named among the look-alikes with the measurement that separates
@@ -41,13 +42,14 @@ def case(kind: str, stage: str, model: iw.Model):
     d, n = Q.DESIGN, LINK[stage]
     wires = Q.wires_of(n)
     group = f"{Q.WIRES[wires[0]]} ... ({len(wires)} alike)"
-    if kind == "mass":
-        m = d.mass[stage] * 1.03
+    if kind in ("mass", "lighter"):
+        m = d.mass[stage] * (1.03 if kind == "mass" else 0.98)
         return Q.with_truth(mass={**d.mass, stage: m}), f"mass error of {stage}", {f"stages.{stage}.mass": m}
-    if kind == "inertia":
+    if kind in ("inertia", "pitch"):
         i = d.inertia[stage]
-        return (Q.with_truth(inertia={**d.inertia, stage: (i[0], i[1], 1.05 * i[2])}), f"inertia errors of {stage}",
-                {f"stages.{stage}.inertia.zz": 1.05 * i[2]})
+        moments, axis = ((i[0], i[1], 1.05 * i[2]), "zz") if kind == "inertia" else ((i[0], 1.06 * i[1], i[2]), "yy")
+        return (Q.with_truth(inertia={**d.inertia, stage: moments}), f"inertia errors of {stage}",
+                {f"stages.{stage}.inertia.{axis}": moments["xyz".index(axis[0])]})
     if kind == "com":
         return (Q.with_truth(com={**d.com, stage: (0.0, 0.0, 1e-3)}), f"centre-of-mass offset of {stage}",
                 {f"stages.{stage}.com.z": 1e-3})
@@ -65,16 +67,19 @@ def case(kind: str, stage: str, model: iw.Model):
     return (Q.with_truth(blade_stiffness={b: 0.97 * d.blades[b][1] for b in blades}), name, changes)
 
 
-# what the data cannot tell from the hidden effect: (kind, stage) -> the look-alike
-REBALANCED = {s: f"break-off height error of {Q.WIRES[Q.wires_of(n)[0]]} ... ({len(Q.wires_of(n))} alike)"
-              for s, n in LINK.items()}
-LOOK_ALIKES = {**{("length", s): f"{b}, stages re-balanced" for s, b in REBALANCED.items()},
-               **{("breakoff", s): f"{b}, stages re-balanced" for s, b in REBALANCED.items()},
-               ("blades", "top"): "stiffness error of blade1_py ... (2 alike)",
-               ("com", "tst"): REBALANCED["tst"]}     # nothing hangs below the test mass
+# what the data cannot tell from the hidden effect: (kind, stage) -> the look-alikes
+BREAKOFF = {s: f"break-off height error of {Q.WIRES[Q.wires_of(n)[0]]} ... ({len(Q.wires_of(n))} alike)"
+            for s, n in LINK.items()}
+LOOK_ALIKES = {**{(k, s): {f"{b}, stages re-balanced"} for k in ("length", "breakoff") for s, b in BREAKOFF.items()},
+               ("blades", "top"): {"stiffness error of blade1_py ... (2 alike)"},
+               # nothing hangs below the test mass: its centre of mass low is its break-offs high
+               ("com", "tst"): {BREAKOFF["tst"]}}
+LOOK_ALIKES["breakoff", "tst"].add("centre-of-mass offset of tst")
 
+# every kind at each stage, and the two that issue 29 saw named wrong on another
+# independent quad: the PUM 2 % light (as a break-off) and the top mass's pitch inertia +6 %
 CASES = [(k, s) for s in LINK for k in ("mass", "inertia", "com", "breakoff", "length")] + \
-        [(k, s) for s in ("top", "uim", "pum") for k in ("blades", "blade")]
+        [(k, s) for s in ("top", "uim", "pum") for k in ("blades", "blade")] + [("lighter", "pum"), ("pitch", "top")]
 
 
 def check(model, kind, stage, seed):
@@ -86,7 +91,7 @@ def check(model, kind, stage, seed):
     named = d.candidates[0]
     if named.effect.name != expected:
         # only a known look-alike may come first, and then the hidden effect is named beside it
-        assert named.effect.name == LOOK_ALIKES.get((kind, stage)), d
+        assert named.effect.name in LOOK_ALIKES.get((kind, stage), ()), d
         alike = next(a for a in d.alike if a.candidate.effect.name == expected)
         # and what would separate them: a transfer function, or where the stages hang
         assert alike.output is not None or alike.stage is not None, d.verdict

@@ -234,13 +234,21 @@ def noise_limit(noises: Sequence[control.StateSpace], objective: str, freq_hz=No
     """The least blended noise any filters summing to one give, frequency by frequency
     (causal or not): 1 / sum_i 1 / |W_i N_i|^2 in power; its peak for 'hinf', its H2
     norm sqrt(2 int_0^inf ... df) for 'h2' (on ``freq_hz``, default 1e-6 to 1e5 Hz)."""
-    f = np.logspace(-6, 5, 20001) if freq_hz is None else np.asarray(freq_hz, dtype=float)
+    f = GRID_HZ if freq_hz is None else np.asarray(freq_hz, dtype=float)
     power = [_asd(n, f) ** 2 for n in noises]
     with np.errstate(divide="ignore"):
         least = 1 / np.sum([1 / p for p in power], axis=0)
     if objective == "hinf":
         return float(np.sqrt(np.max(least)))
-    return float(np.sqrt(2 * np.trapezoid(least, f)))
+    return _h2_on_grid(least, f)
+
+
+GRID_HZ = np.logspace(-6, 5, 20001)     # where H2 norms of noise are integrated
+
+
+def _h2_on_grid(power: np.ndarray, freq_hz: np.ndarray) -> float:
+    """sqrt(2 int_0^inf power df) (a one-sided ASD's power) by the trapezoid rule."""
+    return float(np.sqrt(2 * np.trapezoid(power, freq_hz)))
 
 
 def _blended(filters: Sequence[control.StateSpace], noises: Sequence[control.StateSpace]) -> control.StateSpace:
@@ -258,12 +266,14 @@ def _asd(noise: control.StateSpace, freq_hz) -> np.ndarray:
 
 def _norm(filters: Sequence[control.StateSpace], noises: Sequence[control.StateSpace], objective: str) -> float:
     """The objective of the blend, from its filters and the weighted noises alone: the
-    H-infinity or H2 norm of the blended noise."""
-    from synthesis.verify import h2_norm, hinf_norm
+    H-infinity norm of the blended noise, or its H2 norm integrated over frequency on
+    the grid of the limit (the Lyapunov equation of a blend of a blend, 40 states
+    with nearly cancelling poles, had given 0)."""
+    from synthesis.verify import hinf_norm
     summed = _blended(filters, noises)
     if objective == "hinf":
         return hinf_norm(summed.A, summed.B, summed.C, summed.D)[0]
-    return h2_norm(summed.A, summed.B, summed.C, summed.D)
+    return _h2_on_grid(_asd(summed, GRID_HZ) ** 2, GRID_HZ)
 
 
 def _balanced(sys: control.StateSpace) -> control.StateSpace:
