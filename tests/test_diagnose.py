@@ -58,12 +58,12 @@ def measure(model, seed):
     return simulate_measurement(system, list(system.actuators), list(system.sensors), seed=seed, **MEASUREMENT)
 
 
-def hidden_effect_study(nominal, pool, trials):
-    """Hide, measure and diagnose ``trials`` effects (seeds 0, 1, ...: the first ten
-    are one of each kind); at least 90 % must be named and fitted to 1.5 x the
-    truth's chi2."""
+def hidden_effect_study(nominal, pool, seeds):
+    """Hide, measure and diagnose an effect for each of ``seeds`` (0 to 9 are one of
+    each kind, in the order of sorted(SIZES)); at least 90 % must be named and fitted
+    to 1.5 x the truth's chi2."""
     found, results = 0, []
-    for seed in range(trials):
+    for seed in seeds:
         effect, theta = hidden_effect(nominal, seed)
         truth = effect.apply(nominal, theta)
         data = measure(truth, seed)
@@ -74,17 +74,21 @@ def hidden_effect_study(nominal, pool, trials):
         found += ok
         results.append((seed, effect.name, best.effect.name, round(best.chi2_after, 3), round(chi2_true, 3)))
     print("\n".join(map(str, results)))
-    assert found >= 0.9 * trials, results
+    assert found >= 0.9 * len(seeds), results
 
 
-def test_hidden_effects_one_of_each_kind_are_found_and_fitted_to_the_noise(nominal, pool):
-    hidden_effect_study(nominal, pool, len(SIZES))
+def test_hidden_transducer_effects_are_found_and_fitted_to_the_noise(nominal, pool):
+    """One of each sensor and actuator kind (the mechanical kinds run on the independent
+    triple and quad in the default run, and here in the study of record)."""
+    transducers = [k for k, kind in enumerate(sorted(SIZES)) if kind.startswith(("sensor", "actuator"))]
+    hidden_effect_study(nominal, pool, transducers)
 
 
 @pytest.mark.slow
 def test_hidden_effects_are_found_and_fitted_to_the_noise(nominal, pool):
-    """The study of record: TRIALS hidden effects (two minutes on two cores)."""
-    hidden_effect_study(nominal, pool, TRIALS)
+    """The study of record: TRIALS hidden effects, the first ten one of each kind (two
+    minutes on two cores)."""
+    hidden_effect_study(nominal, pool, range(TRIALS))
 
 
 def with_resonator(nominal, frequency_hz=23.0, mass_fraction=0.02):

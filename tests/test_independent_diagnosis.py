@@ -71,7 +71,12 @@ def check_named_first(model, kind, seed):
     return d
 
 
-@pytest.mark.parametrize("kind", list(LIBRARY))
+# the kinds the independent quad names in the default run are here in make test-slow
+ON_THE_QUAD = {"mass", "inertia", "com_offset", "length"}
+
+
+@pytest.mark.parametrize("kind", [pytest.param(k, marks=pytest.mark.slow) if k in ON_THE_QUAD else k
+                                  for k in LIBRARY])
 def test_every_kind_the_library_has_is_named_first(model, kind):
     d = check_named_first(model, kind, seed=0)
     best = d.candidates[0]

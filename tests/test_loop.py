@@ -80,6 +80,7 @@ def test_a_candidate_that_cannot_be_built_is_a_penalty():
     assert residual.shape == (2 * h.size,) and np.all(residual == PENALTY)
 
 
+@pytest.mark.slow          # the hidden-effect notebook runs the loop to the noise in the default run
 def test_the_loop_runs_to_the_noise_and_says_so(platform, pool):
     """Two effects hidden in the platform: the loop names and adds one per step, each
     step refitting the earlier ones, and stops at the noise, at the truth's chi2 with

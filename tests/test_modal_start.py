@@ -95,6 +95,7 @@ FAR_AWAY_SHIFT = {**{f"springs.wire2_{c}.length": 4e-3 for c in ("px_py", "px_ny
                   **{f"springs.wire4_{c}.lower_position.z": 2e-3 for c in ("px_py", "px_ny", "nx_py", "nx_ny")}}
 
 
+@pytest.mark.slow          # the stalled loop's block update runs in the default run
 def test_a_quad_far_away_is_updated_as_a_block_from_its_modes(quad):
     """Seven parameters off at once (chi2 per point 4e4, the lowest modes 1-7 % away):
     the block of every mass, stiffness, length and break-off (23 parameters) is fitted

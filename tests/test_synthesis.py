@@ -621,11 +621,22 @@ def test_controller_stability_is_reported_and_json_is_strict(quad_design):
     assert ("warning" in exported) == (unstable > 0)
 
 
-@pytest.mark.parametrize("name, cost", [("HE2", 0.6), ("HE3", 0.01)])
+def test_a_controller_stable_already_is_kept_when_a_stable_one_is_asked(shared):
+    """COMPleib HE3 (singular): the central controller of its regularized plant is
+    stable by itself (0.7993; the exact SDP's controller had an unstable pole and cost
+    +0.05 % to make stable), so asking for a stable controller changes nothing."""
+    p = load_plant(shared / "data" / "compleib" / "HE3.npz")
+    free = synthesize(p)
+    assert free.controller.unstable_poles == 0 and free.stable
+    d = synthesize(p, stable_controller=True)
+    assert d.gamma_achieved == pytest.approx(free.gamma_achieved, rel=1e-9)
+
+
+@pytest.mark.parametrize("name, cost", [("HE2", 0.6)])
 def test_a_stable_controller_on_request_with_its_cost(shared, name, cost):
-    """COMPleib HE2 and HE3: the unconstrained H-infinity controller has an unstable
-    pole; asked for a stable one, the design has none, still stabilizes the plant, and
-    says what it costs in gamma (measured +38.5 % and +0.05 %)."""
+    """COMPleib HE2: the unconstrained H-infinity controller has an unstable pole;
+    asked for a stable one, the design has none, still stabilizes the plant, and says
+    what it costs in gamma (measured +38.5 %)."""
     p = load_plant(shared / "data" / "compleib" / f"{name}.npz")
     free = synthesize(p)
     assert free.controller.unstable_poles >= 1

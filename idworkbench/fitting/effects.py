@@ -9,7 +9,8 @@ stiffness components (axial, shear, rotational) of general springs, wire
 length and break-off height errors, extra loss; gain, orientation, position errors
 and unmodelled lags of each sensor and actuator; and unmodelled resonances (an extra
 mass on a spring) on each stage. Every parameter has a prior width (PRIOR_WIDTH) that
-the fits respect.
+the fits respect, and physical bounds they keep to as constraints (a mass, an inertia
+or a stiffness above a tenth of the model's, a wire above a tenth of its length).
 """
 
 from __future__ import annotations
