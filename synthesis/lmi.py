@@ -472,11 +472,8 @@ def _hinf_output_feedback(plant: GeneralizedPlant, relax: float, regularization:
                 d = _hinf_exact(plant, relax, careful=careful, deadline=deadline, channels=channels,
                                 fast=not careful)
             except SynthesisTimeout as err:
-                if secured is None:
-                    raise
-                secured.notes.append(f"the exact SDP did not finish in the time limit ({err}): its optimum, "
-                                     "and so this controller's gap to it, is not known")
-                return dataclasses.replace(secured, solve_time_s=time.perf_counter() - t0)
+                d = _secured_at_the_limit(secured, err, "the exact SDP")
+                return dataclasses.replace(d, solve_time_s=time.perf_counter() - t0)
             except (SynthesisError, np.linalg.LinAlgError) as err:
                 first = first or err
                 continue
@@ -489,24 +486,33 @@ def _hinf_output_feedback(plant: GeneralizedPlant, relax: float, regularization:
             d = min(designs, key=lambda x: x.gamma_achieved)
             if careful:
                 d.notes.insert(0, f"solved without chordal decomposition (with it: {first})")
-            if secured is not None and secured.gamma_achieved < d.gamma_achieved:
-                secured.notes.append(f"the exact SDP's optimum, {d.gamma_optimal:.6g}, is above this controller's "
-                                     f"norm (its own controller achieves {d.gamma_achieved:.6g}): the solver does "
-                                     "not resolve this singular plant's infimum")
-                d = secured
-            return dataclasses.replace(d, solve_time_s=time.perf_counter() - t0)
+            return dataclasses.replace(_better(d, secured), solve_time_s=time.perf_counter() - t0)
     if not regularization:
         raise first
     try:
-        d = _regularization_search(plant, relax, first, deadline)
+        d = _better(_regularization_search(plant, relax, first, deadline), secured)
     except SynthesisTimeout as err:
-        if secured is None:
-            raise
-        secured.notes.append(f"the regularization search by SDP did not finish in the time limit ({err})")
-        d = secured
-    if secured is not None and secured.gamma_achieved < d.gamma_achieved:
-        d = secured
+        d = _secured_at_the_limit(secured, err, "the regularization search by SDP")
     return dataclasses.replace(d, solve_time_s=time.perf_counter() - t0)
+
+
+def _secured_at_the_limit(secured: Design | None, stop: SynthesisTimeout, what: str) -> Design:
+    """The controller secured before the SDPs, when ``what`` stopped at the time limit."""
+    if secured is None:
+        raise stop
+    secured.notes.append(f"{what} did not finish in the time limit ({stop}): its optimum, and so this "
+                         "controller's gap to it, is not known")
+    return secured
+
+
+def _better(d: Design, secured: Design | None) -> Design:
+    """The SDP's design, or the one secured before it where that achieves less."""
+    if secured is None or secured.gamma_achieved >= d.gamma_achieved:
+        return d
+    secured.notes.append(f"the SDP's design achieves {d.gamma_achieved:.6g} against an optimum of "
+                         f"{d.gamma_optimal:.6g}, above this controller's norm: the solver does not resolve this "
+                         "singular plant's infimum")
+    return secured
 
 
 def _riccati_regularized(plant: GeneralizedPlant, relax: float) -> Design | None:
@@ -518,10 +524,7 @@ def _riccati_regularized(plant: GeneralizedPlant, relax: float) -> Design | None
     twice. None for a regular plant, or where no eps gives a verified controller."""
     if riccati.regular(_condition(plant).plant):
         return None
-    su, sy = _channel_scales(plant, True)
-    unit = _channels_scaled(plant, su, sy)
-    scale = max(np.linalg.norm(np.hstack([unit.C1, unit.D12]), 2),
-                np.linalg.norm(np.vstack([unit.B1, unit.D21]), 2), 1e-300)
+    su, sy, unit, scale = _unit_channels(plant, True)
     best, failed, stalled = None, 0, 0
     for eps in REGULARIZATION:
         d = _hinf_riccati(_regularized(unit, eps * scale, False), relax, True, None)
@@ -550,6 +553,16 @@ def _riccati_regularized(plant: GeneralizedPlant, relax: float) -> Design | None
 REGULARIZATION = 10.0 ** -np.arange(2.0, 10.01, 0.5)
 
 
+def _unit_channels(plant: GeneralizedPlant, channels: bool):
+    """(control scales, measurement scales, the plant with them applied, its scale):
+    the scale the regularization sizes are relative to."""
+    su, sy = _channel_scales(plant, channels)
+    unit = _channels_scaled(plant, su, sy)
+    scale = max(np.linalg.norm(np.hstack([unit.C1, unit.D12]), 2),
+                np.linalg.norm(np.vstack([unit.B1, unit.D21]), 2), 1e-300)
+    return su, sy, unit, scale
+
+
 def _regularization_search(plant: GeneralizedPlant, relax: float, first: Exception,
                            deadline: float | None) -> Design:
     """The regularized design (eps of noise on every measurement and of penalty on every
@@ -568,10 +581,7 @@ def _regularization_search(plant: GeneralizedPlant, relax: float, first: Excepti
     infimum = _elimination_optimum(plant, deadline)
     best, tried, solved, timed_out = None, 0, 0, None
     for channels in (True, False):
-        su, sy = _channel_scales(plant, channels)
-        unit = _channels_scaled(plant, su, sy)
-        scale = max(np.linalg.norm(np.hstack([unit.C1, unit.D12]), 2),
-                    np.linalg.norm(np.vstack([unit.B1, unit.D21]), 2), 1e-300)
+        su, sy, unit, scale = _unit_channels(plant, channels)
         found = None
         for states in (False, True):
             stalled = 0
@@ -1146,33 +1156,35 @@ def _mixed_riccati(plant: GeneralizedPlant, gamma_max: float | None) -> Design |
                        f"{h2_check.hinf:.6g}): it solves the mixed problem"])
 
     def central(level):
+        """(level, scaled controller, controller, its check) where it keeps the bound, else None."""
         family = riccati.controller_family(p, level)
         if family is None:
             return None
         scaled = Controller(*family.controller())
         k = cond.controller(scaled, plant)
-        return scaled, k, verify(plant, k)
+        check = verify(plant, k)
+        return (level, scaled, k, check) if check.stable and check.hinf <= gamma_max else None
 
     lo, hi = gamma_max, 2 * gamma_max
     best = central(lo)
-    if best is None or not best[2].stable or best[2].hinf > gamma_max:
+    if best is None:
         return None                         # gamma_max at or below the infimum: infeasible here
     for _ in range(MIXED_STEPS):            # a level whose controller breaks the bound
         trial = central(hi)
-        if trial is None or not trial[2].stable or trial[2].hinf > gamma_max:
+        if trial is None:
             break
         best, lo, hi = trial, hi, 2 * hi
     for _ in range(MIXED_STEPS):
         mid = np.sqrt(lo * hi)
         trial = central(mid)
-        if trial is not None and trial[2].stable and trial[2].hinf <= gamma_max:
-            best, lo = (trial if trial[2].h2 < best[2].h2 else best), mid
-        else:
+        if trial is None:
             hi = mid
+        else:
+            best, lo = min(best, trial, key=lambda t: t[3].h2), mid
         if hi / lo - 1 < 1e-4:
             break
-    scaled, k, check = best
-    notes = [f"the central H-infinity controller at level {lo:.6g} (the highest within the bound "
+    level, scaled, k, check = best
+    notes = [f"the central H-infinity controller at level {level:.6g} (the highest within the bound "
              f"{gamma_max:g}, by bisection): H2 {check.h2:.6g} against the unconstrained H2 optimum "
              f"{h2_opt:.6g}, which breaks the bound (H-infinity {h2_check.hinf:.6g})"]
     certified = riccati.bounded_real_certificate(*_closed_loop_matrices(p, scaled), gamma_max, check.hinf)

@@ -44,6 +44,7 @@ import scipy.linalg as sla
 import scipy.optimize as sopt
 
 from .plant import GeneralizedPlant
+from .reduce import _psd_factor
 
 REGULAR = 1e-8          # D12, D21 of full rank: smallest over largest singular value above this
 BISECTION = 1e-8        # relative width of the final bracket on gamma
@@ -413,12 +414,7 @@ def minimal_part_certificate(a, b, c, d, gamma: float, achieved: float) -> Minim
         wo = sla.solve_continuous_lyapunov(a.T, -c.T @ c)
     except (np.linalg.LinAlgError, ValueError):
         return None
-
-    def factor(m):
-        w, v = np.linalg.eigh(_sym(m))
-        return v * np.sqrt(np.clip(w, 0, None))
-
-    lc, lo = factor(wc), factor(wo)
+    lc, lo = _psd_factor(wc), _psd_factor(wo)
     u, hsv, vt = np.linalg.svd(lo.T @ lc)
     if not len(hsv) or hsv[0] <= 0:
         return None

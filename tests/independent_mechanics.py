@@ -99,9 +99,10 @@ def rotation(phi):
 
 
 def _rotate(phi, v):
-    """rotation(phi) @ v for a batch of rotation vectors phi (3, B): Rodrigues'
-    formula with cross products."""
-    v = np.broadcast_to(np.asarray(v, dtype=float)[:, None], phi.shape)
+    """rotation(phi) @ v for a batch of rotation vectors phi (3, B) and one vector v
+    (3,) or one per state (3, B): Rodrigues' formula with cross products."""
+    v = np.asarray(v)
+    v = np.broadcast_to(v[:, None] if v.ndim == 1 else v, phi.shape)
     t2 = np.sum(phi * phi, axis=0)
     once = np.cross(phi, v, axis=0)
     return v + _series(t2, _S1) * once + _series(t2, _S2) * np.cross(phi, once, axis=0)
@@ -152,14 +153,9 @@ class Suspension:
         b = self.t.bodies.index(holder)
         origin = np.asarray(self.t.origin[holder], float)[:, None]
         com = np.asarray(self.t.com[holder], float)[:, None]
-        phi = q[6 * b + 3:6 * b + 6]
-        if point.shape[1] == 1:         # a point on the body: one rotation per state
-            return origin + com + q[6 * b:6 * b + 3] + _rotate(phi, (point - com)[:, 0])
-        moved = point - com             # a point on a blade's tip: it moves with the state
-        t2 = np.sum(phi * phi, axis=0)
-        once = np.cross(phi, moved, axis=0)
-        return (origin + com + q[6 * b:6 * b + 3] + moved + _series(t2, _S1) * once
-                + _series(t2, _S2) * np.cross(phi, once, axis=0))
+        # a point on a blade's tip moves with the state: one point per state
+        moved = (point - com)[:, 0] if point.shape[1] == 1 else point - com
+        return origin + com + q[6 * b:6 * b + 3] + _rotate(q[6 * b + 3:6 * b + 6], moved)
 
     def _wire_length(self, q, i):
         q = q.reshape(self.n, -1)
@@ -264,6 +260,11 @@ class Suspension:
         k = k.real
         kc = k[:nb, :nb] - k[:nb, nb:] @ np.linalg.solve(k[nb:, nb:], k[nb:, :nb]) if nb < self.n else k
         return np.sort(np.sqrt(np.abs(scipy.linalg.eigvals(kc, mass[:nb, :nb]).real)) / (2 * np.pi))
+
+
+def design_lengths(truth: Truth) -> np.ndarray:
+    """The zero-force lengths the wires of ``truth``'s design are cut to (m)."""
+    return Suspension(truth.design or truth).length0
 
 
 def responses(truth: Truth, freqs_hz, outputs: list[str]) -> np.ndarray:

@@ -95,8 +95,3 @@ def measure(truth: Truth, seed: int, freqs_hz=None, noise: float = 0.01,
     f = np.geomspace(0.1, 20.0, 300) if freqs_hz is None else np.asarray(freqs_hz)
     outputs = [f"{b}_{d}" for b in stages for d in DOFS]
     return mech.measure(truth, seed, f, outputs, "independent quad", noise=noise)
-
-
-def design_lengths() -> np.ndarray:
-    """The zero-force lengths the wires are cut to (m)."""
-    return Suspension(DESIGN).length0

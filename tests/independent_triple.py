@@ -70,8 +70,3 @@ def measure(truth: Truth, seed: int, freqs_hz=None, noise: float = 0.01) -> Tran
     f = np.geomspace(0.2, 30.0, 300) if freqs_hz is None else np.asarray(freqs_hz)
     outputs = [f"{b}_{d}" for b in ("top", "bot") for d in DOFS]
     return mech.measure(truth, seed, f, outputs, "independent triple", noise=noise)
-
-
-def design_lengths() -> np.ndarray:
-    """The zero-force lengths the wires are cut to (m)."""
-    return Suspension(DESIGN).length0

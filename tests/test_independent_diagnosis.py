@@ -21,7 +21,7 @@ import independent_triple as T
 
 E = T.E_STEEL
 BASE = T.DESIGN
-CUT = T.design_lengths()
+CUT = T.mech.design_lengths(BASE)
 
 # kind: (the truth, the effect to be named first, the true change in the model's addresses)
 LIBRARY = {

@@ -28,7 +28,7 @@ from idworkbench.fitting.diagnose import diagnose
 import independent_quad as Q
 
 LINK = {"top": 1, "uim": 2, "pum": 3, "tst": 4}     # the link each stage hangs from
-CUT = Q.design_lengths()
+CUT = Q.mech.design_lengths(Q.DESIGN)
 
 
 @pytest.fixture(scope="module")

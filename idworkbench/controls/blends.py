@@ -106,12 +106,15 @@ class Blend:
 
     def controller(self) -> Controller:
         """The blend as one controller: the blended signal from every sensor's reading
-        (output "blend", inputs the sensors), each element its filter."""
+        (output "blend", inputs the sensors), each element its filter. The filters of
+        :func:`optimal_blend` share one controller's states, so it has that order; other
+        filters are stacked side by side."""
         systems = [control.ss(h) for h in self.filters]
-        return Controller(scipy.linalg.block_diag(*[h.A for h in systems]),
-                          scipy.linalg.block_diag(*[h.B for h in systems]),
-                          np.hstack([h.C for h in systems]), np.hstack([h.D for h in systems]),
-                          inputs=self.sensors, outputs=("blend",))
+        shared = all(np.array_equal(h.A, systems[0].A) and np.array_equal(h.C, systems[0].C) for h in systems)
+        a = systems[0].A if shared else scipy.linalg.block_diag(*[h.A for h in systems])
+        b = np.hstack([h.B for h in systems]) if shared else scipy.linalg.block_diag(*[h.B for h in systems])
+        c = systems[0].C if shared else np.hstack([h.C for h in systems])
+        return Controller(a, b, c, np.hstack([h.D for h in systems]), inputs=self.sensors, outputs=("blend",))
 
     def export(self, format: str, path: str | Path, *, sample_rate: float = SAMPLE_RATE,
                prefix: str = "BLEND") -> dict:
