@@ -11,6 +11,7 @@ parts'), reduces each part by balanced truncation when it is larger than
 
 from __future__ import annotations
 
+import dataclasses
 import time
 from dataclasses import dataclass
 
@@ -18,9 +19,9 @@ import numpy as np
 import scipy.linalg as sla
 from scipy.sparse.csgraph import connected_components
 
+from . import tuning
 from .errors import SynthesisError
-from .lmi import (RELAX, Design, h2_output_feedback, hinf_output_feedback, mixed_output_feedback,
-                  robust_output_feedback)
+from .lmi import RELAX, Design, h2_output_feedback, hinf_output_feedback, mixed_output_feedback
 from .plant import KEYS, GeneralizedPlant, require_stabilizable
 from .reduce import balanced_truncation
 from .verify import Controller, verify
@@ -132,43 +133,57 @@ def synthesize(plant: GeneralizedPlant, objective: str = "hinf", *, gamma_max: f
                   combine(bounds), combine(optima), [check], time.perf_counter() - t0, notes)
 
 
-def synthesize_robust(plants: list[GeneralizedPlant], *, max_states: int = MAX_STATES,
-                      iterations: int = 6, time_limit: float | None = None) -> Design:
-    """One H-infinity controller for every plant of the set (the nominal first), verified
-    on each full plant. The plants are split by the union of their couplings (a part
-    is independent in every plant, so the block-diagonal controller's worst norm is the
-    largest part's); a part above ``max_states`` is reduced, each plant by its own
-    balanced truncation to one order (the plants share the controller, not a state
-    basis); each part is designed by the V-K iteration from its nominal design.
-    ``time_limit`` (s) stops the iteration with its last certified controller."""
+def synthesize_robust(plants: list[GeneralizedPlant], *, start: Controller | None = None,
+                      order: int | None = None, max_states: int = MAX_STATES,
+                      iterations: int = tuning.ITERATIONS, time_limit: float | None = None,
+                      stable_controller: bool = False) -> Design:
+    """One H-infinity controller for every plant of the set (the nominal first), tuned
+    by :func:`synthesis.tuning.tune` and certified on each plant; for a set of one
+    plant, a controller of a fixed ``order``.
+
+    The tuning starts from ``start`` (e.g. the classical loops the design replaces),
+    which must stabilize every plant, padded to ``order`` states. Without it, the
+    plants are split by the union of their couplings (a part is independent in every
+    plant, so the block-diagonal controller's worst norm is the largest part's), and
+    each part starts from its nominal design, made further from its optimum until it
+    stabilizes every plant (:func:`_robust_start`; parts above ``max_states`` reduced
+    for it). ``time_limit`` (s) stops the tuning with its best controller."""
     t0 = time.perf_counter()
     deadline = None if time_limit is None else t0 + time_limit
+
+    def left():
+        return None if deadline is None else max(deadline - time.perf_counter(), 0.0)
     first = plants[0]
     if any(p.sizes[1:] != first.sizes[1:] or p.measurements != first.measurements
            or p.controls != first.controls for p in plants):
         raise SynthesisError("a robust design needs plants with the same channels")
+    if start is not None:
+        unstable = [q.name for q in plants if not verify(q, start).stable]
+        if unstable:
+            raise SynthesisError(f"the start controller leaves {', '.join(unstable[:3])}"
+                                 f"{' ...' if len(unstable) > 3 else ''} unstable")
+        d = tuning.tune(plants, start, order=order, iterations=iterations, time_limit=left(),
+                        stable_controller=stable_controller)
+        return dataclasses.replace(d, solve_time_s=time.perf_counter() - t0,
+                                   notes=[f"started from the given controller ({start.order} states)"] + d.notes)
     union = first._replace(**{k: sum(np.abs(getattr(p, k)) for p in plants) for k in KEYS})
-    blocks, bounds, notes = [], [], []
+    blocks, bounds, optima, notes = [], [], [], []
     for part in decouple(union):
         subs = [part.of(p, f"{p.name}[part]").plant for p in plants]
-        sub = subs[0]
         if _nothing_to_design(subs):
             continue
-        if sub.sizes[0] > max_states:
-            reduced = [balanced_truncation(q, max_states) for q in subs]
-            notes.append(f"{len(subs)} plants of {sub.sizes[0]} states reduced to {max_states} "
-                         f"(largest error bound {max(r.error_bound for r in reduced):.3g})")
-            subs = [r.plant for r in reduced]
-        start = _robust_start(subs, max_states, notes, deadline)
-        d = robust_output_feedback(subs, iterations=iterations, start=start, deadline=deadline)
+        k0 = _robust_start(subs, max_states, notes, deadline, stable_controller)
+        d = tuning.tune(subs, k0, order=order, iterations=iterations, time_limit=left(),
+                        stable_controller=stable_controller)
         notes += d.notes
         blocks.append((part, d.controller))
         bounds.append(d.gamma_bound)
+        optima.append(d.gamma_optimal)
     if not blocks:
         raise SynthesisError("no control reaches a weighted channel through a measurement")
     k = _assemble(blocks, first.sizes[2], first.sizes[4], first)
-    return Design(k, "hinf", f"robust output feedback LMI (V-K) over {len(plants)} plants", max(bounds),
-                  max(bounds), [verify(p, k) for p in plants], time.perf_counter() - t0, notes)
+    return Design(k, "hinf", f"robust output feedback, tuned over {len(plants)} plants", max(bounds),
+                  max(optima), [verify(p, k) for p in plants], time.perf_counter() - t0, notes, "tuned to")
 
 
 # the relaxations tried for a start that stabilizes every plant of a robust set
@@ -176,17 +191,18 @@ START_RELAX = (0.1, 0.3, 1.0, 3.0)
 
 
 def _robust_start(subs: list[GeneralizedPlant], max_states: int, notes: list[str],
-                  deadline: float | None) -> Controller:
-    """The V-K iteration's start: the nominal plant's own design (states the other
-    plants couple in but the nominal does not would give the start controller dead
-    states). Its analysis step needs a closed loop that every plant keeps stable, and
-    the optimal nominal design, tuned to the nominal plant's modes, may not be (the
-    quad's optimal L/P controller is unstable with a top OSEM's gain 5 % high): then
-    the nominal design is made further from its optimum, where the centring leaves it
-    more margin, until it stabilizes them all."""
+                  deadline: float | None, stable_controller: bool = False) -> Controller:
+    """The tuning's start without a given one: the nominal plant's own design (states
+    the other plants couple in but the nominal does not would give it dead states).
+    The tuning needs a closed loop that every plant keeps stable, and the optimal
+    nominal design, tuned to the nominal plant's modes, may not be (the quad's optimal
+    L/P controller is unstable with a top OSEM's gain 5 % high): then the nominal
+    design is made further from its optimum, where the centring leaves it more margin,
+    until it stabilizes them all."""
     for relax in (RELAX,) + START_RELAX:
         left = None if deadline is None else deadline - time.perf_counter()
-        d = synthesize(subs[0], max_states=max_states, relax=relax, time_limit=left)
+        d = synthesize(subs[0], max_states=max_states, relax=relax, time_limit=left,
+                       stable_controller=stable_controller)
         unstable = [q.name for q in subs if not verify(q, d.controller).stable]
         if not unstable:
             if relax != RELAX:
@@ -196,7 +212,7 @@ def _robust_start(subs: list[GeneralizedPlant], max_states: int, notes: list[str
             return d.controller
     raise SynthesisError(f"{subs[0].name}: no nominal design up to {100 * START_RELAX[-1]:g} % above its optimum "
                          f"stabilizes every plant of the set ({', '.join(unstable)} unstable): "
-                         "narrow the set")
+                         "narrow the set, or start from a controller that stabilizes them all")
 
 
 def _nothing_to_design(subs: list[GeneralizedPlant]) -> bool:

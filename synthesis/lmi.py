@@ -25,10 +25,11 @@ Methods (the SDPs minimize the objective directly, no bisection):
 - :func:`h2_output_feedback` and :func:`mixed_output_feedback`: the change of variables
   of Scherer, Gahinet & Chilali (1997) (X, Y, A^, B^, C^, D^), where several objectives
   can share one controller.
-- :func:`robust_output_feedback`: one controller for a set of plants, by alternating
-  between per-plant analysis (Lyapunov matrices) and a joint controller update
-  (V-K iteration, each step an LMI, the worst-case bound never increases), started
-  from the nominal design.
+
+One controller for a set of plants is tuned, not solved as an LMI
+(:mod:`synthesis.tuning`): the V-K iteration, alternating analysis LMIs and a
+controller LMI, stopped at its first controller step on the quad's 5 % OSEM set
+(the lightly damped closed loops leave the fixed-Lyapunov step margins of 1e-7).
 
 Every method conditions the plant first (a time scaling that puts the plant's
 frequencies near 1 rad/s, and for a single plant a state balancing; the H-infinity norm
@@ -79,6 +80,7 @@ class Design:
     verification: list[Verification]
     solve_time_s: float
     notes: list[str] = field(default_factory=list)
+    optimum_is: str = "LMI optimum"   # what gamma_optimal is ("tuned to": the tuning's own minimum)
 
     @property
     def gamma_achieved(self) -> float:
@@ -95,7 +97,7 @@ class Design:
         h2 = max(v.h2 for v in self.verification)
         hinf = max(v.hinf for v in self.verification)
         out = {"objective": self.objective, "method": self.method,
-               "gamma_bound": self.gamma_bound, "gamma_optimal": self.gamma_optimal,
+               "gamma_bound": self.gamma_bound, "gamma_optimal": self.gamma_optimal, "optimum_is": self.optimum_is,
                "gamma_achieved": self.gamma_achieved if np.isfinite(self.gamma_achieved) else None,
                "stable": self.stable, "controller_order": self.controller.order,
                "controller_unstable_poles": self.controller.unstable_poles, "solve_time_s": self.solve_time_s,
@@ -114,7 +116,7 @@ class Design:
         lines = [f"{self.objective} design ({self.method}), controller order {self.controller.order}"
                  + (f", the controller itself has {unstable} unstable pole(s)" if unstable else
                     ", the controller itself is stable"),
-                 f"  LMI optimum {self.gamma_optimal:.6g}, certified bound {self.gamma_bound:.6g}, "
+                 f"  {self.optimum_is} {self.gamma_optimal:.6g}, certified bound {self.gamma_bound:.6g}, "
                  f"achieved {self.gamma_achieved:.6g}, solved in {self.solve_time_s:.2f} s"]
         lines += [f"  plant {i}: {v}" for i, v in enumerate(self.verification)]
         lines += [f"  note: {n}" for n in self.notes]
@@ -407,22 +409,6 @@ def _controller_explicit(p: GeneralizedPlant, lyap: np.ndarray, nk: int, gamma: 
         tau *= 2.0
     raise SynthesisError(f"{p.name}: no controller found for the Lyapunov matrix at gamma "
                          f"{gamma:.6g} (the LMI solution is too inaccurate)")
-
-
-def _controller_lmi(plants: list[GeneralizedPlant], lyap: list[np.ndarray], nk: int):
-    """The controller for fixed closed-loop Lyapunov matrices of several plants, gamma
-    minimized: an LMI in the controller alone (the V-K iteration's K step)."""
-    n, nw, nu, nz, ny = plants[0].sizes
-    om = cp.Variable((nk + nu, nk + ny))
-    g = cp.Variable()
-    cons = []
-    for p, pl in zip(plants, lyap):
-        theta, gam, lam = _bounded_real(p, pl, nk, 0.0)
-        gi = sla.block_diag(np.zeros((n + nk, n + nk)), np.eye(nw), np.eye(nz))
-        m = theta + gam @ om @ lam + (gam @ om @ lam).T - g * gi
-        cons.append(_sym(m) << -STRICT * np.eye(m.shape[0]))
-    prob = cp.Problem(cp.Minimize(g), cons)
-    return prob, om, g
 
 
 def _split(om: np.ndarray, nk: int) -> tuple[np.ndarray, ...]:
@@ -1197,7 +1183,7 @@ def _mixed_riccati(plant: GeneralizedPlant, gamma_max: float | None) -> Design |
 
 
 # ---------------------------------------------------------------------------------------
-# Robust multi-model output feedback: V-K iteration
+# Closed-loop analysis of a fixed controller
 def _closed_loop_matrices(p: GeneralizedPlant, k: Controller) -> tuple[np.ndarray, ...]:
     """A, B, C, D of the plant closed by the controller (w to z), with D22 taken as
     zero: the convention of the LMIs here, whose controllers are shifted for D22 by
@@ -1209,7 +1195,7 @@ def _closed_loop_matrices(p: GeneralizedPlant, k: Controller) -> tuple[np.ndarra
 
 def _analysis(p: GeneralizedPlant, k: Controller, gamma: float | None):
     """Closed-loop Lyapunov matrix for a fixed controller: the least gamma (None) or, at
-    a given gamma, the matrix with the largest margin (a good start for the K step)."""
+    a given gamma, the matrix with the largest margin (the stable design's start)."""
     acl, bcl, ccl, dcl = _closed_loop_matrices(p, k)
     m = acl.shape[0]
     n, nw, nu, nz, ny = p.sizes
@@ -1223,85 +1209,3 @@ def _analysis(p: GeneralizedPlant, k: Controller, gamma: float | None):
         return cp.Problem(cp.Minimize(g), cons), pl, g
     cons.append(pl << 1e4 * np.eye(m))
     return cp.Problem(cp.Maximize(margin), cons), pl, g
-
-
-def _violation(p: GeneralizedPlant, k: Controller, lyap: np.ndarray, gamma: float) -> float:
-    """How far the solver's Lyapunov matrix is from certifying ``gamma`` for the closed
-    loop: the largest eigenvalue of the bounded-real LMI (and of -P), computed here,
-    relative to the LMI's norm; at most 0 when it certifies. A solver's optimum can sit
-    outside its own constraints: on the quad's robust set, A'P + PA has an eigenvalue
-    of +1.1e-6 (the closed loop's slowest mode decays at 1.4e-5 1/s)."""
-    brl = riccati.bounded_real_lmi(*_closed_loop_matrices(p, k), lyap, gamma)
-    worst = max(np.linalg.eigvalsh(brl).max(), -np.linalg.eigvalsh(_sym(lyap)).min())
-    return float(worst / np.linalg.norm(brl, 2))
-
-
-def robust_output_feedback(plants: Sequence[GeneralizedPlant], *, iterations: int = 8,
-                           tolerance: float = 1e-3, start: Controller | None = None,
-                           deadline: float | None = None) -> Design:
-    """One full-order H-infinity controller for every plant in the set (e.g. the nominal
-    model and models with the identified parameter errors), minimizing the worst
-    closed-loop norm. Started from the nominal design (or ``start``), each iteration
-    fixes the controller and finds each plant's Lyapunov matrix, then fixes those and
-    improves the controller; the certified worst-case bound never increases. A step
-    that fails, or ``deadline`` (a time.perf_counter() instant), ends the iteration
-    with the last controller analysed (said in the notes)."""
-    plants = _pinned(plants)
-    for p in plants:
-        require_stabilizable(p)
-    t0 = time.perf_counter()
-    # a common time and channel scaling (the controller is shared); each plant balanced
-    # in its own state basis (each has its own Lyapunov matrix, so that costs nothing)
-    cond = _condition(plants[0])
-    alpha, su, sy = cond.time_scale, cond.control_scale, cond.measurement_scale
-    scaled = [_time_scaled(balance_states(_channels_scaled(q, su, sy))[0], alpha) for q in plants]
-    if start is None:
-        start = hinf_output_feedback(plants[0]).controller
-    start = _undo_d22(start, -plants[0].D22)        # designed for D22 = 0
-    k = Controller(start.A / alpha, start.B / (alpha * sy), start.C / su[:, None],
-                   start.D / su[:, None] / sy)
-    nk = k.order
-    history, stopped = [], ""
-    for it in range(iterations + 1):
-        # analysis: each plant's achieved bound, then a centred Lyapunov matrix there
-        bounds = []                     # (all without chordal decomposition: it fails on the quad's set)
-        violation = 0.0
-        for q in scaled:
-            prob, pl, g = _analysis(q, k, None)
-            _solve(prob, "robust design: analysis", q, careful=True)
-            bounds.append(float(g.value))
-            violation = max(violation, _violation(q, k, pl.value, float(g.value)))
-        worst = max(bounds)
-        history.append(worst)
-        if it == iterations or (it and history[-2] - worst < tolerance * worst):
-            break
-        try:
-            lyaps = []
-            for q in scaled:
-                prob, pl, _ = _analysis(q, k, worst * (1 + 1e-2))
-                _solve(prob, "robust design: centring", q, accuracy=1e-7, careful=True, deadline=deadline)
-                lyaps.append(pl.value)
-            prob, om, g = _controller_lmi(scaled, lyaps, nk)
-            _solve(prob, "robust design: controller step", plants[0], careful=True, deadline=deadline)
-        except SynthesisError as err:
-            # Lightly damped closed loops leave the fixed-Lyapunov step margins of 1e-7
-            # (the quad's robust set); the controller analysed last is certified
-            stopped = (f"the V-K iteration stopped at step {it + 1} ({err}); the controller of "
-                       f"step {it} is kept")
-            break
-        k = Controller(*_split(om.value, nk))
-    k = cond.controller(k, plants[0])
-    checks = [verify(q, k) for q in plants]
-    bound = history[-1]
-    if violation > 0:       # not a certificate: the worst case is what the controller achieves
-        bound = max(c.hinf for c in checks)
-    design = Design(k, "hinf", f"robust output feedback, V-K iteration over {len(plants)} plants",
-                    bound, history[-1], checks, time.perf_counter() - t0)
-    design.notes.append("worst-case bound by iteration, from the nominal design: " + ", ".join(f"{h:.5g}" for h in history))
-    if violation > 0:
-        design.notes.append(f"the analysis LMIs' solutions violate their own inequalities (by {violation:.2g} of their "
-                            f"norm): the bound reported is the worst achieved norm, computed by the Hamiltonian "
-                            f"method, not an LMI certificate (the LMIs gave {history[-1]:.6g})")
-    if stopped:
-        design.notes.append(stopped)
-    return design

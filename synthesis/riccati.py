@@ -324,6 +324,17 @@ def bounded_real_lmi(a, b, c, d, lyap: np.ndarray, gamma: float) -> np.ndarray:
                           [c, d, -gamma * np.eye(nz)]]))
 
 
+def violation(a, b, c, d, lyap: np.ndarray, gamma: float) -> float:
+    """How far ``lyap`` is from certifying that the norm of (A, B, C, D) is below gamma:
+    the largest eigenvalue of the bounded-real LMI (and of -P), computed here, relative
+    to the LMI's norm; below 0 when it certifies. A solver's optimum can sit outside its
+    own constraints (an SDP's analysis of the quad's lightly damped loops was outside
+    by 1.3e-7), so a bound is a certificate only when this is checked."""
+    brl = bounded_real_lmi(a, b, c, d, lyap, gamma)
+    worst = max(np.linalg.eigvalsh(brl).max(), -np.linalg.eigvalsh(_sym(lyap)).min())
+    return float(worst / np.linalg.norm(brl, 2))
+
+
 def bounded_real_certificate(a, b, c, d, gamma: float, achieved: float) -> np.ndarray | None:
     """A Lyapunov matrix P > 0 with the bounded-real LMI
     [[A'P + PA, PB, C'], [B'P, -gamma I, D'], [C, D, -gamma I]] < 0, for a stable loop

@@ -120,14 +120,24 @@ def hinf_norm(a, b, c, d, rtol: float = 1e-7) -> tuple[float, float]:
             lo, w_peak = s, w
     for _ in range(60):
         g = (1 + 2 * rtol) * lo
-        w_cross = _imaginary_crossings(a, b, c, d, g)
+        # a lightly damped mode that the loop does not couple to its channels leaves
+        # Hamiltonian eigenvalues on the axis to the test's tolerance (the quad's
+        # undamped yaw, Re -1.4e-5 1/s) where sigma is nowhere near g: only crossings
+        # where sigma is g are crossings (else 60 rounds of eigenvalues found nothing)
+        w_cross = np.array([w for w in _imaginary_crossings(a, b, c, d, g)
+                            if abs(sigma(w) - g) <= 1e-3 * g])
         if not len(w_cross):
             return lo, w_peak
-        mids = 0.5 * (w_cross[:-1] + w_cross[1:]) if len(w_cross) > 1 else w_cross
+        # sigma is above g between some pair of neighbouring crossings, or beyond the
+        # last (a loop whose gain still rises there), or below the first
+        mids = np.concatenate([[0.5 * w_cross[0]], 0.5 * (w_cross[:-1] + w_cross[1:]), [2 * w_cross[-1]]])
+        raised = False
         for w in mids:
             s = sigma(w)
             if s > lo:
-                lo, w_peak = s, w
+                lo, w_peak, raised = s, w, True
+        if not raised:         # no interval above g: the crossings were rounding of the peak itself
+            return lo, w_peak
     return lo, w_peak
 
 

@@ -12,7 +12,7 @@ import numpy as np
 import pytest
 
 from idworkbench.app.cli import main
-from idworkbench.controls.blends import _norm, noise_limit, optimal_blend
+from idworkbench.system.blends import _norm, noise_limit, optimal_blend
 from idworkbench.errors import ModelError
 from idworkbench.model.filters import Filter
 
@@ -57,6 +57,25 @@ def nested(first: tuple[str, str], third: str, noises: dict) -> float:
     """Blend two sensors optimally, then blend that pair's blended noise with the third."""
     pair = optimal_blend({n: noises[n] for n in first}, objective="hinf")
     return optimal_blend({"pair": pair.blended_noise(), third: noises[third]}, objective="hinf").achieved
+
+
+@pytest.mark.parametrize("pair", [("pos", "geo"), ("geo", "t240")])
+def test_two_sensor_h2_blends_beat_kontrol_in_the_band(pair):
+    """kontrol's H2 complementary filters (python-control's h2syn on the two noises,
+    the whole frequency axis) judged in the band's H2 objective (0.05-5 Hz) that ours
+    minimize: ours are lower (measured: 5.639e-11 against 7.344e-11 for position and
+    geophone, 1.4364e-12 against 1.4925e-12 for geophone and seismometer), and above
+    what no blend beats."""
+    kontrol = pytest.importorskip("kontrol")
+    from idworkbench.system.blends import _band_pass
+    noises = {"pos": POS, "geo": GEO, "t240": T240}
+    n1, n2 = (control.tf(*noises[name].polynomials()) for name in pair)
+    h1, h2 = kontrol.complementary_filter.synthesis.h2complementary(n1, n2)
+    band = _band_pass((0.05, 5.0))
+    theirs = _norm([control.ss(h1), control.ss(h2)], [band * control.ss(n1), band * control.ss(n2)], "h2")
+    ours = optimal_blend({name: noises[name] for name in pair}, objective="h2", band_hz=(0.05, 5.0))
+    print(f"{pair}: ours {ours.achieved:.5g}, kontrol {theirs:.5g}, limit {ours.limit:.5g}")
+    assert ours.limit < ours.achieved < theirs
 
 
 def test_three_sensors_reach_the_limit_no_nested_pair_beats():
@@ -179,3 +198,51 @@ def test_the_command_line_exports_a_blend(tmp_path, capsys):
     assert written["design"]["achieved"] == out["achieved"]
     with pytest.raises(SystemExit):
         main(["blend", str(spec), "--export", "foton"])
+
+
+# sensor correction: a microseism-like ground (m / sqrt(Hz): 3e-7 at DC, a Q = 2 peak at
+# 0.15 Hz, falling as f^-4 above it), a T240-like seismometer in displacement (its noise
+# rising as f^-2 below 30 mHz), and ground tilt read as g theta / w^2
+GROUND = Filter(3e-7, (), (1.0, 1.0), (), ((0.15, 2.0),))
+SEISMOMETER = Filter(1e-6, (0.03, 0.03), (0.001, 0.001))
+TILT = Filter(1e-10)
+
+
+def test_sensor_correction_beats_none_and_full_and_rolls_off_for_tilt():
+    """The corrected position sensor's ground residual (1 - H) ground + H (seismometer
+    + tilt): below the ground itself (no correction) and below the seismometer with its
+    tilt (H = 1) at their peaks, within 50 % of what no filter beats; the tilt makes H
+    roll off lower in frequency, so it passes less at 5 mHz."""
+    from idworkbench.system.blends import sensor_correction, tilt_noise, with_tilt, _asd
+    plain = sensor_correction(GROUND, SEISMOMETER)
+    tilted = sensor_correction(GROUND, SEISMOMETER, tilt=TILT)
+    for blend in (plain, tilted):
+        assert blend.sensors == ("ground", "seismometer")
+        assert blend.complementarity_error() < 1e-9
+        assert blend.limit <= blend.achieved <= 1.5 * blend.limit
+    none = float(np.max(_asd(control.ss(GROUND.statespace()), F)))
+    full = float(np.max(_asd(with_tilt(SEISMOMETER, TILT), F)))
+    assert tilted.achieved < 0.5 * min(none, full)
+    peak = [0.15]           # the microseism: the corrected sensor sees less than half the ground there
+    assert tilted.blended_asd(peak)[0] < 0.5 * _asd(control.ss(GROUND.statespace()), peak)[0]
+    h_plain, h_tilted = (np.abs(b.response([0.005])[1, 0]) for b in (plain, tilted))
+    assert h_tilted < 0.5 * h_plain
+    # the tilt's reading: g theta / w^2 at 0.1 Hz
+    assert _asd(tilt_noise(TILT), [0.1])[0] == pytest.approx(9.81e-10 / (2 * np.pi * 0.1) ** 2, rel=1e-3)
+
+
+def test_the_command_line_designs_a_sensor_correction_with_tilt(tmp_path, capsys):
+    spec = tmp_path / "correction.toml"
+    spec.write_text('objective = "hinf"\n'
+                    '[sensors.ground]\nnoise = { gain = 3e-7, poles_hz = [1, 1], resonant_poles = [[0.15, 2]] }\n'
+                    '[sensors.seismometer]\nnoise = { gain = 1e-6, zeros_hz = [0.03, 0.03], poles_hz = [0.001, 0.001] }\n'
+                    'tilt = { gain = 1e-10 }\n')
+    assert main(["blend", str(spec), "--json"]) == 0
+    result = json.loads(capsys.readouterr().out)
+    assert set(result["filters"]) == {"ground", "seismometer"}
+    from idworkbench.system.blends import sensor_correction
+    direct = sensor_correction(GROUND, SEISMOMETER, tilt=TILT)
+    assert result["achieved"] == pytest.approx(direct.achieved, rel=1e-6)
+    spec.write_text(spec.read_text().replace("tilt = { gain = 1e-10 }", "tilt = { gain = -1 }"))
+    assert main(["blend", str(spec)]) == 2
+    assert "sensors.seismometer.tilt" in capsys.readouterr().err

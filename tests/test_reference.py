@@ -297,3 +297,47 @@ def test_the_review_command(capsys):
     assert out["requirement"].startswith("no requirement set")
     assert main(["review", "quad2005"]) == 2
     assert "needs a specification" in capsys.readouterr().err
+
+
+def test_the_review_shows_the_designed_blends_beside_the_hand_set_ones(review):
+    """Issue 32: bsc_optimal's stage-1 blends, designed from the sensors' noise and the
+    ground, hold stage 1 and the test mass lower over 0.1-10 Hz than bsc_reference's
+    hand-set ones (measured: 17.7 x and 11.3 x), the loops reading them stable with
+    their margins kept (the review computes a vertical and a horizontal one; all six,
+    measured once: 37.2 deg least phase margin, hand-set and designed)."""
+    blends = review.blends
+    assert blends is not None and blends.designed_model == "bsc_optimal"
+    for target in ("stage1_x", "quad_tst_x"):
+        hand_set, designed = blends.rms[target]
+        assert designed < 0.5 * hand_set, target
+    assert set(blends.margins) == {"loop1_v1", "loop1_h1"}
+    for hand_set, designed in blends.margins.values():
+        assert hand_set.stable and designed.stable and designed.phase_margin_deg > 30
+    assert "blends hand-set and designed (bsc_optimal)" in review.headline()
+    assert set(review.to_dict()["blends"]["rms"]) == {"stage1_x", "quad_tst_x"}
+
+
+def test_an_optimal_blend_is_designed_at_build_time_and_needs_its_noises(tmp_path):
+    """A model-file blend with design = "optimal" gets the filters optimal_blend designs
+    for its two noises (complementary, the same as designing them by hand); without a
+    noise it is refused at its line."""
+    from idworkbench.system.blends import optimal_blend
+    system = iw.build(iw.load_model("bsc_optimal"))
+    blend = system.model.evaluate().controls["blend1_v1"]
+    assert blend.design == "optimal"
+    direct = optimal_blend({"low": blend.low_noise, "high": blend.high_noise})
+    f = np.logspace(-3, 1, 9)
+    sys = system.open_loop
+    outputs, inputs = list(sys.output_labels), list(sys.input_labels)
+    # the blend's output reads the position sensor's noise through the low filter
+    row, col = outputs.index("blend1_v1"), inputs.index("pos1_v1_noise")
+    from idworkbench.system.freqresp import frequency_response
+    h = frequency_response(sys.A, sys.B[:, [col]], sys.C[[row]], sys.D[[row]][:, [col]], f)[:, 0, 0]
+    assert np.allclose(h, direct.response(f)[0], rtol=1e-6, atol=1e-12)
+    text = (iw.builtin.path("models", "bsc_optimal").read_text()
+            .replace('extends = "bsc_reference"', f'extends = "{iw.builtin.path("models", "bsc_reference")}"'))
+    cut = text.index("high_noise", text.index("[controls.blend1_h2]"))
+    bad = tmp_path / "bad.toml"
+    bad.write_text(text[:cut] + text[text.index("\n", cut) + 1:])
+    with pytest.raises(iw.ModelError, match="bad.toml.*controls.blend1_h2.high_noise.*an optimal blend needs high_noise"):
+        iw.load_model(bad)

@@ -3,7 +3,9 @@ verification, assumptions, reduction, export and the command line."""
 
 from __future__ import annotations
 
+import dataclasses
 import json
+import time
 import re
 from pathlib import Path
 
@@ -20,7 +22,8 @@ from synthesis.export import discretize, read_foton, write_controller, write_fot
 from synthesis import lmi, riccati
 from synthesis.errors import SynthesisError, SynthesisTimeout
 from synthesis.lmi import (h2_output_feedback, h2_state_feedback, hinf_output_feedback,
-                           hinf_state_feedback, mixed_output_feedback, robust_output_feedback)
+                           hinf_state_feedback, mixed_output_feedback)
+from synthesis.tuning import CERTIFICATE_MARGIN, _Loop, certify, tune
 from synthesis.plant import GeneralizedPlant, check_assumptions, load_plant, save_plant
 from synthesis.reduce import balanced_truncation
 from idworkbench.controls.spec import builtin_spec, read_spec
@@ -136,7 +139,7 @@ def test_a_bounded_real_certificate_holds_only_above_the_norm(shared):
     norm = verify(p, k).hinf
     lyap = riccati.bounded_real_certificate(a, b, c, d, 1.001 * norm, norm)
     assert lyap is not None and np.linalg.eigvalsh(lyap).min() > 0
-    assert lmi._violation(p, k, lyap, 1.001 * norm) < 0
+    assert riccati.violation(a, b, c, d, lyap, 1.001 * norm) < 0
     assert riccati.bounded_real_certificate(a, b, c, d, 0.999 * norm, norm) is None
 
 
@@ -192,31 +195,49 @@ def test_state_feedback_and_mixed():
     assert v.h2 <= mixed.gamma_bound * (1 + 1e-6)
 
 
-def test_robust_design_lowers_the_worst_case():
+def test_tuning_lowers_the_worst_case_and_certifies_it():
     p = random_plant(8, 3)
     rng = np.random.default_rng(1)
     plants = [p] + [p._replace(C2=p.C2 @ (np.eye(8) + 0.2 * rng.standard_normal((8, 8)))) for _ in range(2)]
     nominal = hinf_output_feedback(p).controller
     worst_nominal = max(verify(q, nominal).hinf for q in plants)
-    robust = robust_output_feedback(plants, iterations=4)
+    robust = tune(plants, nominal, iterations=60)
     assert robust.stable
-    assert robust.gamma_achieved <= robust.gamma_bound * (1 + 1e-6)
+    assert any("certified below" in n and "on 3 of 3 plants" in n for n in robust.notes)
+    assert robust.gamma_bound == pytest.approx(robust.gamma_achieved * (1 + CERTIFICATE_MARGIN))
     assert robust.gamma_achieved < worst_nominal * 0.97
 
 
-def test_a_lyapunov_matrix_that_does_not_certify_is_caught():
-    """A robust design's bound is an LMI certificate only where the solver's Lyapunov
-    matrix satisfies the LMI when checked here; on the quad's lightly damped set it does
-    not (by 6e-8 of its norm), and the achieved norm is reported instead (measured,
-    47 s, not run here)."""
+def test_tuning_gradient_is_the_norm_s_derivative():
+    """The analytic gradient of a loop's H-infinity norm in the controller's matrices
+    against central differences, on a plant whose peak is unique."""
+    p = random_plant(6, 2)
+    k = hinf_output_feedback(p, relax=0.3).controller
+    loop = _Loop(lmi._closed_loop_pieces(p, k.order), p.D11)
+    om = np.block([[k.A, k.B], [k.C, k.D]])
+    _, grad = loop.norm_and_gradient(om)
+    step = np.random.default_rng(2).standard_normal(om.shape) * 1e-5 * max(np.abs(om).max(), 1.0)
+    up, _ = loop.norm_and_gradient(om + step)
+    down, _ = loop.norm_and_gradient(om - step)
+    assert (up - down) / 2 == pytest.approx(np.sum(grad * step), rel=1e-3)
+
+
+def test_a_certificate_holds_only_where_it_is_checked():
+    """An SDP's Lyapunov matrix can sit outside its own LMI, and the tuning's
+    certificate is refused below the achieved norm."""
     p = random_plant(6, 2)
     # the SDP's controller: the Riccati path's central controller (gains of 800) leaves
     # the analysis SDP itself outside its LMI by 3e-8
     k = lmi._hinf_exact(p, lmi.RELAX, fast=False).controller
     problem, lyap, g = lmi._analysis(p, k, None)
     lmi._solve(problem, "analysis", p, careful=True)
-    assert lmi._violation(p, k, lyap.value, 1.001 * float(g.value)) <= 0
-    assert lmi._violation(p, k, lyap.value, 0.9 * verify(p, k).hinf) > 0
+    loop = lmi._closed_loop_matrices(p, k)
+    assert riccati.violation(*loop, lyap.value, 1.001 * float(g.value)) <= 0
+    assert riccati.violation(*loop, lyap.value, 0.9 * verify(p, k).hinf) > 0
+    norm = verify(p, k).hinf
+    assert certify(p, k, 1.001 * norm).holds and certify(p, k, 1.001 * norm).violation < 0
+    below = certify(p, k, 0.999 * norm)
+    assert not below.holds and "not below" in below.how
 
 
 def test_synthesize_robust_splits_by_the_union_of_couplings():
@@ -229,7 +250,7 @@ def test_synthesize_robust_splits_by_the_union_of_couplings():
     plants = [both] + [both._replace(C2=both.C2 @ (np.eye(12) + 0.2 * _two_blocks(rng))) for _ in range(2)]
     nominal = synthesize(both).controller
     worst_nominal = max(verify(q, nominal).hinf for q in plants)
-    d = synthesize_robust(plants, iterations=3)
+    d = synthesize_robust(plants, iterations=40)
     assert len(d.verification) == 3 and d.stable
     assert d.gamma_achieved <= d.gamma_bound * (1 + 1e-6)
     assert d.gamma_achieved <= worst_nominal * (1 + 1e-6)
@@ -448,7 +469,8 @@ def test_robust_spec_keeps_the_nominal_banks_and_checks_the_nominal_design(quad_
     checks = [verify(p, d.controller) for p in plants]
     assert checks[0].stable and checks[0].hinf == pytest.approx(d.gamma_achieved, rel=1e-6)
     assert not all(c.stable for c in checks[1:]) or max(c.hinf for c in checks) > 2 * checks[0].hinf
-    for entry, match in [('{ relative = -1 }', "positive"), ('{ scale = 2 }', "relative or absolute")]:
+    for entry, match in [('{ relative = -1 }', "positive"), ('{ scale = 2 }', "relative or absolute"),
+                         ('{ relative = 0.1, rebalanced = "yes" }', "true or false")]:
         bad = tmp_path / f"bad{len(match)}.toml"
         bad.write_text(text + f'\n[robust]\n"sensors.osem_LF.gain" = {entry}\n')
         with pytest.raises(iw.ModelError, match=f"{bad.name}.*robust.sensors.osem_LF.gain.*{match}"):
@@ -457,6 +479,116 @@ def test_robust_spec_keeps_the_nominal_banks_and_checks_the_nominal_design(quad_
     bad.write_text(text + '\n[robust]\n"sensors.nosuch.gain" = { relative = 0.1 }\n')
     with pytest.raises(iw.ModelError, match="address.toml.*robust.sensors.nosuch.gain"):
         read_spec(bad).plants(model)
+
+
+def quad_set(tmp_path, osems=("F1", "F2", "F3", "LF", "RT"), mass=0.05):
+    """The quad spec with its top OSEMs' gains and the test mass uncertain by 5 %, the
+    suspension balanced for the test mass it has."""
+    text = builtin_spec("quad2005_control").read_text() + "\n[robust]\n"
+    text += "".join(f'"sensors.osem_{s}.gain" = {{ relative = 0.05 }}\n' for s in osems)
+    text += f'"parameters.m_tst" = {{ relative = {mass}, rebalanced = true }}\n'
+    path = tmp_path / "robust.toml"
+    path.write_text(text)
+    return read_spec(path)
+
+
+def check_certificates(plants, k, gamma):
+    """Every plant's certificate, its Lyapunov matrix checked here again: P > 0 and the
+    bounded-real LMI at gamma negative definite."""
+    from synthesis.verify import closed_loop
+    for p in plants:
+        c = certify(p, k, gamma)
+        assert c.holds and not c.minimal, (p.name, c.how)
+        cl = closed_loop(p, k)
+        assert np.linalg.eigvalsh(c.lyap).min() > 0
+        assert np.linalg.eigvalsh(riccati.bounded_real_lmi(cl.A, cl.B, cl.C, cl.D, c.lyap, gamma)).max() < 0
+
+
+def test_the_quad_as_built_with_a_light_test_mass_has_no_pitch_stiffness(tmp_path):
+    """Why the quad's test-mass uncertainty is rebalanced: 5 % light with the wires and
+    blades made for the nominal mass, the PUM pitch stiffness is negative (a real pole
+    near +1.7 1/s), in the workbench and in the independent quad alike; balanced for
+    its mass, the suspension is stable."""
+    import independent_mechanics as mech
+    import independent_quad as quad
+    light = quad.with_truth(mass={**quad.M, "tst": 0.95 * quad.M["tst"]})
+    mass, k, _, _ = mech.Suspension(light).linear()
+    k = k.real
+    kc = k[:24, :24] - k[:24, 24:] @ np.linalg.solve(k[24:, 24:], k[24:, :24])
+    assert sla.eigvals(kc, mass[:24, :24]).real.min() < 0
+    spec = quad_set(tmp_path, osems=(), mass=0.05)
+    model = iw.load_model("quad2005_control")
+    as_built = dataclasses.replace(spec, robust=tuple(dataclasses.replace(c, rebalanced=False) for c in spec.robust))
+    assert np.linalg.eigvals(as_built.plants(model)[1].A).real.max() > 1.0
+    assert all(np.linalg.eigvals(p.A).real.max() < 0 for p in spec.plants(model))
+
+
+def test_quad_robust_design_is_tuned_from_its_damping_and_certified(quad_design, tmp_path):
+    """The LF OSEM's gain and the test mass uncertain by 5 % (5 plants; every nominal
+    design up to 300 % above its optimum destabilizes the light test mass): the tuning
+    starts from the model's own velocity damping, keeps its 4 states, and certifies
+    every plant. The whole set is a slow test."""
+    from idworkbench.controls.design import classical_controller
+    spec = quad_set(tmp_path, osems=("LF",))
+    model = iw.load_model("quad2005_control")
+    plants = spec.plants(model)
+    classical = classical_controller(iw.build(model), spec)
+    assert classical.order == 4 and all(verify(p, classical).stable for p in plants)
+    worst_classical = max(verify(p, classical).hinf for p in plants)
+    d = synthesize_robust(plants, start=classical, iterations=20)
+    assert d.stable and d.controller.order == 4
+    assert d.gamma_achieved < 0.6 * worst_classical
+    assert d.gamma_bound == pytest.approx(d.gamma_achieved * (1 + CERTIFICATE_MARGIN))
+    check_certificates(plants, d.controller, d.gamma_bound)
+
+
+@pytest.mark.slow       # about 3 minutes: 13 plants of 52-state loops, each peak by its Hamiltonian
+def test_quad_robust_design_over_its_osems_and_test_mass(quad_design, tmp_path, capsys):
+    """Issue 31's set: the five L/P OSEMs' gains and the test mass, each by 5 %: one
+    controller, stable on the 13 plants, certified, within 50 % of the nominal optimum
+    and below the velocity damping's worst case, in under 5 minutes."""
+    path = tmp_path / "robust.toml"
+    quad_set(tmp_path)
+    t0 = time.perf_counter()
+    code = main(["synthesize", "quad2005_control", "--spec", str(path), "--json", "--quiet"])
+    took = time.perf_counter() - t0
+    result = json.loads(capsys.readouterr().out)
+    assert code == 0 and result["robust_error"] is None and len(result["plants"]) == 13
+    assert [p["name"].split(" ", 1)[-1] for p in result["plants"]][1:3] == \
+        ["sensors.osem_F1.gain = 0.95", "sensors.osem_F1.gain = 1.05"]
+    assert result["plants"][-1]["name"].endswith("parameters.m_tst = 41.58 rebalanced")
+    assert result["gamma_achieved"] == pytest.approx(max(p["hinf"] for p in result["plants"]))
+    assert result["controller_order"] == 4 and result["controller_unstable_poles"] == 0
+    assert all(p["stable"] for p in result["plants"])
+    classical = next(n for n in result["notes"] if n.startswith("the model's own laws"))
+    worst_classical = float(re.search(r"worst H-infinity ([0-9.]+)", classical).group(1))
+    optimum = quad_design[2].gamma_optimal
+    assert result["gamma_achieved"] < worst_classical and result["gamma_achieved"] < 1.5 * optimum
+    assert any("certified below" in n and "on 13 of 13 plants" in n for n in result["notes"])
+    assert took < 300
+
+
+def test_a_fixed_order_quad_controller_is_tuned_and_exported_to_foton(tmp_path, capfd):
+    """--order 4: the quad's L/P controller tuned from its velocity damping (4 states),
+    stable by itself, its cost against the full-order optimum in the notes, certified,
+    and exported to Foton, which reads it without a message. Fewer states than the
+    start has is refused with the reason."""
+    foton = pytest.importorskip("foton")
+    out = tmp_path / "quad4.txt"
+    code = main(["synthesize", "quad2005_control", "--order", "4", "--json", "--quiet",
+                 "--export", "foton", "--out", str(out)])
+    result = json.loads(capfd.readouterr().out)
+    assert code == 0 and result["controller_order"] == 4 and result["controller_unstable_poles"] == 0
+    classical = float(re.search(r"worst H-infinity ([0-9.]+)", result["notes"][0]).group(1))
+    optimum = float(re.search(r"full-order optimum ([0-9.]+)", result["notes"][1]).group(1))
+    assert result["gamma_achieved"] < 0.5 * classical and result["gamma_achieved"] < 1.5 * optimum
+    assert any("certified below" in n and "on 1 of 1 plants" in n for n in result["notes"])
+    assert result["export"]["max_magnitude_error"] < 0.01
+    assert foton.FilterFile(str(out)).valid()
+    printed = capfd.readouterr()
+    assert printed.out == "" and printed.err == ""
+    assert main(["synthesize", "quad2005_control", "--order", "2", "--quiet"]) == 2
+    assert "cannot be tuned from a start of 4" in capfd.readouterr().err
 
 
 def foton_zpk(design: str, freq_hz):
@@ -690,24 +822,6 @@ def test_cli_synthesize_json_and_export(tmp_path, capsys, shared):
     assert out.exists() and result["export"]["max_magnitude_error"] < 0.01
     assert main(["synthesize", "platform"]) == 2
     assert "needs a synthesis specification" in capsys.readouterr().err
-
-
-@pytest.mark.slow        # 50 s: six Lyapunov LMIs of the 40-state closed loops
-def test_cli_synthesize_robust_spec_reports_every_plant(tmp_path, capsys):
-    path = tmp_path / "robust.toml"
-    path.write_text(builtin_spec("quad2005_control").read_text()
-                    + '\n[robust]\n"sensors.osem_LF.gain" = { relative = 0.05 }\n')
-    code = main(["synthesize", "quad2005_control", "--spec", str(path), "--json"])
-    result = json.loads(capsys.readouterr().out)
-    assert [p["name"].split(" ", 1)[-1] for p in result["plants"]][1:] == \
-        ["sensors.osem_LF.gain = 0.95", "sensors.osem_LF.gain = 1.05"]
-    # the optimal nominal controller leaves the +5 % plant unstable, so the iteration
-    # starts from the nominal design 10 % above its optimum, which stabilizes all three
-    assert result["robust_error"] is None and code == 0
-    assert all(p["stable"] for p in result["plants"])
-    assert result["gamma_achieved"] == pytest.approx(max(p["hinf"] for p in result["plants"]))
-    assert result["gamma_achieved"] <= result["gamma_bound"] * (1 + 1e-3)
-    assert any("destabilizes a plant of the set" in n for n in result["notes"])
 
 
 def test_velocity_damping_helper_damps_and_reports_margins():

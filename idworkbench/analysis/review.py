@@ -15,6 +15,11 @@ noise budget and a review specification (TOML)::
                                           # "without the platform loops"); shell patterns
     global_sensor = "tm_length"           # optional: the global readout; every loop reading
                                           # it is one loop (margins, rms drive per stage)
+    designed_blends = "bsc_optimal"       # optional: the same design with its blends designed
+    blend_targets = ["stage1_x", "quad_tst_x"]   # whose rms the two are compared by
+    blend_band_hz = [0.1, 10.0]           # Hz, the band of that rms
+    blend_loops = ["loop1_v1", "loop1_h1"]   # loops reading a designed blend whose margins are
+                                          # compared (4 s each on bsc_reference: not all by default)
 """
 
 from __future__ import annotations
@@ -33,7 +38,8 @@ from ..system.margins import Margins, drives_to_sensor, laws_as_controller, loop
 from .budget import Budget, BudgetSpec, _rms, builtin_budget, compute_budget, read_budget_spec
 from .observability import Reachability, reachability
 
-REVIEW_KEYS = {"budget", "ground", "isolation_hz", "platform_loops", "global_sensor"}
+REVIEW_KEYS = {"budget", "ground", "isolation_hz", "platform_loops", "global_sensor", "designed_blends",
+               "blend_targets", "blend_band_hz", "blend_loops"}
 
 
 @dataclass(frozen=True)
@@ -43,6 +49,10 @@ class ReviewSpec:
     isolation_hz: float
     platform_loops: tuple[str, ...]
     global_sensor: str | None = None
+    designed_blends: str | None = None      # a model: built-in name or path relative to the review
+    blend_targets: tuple[str, ...] = ()
+    blend_band_hz: tuple[float, float] = (0.1, 10.0)
+    blend_loops: tuple[str, ...] = ()
     source_file: str = "<review>"
 
 
@@ -77,7 +87,26 @@ def read_review_spec(path: str | Path) -> ReviewSpec:
     sensor = data.get("global_sensor")
     if sensor is not None and not isinstance(sensor, str):
         raise ModelError("not a name", file=source, key="global_sensor", expected='"tm_length"')
-    return ReviewSpec(budget, data["ground"], float(hz), tuple(loops), sensor, source)
+    designed = data.get("designed_blends")
+    if designed is not None and not isinstance(designed, str):
+        raise ModelError("not a model name", file=source, key="designed_blends", expected='"bsc_optimal"')
+    if designed is not None and "/" in designed:
+        designed = str(path.parent / designed)
+    targets = data.get("blend_targets", [])
+    if not (isinstance(targets, list) and all(isinstance(t, str) for t in targets)):
+        raise ModelError("not a list of output names", file=source, key="blend_targets",
+                         expected='["stage1_x", "quad_tst_x"]')
+    band = data.get("blend_band_hz", [0.1, 10.0])
+    if not (isinstance(band, list) and len(band) == 2 and all(isinstance(b, (int, float)) and not isinstance(b, bool)
+                                                              for b in band) and 0 < band[0] < band[1]):
+        raise ModelError(f"blend_band_hz = {str(band)[:40]}", file=source, key="blend_band_hz",
+                         expected="[low, high] in Hz, 0 < low < high")
+    blend_loops = data.get("blend_loops", [])
+    if not (isinstance(blend_loops, list) and all(isinstance(p, str) for p in blend_loops)):
+        raise ModelError("not a list of loop names or patterns", file=source, key="blend_loops",
+                         expected='["loop1_v1", ...]')
+    return ReviewSpec(budget, data["ground"], float(hz), tuple(loops), sensor, designed, tuple(targets),
+                      (float(band[0]), float(band[1])), tuple(blend_loops), source)
 
 
 def builtin_review(model_name: str) -> Path | None:
@@ -100,6 +129,37 @@ class GlobalLoop:
 
 
 @dataclass(frozen=True)
+class BlendComparison:
+    """The design with its hand-set blends beside the same design with its blends
+    designed: the rms of each target over the band (m or rad) and the margins of every
+    loop that reads a blend whose filters differ."""
+
+    designed_model: str
+    band_hz: tuple[float, float]
+    rms: dict[str, tuple[float, float]]            # target -> (hand-set, designed)
+    margins: dict[str, tuple[Margins, Margins]]    # loop -> (hand-set, designed), those the review asks
+
+    def __str__(self) -> str:
+        lo, hi = self.band_hz
+        lines = [f"blends hand-set and designed ({self.designed_model}), rms {lo:g}-{hi:g} Hz:"]
+        lines += [f"  {t}: {a:.3g} hand-set, {b:.3g} designed ({a / b:.3g} x lower)" if b > 0 else
+                  f"  {t}: {a:.3g} hand-set, {b:.3g} designed" for t, (a, b) in self.rms.items()]
+        worst = lambda i: min(self.margins.values(), key=lambda m: m[i].phase_margin_deg)[i]
+        if self.margins:
+            lines.append(f"  loops reading the blends ({', '.join(self.margins)}): least phase margin "
+                         f"{worst(0).phase_margin_deg:.3g} deg hand-set, {worst(1).phase_margin_deg:.3g} deg designed; "
+                         f"all stable: {all(a.stable for a, _ in self.margins.values())} hand-set, "
+                         f"{all(b.stable for _, b in self.margins.values())} designed")
+        return "\n".join(lines)
+
+    def to_dict(self) -> dict:
+        return {"designed_model": self.designed_model, "band_hz": list(self.band_hz),
+                "rms": {t: {"hand_set": a, "designed": b} for t, (a, b) in self.rms.items()},
+                "margins": {n: {"hand_set": a.to_dict(), "designed": b.to_dict()}
+                            for n, (a, b) in self.margins.items()}}
+
+
+@dataclass(frozen=True)
 class DesignReview:
     model: str
     states: int                     # closed loop, filters included
@@ -114,6 +174,7 @@ class DesignReview:
     budget: Budget
     global_loop: GlobalLoop | None
     reach: Reachability
+    blends: BlendComparison | None = None
 
     def requirement_sentence(self) -> str:
         return self.budget.requirement_sentence(self.isolation_hz)
@@ -128,6 +189,8 @@ class DesignReview:
                  f"({self.budget.freq_hz[0]:g}-{self.budget.freq_hz[-1]:g} Hz); " + self.requirement_sentence()]
         if self.global_loop is not None:
             lines.append(str(self.global_loop))
+        if self.blends is not None:
+            lines.append(str(self.blends))
         answer = self.reach.answer().splitlines()
         lines += [answer[0]] + answer[1:4] + ([f"  ... and {len(answer) - 4} more"] if len(answer) > 4 else [])
         return "\n".join(lines)
@@ -147,7 +210,8 @@ class DesignReview:
                                                        "margins": g.margins.to_dict(), "drive_rms": g.drive_rms,
                                                        "drive_unit": g.drive_unit},
                 "reachability": {"all_controllable_and_observable": self.reach.all_controllable_and_observable,
-                                 "answer": self.reach.answer()}}
+                                 "answer": self.reach.answer()},
+                "blends": None if self.blends is None else self.blends.to_dict()}
 
 
 def review_design(system: System, spec: ReviewSpec) -> DesignReview:
@@ -167,10 +231,40 @@ def review_design(system: System, spec: ReviewSpec) -> DesignReview:
     physical = np.asarray(modes.frequency_hz) > 0
     least = int(np.argmin(np.where(physical, modes.damping_ratio, np.inf)))
     global_loop = _global_loop(system, spec, budget_spec) if spec.global_sensor else None
+    blends = _blend_comparison(system, spec, budget_spec) if spec.designed_blends else None
     return DesignReview(system.model.name, system.closed_loop().nstates, len(system.mechanics.dofs),
                         (float(modes.frequency_hz[least]), float(modes.damping_ratio[least])),
                         not unstable.any(), spec.ground, budget_spec.target, spec.isolation_hz,
-                        float(closed), float(opened), budget, global_loop, reachability(system))
+                        float(closed), float(opened), budget, global_loop, reachability(system), blends)
+
+
+def _blend_comparison(system: System, spec: ReviewSpec, budget_spec: BudgetSpec) -> BlendComparison:
+    """The design beside ``spec.designed_blends``: each target's rms over the band under
+    the same budget's sources, and the margins of the loops of ``spec.blend_loops``
+    that read a blend whose filters differ between the two."""
+    from ..model.modelfile import load_model
+    from ..system.signals import build
+    designed = build(load_model(spec.designed_blends))
+    rms = {}
+    for target in spec.blend_targets:
+        pair = []
+        for s in (system, designed):
+            b = compute_budget(s, dataclasses.replace(budget_spec, target=target, band_hz=spec.blend_band_hz,
+                                                      requirement=None))
+            pair.append(float(b.cumulative_rms[0]))
+        rms[target] = tuple(pair)
+    changed = {n for n, bl in designed.blends.items()
+               if n not in system.blends or bl != system.blends[n]}
+    margins = {}
+    for name, loop in system.loops.items():
+        if (loop.input not in changed or name not in designed.loops
+                or not any(fnmatchcase(name, p) for p in spec.blend_loops)):
+            continue
+        margins[name] = tuple(
+            loop_margins(drives_to_sensor(s.closed_loop(open=[name]), [loop.output], loop.input),
+                         laws_as_controller([s.loops[name]]), (1e-3, 1e3))
+            for s in (system, designed))
+    return BlendComparison(designed.model.name, spec.blend_band_hz, rms, margins)
 
 
 def _global_loop(system: System, spec: ReviewSpec, budget_spec: BudgetSpec) -> GlobalLoop:

@@ -315,14 +315,16 @@ def _design(args):
     from ..controls.spec import builtin_spec, read_spec
     if Path(args.plant).suffix in (".npz", ".json"):
         return design_controller(load_plant(args.plant), objective=args.objective, gamma_max=args.gamma_max,
-                                 time_limit=args.time_limit, stable_controller=args.stable_controller)
+                                 time_limit=args.time_limit, stable_controller=args.stable_controller,
+                                 order=args.order)
     model = load_model(args.plant)
     spec_path = args.spec or builtin_spec(model.name)
     if spec_path is None:
         raise ModelError("a model needs a synthesis specification", file=args.plant,
                          expected="--spec FILE (see idworkbench.controls.spec for the format)")
     return design_controller(model, read_spec(spec_path), objective=args.objective, gamma_max=args.gamma_max,
-                             time_limit=args.time_limit, stable_controller=args.stable_controller)
+                             time_limit=args.time_limit, stable_controller=args.stable_controller,
+                             order=args.order)
 
 
 @contextlib.contextmanager
@@ -393,7 +395,8 @@ def _observability(args) -> int:
 
 
 def _blend(args) -> int:
-    from ..controls.blends import optimal_blend, read_blend_spec
+    from ..controls.blends import read_blend_spec
+    from ..system.blends import optimal_blend
     blend = optimal_blend(**read_blend_spec(args.spec))
     summary = blend.to_dict()
     if args.export:
@@ -548,6 +551,9 @@ def parser() -> argparse.ArgumentParser:
     sy.add_argument("--stable-controller", action="store_true",
                     help="a controller without unstable poles of its own (H-infinity; the cost in gamma is "
                          "in the notes)")
+    sy.add_argument("--order", type=COUNT,
+                    help="a controller of this many states, tuned from the model's own laws (H-infinity; "
+                         "the cost against the full-order optimum is in the notes)")
     sy.add_argument("--quiet", action="store_true", help="do not print each solve's progress to stderr")
     sy.set_defaults(run=_synthesize)
 
@@ -568,7 +574,10 @@ def parser() -> argparse.ArgumentParser:
                                       "from their noise")
     bl.add_argument("spec", help="blend specification (.toml): objective = 'hinf' or 'h2' (with band = [lo, hi] "
                                  "Hz), and [sensors.NAME] tables with noise = { gain, zeros_hz, poles_hz, ... } "
-                                 "(an ASD model in the model files' filter convention) and an optional weight")
+                                 "(an ASD model in the model files' filter convention), an optional weight, and "
+                                 "for a horizontal inertial sensor an optional tilt (rad/sqrt(Hz), read as "
+                                 "g theta / w^2); a sensor correction is the blend of sensors.ground (the ground "
+                                 "motion) and sensors.seismometer")
     bl.add_argument("--plot", metavar="FILE", help="the filters and the blended noise (png, pdf, svg)")
     bl.add_argument("--export", choices=["foton", "json", "mat", "npz"], help="export the filters")
     bl.add_argument("--out", metavar="FILE", help="file to export to (never overwritten)")

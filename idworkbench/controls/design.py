@@ -3,7 +3,7 @@
 A specification (:mod:`idworkbench.controls.spec`) turns the model into one
 generalized plant, or with a ``[robust]`` section into the nominal plant and its
 perturbed copies. :func:`design_controller` designs for them with :mod:`synthesis`;
-when the robust (V-K) design fails, the nominal design is returned instead,
+when the robust (tuned) design fails, the nominal design is returned instead,
 verified on every plant of the set, and the failure is said in the notes and in
 ``robust_error``: a user gets a checked controller and the reason, not a traceback.
 """
@@ -13,15 +13,17 @@ from __future__ import annotations
 import dataclasses
 from dataclasses import dataclass
 
+import numpy as np
+
 from synthesis.design import synthesize, synthesize_robust
 from synthesis.errors import SynthesisError
 from synthesis.lmi import Design
 from synthesis.plant import GeneralizedPlant
-from synthesis.verify import verify
+from synthesis.verify import Controller, verify
 
 from ..errors import ModelError
 from ..model.model import Model
-from ..system.signals import build
+from ..system.signals import System, build, laws_matrices
 from .spec import Spec
 
 
@@ -54,40 +56,76 @@ class ControlDesign:
         return f"{self.plant}\n{self.design}"
 
 
+def classical_controller(system: System, spec: Spec) -> Controller | None:
+    """The model's own control laws that the specification opens and that read one of
+    its measurements and drive one of its controls, as one controller (the classical
+    design that the synthesis replaces: quad2005_control's velocity damping of L and P);
+    None when there are none."""
+    opened = set(system.loops if spec.open is None else spec.open)
+    laws = {n: l for n, l in system.loops.items() if n in opened}
+    a, b, c, d = laws_matrices(laws, spec.measurements, spec.controls)
+    if not np.any(d) and not (a.size and np.any(b) and np.any(c)):
+        return None
+    return Controller(a, b, c, d, tuple(spec.measurements), tuple(spec.controls))
+
+
 def design_controller(target: Model | GeneralizedPlant, spec: Spec | None = None, *,
                       objective: str | None = None, gamma_max: float | None = None,
-                      time_limit: float | None = None, stable_controller: bool = False) -> ControlDesign:
+                      time_limit: float | None = None, stable_controller: bool = False,
+                      order: int | None = None) -> ControlDesign:
     """Design for a model through ``spec``, or for a generalized plant as it is.
     ``objective`` and ``gamma_max`` override the specification's; ``time_limit`` (s)
     bounds the design and ``stable_controller`` asks for a controller without unstable
-    poles (see :func:`synthesis.design.synthesize`)."""
+    poles (see :func:`synthesis.design.synthesize`).
+
+    A ``[robust]`` set, or a controller of a fixed ``order``, is tuned
+    (:func:`synthesis.design.synthesize_robust`) from the model's own laws that the
+    specification opens where they stabilize every plant (their worst norm over the
+    set is said in the notes, the classical design to beat), else from the nominal
+    design."""
     if isinstance(target, GeneralizedPlant):
-        plants = [target]
+        plants, classical = [target], None
         max_states = None
     else:
         if spec is None:
             raise ModelError("a model needs a synthesis specification", file=target.source.file,
                              expected="a specification (see idworkbench.controls.spec for the format)")
-        plants = spec.plants(target) if spec.robust else [spec.plant(build(target), name=target.name)]
+        nominal = build(target)
+        plants = spec.plants(target) if spec.robust else [spec.plant(nominal, name=target.name)]
+        classical = classical_controller(nominal, spec)
         max_states = spec.max_states
     objective = objective or (spec.objective if spec else "hinf")
     gamma_max = gamma_max if gamma_max is not None else (spec.gamma_max if spec else None)
-    sizes = {"time_limit": time_limit, "stable_controller": stable_controller}
+    sizes = {"time_limit": time_limit}
     if max_states is not None:
         sizes["max_states"] = max_states
-    if len(plants) == 1:
-        return ControlDesign(synthesize(plants[0], objective, gamma_max=gamma_max, **sizes), tuple(plants))
+    if len(plants) == 1 and order is None:
+        return ControlDesign(synthesize(plants[0], objective, gamma_max=gamma_max,
+                                        stable_controller=stable_controller, **sizes), tuple(plants))
+    where = (spec.source if spec else "<plant>")
     if objective != "hinf":
-        raise ModelError("a [robust] specification designs for H-infinity", file=spec.source,
+        raise ModelError("a [robust] set or a fixed order is designed for H-infinity", file=where,
                          key="synthesis.objective", expected='"hinf"')
-    if stable_controller:
-        raise ModelError("a stable controller is designed for one plant, not for a [robust] set",
-                         file=spec.source, key="robust", expected="no [robust] section with a stable controller")
-    del sizes["stable_controller"]
+    start, said = None, []
+    if classical is not None:
+        checks = [verify(p, classical) for p in plants]
+        unstable = [p.name for p, v in zip(plants, checks) if not v.stable]
+        said.append(f"the model's own laws ({classical.order} states): " +
+                    (f"unstable on {', '.join(unstable)}" if unstable else
+                     f"worst H-infinity {max(v.hinf for v in checks):.6g} over the {len(plants)} plant(s)"))
+        start = None if unstable else classical
     try:
-        return ControlDesign(synthesize_robust(plants, **sizes), tuple(plants))
+        d = synthesize_robust(plants, start=start, order=order, stable_controller=stable_controller, **sizes)
     except SynthesisError as err:
-        nominal = synthesize(plants[0], objective, **sizes)
-        checked = dataclasses.replace(nominal, verification=[verify(p, nominal.controller) for p in plants])
-        checked.notes.append(f"robust design failed ({err}): the nominal design, checked on the set")
+        if len(plants) == 1:
+            raise
+        nominal_design = synthesize(plants[0], objective, **sizes)
+        checked = dataclasses.replace(nominal_design, verification=[verify(p, nominal_design.controller)
+                                                                    for p in plants])
+        checked.notes.extend(said + [f"robust design failed ({err}): the nominal design, checked on the set"])
         return ControlDesign(checked, tuple(plants), str(err))
+    # the price of robustness and of a fixed order: the nominal plant's full-order optimum
+    optimum = synthesize(plants[0], objective, **sizes).gamma_optimal
+    said.append(f"the nominal plant's full-order optimum {optimum:.6g}: this design's worst case is "
+                f"{100 * (d.gamma_achieved / optimum - 1):+.1f} % from it")
+    return ControlDesign(dataclasses.replace(d, notes=said + d.notes), tuple(plants))

@@ -23,10 +23,18 @@ performance outputs, measurements and controls, with their weights.
     [robust]                             # optional: one controller for the nominal model
     "sensors.osem_LF.gain" = { relative = 0.2 }          # and each value moved by -+ delta
     "parameters.k_axial" = { absolute = 3e3 }            # (SI units of the value)
+    "parameters.m_tst" = { relative = 0.05, rebalanced = true }   # the hardware balanced for it
 
 A robust specification makes 2 p + 1 plants from p changes; their banks keep the
 nominal model's matrices (the real-time system's), so a sensor's gain, position or
 tilt error becomes a cross-coupling error, as in the seed's robust controllers.
+A change is to the built hardware (wires cut and blades shaped for the nominal
+design) unless it says ``rebalanced = true``: then the wires are re-cut and the
+blades re-shaped for the changed value, as a suspension is balanced when it is hung.
+That matters: the quad's test mass 5 % light, as built, leaves the PUM pitch with a
+negative stiffness (a real pole at +1.7 1/s; the lowest pitch mode falls from 0.33 Hz
+to zero at -3.5 %, in an independent model too), which no damping loop at the top
+mass can be expected to hold.
 """
 
 from __future__ import annotations
@@ -59,6 +67,7 @@ class Change:
     address: str
     delta: float
     relative: bool
+    rebalanced: bool = False
 
     def values(self, nominal: float) -> tuple[float, float]:
         step = self.delta * abs(nominal) if self.relative else self.delta
@@ -98,12 +107,12 @@ class Spec:
         """The nominal plant, then each change's plants at -delta and +delta (the banks
         keep the nominal matrices). The changes are to the built hardware: wires keep
         the lengths cut for the nominal design, so a heavier stage sags."""
-        model = freeze_design(model)
-        nominal = build(model)
+        built = freeze_design(model)
+        nominal = build(built)
         plants = [self.plant(nominal, name=model.name)]
         for change in self.robust:
             try:
-                value = model.get(change.address)
+                value = built.get(change.address)
             except ModelError as err:
                 raise ModelError(f"{err}", file=self.source, key=f"robust.{change.address}",
                                  expected="an address of the model (idwb model MODEL lists them)") from None
@@ -111,8 +120,11 @@ class Spec:
                 raise ModelError("names a vector", file=self.source, key=f"robust.{change.address}",
                                  expected="one component, e.g. sensors.NAME.position.z")
             for v in change.values(float(value)):
-                system = build(model.with_values({change.address: v}), banks=nominal.banks)
-                plants.append(self.plant(system, name=f"{model.name} {change.address} = {v:.6g}"))
+                changed = (freeze_design(model.with_values({change.address: v}, recut=True)) if change.rebalanced
+                           else built.with_values({change.address: v}))
+                system = build(changed, banks=nominal.banks)
+                plants.append(self.plant(system, name=f"{model.name} {change.address} = {v:.6g}"
+                                         + (" rebalanced" if change.rebalanced else "")))
         return plants
 
 
@@ -190,13 +202,17 @@ def read_spec(path: str | Path) -> Spec:
 
 def _change(address: str, value, source: str) -> Change:
     where = f"robust.{address}"
-    if not (isinstance(value, dict) and len(value) == 1 and set(value) <= {"relative", "absolute"}):
-        raise ModelError("expected one of relative or absolute", file=source, key=where,
-                         expected='{ relative = 0.1 } or { absolute = 1e-3 }')
-    (kind, delta), = value.items()
+    sizes = set(value) & {"relative", "absolute"} if isinstance(value, dict) else set()
+    if not (len(sizes) == 1 and set(value) - sizes <= {"rebalanced"}):
+        raise ModelError("expected one of relative or absolute (and optionally rebalanced)", file=source,
+                         key=where, expected='{ relative = 0.1 } or { absolute = 1e-3, rebalanced = true }')
+    kind, = sizes
+    delta, rebalanced = value[kind], value.get("rebalanced", False)
     if isinstance(delta, bool) or not isinstance(delta, (int, float)) or not delta > 0:
         raise ModelError(f"{kind} must be a positive number, not {delta!r}", file=source, key=where)
-    return Change(address, float(delta), kind == "relative")
+    if not isinstance(rebalanced, bool):
+        raise ModelError(f"rebalanced must be true or false, not {rebalanced!r}", file=source, key=where)
+    return Change(address, float(delta), kind == "relative", rebalanced)
 
 
 def builtin_spec(model_name: str) -> Path | None:

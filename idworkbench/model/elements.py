@@ -266,13 +266,30 @@ class Loop:
 @dataclass(frozen=True)
 class Blend:
     """A blended signal ``<name> = L(s) low + H(s) high`` with complementary filters
-    (L + H = 1) crossing at ``crossover_hz``: a low-frequency sensor (position) and a
-    high-frequency one (inertial) of the same motion in the same units."""
+    (L + H = 1): a low-frequency sensor (position) and a high-frequency one (inertial)
+    of the same motion in the same units. ``design = "classical"``: the pair of
+    ``order`` crossing at ``crossover_hz``; ``"optimal"``: the H-infinity optimal pair
+    for the two signals' noise, ``low_noise`` and ``high_noise`` (ASDs as the blend
+    sees them, in the signals' units per rtHz: a position sensor's includes the
+    ground motion it reads), designed when the model is built
+    (:func:`idworkbench.system.blends.optimal_blend`)."""
 
     low: str = field(metadata={"kind": "signal", "doc": "low-frequency signal"})
     high: str = field(metadata={"kind": "signal", "doc": "high-frequency signal"})
-    crossover_hz: Value = _q("Hz", "blending frequency")
-    order: int = field(default=2, metadata={"kind": "int", "doc": "order of the blend"})
+    crossover_hz: Value = _q("Hz", "blending frequency (classical)", default=0.0)
+    order: int = field(default=2, metadata={"kind": "int", "doc": "order of the blend (classical)"})
+    design: str = _choice("how the filters are made", ("classical", "optimal"), default="classical")
+    low_noise: Any = _filter("ASD of the low signal's noise (optimal), signal unit/rtHz")
+    high_noise: Any = _filter("ASD of the high signal's noise (optimal), signal unit/rtHz")
+
+    @property
+    def inputs(self) -> dict[str, str]:
+        """The two signals it combines, by field."""
+        return {"low": self.low, "high": self.high}
+
+    def describe(self) -> str:
+        return (f"blend of {self.low} and {self.high} at {self.crossover_hz:g} Hz" if self.design == "classical"
+                else f"optimal blend of {self.low} and {self.high}")
 
 
 CONTROL_KINDS: dict[str, type] = {"loop": Loop, "blend": Blend}

@@ -325,9 +325,15 @@ class Numbers:
         for name, bank in self.banks.items():
             self._check_bank(name, bank)
         for name, law in self.controls.items():
-            if isinstance(law, Blend) and not law.crossover_hz > 0:
+            if not isinstance(law, Blend):
+                continue
+            if law.design == "classical" and not law.crossover_hz > 0:
                 raise err(f"crossover {law.crossover_hz} Hz is not positive", f"controls.{name}.crossover_hz",
                           "a crossover frequency > 0 Hz")
+            for what in ("low_noise", "high_noise"):
+                if law.design == "optimal" and getattr(law, what) is None:
+                    raise err(f"an optimal blend needs {what}", f"controls.{name}.{what}",
+                              "{ gain = ..., zeros_hz = [...], poles_hz = [...] } (signal unit/rtHz)")
 
     def _check_magnitudes(self, section: str, name: str, element) -> None:
         """Every number finite, and within what its unit allows a real suspension (a

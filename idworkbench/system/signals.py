@@ -27,8 +27,9 @@ import control
 import numpy as np
 
 from ..model.elements import DOF6, DOF_LABELS, VELOCITY_SENSORS, Actuator, Blend, Loop, Sensor
-from ..errors import WorkbenchError, unknown_name
+from ..errors import ModelError, WorkbenchError, unknown_name
 from ..model.filters import Filter, complementary_pair
+from .blends import optimal_blend
 from .freqresp import frequency_response
 from ..physics.mechanics import Mechanics, Signal, linearize
 from ..model.model import Model
@@ -119,8 +120,7 @@ class System:
         for b in self.banks.values():
             if b.kind == "sensors":
                 outputs += [Signal(s, "", f"{b.stage} {d} from bank {b.name}") for s, d in zip(b.signals, b.dofs)]
-        outputs += [Signal(n, "", f"blend of {bl.low} and {bl.high} at {bl.crossover_hz:g} Hz")
-                    for n, bl in self.blends.items()]
+        outputs += [Signal(n, "", bl.describe()) for n, bl in self.blends.items()]
         return inputs, outputs
 
     def closed_loop(self, open: Iterable[str] = ()) -> control.StateSpace:
@@ -370,14 +370,14 @@ def _assemble_plant(mech, sensors, actuators, banks, blends, model) -> control.S
 
     # Blends: L(s) low + H(s) high, as extra states and one output each; a blend of
     # blends (position, seismometer and geophone) comes after the blends it takes.
+    designed: dict = {}        # optimal pairs by their noises: one design for the sensors alike
     for name, blend in _blend_order(blends):
-        for signal, what in ((blend.low, "low"), (blend.high, "high")):
+        for what, signal in blend.inputs.items():
             if signal not in outputs:
                 raise model.error(f"blend input '{signal}' is not a sensor, sensor-bank output or blend",
                                   f"controls.{name}.{what}", "one of " + ", ".join(outputs[nf + ng:]))
-        low, high = complementary_pair(blend.crossover_hz, blend.order)
-        pair = control.append(low, high)
-        rows = [outputs.index(blend.low), outputs.index(blend.high)]
+        pair = _blend_pair(name, blend, model, designed)
+        rows = [outputs.index(signal) for signal in blend.inputs.values()]
         nb = pair.nstates
         a = np.block([[a, np.zeros((a.shape[0], nb))], [pair.B @ c[rows], pair.A]])
         b = np.vstack([b, pair.B @ d[rows]])
@@ -390,13 +390,28 @@ def _assemble_plant(mech, sensors, actuators, banks, blends, model) -> control.S
     return control.ss(a, b, c, d, inputs=inputs, outputs=outputs, states=states, name=model.name)
 
 
+def _blend_pair(name: str, blend: Blend, model, designed: dict) -> control.StateSpace:
+    """The blend's two filters side by side (two inputs, two outputs): the classical
+    pair, or the optimal pair for its noises (designed once for each pair of noises)."""
+    if blend.design == "classical":
+        return control.append(*complementary_pair(blend.crossover_hz, blend.order))
+    key = (repr(blend.low_noise), repr(blend.high_noise))
+    if key not in designed:
+        try:
+            optimal = optimal_blend({"low": blend.low_noise, "high": blend.high_noise})
+        except ModelError as err:
+            raise model.error(err.message, f"controls.{name}", "noise models that are stable and proper") from None
+        designed[key] = control.append(*optimal.filters)
+    return designed[key]
+
+
 def _blend_order(blends: dict[str, Blend]) -> list[tuple[str, Blend]]:
     """Blends ordered so that each comes after the blends it takes as inputs (a cycle,
     or an input that is no blend, is left for the caller's check to report)."""
     done: list[tuple[str, Blend]] = []
     left = dict(blends)
     while left:
-        ready = [n for n, bl in left.items() if not ({bl.low, bl.high} & set(left))]
+        ready = [n for n, bl in left.items() if not (set(bl.inputs.values()) & set(left))]
         for n in ready or list(left):
             done.append((n, left.pop(n)))
     return done
@@ -437,6 +452,20 @@ def loop_block(loop: Loop) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarr
     """A control law as SISO matrices (A, B, C, D): gain times its filter."""
     a, b, c, d = (loop.filter or Filter()).matrices()
     return a, b, loop.gain * c, loop.gain * d
+
+
+def laws_matrices(loops: dict[str, Loop], inputs: Sequence[str], outputs: Sequence[str]):
+    """The laws that read one of ``inputs`` and drive one of ``outputs`` as one
+    controller (A, B, C, D) from those signals to those (block diagonal in the laws'
+    states); the others are left out."""
+    chosen = [l for l in loops.values() if l.input in inputs and l.output in outputs]
+    ak, bk, ck, dk = _block_diagonal([loop_block(l) for l in chosen]) if chosen else (np.zeros((0, 0)),) * 4
+    sy = np.zeros((len(chosen), len(inputs)))
+    su = np.zeros((len(outputs), len(chosen)))
+    for i, l in enumerate(chosen):
+        sy[i, list(inputs).index(l.input)] = 1.0
+        su[list(outputs).index(l.output), i] = 1.0
+    return ak, bk.reshape(len(ak), len(chosen)) @ sy, su @ ck.reshape(len(chosen), len(ak)), su @ dk.reshape(len(chosen), len(chosen)) @ sy
 
 
 def close_loops(plant: control.StateSpace, loops: dict[str, Loop]) -> control.StateSpace:
