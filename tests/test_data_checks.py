@@ -216,6 +216,7 @@ def measured_text_and_mat(platform, tmp_path_factory):
     return text, mat, cmap
 
 
+@pytest.mark.slow       # 14 s: the readers are tested alone in the default run; this runs the whole diagnosis on each
 def test_diagnose_and_fit_a_text_and_a_mat_file_through_a_map(measured_text_and_mat, tmp_path, capsys):
     text, mat, cmap = measured_text_and_mat
     assert main(["diagnose", "stanford_platform", str(text), "--map", str(cmap), "--serial", "--json"]) == 0

@@ -30,6 +30,7 @@ def measure(model, seed, **measurement):
                                 **(MEASUREMENT | measurement))
 
 
+@pytest.mark.slow       # 14 s: a second loop round on a written model
 def test_a_model_written_after_an_asymmetry_fit_diagnoses_and_fits_again(platform):
     """An asymmetry splits its group of identical springs: the name the history kept
     ("asymmetry: spring1 stiffer than its 2 siblings") is no longer in the library of
@@ -99,6 +100,7 @@ def test_the_loop_runs_to_the_noise_and_says_so(platform, pool):
     assert result.model.get("stages.platform.com.y") == pytest.approx(0.006, abs=2e-5)
 
 
+@pytest.mark.slow       # 41-49 s; the block update itself is in the default run (test_independent_diagnosis)
 def test_a_stalled_loop_switches_to_the_block_update(platform, pool):
     """Where a step gains less than the stall factor (here every step: stall = 0) while
     far above the noise, the next is the block update of every mass and stiffness from

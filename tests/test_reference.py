@@ -303,14 +303,14 @@ def test_the_review_shows_the_designed_blends_beside_the_hand_set_ones(review):
     """Issue 32: bsc_optimal's stage-1 blends, designed from the sensors' noise and the
     ground, hold stage 1 and the test mass lower over 0.1-10 Hz than bsc_reference's
     hand-set ones (measured: 17.7 x and 11.3 x), the loops reading them stable with
-    their margins kept (the review computes a vertical and a horizontal one; all six,
+    their margins kept (the review computes a horizontal one; all six,
     measured once: 37.2 deg least phase margin, hand-set and designed)."""
     blends = review.blends
     assert blends is not None and blends.designed_model == "bsc_optimal"
     for target in ("stage1_x", "quad_tst_x"):
         hand_set, designed = blends.rms[target]
         assert designed < 0.5 * hand_set, target
-    assert set(blends.margins) == {"loop1_v1", "loop1_h1"}
+    assert set(blends.margins) == {"loop1_h1"}
     for hand_set, designed in blends.margins.values():
         assert hand_set.stable and designed.stable and designed.phase_margin_deg > 30
     assert "blends hand-set and designed (bsc_optimal)" in review.headline()

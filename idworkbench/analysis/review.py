@@ -18,7 +18,7 @@ noise budget and a review specification (TOML)::
     designed_blends = "bsc_optimal"       # optional: the same design with its blends designed
     blend_targets = ["stage1_x", "quad_tst_x"]   # whose rms the two are compared by
     blend_band_hz = [0.1, 10.0]           # Hz, the band of that rms
-    blend_loops = ["loop1_v1", "loop1_h1"]   # loops reading a designed blend whose margins are
+    blend_loops = ["loop1_h1"]            # loops reading a designed blend whose margins are
                                           # compared (4 s each on bsc_reference: not all by default)
 """
 
