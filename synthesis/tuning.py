@@ -157,9 +157,9 @@ def _balanced_states(k: Controller) -> Controller:
 
 
 def padded(k: Controller, order: int, frequencies_rad_s: Sequence[float]) -> Controller:
-    """``k`` with states added up to ``order``: lightly coupled resonators (damping 0.5)
-    at the given frequencies, then real poles, so that the tuning can use them (a
-    state not coupled at all has a zero gradient)."""
+    """``k`` with states added up to ``order``: resonators (damping 0.5) at the given
+    frequencies, and a real pole for an odd state left, weakly coupled so that the
+    tuning can use them (a state not coupled at all has a zero gradient)."""
     extra = order - k.order
     if extra <= 0:
         return k
@@ -234,7 +234,7 @@ def tune(plants: Sequence[GeneralizedPlant], start: Controller, *, order: int | 
     deadline = None if time_limit is None else t0 + time_limit
     first = plants[0]
     if any(p.sizes[1:] != first.sizes[1:] or p.measurements != first.measurements
-           or p.controls != first.controls or not np.allclose(p.D22, first.D22, rtol=0, atol=0)
+           or p.controls != first.controls or not np.array_equal(p.D22, first.D22)
            for p in plants):
         raise SynthesisError("a set of plants to tune for needs the same channels and D22")
     if stable_controller and start.unstable_poles:
@@ -247,11 +247,11 @@ def tune(plants: Sequence[GeneralizedPlant], start: Controller, *, order: int | 
     cond = _condition(first)
     alpha, su, sy = cond.time_scale, cond.control_scale, cond.measurement_scale
     scaled = [_time_scaled(_channels_scaled(q, su, sy), alpha) for q in plants]
-    poles = np.abs(np.linalg.eigvals(scaled[0].A))
     k = _undo_d22(start, -first.D22)
     k = Controller(k.A / alpha, k.B / (alpha * sy), k.C / su[:, None], k.D / su[:, None] / sy)
-    k = padded(_balanced_states(k), order if order is not None else k.order, np.geomspace(max(poles.min(), 1e-3), poles.max(), 6)
-               if len(poles) else [])
+    poles = np.abs(np.linalg.eigvals(scaled[0].A))        # added states resonate across the plant's band
+    band = np.geomspace(max(poles.min(), 1e-3), poles.max(), 6) if len(poles) else []
+    k = padded(_balanced_states(k), order if order is not None else k.order, band)
     nk = k.order
     loops = [_Loop(_closed_loop_pieces(q, nk), q.D11) for q in scaled]
     shape = (nk + first.sizes[2], nk + first.sizes[4])
@@ -276,8 +276,9 @@ def tune(plants: Sequence[GeneralizedPlant], start: Controller, *, order: int | 
              f"({counted[0]} evaluations of {len(plants)} closed loops); stopped by {why}"]
     held = [c for c in certificates if c.holds]
     if held:
+        largest = max((c.violation for c in held if not c.minimal), default=np.nan)
         notes.append(f"certified below {gamma:.6g} on {len(held)} of {len(plants)} plants by Lyapunov matrices "
-                     f"checked here (largest LMI eigenvalue {max((c.violation for c in held if not c.minimal), default=np.nan):.2g} of its norm)"
+                     f"checked here (largest LMI eigenvalue {largest:.2g} of its norm)"
                      + "".join(f"; {c.plant} {c.how}" for c in held if c.how))
     notes += [f"{c.plant}: not certified ({c.how}); the bound is the worst achieved norm" for c in missing]
     bound = worst if missing else gamma

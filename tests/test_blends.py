@@ -210,25 +210,41 @@ TILT = Filter(1e-10)
 
 def test_sensor_correction_beats_none_and_full_and_rolls_off_for_tilt():
     """The corrected position sensor's ground residual (1 - H) ground + H (seismometer
-    + tilt): below the ground itself (no correction) and below the seismometer with its
-    tilt (H = 1) at their peaks, within 50 % of what no filter beats; the tilt makes H
-    roll off lower in frequency, so it passes less at 5 mHz."""
-    from idworkbench.system.blends import sensor_correction, tilt_noise, with_tilt, _asd
+    + tilt), H2 over 0.01-10 Hz: below the ground itself (no correction, 10 x lower) and the
+    seismometer with its tilt (H = 1), within 2 x of what no filter beats; H never amplifies
+    the seismometer by more than 1.3 in the band; the tilt makes H roll off lower in
+    frequency (0.54 at 3 mHz against 0.96 without, measured)."""
+    from idworkbench.system.blends import _h2_on_grid, GRID_HZ, sensor_correction, tilt_noise, with_tilt, _asd
     plain = sensor_correction(GROUND, SEISMOMETER)
     tilted = sensor_correction(GROUND, SEISMOMETER, tilt=TILT)
+    band = tilted.noises        # ground and seismometer, band-passed as the objective weighs them
     for blend in (plain, tilted):
-        assert blend.sensors == ("ground", "seismometer")
+        assert blend.sensors == ("ground", "seismometer") and blend.objective == "h2"
         assert blend.complementarity_error() < 1e-9
-        assert blend.limit <= blend.achieved <= 1.5 * blend.limit
-    none = float(np.max(_asd(control.ss(GROUND.statespace()), F)))
-    full = float(np.max(_asd(with_tilt(SEISMOMETER, TILT), F)))
-    assert tilted.achieved < 0.5 * min(none, full)
-    peak = [0.15]           # the microseism: the corrected sensor sees less than half the ground there
-    assert tilted.blended_asd(peak)[0] < 0.5 * _asd(control.ss(GROUND.statespace()), peak)[0]
-    h_plain, h_tilted = (np.abs(b.response([0.005])[1, 0]) for b in (plain, tilted))
-    assert h_tilted < 0.5 * h_plain
+        assert blend.limit < blend.achieved < 2 * blend.limit       # measured 1.65 and 1.39 times
+    # the synthesis's own H2 certifies the plain design, but its Lyapunov equation gives
+    # 0 with the tilt's near-DC poles: that is said, and no bound is claimed
+    assert plain.achieved <= plain.bound < 1.01 * plain.achieved
+    assert tilted.bound == np.inf and any("no certificate" in n for n in tilted.notes)
+    assert tilted.to_dict()["bound"] is None
+    none, full = (_h2_on_grid(_asd(n, GRID_HZ) ** 2, GRID_HZ) for n in band)
+    assert tilted.achieved < 0.9 * full and tilted.achieved < 0.2 * none   # measured 2.77e-8, 3.37e-8, 2.82e-7
+    inside = np.logspace(-2, 1, 301)
+    assert np.abs(tilted.response(inside)[1]).max() < 1.3
+    h_plain, h_tilted = (np.abs(b.response([0.003])[1, 0]) for b in (plain, tilted))
+    assert h_tilted < 0.7 * h_plain
     # the tilt's reading: g theta / w^2 at 0.1 Hz
     assert _asd(tilt_noise(TILT), [0.1])[0] == pytest.approx(9.81e-10 / (2 * np.pi * 0.1) ** 2, rel=1e-3)
+
+
+def test_an_h_infinity_sensor_correction_amplifies_where_the_ground_is_small():
+    """The known failure of the peak objective, kept as a test: the H-infinity H is
+    fixed only at the corrected noise's peak, and passes the seismometer 10 times or
+    more around 1-3 Hz (measured 18.9 at 1 Hz), where the ground is already small."""
+    from idworkbench.system.blends import sensor_correction
+    peak = sensor_correction(GROUND, SEISMOMETER, tilt=TILT, objective="hinf")
+    assert peak.limit <= peak.achieved <= 1.5 * peak.limit
+    assert np.abs(peak.response([1.0, 3.0])[1]).min() > 10
 
 
 def test_the_command_line_designs_a_sensor_correction_with_tilt(tmp_path, capsys):
@@ -241,7 +257,7 @@ def test_the_command_line_designs_a_sensor_correction_with_tilt(tmp_path, capsys
     result = json.loads(capsys.readouterr().out)
     assert set(result["filters"]) == {"ground", "seismometer"}
     from idworkbench.system.blends import sensor_correction
-    direct = sensor_correction(GROUND, SEISMOMETER, tilt=TILT)
+    direct = sensor_correction(GROUND, SEISMOMETER, tilt=TILT, objective="hinf")
     assert result["achieved"] == pytest.approx(direct.achieved, rel=1e-6)
     spec.write_text(spec.read_text().replace("tilt = { gain = 1e-10 }", "tilt = { gain = -1 }"))
     assert main(["blend", str(spec)]) == 2

@@ -208,6 +208,19 @@ def test_tuning_lowers_the_worst_case_and_certifies_it():
     assert robust.gamma_achieved < worst_nominal * 0.97
 
 
+def test_a_stable_controller_is_tuned_lower_and_stays_stable(shared):
+    """HE2's optimal controller has an unstable pole (2.4228); the stable design costs
+    3.3599; tuned from it with stable_controller, 2.7652 (measured), still stable by
+    itself. A start with unstable poles is refused."""
+    p = load_plant(shared / "data" / "compleib" / "HE2.npz")
+    start = synthesize(p, stable_controller=True)
+    tuned = tune([p], start.controller, iterations=60, stable_controller=True)
+    assert tuned.controller.unstable_poles == 0 and tuned.stable
+    assert tuned.gamma_achieved < 0.9 * start.gamma_achieved
+    with pytest.raises(SynthesisError, match="unstable pole"):
+        tune([p], synthesize(p).controller, stable_controller=True)
+
+
 def test_tuning_gradient_is_the_norm_s_derivative():
     """The analytic gradient of a loop's H-infinity norm in the controller's matrices
     against central differences, on a plant whose peak is unique."""

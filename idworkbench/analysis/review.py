@@ -77,10 +77,7 @@ def read_review_spec(path: str | Path) -> ReviewSpec:
     if not found:
         raise ModelError(f"no budget {data['budget']!r}", file=source, key="budget",
                          expected="a built-in budget name or a path relative to this file")
-    loops = data.get("platform_loops", [])
-    if not (isinstance(loops, list) and all(isinstance(p, str) for p in loops)):
-        raise ModelError("not a list of loop names or patterns", file=source, key="platform_loops",
-                         expected='["loop1_*", ...]')
+    loops = _names(data, "platform_loops", source, "loop names or patterns", '["loop1_*", ...]')
     hz = data.get("isolation_hz", 10.0)
     if isinstance(hz, bool) or not isinstance(hz, (int, float)) or not hz > 0:
         raise ModelError(f"{hz!r} is not a frequency", file=source, key="isolation_hz", expected="Hz > 0")
@@ -92,21 +89,23 @@ def read_review_spec(path: str | Path) -> ReviewSpec:
         raise ModelError("not a model name", file=source, key="designed_blends", expected='"bsc_optimal"')
     if designed is not None and "/" in designed:
         designed = str(path.parent / designed)
-    targets = data.get("blend_targets", [])
-    if not (isinstance(targets, list) and all(isinstance(t, str) for t in targets)):
-        raise ModelError("not a list of output names", file=source, key="blend_targets",
-                         expected='["stage1_x", "quad_tst_x"]')
+    targets = _names(data, "blend_targets", source, "output names", '["stage1_x", "quad_tst_x"]')
     band = data.get("blend_band_hz", [0.1, 10.0])
     if not (isinstance(band, list) and len(band) == 2 and all(isinstance(b, (int, float)) and not isinstance(b, bool)
                                                               for b in band) and 0 < band[0] < band[1]):
         raise ModelError(f"blend_band_hz = {str(band)[:40]}", file=source, key="blend_band_hz",
                          expected="[low, high] in Hz, 0 < low < high")
-    blend_loops = data.get("blend_loops", [])
-    if not (isinstance(blend_loops, list) and all(isinstance(p, str) for p in blend_loops)):
-        raise ModelError("not a list of loop names or patterns", file=source, key="blend_loops",
-                         expected='["loop1_v1", ...]')
-    return ReviewSpec(budget, data["ground"], float(hz), tuple(loops), sensor, designed, tuple(targets),
-                      (float(band[0]), float(band[1])), tuple(blend_loops), source)
+    blend_loops = _names(data, "blend_loops", source, "loop names or patterns", '["loop1_h1", ...]')
+    return ReviewSpec(budget, data["ground"], float(hz), loops, sensor, designed, targets,
+                      (float(band[0]), float(band[1])), blend_loops, source)
+
+
+def _names(data: dict, key: str, source: str, what: str, example: str) -> tuple[str, ...]:
+    """An optional list of names (empty when absent), or a clear error."""
+    names = data.get(key, [])
+    if not (isinstance(names, list) and all(isinstance(n, str) for n in names)):
+        raise ModelError(f"not a list of {what}", file=source, key=key, expected=example)
+    return tuple(names)
 
 
 def builtin_review(model_name: str) -> Path | None:

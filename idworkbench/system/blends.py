@@ -55,7 +55,7 @@ class Blend:
     filters: tuple[control.StateSpace, ...]     # H_i, in the order of ``sensors``
     noises: tuple[control.StateSpace, ...]      # W_i N_i (B for h2 in a band): what the objective weighs
     achieved: float                             # the objective, from the filters and noises computed anew
-    bound: float                                # the synthesis's certified bound
+    bound: float                                # the synthesis's certified bound (inf: none, said in the notes)
     limit: float                                # what no blend beats, causal or not (see :func:`noise_limit`)
     band_hz: tuple[float, float] | None = None
     notes: tuple[str, ...] = field(default=())
@@ -83,7 +83,8 @@ class Blend:
         return float(np.max(np.abs(self.response(f).sum(axis=0) - 1)))
 
     def to_dict(self) -> dict:
-        out = {"objective": self.objective, "achieved": self.achieved, "bound": self.bound, "limit": self.limit,
+        out = {"objective": self.objective, "achieved": self.achieved,
+               "bound": self.bound if np.isfinite(self.bound) else None, "limit": self.limit,
                "order": self.order,
                "band_hz": list(self.band_hz) if self.band_hz else None,
                "complementarity_error": self.complementarity_error(), "notes": list(self.notes), "filters": {}}
@@ -226,8 +227,14 @@ def optimal_blend(noises: Mapping[str, Filter | control.StateSpace], *, objectiv
     notes = tuple(design.notes) + ((f"the synthesis weighs the control by {CONTROL_WEIGHT:g} besides the band's "
                                     "blended noise (a band-pass alone feeds no control through); 'achieved' "
                                     "is the blend's own H2 norm without it",) if band is not None else ())
-    return Blend(objective, names, tuple(filters), judged, _norm(filters, judged, objective),
-                 design.gamma_bound * scale, noise_limit(judged, objective), band_hz, notes)
+    achieved, bound = _norm(filters, judged, objective), design.gamma_bound * scale
+    if objective == "h2" and not bound >= achieved * (1 - 1e-6):
+        # the synthesis's H2 comes from its closed loop's Lyapunov equation, which near-DC
+        # poles (a tilt's 1 / f^2 cut at 1 mHz) can leave far off: 0 for 2.77e-8
+        notes += (f"the synthesis's H2 ({bound:.3g}) is below the blend's own ({achieved:.3g}): no certificate",)
+        bound = np.inf
+    return Blend(objective, names, tuple(filters), judged, achieved, bound, noise_limit(judged, objective),
+                 band_hz, notes)
 
 
 G = 9.81                # m/s^2, what a tilted horizontal inertial sensor reads as acceleration
@@ -252,9 +259,12 @@ def with_tilt(noise: Filter | control.StateSpace, tilt: Filter | control.StateSp
     return control.ss(both.A, both.B, np.ones((1, 2)) @ both.C, np.ones((1, 2)) @ both.D)
 
 
+CORRECTION_BAND_HZ = (0.01, 10.0)   # where a sensor correction's H2 weighs the corrected noise
+
+
 def sensor_correction(ground: Filter | control.StateSpace, seismometer: Filter | control.StateSpace, *,
-                      tilt: Filter | control.StateSpace | None = None, objective: str = "hinf",
-                      band_hz: Sequence[float] | None = None) -> Blend:
+                      tilt: Filter | control.StateSpace | None = None, objective: str = "h2",
+                      band_hz: Sequence[float] | None = CORRECTION_BAND_HZ) -> Blend:
     """The sensor-correction filter H of a ground seismometer fed forward into a
     position sensor that reads stage minus ground (the seed's "feed-forward from the
     low-frequency sensors"): the corrected sensor reads the stage minus
@@ -262,10 +272,16 @@ def sensor_correction(ground: Filter | control.StateSpace, seismometer: Filter |
     motion itself, through 1 - H, and the seismometer's noise and tilt (``tilt``, rad
     per sqrt(Hz), read as g theta / w^2), through H. ``ground`` is the ground motion's
     ASD (m per sqrt(Hz)). The blend's filters are named "ground" (1 - H) and
-    "seismometer" (H, the filter to apply)."""
+    "seismometer" (H, the filter to apply).
+
+    H2 in a band by default: the H-infinity optimum fixes H only where the corrected
+    noise peaks and leaves it free elsewhere; on a microseism-like ground it passes 19
+    times the seismometer at 1 Hz, so the corrected sensor reads 18 times the ground
+    there (tested)."""
     noise = _system(seismometer, "sensors.seismometer.noise") if tilt is None else \
         with_tilt(seismometer, tilt, "sensors.seismometer")
-    return optimal_blend({"ground": ground, "seismometer": noise}, objective=objective, band_hz=band_hz)
+    return optimal_blend({"ground": ground, "seismometer": noise}, objective=objective,
+                         band_hz=band_hz if objective == "h2" else None)
 
 
 def noise_limit(noises: Sequence[control.StateSpace], objective: str, freq_hz=None) -> float:
