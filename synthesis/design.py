@@ -154,14 +154,8 @@ def synthesize_robust(plants: list[GeneralizedPlant], *, start: Controller | Non
     def left():
         return None if deadline is None else max(deadline - time.perf_counter(), 0.0)
     first = plants[0]
-    if any(p.sizes[1:] != first.sizes[1:] or p.measurements != first.measurements
-           or p.controls != first.controls for p in plants):
-        raise SynthesisError("a robust design needs plants with the same channels")
+    tuning.require_one_shape(plants)
     if start is not None:
-        unstable = [q.name for q in plants if not verify(q, start).stable]
-        if unstable:
-            raise SynthesisError(f"the start controller leaves {', '.join(unstable[:3])}"
-                                 f"{' ...' if len(unstable) > 3 else ''} unstable")
         d = tuning.tune(plants, start, order=order, iterations=iterations, time_limit=left(),
                         stable_controller=stable_controller)
         return dataclasses.replace(d, solve_time_s=time.perf_counter() - t0,

@@ -34,7 +34,7 @@ from . import riccati
 from .errors import SynthesisError
 from .lmi import Design, _closed_loop_pieces, _condition, _channels_scaled, _time_scaled, _undo_d22
 from .plant import GeneralizedPlant
-from .verify import Controller, closed_loop, hinf_norm, verify
+from .verify import Controller, closed_loop, hinf_norm, is_stable, verify
 
 ITERATIONS = 120               # BFGS iterations at most (the quad's 13-plant set: 41.6 at 100, 39.8 at 381)
 STALL = 1e-3                   # stop when 20 iterations gain less than this share of the norm
@@ -79,17 +79,17 @@ class _Loop:
 
 
 def _worst(loops: Sequence[_Loop], om: np.ndarray, stable_controller: bool, nk: int):
-    """The worst norm over the loops, the gradient of the plant that sets it, and which."""
+    """The worst norm over the loops and the gradient of the plant that sets it."""
     if stable_controller and nk and np.linalg.eigvals(om[:nk, :nk]).real.max() >= 0:
-        return np.inf, np.zeros_like(om), -1
-    best, grad, which = -np.inf, None, -1
-    for i, loop in enumerate(loops):
+        return np.inf, np.zeros_like(om)
+    best, grad = -np.inf, None
+    for loop in loops:
         f, g = loop.norm_and_gradient(om)
         if f > best:
-            best, grad, which = f, g, i
+            best, grad = f, g
         if not np.isfinite(f):
             break
-    return best, grad, which
+    return best, grad
 
 
 def _weak_wolfe(fg: Callable, x, f, g, d, c1=1e-4, c2=0.5, steps=40):
@@ -109,11 +109,10 @@ def _weak_wolfe(fg: Callable, x, f, g, d, c1=1e-4, c2=0.5, steps=40):
 
 
 def _bfgs(fg: Callable, x0: np.ndarray, iterations: int, deadline: float | None) -> tuple[np.ndarray, list[float], str]:
-    """Nonsmooth BFGS from x0; the history of the worst norm and why it stopped."""
+    """Nonsmooth BFGS from x0 (where fg is finite); the history of the worst norm and
+    why it stopped."""
     x = x0.copy()
     f, g = fg(x)
-    if not np.isfinite(f):
-        raise SynthesisError("the start controller does not stabilize every plant of the set")
     h = np.eye(len(x)) / max(np.linalg.norm(g), 1e-300)
     history, why = [f], f"{iterations} iterations"
     for it in range(iterations):
@@ -143,6 +142,15 @@ def _bfgs(fg: Callable, x0: np.ndarray, iterations: int, deadline: float | None)
             why = f"less than {STALL:g} of the norm gained in 20 iterations"
             break
     return x, history, why
+
+
+def require_one_shape(plants: Sequence[GeneralizedPlant]) -> None:
+    """A set of plants one controller is for: the same disturbances, controls,
+    performance outputs and measurements."""
+    first = plants[0]
+    if any(p.sizes[1:] != first.sizes[1:] or p.measurements != first.measurements
+           or p.controls != first.controls for p in plants):
+        raise SynthesisError("a robust design needs plants with the same channels")
 
 
 def _balanced_states(k: Controller) -> Controller:
@@ -201,11 +209,13 @@ class Certificate:
         return self.lyap is not None and (self.minimal or self.violation < 0)
 
 
-def certify(plant: GeneralizedPlant, k: Controller, gamma: float) -> Certificate:
+def certify(plant: GeneralizedPlant, k: Controller, gamma: float, achieved: float | None = None) -> Certificate:
     """A bounded-real Lyapunov matrix of the closed loop at ``gamma``, checked in double
-    precision, on the whole loop or on its balanced minimal part."""
+    precision, on the whole loop or on its balanced minimal part. ``achieved``: the
+    loop's H-infinity norm, when the caller has it."""
     cl = closed_loop(plant, k)
-    achieved, _ = hinf_norm(cl.A, cl.B, cl.C, cl.D)
+    if achieved is None:
+        achieved, _ = hinf_norm(cl.A, cl.B, cl.C, cl.D)
     if not np.isfinite(achieved):
         return Certificate(plant.name, gamma, achieved, None, how="the closed loop is unstable")
     if achieved >= gamma:
@@ -233,10 +243,9 @@ def tune(plants: Sequence[GeneralizedPlant], start: Controller, *, order: int | 
     t0 = time.perf_counter()
     deadline = None if time_limit is None else t0 + time_limit
     first = plants[0]
-    if any(p.sizes[1:] != first.sizes[1:] or p.measurements != first.measurements
-           or p.controls != first.controls or not np.array_equal(p.D22, first.D22)
-           for p in plants):
-        raise SynthesisError("a set of plants to tune for needs the same channels and D22")
+    require_one_shape(plants)
+    if any(not np.array_equal(p.D22, first.D22) for p in plants):
+        raise SynthesisError("a set of plants to tune for needs one D22")
     if stable_controller and start.unstable_poles:
         raise SynthesisError(f"a stable controller is tuned from a stable start; this one has "
                              f"{start.unstable_poles} unstable pole(s)")
@@ -259,10 +268,14 @@ def tune(plants: Sequence[GeneralizedPlant], start: Controller, *, order: int | 
 
     def fg(x):
         counted[0] += 1
-        f, g, _ = _worst(loops, x.reshape(shape), stable_controller, nk)
+        f, g = _worst(loops, x.reshape(shape), stable_controller, nk)
         return f, g.ravel()
 
     om0 = np.block([[k.A, k.B], [k.C, k.D]])
+    unstable = [q.name for q, loop in zip(plants, loops) if not is_stable(loop.matrices(om0)[0])]
+    if unstable:
+        raise SynthesisError(f"the start controller leaves {', '.join(unstable[:3])}"
+                             f"{' ...' if len(unstable) > 3 else ''} unstable")
     with threadpool_limits(limits=1, user_api="blas"):      # small matrices: threads cost 1.5x
         x, history, why = _bfgs(fg, om0.ravel(), iterations, deadline)
     om = x.reshape(shape)
@@ -270,7 +283,7 @@ def tune(plants: Sequence[GeneralizedPlant], start: Controller, *, order: int | 
     checks = [verify(q, tuned) for q in plants]
     worst = max(c.hinf for c in checks)
     gamma = worst * (1 + CERTIFICATE_MARGIN)
-    certificates = [certify(q, tuned, gamma) for q in plants]
+    certificates = [certify(q, tuned, gamma, c.hinf) for q, c in zip(plants, checks)]
     missing = [c for c in certificates if not c.holds]
     notes = [f"tuned from {history[0]:.6g} to {history[-1]:.6g} in {len(history) - 1} BFGS iterations "
              f"({counted[0]} evaluations of {len(plants)} closed loops); stopped by {why}"]

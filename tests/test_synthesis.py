@@ -532,8 +532,13 @@ def test_the_quad_as_built_with_a_light_test_mass_has_no_pitch_stiffness(tmp_pat
     spec = quad_set(tmp_path, osems=(), mass=0.05)
     model = iw.load_model("quad2005_control")
     as_built = dataclasses.replace(spec, robust=tuple(dataclasses.replace(c, rebalanced=False) for c in spec.robust))
-    assert np.linalg.eigvals(as_built.plants(model)[1].A).real.max() > 1.0
+    light = as_built.plants(model)
+    assert np.linalg.eigvals(light[1].A).real.max() > 1.0
     assert all(np.linalg.eigvals(p.A).real.max() < 0 for p in spec.plants(model))
+    # no top-mass damping holds it: a tuning started there is refused, the plant named
+    from idworkbench.controls.design import classical_controller
+    with pytest.raises(SynthesisError, match=r"start controller leaves .*m_tst = 37\.62 unstable"):
+        synthesize_robust(light, start=classical_controller(iw.build(model), spec))
 
 
 def test_quad_robust_design_is_tuned_from_its_damping_and_certified(quad_design, tmp_path):

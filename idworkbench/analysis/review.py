@@ -33,7 +33,8 @@ import numpy as np
 
 from .. import builtin
 from ..errors import ModelError, read_toml
-from ..system.signals import System
+from ..model.modelfile import load_model
+from ..system.signals import System, build
 from ..system.margins import Margins, drives_to_sensor, laws_as_controller, loop_margins
 from .budget import Budget, BudgetSpec, _rms, builtin_budget, compute_budget, read_budget_spec
 from .observability import Reachability, reachability
@@ -241,8 +242,6 @@ def _blend_comparison(system: System, spec: ReviewSpec, budget_spec: BudgetSpec)
     """The design beside ``spec.designed_blends``: each target's rms over the band under
     the same budget's sources, and the margins of the loops of ``spec.blend_loops``
     that read a blend whose filters differ between the two."""
-    from ..model.modelfile import load_model
-    from ..system.signals import build
     designed = build(load_model(spec.designed_blends))
     rms = {}
     for target in spec.blend_targets:

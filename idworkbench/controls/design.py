@@ -13,8 +13,6 @@ from __future__ import annotations
 import dataclasses
 from dataclasses import dataclass
 
-import numpy as np
-
 from synthesis.design import synthesize, synthesize_robust
 from synthesis.errors import SynthesisError
 from synthesis.lmi import Design
@@ -63,10 +61,8 @@ def classical_controller(system: System, spec: Spec) -> Controller | None:
     None when there are none."""
     opened = set(system.loops if spec.open is None else spec.open)
     laws = {n: l for n, l in system.loops.items() if n in opened}
-    a, b, c, d = laws_matrices(laws, spec.measurements, spec.controls)
-    if not np.any(d) and not (a.size and np.any(b) and np.any(c)):
-        return None
-    return Controller(a, b, c, d, tuple(spec.measurements), tuple(spec.controls))
+    matrices = laws_matrices(laws, spec.measurements, spec.controls)
+    return None if matrices is None else Controller(*matrices, tuple(spec.measurements), tuple(spec.controls))
 
 
 def design_controller(target: Model | GeneralizedPlant, spec: Spec | None = None, *,

@@ -105,8 +105,9 @@ class Spec:
 
     def plants(self, model: Model) -> list[GeneralizedPlant]:
         """The nominal plant, then each change's plants at -delta and +delta (the banks
-        keep the nominal matrices). The changes are to the built hardware: wires keep
-        the lengths cut for the nominal design, so a heavier stage sags."""
+        keep the nominal matrices). The changes are to the built hardware (wires keep
+        the lengths cut for the nominal design, so a heavier stage sags), except those
+        that say rebalanced (the wires re-cut and the blades re-shaped for the value)."""
         built = freeze_design(model)
         nominal = build(built)
         plants = [self.plant(nominal, name=model.name)]

@@ -29,7 +29,6 @@ import numpy as np
 from ..model.elements import DOF6, DOF_LABELS, VELOCITY_SENSORS, Actuator, Blend, Loop, Sensor
 from ..errors import ModelError, WorkbenchError, unknown_name
 from ..model.filters import Filter, complementary_pair
-from .blends import optimal_blend
 from .freqresp import frequency_response
 from ..physics.mechanics import Mechanics, Signal, linearize
 from ..model.model import Model
@@ -397,6 +396,7 @@ def _blend_pair(name: str, blend: Blend, model, designed: dict) -> control.State
         return control.append(*complementary_pair(blend.crossover_hz, blend.order))
     key = (repr(blend.low_noise), repr(blend.high_noise))
     if key not in designed:
+        from .blends import optimal_blend    # the synthesis (and cvxpy, 0.2 s) only for models that need it
         try:
             optimal = optimal_blend({"low": blend.low_noise, "high": blend.high_noise})
         except ModelError as err:
@@ -457,15 +457,17 @@ def loop_block(loop: Loop) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarr
 def laws_matrices(loops: dict[str, Loop], inputs: Sequence[str], outputs: Sequence[str]):
     """The laws that read one of ``inputs`` and drive one of ``outputs`` as one
     controller (A, B, C, D) from those signals to those (block diagonal in the laws'
-    states); the others are left out."""
+    states), the others left out; None when no law does."""
     chosen = [l for l in loops.values() if l.input in inputs and l.output in outputs]
-    ak, bk, ck, dk = _block_diagonal([loop_block(l) for l in chosen]) if chosen else (np.zeros((0, 0)),) * 4
+    if not chosen:
+        return None
+    ak, bk, ck, dk = _block_diagonal([loop_block(l) for l in chosen])
     sy = np.zeros((len(chosen), len(inputs)))
     su = np.zeros((len(outputs), len(chosen)))
     for i, l in enumerate(chosen):
         sy[i, list(inputs).index(l.input)] = 1.0
         su[list(outputs).index(l.output), i] = 1.0
-    return ak, bk.reshape(len(ak), len(chosen)) @ sy, su @ ck.reshape(len(chosen), len(ak)), su @ dk.reshape(len(chosen), len(chosen)) @ sy
+    return ak, bk @ sy, su @ ck, su @ dk @ sy
 
 
 def close_loops(plant: control.StateSpace, loops: dict[str, Loop]) -> control.StateSpace:
