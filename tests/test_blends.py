@@ -92,16 +92,62 @@ def test_three_sensors_reach_the_limit_no_nested_pair_beats():
     assert three.complementarity_error(F) < 1e-9 and len(three.filters) == 3
 
 
+# three sensors each best in a band of its own: the position sensor below 5 mHz, a
+# seismometer whose noise rises again above 1 Hz, then a geophone flat at 1.1e-13 above
+# 3 Hz; and a weight on the blended noise, the inverse of what the three allow at once,
+# fitted by eye (the weighted limit lies between 1.0 and 2.6 at every frequency)
+GEO_HF = Filter(1e-8, (3.0, 3.0), (0.01, 0.01))
+T240_HF = Filter(1e-9, (0.1, 0.1, 1.0), (0.002, 0.002, 100.0))
+FLAT = Filter(1e10, (0.004, 0.004, 1.0), (0.06, 0.06, 4.0))
+
+
+def test_three_sensors_at_once_beat_every_pair_blended_twice():
+    """Asked to stay nearest what the sensors allow at every frequency (the weight
+    FLAT), three sensors blended at once reach 3.31 (limit 2.56, certified at 3.313,
+    designed in 0.8 s). Each pair blended optimally first leaves the third sensor a
+    blend whose pointwise limit, which no second blend beats, is already 4.95 (geophone
+    and seismometer first), 104 or 115 (measured; the best nesting designed in full
+    reaches 5.17). Unweighted, the peak is
+    the position sensor's at DC, which any blend reaches: nesting loses nothing there
+    (the test above)."""
+    from idworkbench.system.blends import _blended
+    noises = {"pos": POS.statespace(), "geo": GEO_HF.statespace(), "t240": T240_HF.statespace()}
+    three = optimal_blend(noises, objective="hinf", weight=FLAT)
+    assert three.limit < three.achieved <= three.bound * (1 + 1e-6)
+    assert three.complementarity_error(F) < 1e-9 and three.order == 8
+    w = FLAT.statespace()
+    nested = {}
+    for third in noises:
+        first = {n: noises[n] for n in noises if n != third}
+        pair = optimal_blend(first, objective="hinf", weight=FLAT)
+        assert pair.achieved <= pair.bound * (1 + 1e-6)   # each first blend certified at its optimum
+        nested[third] = noise_limit([w * _blended(pair.filters, list(first.values())), w * noises[third]], "hinf")
+    print(f"three at once {three.achieved:.4g} (limit {three.limit:.4g}); nested limits {nested}")
+    assert three.achieved < 0.8 * min(nested.values())
+
+
+def test_the_sensor_that_passes_at_high_frequency_is_found_whatever_the_order():
+    """The last filter of the synthesis is 1 - (the others), which roll off: the sensor
+    least noisy at high frequency must take it. Given the geophone first, a weighted
+    geophone / seismometer pair had come out 36 times its limit (360 against 9.95)."""
+    for order in (("geo", "t240"), ("t240", "geo")):
+        noises = {"geo": GEO_HF, "t240": T240_HF}
+        blend = optimal_blend({n: noises[n] for n in order}, objective="hinf", weight=FLAT)
+        assert blend.sensors == order and blend.achieved < 1.01 * blend.limit
+        assert abs(blend.response([1e3])[order.index("geo"), 0]) == pytest.approx(1, abs=1e-3)
+
+
 def test_an_h2_blend_lies_between_its_limit_and_its_certificate():
     """H2 in a band (0.05-5 Hz): the blend's own H2 norm, from its filters (integrated
-    over frequency), is above what no blend beats (the pointwise, non-causal limit) and
-    below the synthesis's certificate, and agrees with the Lyapunov equation of its
-    blended noise (well conditioned for two sensors)."""
-    from synthesis.verify import h2_norm
+    over frequency, unchanged by a ten times denser grid), is above what no blend beats
+    (the pointwise, non-causal limit) and within 1 % below the synthesis's certificate.
+    The Lyapunov equation of the 22-state blended noise is no check: its poles span
+    five decades, and realizations of the same filters gave 5.52e-11 and 5.77e-11 for
+    the 5.639e-11 both grids give."""
     blend = optimal_blend({"pos": POS, "geo": GEO}, objective="h2", band_hz=(0.05, 5.0))
-    assert blend.limit < blend.achieved <= blend.bound
-    n = blend.blended_noise()
-    assert h2_norm(n.A, n.B, n.C, n.D) == pytest.approx(blend.achieved, rel=1e-3)
+    assert blend.limit < blend.achieved <= blend.bound < 1.01 * blend.achieved
+    f = np.logspace(-8, 6, 200001)
+    assert np.sqrt(2 * np.trapezoid(blend.blended_asd(f) ** 2, f)) == pytest.approx(blend.achieved, rel=1e-5)
     assert blend.complementarity_error(F) < 1e-9
     assert blend.limit == pytest.approx(noise_limit(blend.noises, "h2"))
 
@@ -123,7 +169,8 @@ def test_a_three_sensor_h2_blend_is_judged_by_its_own_spectrum():
 
 @pytest.mark.parametrize("call, said", [
     (lambda: optimal_blend({"pos": POS}), "1 sensor(s): a blend needs two or more"),
-    (lambda: optimal_blend({"pos": POS, "geo": GEO}, objective="h2"), "an h2 blend needs its band"),
+    (lambda: optimal_blend({"pos": POS, "geo": GEO}, objective="h2"),
+     "an h2 blend over all frequencies needs the sensor least noisy at high frequency (geo) to fall there"),
     (lambda: optimal_blend({"pos": POS, "geo": GEO}, objective="hinf", band_hz=(1, 2)), "with objective = 'h2'"),
     (lambda: optimal_blend({"pos": POS, "geo": Filter(1.0, (1.0,))}), "more zeros than poles"),
     (lambda: optimal_blend({"pos": POS, "geo": Filter(1.0, (), (0.0,))}), "poles with Re >= 0"),
@@ -155,35 +202,59 @@ def test_the_command_line_designs_from_a_spec(tmp_path, capsys):
     assert "at 'sensors': needs two or more sensors" in capsys.readouterr().err
 
 
+FOTON_BAND = np.logspace(-3, np.log10(16384 / 10), 400)     # Hz, 1 mHz to fs / 10
+
+
+def foton_responses(blend, path, capfd, checked=None) -> dict:
+    """The blend exported to Foton and loaded by python-foton, which must say nothing:
+    each sensor's discrete filter's response over FOTON_BAND, after checking those
+    ``checked`` (default all) are within 1 % and 1 deg of the continuous ones wherever
+    those pass more than 1e-6."""
+    foton = pytest.importorskip("foton")
+    written = blend.export("foton", path, prefix="ISI")
+    assert written["elements"] == len(blend.sensors)
+    capfd.readouterr()
+    file = foton.FilterFile(str(path))
+    assert file.valid()
+    printed = capfd.readouterr()
+    assert printed.out == "" and printed.err == "", printed
+    out = {}
+    for name, h in zip(blend.sensors, blend.response(FOTON_BAND)):
+        fotons = foton.FilterDesign(file[f"ISI_BLEND_{name.upper()}"][0].design, 16384).freqresp(FOTON_BAND)
+        passed = (np.abs(h) > 1e-6) & (checked is None or name in checked)
+        assert np.abs(np.abs(fotons / h) - 1)[passed].max(initial=0) < 0.01, name
+        assert np.abs(np.degrees(np.angle(fotons / h)))[passed].max(initial=0) < 1.0, name
+        out[name] = fotons
+    return out
+
+
 def test_a_blend_exported_to_foton_reads_back_as_designed(tmp_path, capfd):
     """LIGO's Foton library (python-foton) loads the exported blend without a message:
     one module per sensor, each design within 1 % and 1 deg of the continuous filter
     from 1 mHz to fs / 10 wherever the filter passes more than 1e-6, and the discrete
     filters still sum to one to 1e-4 (1.4e-5 measured; the bilinear transform's warping is all that
     separates them); the file is never overwritten."""
-    foton = pytest.importorskip("foton")
     blend = optimal_blend({"pos": POS, "geo": GEO}, objective="hinf")
     path = tmp_path / "blend.txt"
-    written = blend.export("foton", path, prefix="ISI")
-    assert written["elements"] == 2
-    capfd.readouterr()
-    file = foton.FilterFile(str(path))
-    assert file.valid()
-    printed = capfd.readouterr()
-    assert printed.out == "" and printed.err == "", printed
-    band = np.logspace(-3, np.log10(16384 / 10), 400)
-    designed = blend.response(band)
-    total = 0
-    for name, h in zip(blend.sensors, designed):
-        fotons = foton.FilterDesign(file[f"ISI_BLEND_{name.upper()}"][0].design, 16384).freqresp(band)
-        passed = np.abs(h) > 1e-6
-        assert np.abs(np.abs(fotons / h) - 1)[passed].max() < 0.01
-        assert np.abs(np.degrees(np.angle(fotons / h)))[passed].max() < 1.0
-        total = total + fotons
+    total = sum(foton_responses(blend, path, capfd).values())
     print(f"discrete blend: |sum - 1| up to {np.abs(total - 1).max():.2g}")
     assert np.abs(total - 1).max() < 1e-4
     with pytest.raises(FileExistsError):
         blend.export("foton", path)
+
+
+def test_a_sensor_correction_exported_to_foton_reads_back_as_designed(tmp_path, capfd):
+    """The correction filter H (with the tilt's roll-off at 1 mHz), the one applied,
+    written to Foton as a blend is, reads back as designed (the checks above). Its
+    complement 1 - H, which nothing applies, does not: its poles near 1 mHz at 16384 Hz
+    put it up to 13 % off below 10 mHz (measured), where the discrete poles sit within
+    4e-7 of z = 1."""
+    from idworkbench.system.blends import sensor_correction
+    correction = sensor_correction(GROUND, SEISMOMETER, tilt=TILT)
+    discrete = foton_responses(correction, tmp_path / "sc.txt", capfd, checked={"seismometer"})
+    complement = correction.response(FOTON_BAND)[0]
+    low = FOTON_BAND < 0.01
+    assert 0.05 < np.max(np.abs(np.abs(discrete["ground"] / complement) - 1)[low]) < 0.2
 
 
 def test_the_command_line_exports_a_blend(tmp_path, capsys):
@@ -204,6 +275,7 @@ def test_the_command_line_exports_a_blend(tmp_path, capsys):
 # 0.15 Hz, falling as f^-4 above it), a T240-like seismometer in displacement (its noise
 # rising as f^-2 below 30 mHz), and ground tilt read as g theta / w^2
 GROUND = Filter(3e-7, (), (1.0, 1.0), (), ((0.15, 2.0),))
+BAND = (0.01, 10.0)
 SEISMOMETER = Filter(1e-6, (0.03, 0.03), (0.001, 0.001))
 TILT = Filter(1e-10)
 
@@ -214,19 +286,18 @@ def test_sensor_correction_beats_none_and_full_and_rolls_off_for_tilt():
     seismometer with its tilt (H = 1), within 2 x of what no filter beats; H never amplifies
     the seismometer by more than 1.3 in the band; the tilt makes H roll off lower in
     frequency (0.54 at 3 mHz against 0.96 without, measured)."""
-    from idworkbench.system.blends import _h2_on_grid, GRID_HZ, sensor_correction, tilt_noise, with_tilt, _asd
-    plain = sensor_correction(GROUND, SEISMOMETER)
-    tilted = sensor_correction(GROUND, SEISMOMETER, tilt=TILT)
+    from idworkbench.system.blends import _h2_on_grid, GRID_HZ, sensor_correction, tilt_noise, _asd
+    plain = sensor_correction(GROUND, SEISMOMETER, band_hz=BAND)
+    tilted = sensor_correction(GROUND, SEISMOMETER, tilt=TILT, band_hz=BAND)
     band = tilted.noises        # ground and seismometer, band-passed as the objective weighs them
     for blend in (plain, tilted):
         assert blend.sensors == ("ground", "seismometer") and blend.objective == "h2"
         assert blend.complementarity_error() < 1e-9
         assert blend.limit < blend.achieved < 2 * blend.limit       # measured 1.65 and 1.39 times
-    # the synthesis's own H2 certifies the plain design, but its Lyapunov equation gives
-    # 0 with the tilt's near-DC poles: that is said, and no bound is claimed
-    assert plain.achieved <= plain.bound < 1.01 * plain.achieved
-    assert tilted.bound == np.inf and any("no certificate" in n for n in tilted.notes)
-    assert tilted.to_dict()["bound"] is None
+        assert blend.achieved <= blend.bound
+    # the synthesis's own H2 certifies the plain design closely, the tilted one loosely
+    # (5.4e-7, from a Lyapunov equation with the tilt's near-DC poles)
+    assert plain.bound < 1.01 * plain.achieved
     none, full = (_h2_on_grid(_asd(n, GRID_HZ) ** 2, GRID_HZ) for n in band)
     assert tilted.achieved < 0.9 * full and tilted.achieved < 0.2 * none   # measured 2.77e-8, 3.37e-8, 2.82e-7
     inside = np.logspace(-2, 1, 301)
@@ -235,6 +306,38 @@ def test_sensor_correction_beats_none_and_full_and_rolls_off_for_tilt():
     assert h_tilted < 0.7 * h_plain
     # the tilt's reading: g theta / w^2 at 0.1 Hz
     assert _asd(tilt_noise(TILT), [0.1])[0] == pytest.approx(9.81e-10 / (2 * np.pi * 0.1) ** 2, rel=1e-3)
+
+
+def test_sensor_correction_over_all_frequencies_rolls_off_at_both_ends():
+    """The default objective, H2 over every frequency (the ground falls, so it is
+    finite): H passes the seismometer where it beats the ground and its tilt (0.1-0.3
+    Hz, within 10 %; at most 1.32, near 1 Hz) and rolls off on both sides, where the band's design is free and does not (measured:
+    |H| 0.023 at 1 mHz and 0.005 at 100 Hz, against 0.93 and 1.4 for the band's). It beats
+    no correction and full correction over all frequencies (7.7e-8 against 2.85e-7 and
+    1.1e-6, limit 4.26e-8)."""
+    from idworkbench.system.blends import _h2_on_grid, GRID_HZ, sensor_correction, _asd
+    every = sensor_correction(GROUND, SEISMOMETER, tilt=TILT)
+    banded = sensor_correction(GROUND, SEISMOMETER, tilt=TILT, band_hz=BAND)
+    assert every.band_hz is None and every.limit < every.achieved <= every.bound
+    none, full = (_h2_on_grid(_asd(n, GRID_HZ) ** 2, GRID_HZ) for n in every.noises)
+    assert every.achieved < 0.5 * none and every.achieved < 0.1 * full
+    h_every, h_banded = (np.abs(b.response([1e-3, 0.1, 0.3, 100.0])[1]) for b in (every, banded))
+    assert h_every[0] < 0.05 and h_every[3] < 0.01 and np.all(np.abs(h_every[1:3] - 1) < 0.1)
+    assert np.abs(every.response(np.logspace(-3, 3, 601))[1]).max() < 1.4       # 1.32 near 1 Hz
+    assert h_banded[0] > 0.5 and h_banded[3] > 1.0
+
+
+def test_a_blend_claims_no_bound_its_own_norm_exceeds(monkeypatch):
+    """The guard against a false certificate (the H2 of the synthesis's closed loop had
+    come out 0 for an achieved 2.77e-8 with the tilt's near-DC poles): a bound below the
+    blend's own norm is dropped and said."""
+    import dataclasses
+    import idworkbench.system.blends as blends
+    real = blends.synthesize
+    monkeypatch.setattr(blends, "synthesize", lambda *a, **k: dataclasses.replace(real(*a, **k), gamma_bound=0.0))
+    blend = optimal_blend({"pos": POS, "geo": GEO}, objective="h2", band_hz=BAND)
+    assert blend.bound == np.inf and blend.to_dict()["bound"] is None
+    assert any("no certificate" in n for n in blend.notes)
 
 
 def test_an_h_infinity_sensor_correction_amplifies_where_the_ground_is_small():
@@ -262,3 +365,63 @@ def test_the_command_line_designs_a_sensor_correction_with_tilt(tmp_path, capsys
     spec.write_text(spec.read_text().replace("tilt = { gain = 1e-10 }", "tilt = { gain = -1 }"))
     assert main(["blend", str(spec)]) == 2
     assert "sensors.seismometer.tilt" in capsys.readouterr().err
+
+
+def test_a_smooth_noise_is_fitted_to_its_filter():
+    """Measured ASDs (3000 lines, 1 mHz-30 Hz, 5 % scatter) of three noise models come
+    back as filters within 0.03 decades (7 %) of the model at every frequency of the
+    band (measured 0.004, 0.024 and 0.001), with the corners they have: the geophone's
+    two zeros and two poles. A resonance (the microseism's, Q = 2) is beyond real
+    corners: that fit stays 0.09 decades rms from its lines, and says so."""
+    from idworkbench.data.noise_model import fit_asd
+    rng = np.random.default_rng(0)
+    f = np.linspace(1e-3, 30, 3000)
+    scatter = lambda: np.exp(0.05 * rng.standard_normal(f.size))
+    for true in (GEO, T240_HF, Filter(3e-7, (), (1.0, 1.0))):
+        fit = fit_asd(f, np.abs(true.response(f)) * scatter())
+        band = np.logspace(-3, np.log10(30), 50)
+        assert np.max(np.abs(np.log10(np.abs(fit.filter.response(band) / true.response(band))))) < 0.03, fit
+    assert len(fit_asd(f, np.abs(GEO.response(f))).filter.zeros_hz) == 2
+    assert fit_asd(f, np.abs(GROUND.response(f)) * scatter()).rms_error > 0.05
+    with pytest.raises(ModelError, match="1 of 3 points are not positive"):
+        fit_asd([1.0, 2.0, 3.0], [1.0, -1.0, 1.0])
+
+
+def test_a_measured_noise_in_a_spec_is_fitted_and_blended(tmp_path, capsys):
+    """`noise = { file = ... }`: the geophone's noise as two text columns, fitted, gives
+    the blend of the model it was drawn from to 1 %; the fit is in the JSON and the text."""
+    rng = np.random.default_rng(1)
+    f = np.linspace(1e-3, 30, 3000)
+    np.savetxt(tmp_path / "geo.txt", np.column_stack([f, np.abs(GEO.response(f)) * np.exp(0.05 * rng.standard_normal(f.size))]))
+    spec = tmp_path / "blend.toml"
+    spec.write_text('[sensors.pos]\nnoise = { gain = 1e-10 }\n[sensors.geo]\nnoise = { file = "geo.txt" }\n')
+    assert main(["blend", str(spec), "--json"]) == 0
+    out = json.loads(capsys.readouterr().out)
+    assert out["noise_fits"]["geo"]["rms_error_decades"] < 0.02
+    assert out["achieved"] == pytest.approx(optimal_blend({"pos": POS, "geo": GEO}).achieved, rel=0.01)
+    assert main(["blend", str(spec)]) == 0
+    assert "geo: noise fit:" in capsys.readouterr().out
+    spec.write_text(spec.read_text().replace('file = "geo.txt"', 'file = "geo.txt", order = 3'))
+    assert main(["blend", str(spec)]) == 2
+    assert "sensors.geo.noise" in capsys.readouterr().err
+
+
+def test_a_sensor_correction_from_the_measured_floor(shared, tmp_path, capsys):
+    """The end station's floor seismometer (DTT, 19 lines 1-19 Hz, nm/s) as the ground
+    of a sensor correction, H2 in its band: designed below the ground alone and the
+    seismometer alone, and the fit's 0.17 decades from the bumpy lines is said (real
+    corners do not follow its 8 and 19 Hz peaks)."""
+    floor = shared / "data" / "dtt" / "test_DTT_20_f_pts.xml"
+    spec = tmp_path / "correction.toml"
+    spec.write_text(f'objective = "h2"\nband = [1, 19]\n[sensors.ground]\n'
+                    f'noise = {{ file = "{floor}", scale = 1e-9, integrate = 1 }}\n'
+                    '[sensors.seismometer]\nnoise = { gain = 1e-6, zeros_hz = [0.03, 0.03], poles_hz = [0.001, 0.001] }\n')
+    assert main(["blend", str(spec), "--json"]) == 0
+    out = json.loads(capsys.readouterr().out)
+    assert 0.1 < out["noise_fits"]["ground"]["rms_error_decades"] < 0.2
+    from idworkbench.system.blends import _band_pass, _h2_on_grid, GRID_HZ, _asd
+    fit = out["noise_fits"]["ground"]
+    ground = Filter(fit["gain"], tuple(fit["zeros_hz"]), tuple(fit["poles_hz"]))
+    band = _band_pass((1.0, 19.0))
+    none, full = (_h2_on_grid(_asd(band * n.statespace(), GRID_HZ) ** 2, GRID_HZ) for n in (ground, SEISMOMETER))
+    assert out["achieved"] < min(none, full)

@@ -14,7 +14,7 @@ import pytest
 HERE = Path(__file__).resolve().parent
 
 
-@pytest.mark.parametrize("seed", [1, 2])
+@pytest.mark.parametrize("seed", [1, pytest.param(2, marks=pytest.mark.slow)])   # one draw by default, 9 s each
 def test_mutated_inputs_give_a_result_or_a_located_error(seed):
     run = subprocess.run([sys.executable, str(HERE / "fuzz_cases.py"), str(seed), "240", "120"],
                          capture_output=True, text=True, timeout=300, cwd=HERE.parent)

@@ -62,14 +62,14 @@ def test_channels_fit_to_the_noise(identified):
 
 
 def test_the_answer_does_not_depend_on_units():
-    """The same data in nm/uN (1e3 times m/N) and with every output and input rescaled
-    apart (factors 1e-9 to 1e9): the same modes to 1e-8 and the same per-channel errors
-    (dampings to 1e-9; the overdamped real poles of the loops move by up to 6e-8:
+    """The same data in nm/uN (1e3 times m/N) with every output and input rescaled
+    apart as well (factors 1e-9 to 1e9): the same modes to 1e-8 and the same per-channel
+    errors (dampings to 1e-9; the overdamped real poles of the loops move by up to 6e-8:
     rounding)."""
     h, sigma, _, _ = measured("quad2005_damped", seed=2)
     rng = np.random.default_rng(0)
     rows, cols = 10.0 ** rng.uniform(-9, 9, h.shape[1]), 10.0 ** rng.uniform(-9, 9, h.shape[2])
-    results = [identify_modes(F, x, sigma) for x in (h, 1e3 * h, rows[None, :, None] * h * cols[None, None, :])]
+    results = [identify_modes(F, x, sigma) for x in (h, 1e3 * rows[None, :, None] * h * cols[None, None, :])]
     assert channel_scaling(h).negligible.sum() == 104
     base = results[0]
     for other in results[1:]:

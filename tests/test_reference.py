@@ -297,24 +297,99 @@ def test_the_review_command(capsys):
     assert out["requirement"].startswith("no requirement set")
     assert main(["review", "quad2005"]) == 2
     assert "needs a specification" in capsys.readouterr().err
+    assert main(["review", "ham_reference", "--blends-plot", "b.png"]) == 2
+    assert "designed_blends" in capsys.readouterr().err
 
 
 def test_the_review_shows_the_designed_blends_beside_the_hand_set_ones(review):
     """Issue 32: bsc_optimal's stage-1 blends, designed from the sensors' noise and the
     ground, hold stage 1 and the test mass lower over 0.1-10 Hz than bsc_reference's
-    hand-set ones (measured: 17.7 x and 11.3 x), the loops reading them stable with
-    their margins kept (the review computes a horizontal one; all six,
+    hand-set ones, and bsc_corrected's sensor correction lower still (measured: stage 1
+    9.02e-8, 5.1e-9, 1.76e-9 m; the test mass 4.07e-11, 3.6e-12, 1.78e-12 m), under the
+    same budget with the ground seismometers' own noise in it; the loops reading them
+    stable with their margins kept (the review computes a horizontal one; all six,
     measured once: 37.2 deg least phase margin, hand-set and designed)."""
     blends = review.blends
-    assert blends is not None and blends.designed_model == "bsc_optimal"
+    assert blends is not None and blends.designed_models == ("bsc_optimal", "bsc_corrected")
     for target in ("stage1_x", "quad_tst_x"):
-        hand_set, designed = blends.rms[target]
-        assert designed < 0.5 * hand_set, target
+        hand_set, designed, corrected = blends.rms[target]
+        assert corrected < 0.7 * designed < 0.35 * hand_set, target
     assert set(blends.margins) == {"loop1_h1"}
-    for hand_set, designed in blends.margins.values():
-        assert hand_set.stable and designed.stable and designed.phase_margin_deg > 30
-    assert "blends hand-set and designed (bsc_optimal)" in review.headline()
-    assert set(review.to_dict()["blends"]["rms"]) == {"stage1_x", "quad_tst_x"}
+    for margins in blends.margins.values():
+        assert all(m.stable and m.phase_margin_deg > 30 for m in margins)
+    assert "blends hand-set and designed (bsc_optimal, bsc_corrected)" in review.headline()
+    assert review.to_dict()["blends"]["rms"]["stage1_x"]["bsc_corrected"] == blends.rms["stage1_x"][2]
+
+
+def test_the_review_report_holds_its_figures(review, tmp_path):
+    """The report's review section on bsc_reference's review (the whole `idwb report all
+    bsc_reference`, rendered in a browser, is in make test-slow): the headline, the
+    blends' figure, the budget's, every image a decodable PNG."""
+    import base64
+    import re
+    from idworkbench.app.report import Report, review_section
+    report = Report("bsc_reference: review")
+    review_section(report, review)
+    html = report.html()
+    assert "Design review of bsc_reference" in html and "blends hand-set and designed" in html
+    images = re.findall(r'<img alt="[^"]*" src="data:image/png;base64,([^"]+)"', html)
+    assert len(images) >= 2 and all(base64.b64decode(i).startswith(b"\x89PNG") for i in images)
+
+
+def test_the_designed_blends_plot_as_budgets_side_by_side(review, tmp_path):
+    """One log-log panel per target, a line per design, the rms in each legend."""
+    fig = review.blends.plot(tmp_path / "blends.png")
+    assert (tmp_path / "blends.png").stat().st_size > 20_000
+    assert len(fig.axes) == 2 and all(ax.get_xscale() == ax.get_yscale() == "log" for ax in fig.axes)
+    labels = [t.get_text() for t in fig.axes[0].get_legend().get_texts()]
+    assert len(labels) == 3 and labels[2].startswith("bsc_corrected:")
+    assert f"{review.blends.rms['stage1_x'][2]:.3g}" in labels[2]
+
+
+def test_a_sensor_correction_in_a_model_file(tmp_path):
+    """A model-file correction with design = "optimal" feeds the ground seismometer
+    forward through the filter sensor_correction designs for its noises; the corrected
+    signal reads the position sensor's noise unchanged and the seismometer's through H.
+    A hand-set one takes its filter; either refused, at its line, without what it needs."""
+    from idworkbench.system.blends import sensor_correction
+    from idworkbench.system.freqresp import frequency_response
+    system = iw.build(iw.load_model("bsc_corrected"))
+    law = system.model.evaluate().controls["sc1_h1"]
+    assert law.design == "optimal" and law.tilt is not None
+    h = sensor_correction(law.ground_motion, law.seismometer_noise, tilt=law.tilt)
+    f = np.logspace(-3, 1, 9)
+    sys = system.open_loop
+    outputs, inputs = list(sys.output_labels), list(sys.input_labels)
+    row = outputs.index("sc1_h1")
+
+    def through(noise):
+        col = inputs.index(noise)
+        return frequency_response(sys.A, sys.B[:, [col]], sys.C[[row]], sys.D[[row]][:, [col]], f)[:, 0, 0]
+
+    assert np.allclose(through("pos1_h1_noise"), 1, rtol=1e-9)
+    seis, row_s = inputs.index("gseis_h1_noise"), outputs.index("gseis_h1")
+    alone = frequency_response(sys.A, sys.B[:, [seis]], sys.C[[row_s]], sys.D[[row_s]][:, [seis]], f)[:, 0, 0]
+    assert np.allclose(through("gseis_h1_noise"), h.response(f)[1] * alone, rtol=1e-6, atol=1e-12)
+    base = f'extends = "{iw.builtin.path("models", "bsc_optimal")}"'
+    text = iw.builtin.path("models", "bsc_corrected").read_text().replace('extends = "bsc_optimal"', base)
+    hand = tmp_path / "hand.toml"
+    start = text.index("[controls.sc1_v1]")
+    table = text[start:text.index("\n\n", start)]
+    hand.write_text(text.replace(table, '[controls.sc1_v1]\nkind = "correction"\nsensor = "pos1_v1"\n'
+                                        'seismometer = "gseis_v1"\nfilter = { gain = 0.5 }'))
+    halved = iw.build(iw.load_model(hand)).open_loop
+    row, col = list(halved.output_labels).index("sc1_v1"), list(halved.input_labels).index("gseis_v1_noise")
+    row_s = list(halved.output_labels).index("gseis_v1")
+    got = frequency_response(halved.A, halved.B[:, [col]], halved.C[[row, row_s]], halved.D[[row, row_s]][:, [col]], f)
+    assert np.allclose(got[:, 0, 0], 0.5 * got[:, 1, 0], rtol=1e-9)
+    hand.write_text(text.replace(table, '[controls.sc1_v1]\nkind = "correction"\nsensor = "pos1_v1"\n'
+                                        'seismometer = "gseis_v1"'))
+    with pytest.raises(iw.ModelError, match="hand.toml.*controls.sc1_v1.filter.*a hand-set correction needs filter"):
+        iw.load_model(hand)
+    hand.write_text(text.replace('ground_motion = { gain = "ground_model", resonant_poles = [["f_microseism", '
+                                 '"q_microseism"]] }\n', "", 1))
+    with pytest.raises(iw.ModelError, match="controls.sc1_v1.ground_motion.*an optimal correction needs ground_motion"):
+        iw.load_model(hand)
 
 
 def test_an_optimal_blend_is_designed_at_build_time_and_needs_its_noises(tmp_path):
@@ -341,3 +416,28 @@ def test_an_optimal_blend_is_designed_at_build_time_and_needs_its_noises(tmp_pat
     bad.write_text(text[:cut] + text[text.index("\n", cut) + 1:])
     with pytest.raises(iw.ModelError, match="bad.toml.*controls.blend1_h2.high_noise.*an optimal blend needs high_noise"):
         iw.load_model(bad)
+
+
+def test_an_optimal_blend_in_a_model_file_takes_its_objective(tmp_path):
+    """objective = "h2" with band_hz: the pair optimal_blend designs in that band; over
+    every frequency, where both noises are flat at high frequency, refused at its law
+    with what would do."""
+    from idworkbench.system.blends import optimal_blend
+    from idworkbench.system.freqresp import frequency_response
+    text = (iw.builtin.path("models", "bsc_optimal").read_text()
+            .replace('extends = "bsc_reference"', f'extends = "{iw.builtin.path("models", "bsc_reference")}"'))
+    at = text.index('design = "optimal"', text.index("[controls.blend1_v1]"))
+    h2 = tmp_path / "h2.toml"
+    h2.write_text(text[:at] + 'objective = "h2"\nband_hz = [0.1, 10.0]\n' + text[at:])
+    system = iw.build(iw.load_model(h2))
+    blend = system.model.evaluate().controls["blend1_v1"]
+    direct = optimal_blend({"low": blend.low_noise, "high": blend.high_noise}, objective="h2", band_hz=(0.1, 10.0))
+    sys = system.open_loop
+    row, col = list(sys.output_labels).index("blend1_v1"), list(sys.input_labels).index("pos1_v1_noise")
+    f = np.logspace(-3, 1, 9)
+    h = frequency_response(sys.A, sys.B[:, [col]], sys.C[[row]], sys.D[[row]][:, [col]], f)[:, 0, 0]
+    assert np.allclose(h, direct.response(f)[0], rtol=1e-6, atol=1e-12)
+    h2.write_text(text[:at] + 'objective = "h2"\n' + text[at:])
+    with pytest.raises(iw.ModelError, match=r"h2.toml.*controls.blend1_v1.*needs the sensor least noisy at high "
+                                            r"frequency.*a band \[low, high\]"):
+        iw.build(iw.load_model(h2))

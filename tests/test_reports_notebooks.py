@@ -67,6 +67,7 @@ def test_report_renders_in_headless_chromium(report_file, tmp_path):
 
 
 @pytest.mark.skipif(CHROMIUM is None, reason="Debian's chromium is not installed (make test installs it)")
+@pytest.mark.slow      # 24-33 s, the whole review again; its sections are checked on the review in test_reference
 def test_reference_design_report_renders(tmp_path):
     """idwb report all bsc_reference: the model, the design review with its budget and
     reachability, every figure decoded in the browser."""
@@ -91,13 +92,24 @@ def test_cli_report(tmp_path, capsys):
     assert "exists" in capsys.readouterr().err
 
 
-@pytest.mark.parametrize("name", ["identification", "hidden_effect"])
-def test_notebook_runs_and_is_stored_stripped(name):
+NOTEBOOKS = ["identification", "hidden_effect"]
+
+
+@pytest.mark.parametrize("name", NOTEBOOKS)
+def test_notebook_is_stored_stripped(name):
+    nbformat = pytest.importorskip("nbformat")
+    nb = nbformat.read(ROOT / "notebooks" / f"{name}.ipynb", as_version=4)
+    assert all(not c.get("outputs") and c.get("execution_count") is None for c in nb.cells if c.cell_type == "code")
+
+
+# hidden_effect runs the loop to the noise on the platform (40-48 s), which the default
+# run tests through the API (test_loop) and the command line (test_cli): slow
+@pytest.mark.parametrize("name", [pytest.param(n, marks=pytest.mark.slow) if n == "hidden_effect" else n
+                                  for n in NOTEBOOKS])
+def test_notebook_runs(name):
     nbformat = pytest.importorskip("nbformat")
     nbclient = pytest.importorskip("nbclient")
-    path = ROOT / "notebooks" / f"{name}.ipynb"
-    nb = nbformat.read(path, as_version=4)
-    assert all(not c.get("outputs") and c.get("execution_count") is None for c in nb.cells if c.cell_type == "code")
+    nb = nbformat.read(ROOT / "notebooks" / f"{name}.ipynb", as_version=4)
     nbclient.NotebookClient(nb, timeout=600, kernel_name="python3",
                             resources={"metadata": {"path": str(ROOT)}}).execute()
     errors = [o for c in nb.cells if c.cell_type == "code" for o in c.outputs if o.output_type == "error"]

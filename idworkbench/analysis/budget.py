@@ -41,7 +41,6 @@ top of the band down.
 from __future__ import annotations
 
 import json
-import re
 from dataclasses import dataclass, field
 from fnmatch import fnmatchcase
 from pathlib import Path
@@ -52,7 +51,7 @@ import numpy as np
 from .. import builtin
 from .ground import MODELS as GROUND_MODELS, ground_displacement_asd
 from ..errors import ModelError, read_toml
-from ..limits import check_file
+from ..data.noise_model import read_asd
 from ..system.signals import NoiseModel, System
 
 SOURCE_KEYS = {"inputs", "asd", "corner_hz", "slope", "standard", "file", "channel", "scale", "integrate"}
@@ -298,32 +297,8 @@ def _spectrum(table: dict, key: str, source: str, folder: Path) -> Spectrum:
             raise ModelError("no spectrum", file=source, key=key,
                              expected="asd (with corner_hz, slope), standard, or file")
         return Spectrum(model)
-    path = folder / table["file"]
-    if path.suffix.lower() == ".xml":
-        from ..data.dtt import read_dtt_spectrum
-        measured = read_dtt_spectrum(path, table.get("channel"))
-        data = np.column_stack([measured.frequency_hz, measured.asd])
-    else:
-        try:
-            data = np.loadtxt(check_file(path, "ASD file"), ndmin=2)
-        except (OSError, ValueError, UnicodeDecodeError) as err:
-            # where, never what: the error must not quote a file a spec may point anywhere
-            where = re.search(r"at row (\d+)", str(err))
-            raise ModelError(f"cannot read the ASD file {path}"
-                             + (f": line {int(where.group(1)) + 1} is not two numbers" if where else
-                                ": not a text file of numbers"), file=source, key=f"{key}.file",
-                             expected="two columns: frequency (Hz), ASD") from None
-    if data.shape[1] < 2 or np.any(data[:, :2] <= 0):
-        raise ModelError(f"{path}: expected two positive columns", file=source, key=f"{key}.file",
-                         expected="frequency (Hz), ASD")
-    try:
-        scale, integrate = float(table.get("scale", 1.0)), int(table.get("integrate", 0))
-    except (TypeError, ValueError) as err:
-        raise ModelError(f"bad scale or integrate: {err}", file=source, key=key,
-                         expected="scale = number, integrate = 0, 1 or 2") from None
-    order = np.argsort(data[:, 0])
-    f = data[order, 0]
-    return Spectrum(model, freq_hz=f, asd=scale * data[order, 1] / (2 * np.pi * f) ** integrate)
+    f, asd = read_asd(table, key, source, folder)
+    return Spectrum(model, freq_hz=f, asd=asd)
 
 
 def _model_spectrum(table: dict, key: str, source: str):

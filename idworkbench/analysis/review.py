@@ -15,8 +15,9 @@ noise budget and a review specification (TOML)::
                                           # "without the platform loops"); shell patterns
     global_sensor = "tm_length"           # optional: the global readout; every loop reading
                                           # it is one loop (margins, rms drive per stage)
-    designed_blends = "bsc_optimal"       # optional: the same design with its blends designed
-    blend_targets = ["stage1_x", "quad_tst_x"]   # whose rms the two are compared by
+    designed_blends = ["bsc_optimal", "bsc_corrected"]   # optional: the same design with its
+                                          # blends designed (and its sensors corrected)
+    blend_targets = ["stage1_x", "quad_tst_x"]   # whose rms they are compared by
     blend_band_hz = [0.1, 10.0]           # Hz, the band of that rms
     blend_loops = ["loop1_h1"]            # loops reading a designed blend whose margins are
                                           # compared (4 s each on bsc_reference: not all by default)
@@ -50,7 +51,7 @@ class ReviewSpec:
     isolation_hz: float
     platform_loops: tuple[str, ...]
     global_sensor: str | None = None
-    designed_blends: str | None = None      # a model: built-in name or path relative to the review
+    designed_blends: tuple[str, ...] = ()    # models: built-in names or paths relative to the review
     blend_targets: tuple[str, ...] = ()
     blend_band_hz: tuple[float, float] = (0.1, 10.0)
     blend_loops: tuple[str, ...] = ()
@@ -85,11 +86,8 @@ def read_review_spec(path: str | Path) -> ReviewSpec:
     sensor = data.get("global_sensor")
     if sensor is not None and not isinstance(sensor, str):
         raise ModelError("not a name", file=source, key="global_sensor", expected='"tm_length"')
-    designed = data.get("designed_blends")
-    if designed is not None and not isinstance(designed, str):
-        raise ModelError("not a model name", file=source, key="designed_blends", expected='"bsc_optimal"')
-    if designed is not None and "/" in designed:
-        designed = str(path.parent / designed)
+    designed = tuple(str(path.parent / d) if "/" in d else d for d in _names(
+        data, "designed_blends", source, "model names", '["bsc_optimal", "bsc_corrected"]'))
     targets = _names(data, "blend_targets", source, "output names", '["stage1_x", "quad_tst_x"]')
     band = data.get("blend_band_hz", [0.1, 10.0])
     if not (isinstance(band, list) and len(band) == 2 and all(isinstance(b, (int, float)) and not isinstance(b, bool)
@@ -131,32 +129,55 @@ class GlobalLoop:
 @dataclass(frozen=True)
 class BlendComparison:
     """The design with its hand-set blends beside the same design with its blends
-    designed: the rms of each target over the band (m or rad) and the margins of every
-    loop that reads a blend whose filters differ."""
+    designed (one or more models): the rms of each target over the band (m or rad) and
+    the margins of the loops the review asks that read a blend whose filters differ."""
 
-    designed_model: str
+    designed_models: tuple[str, ...]
     band_hz: tuple[float, float]
-    rms: dict[str, tuple[float, float]]            # target -> (hand-set, designed)
-    margins: dict[str, tuple[Margins, Margins]]    # loop -> (hand-set, designed), those the review asks
+    rms: dict[str, tuple[float, ...]]            # target -> (hand-set, each designed model)
+    margins: dict[str, tuple[Margins, ...]]      # loop -> (hand-set, each designed model)
+    budgets: dict[str, tuple[Budget, ...]] = dataclasses.field(default_factory=dict)   # target -> the same
+
+    def plot(self, path: str | Path | None = None):
+        """Each target's total ASD over the band, hand-set and designed, on shared axes
+        (log-log, the rms in the legend)."""
+        from ..plots import figure
+        fig, axes = figure(len(self.budgets), height=2.8)
+        for ax, (target, budgets) in zip(axes, self.budgets.items()):
+            for name, budget, style in zip(("hand-set",) + self.designed_models, budgets, ("k", "C0", "C1", "C2", "C3")):
+                ax.loglog(budget.freq_hz, budget.total, style,
+                          label=f"{name}: {budget.cumulative_rms[0]:.3g} {budget.unit} rms")
+            ax.set_ylabel(f"{target} ASD ({budgets[0].unit}/rtHz)")
+            ax.grid(True, which="both", alpha=0.3)
+            ax.legend(fontsize="small")
+        axes[-1].set_xlabel("frequency (Hz)")
+        axes[0].set_title("blends hand-set and designed: the same budget's sources")
+        if path is not None:
+            fig.savefig(path, dpi=130)
+        return fig
 
     def __str__(self) -> str:
         lo, hi = self.band_hz
-        lines = [f"blends hand-set and designed ({self.designed_model}), rms {lo:g}-{hi:g} Hz:"]
-        lines += [f"  {t}: {a:.3g} hand-set, {b:.3g} designed ({a / b:.3g} x lower)" if b > 0 else
-                  f"  {t}: {a:.3g} hand-set, {b:.3g} designed" for t, (a, b) in self.rms.items()]
-        worst = lambda i: min(self.margins.values(), key=lambda m: m[i].phase_margin_deg)[i]
+        lines = [f"blends hand-set and designed ({', '.join(self.designed_models)}), rms {lo:g}-{hi:g} Hz:"]
+        for target, (hand_set, *designed) in self.rms.items():
+            lines.append(f"  {target}: {hand_set:.3g} hand-set; " + "; ".join(
+                f"{value:.3g} {model} ({hand_set / value:.3g} x lower)" if value > 0 else f"{value:.3g} {model}"
+                for model, value in zip(self.designed_models, designed)))
         if self.margins:
+            columns = list(zip(*self.margins.values()))
+            least = [min(m.phase_margin_deg for m in column) for column in columns]
+            stable = [all(m.stable for m in column) for column in columns]
             lines.append(f"  loops reading the blends ({', '.join(self.margins)}): least phase margin "
-                         f"{worst(0).phase_margin_deg:.3g} deg hand-set, {worst(1).phase_margin_deg:.3g} deg designed; "
-                         f"all stable: {all(a.stable for a, _ in self.margins.values())} hand-set, "
-                         f"{all(b.stable for _, b in self.margins.values())} designed")
+                         + ", ".join(f"{p:.3g} deg {name}" for p, name in zip(least, ("hand-set",) + self.designed_models))
+                         + "; all stable: " + ", ".join(f"{ok} {name}" for ok, name in
+                                                        zip(stable, ("hand-set",) + self.designed_models)))
         return "\n".join(lines)
 
     def to_dict(self) -> dict:
-        return {"designed_model": self.designed_model, "band_hz": list(self.band_hz),
-                "rms": {t: {"hand_set": a, "designed": b} for t, (a, b) in self.rms.items()},
-                "margins": {n: {"hand_set": a.to_dict(), "designed": b.to_dict()}
-                            for n, (a, b) in self.margins.items()}}
+        names = ("hand_set",) + self.designed_models
+        return {"designed_models": list(self.designed_models), "band_hz": list(self.band_hz),
+                "rms": {t: dict(zip(names, values)) for t, values in self.rms.items()},
+                "margins": {n: dict(zip(names, (m.to_dict() for m in ms))) for n, ms in self.margins.items()}}
 
 
 @dataclass(frozen=True)
@@ -231,38 +252,36 @@ def review_design(system: System, spec: ReviewSpec) -> DesignReview:
     physical = np.asarray(modes.frequency_hz) > 0
     least = int(np.argmin(np.where(physical, modes.damping_ratio, np.inf)))
     global_loop = _global_loop(system, spec, budget_spec) if spec.global_sensor else None
-    blends = _blend_comparison(system, spec, budget_spec) if spec.designed_blends else None
+    blends = _blend_comparison(system, spec) if spec.designed_blends else None
     return DesignReview(system.model.name, system.closed_loop().nstates, len(system.mechanics.dofs),
                         (float(modes.frequency_hz[least]), float(modes.damping_ratio[least])),
                         not unstable.any(), spec.ground, budget_spec.target, spec.isolation_hz,
                         float(closed), float(opened), budget, global_loop, reachability(system), blends)
 
 
-def _blend_comparison(system: System, spec: ReviewSpec, budget_spec: BudgetSpec) -> BlendComparison:
-    """The design beside ``spec.designed_blends``: each target's rms over the band under
-    the same budget's sources, and the margins of the loops of ``spec.blend_loops``
-    that read a blend whose filters differ between the two."""
-    designed = build(load_model(spec.designed_blends))
-    rms = {}
-    for target in spec.blend_targets:
-        pair = []
-        for s in (system, designed):
-            b = compute_budget(s, dataclasses.replace(budget_spec, target=target, band_hz=spec.blend_band_hz,
-                                                      requirement=None))
-            pair.append(float(b.cumulative_rms[0]))
-        rms[target] = tuple(pair)
-    changed = {n for n, bl in designed.blends.items()
-               if n not in system.blends or bl != system.blends[n]}
+def _blend_comparison(system: System, spec: ReviewSpec) -> BlendComparison:
+    """The design beside each of ``spec.designed_blends``: each target's rms over the
+    band under the budget's sources (read anew for each model, which may have sensors
+    of its own: a sensor correction's ground seismometers), and the margins of the loops
+    of ``spec.blend_loops`` that read a blend whose filters differ from the design's."""
+    systems = [system] + [build(load_model(name)) for name in spec.designed_blends]
+    budgets = {target: tuple(compute_budget(s, dataclasses.replace(read_budget_spec(spec.budget, s), target=target,
+                                                                   band_hz=spec.blend_band_hz, requirement=None))
+                             for s in systems) for target in spec.blend_targets}
+    rms = {target: tuple(float(b.cumulative_rms[0]) for b in pair) for target, pair in budgets.items()}
+    # by their text: evaluated vector fields are arrays, which == does not compare
+    changed = {n for s in systems[1:] for n, bl in s.blends.items()
+               if n not in system.blends or repr(bl) != repr(system.blends[n])}
     margins = {}
     for name, loop in system.loops.items():
-        if (loop.input not in changed or name not in designed.loops
+        if (loop.input not in changed or not all(name in s.loops for s in systems)
                 or not any(fnmatchcase(name, p) for p in spec.blend_loops)):
             continue
         margins[name] = tuple(
-            loop_margins(drives_to_sensor(s.closed_loop(open=[name]), [loop.output], loop.input),
+            loop_margins(drives_to_sensor(s.closed_loop(open=[name]), [s.loops[name].output], s.loops[name].input),
                          laws_as_controller([s.loops[name]]), (1e-3, 1e3))
-            for s in (system, designed))
-    return BlendComparison(designed.model.name, spec.blend_band_hz, rms, margins)
+            for s in systems)
+    return BlendComparison(tuple(s.model.name for s in systems[1:]), spec.blend_band_hz, rms, margins, budgets)
 
 
 def _global_loop(system: System, spec: ReviewSpec, budget_spec: BudgetSpec) -> GlobalLoop:

@@ -396,9 +396,14 @@ def _observability(args) -> int:
 
 def _blend(args) -> int:
     from ..controls.blends import read_blend_spec
-    from ..system.blends import optimal_blend
-    blend = optimal_blend(**read_blend_spec(args.spec))
+    spec = read_blend_spec(args.spec)
+    blend = spec.design()
     summary = blend.to_dict()
+    if spec.fits:
+        summary["noise_fits"] = {name: fit.to_dict() for name, fit in spec.fits.items()}
+        if not args.json:
+            for name, fit in spec.fits.items():
+                print(f"{name}: {fit}")
     if args.export:
         summary["export"] = blend.export(args.export, args.out, sample_rate=args.fs, prefix=args.prefix)
     _print_result(args, summary, blend)
@@ -417,6 +422,11 @@ def _review(args) -> int:
     review = review_design(build(model), read_review_spec(spec_path))
     if args.plot:
         review.budget.plot(args.plot, title=f"{model.name}: noise budget at {review.target}")
+    if args.blends_plot:
+        if review.blends is None:
+            raise ModelError("the review names no designed blends", file=str(spec_path), key="designed_blends",
+                             expected='designed_blends = ["MODEL", ...] to plot them')
+        review.blends.plot(args.blends_plot)
     _print_json(review.to_dict()) if args.json else print(review)
     return 0
 
@@ -573,7 +583,8 @@ def parser() -> argparse.ArgumentParser:
     bl = sub.add_parser("blend", help="optimal complementary filters for sensors of one degree of freedom, "
                                       "from their noise")
     bl.add_argument("spec", help="blend specification (.toml): objective = 'hinf' or 'h2' (with band = [lo, hi] "
-                                 "Hz), and [sensors.NAME] tables with noise = { gain, zeros_hz, poles_hz, ... } "
+                                 "Hz), an optional weight on the blended noise, and [sensors.NAME] tables with "
+                                 "noise = { gain, zeros_hz, poles_hz, ... } "
                                  "(an ASD model in the model files' filter convention), an optional weight, and "
                                  "for a horizontal inertial sensor an optional tilt (rad/sqrt(Hz), read as "
                                  "g theta / w^2); a sensor correction is the blend of sensors.ground (the ground "
@@ -591,6 +602,8 @@ def parser() -> argparse.ArgumentParser:
     rv.add_argument("model", help=model_help)
     rv.add_argument("--spec", help="review specification (.toml; default: the model's built-in one)")
     rv.add_argument("--plot", metavar="FILE", help="the budget plot (png, pdf, svg)")
+    rv.add_argument("--blends-plot", metavar="FILE",
+                    help="each blend target's ASD, hand-set and designed (png, pdf, svg)")
     rv.add_argument("--json", action="store_true")
     rv.set_defaults(run=_review)
 

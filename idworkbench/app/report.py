@@ -173,6 +173,9 @@ def review_section(report: Report, review) -> None:
                  ("gain margin (dB)", m.gain_margin_db), ("gain-reduction margin (dB)", m.gain_reduction_margin_db)]
         rows += [(f"rms drive {d}", v) for d, v in g.drive_rms.items()]
     s.table(["quantity", "value"], rows)
+    if review.blends is not None and review.blends.budgets:
+        s.figure(review.blends.plot(), "The same budget with the blends hand-set and designed: each target's "
+                                       "total ASD, its rms in the legend.")
     budget_section(report, review.budget)
     observability_section(report, review.reach)
 

@@ -268,10 +268,11 @@ class Blend:
     """A blended signal ``<name> = L(s) low + H(s) high`` with complementary filters
     (L + H = 1): a low-frequency sensor (position) and a high-frequency one (inertial)
     of the same motion in the same units. ``design = "classical"``: the pair of
-    ``order`` crossing at ``crossover_hz``; ``"optimal"``: the H-infinity optimal pair
-    for the two signals' noise, ``low_noise`` and ``high_noise`` (ASDs as the blend
-    sees them, in the signals' units per rtHz: a position sensor's includes the
-    ground motion it reads), designed when the model is built
+    ``order`` crossing at ``crossover_hz``; ``"optimal"``: the pair optimal in
+    ``objective`` ('hinf', or 'h2' in ``band_hz``, [0, 0] for every frequency) for the
+    two signals' noise, ``low_noise`` and ``high_noise`` (ASDs as the blend sees them,
+    in the signals' units per rtHz: a position sensor's includes the ground motion it
+    reads), designed when the model is built
     (:func:`idworkbench.system.blends.optimal_blend`)."""
 
     low: str = field(metadata={"kind": "signal", "doc": "low-frequency signal"})
@@ -281,6 +282,9 @@ class Blend:
     design: str = _choice("how the filters are made", ("classical", "optimal"), default="classical")
     low_noise: Any = _filter("ASD of the low signal's noise (optimal), signal unit/rtHz")
     high_noise: Any = _filter("ASD of the high signal's noise (optimal), signal unit/rtHz")
+    objective: str = _choice("what the optimal pair minimizes", ("hinf", "h2"), default="hinf")
+    band_hz: tuple[Value, Value] = _q("Hz", "band of an h2 pair ([0, 0]: every frequency)", shape=(2,),
+                                      components=("low", "high"), default=(0.0, 0.0))
 
     @property
     def inputs(self) -> dict[str, str]:
@@ -292,7 +296,35 @@ class Blend:
                 else f"optimal blend of {self.low} and {self.high}")
 
 
-CONTROL_KINDS: dict[str, type] = {"loop": Loop, "blend": Blend}
+@dataclass(frozen=True)
+class Correction:
+    """Sensor correction: ``<name> = sensor + H(s) seismometer``, a ground seismometer's
+    reading fed forward into a position sensor that reads the stage minus the ground
+    (the seed's "feed-forward from the low-frequency sensors"), both in m along the same
+    direction. The corrected signal reads the stage minus (1 - H) times the ground, plus
+    H times the seismometer's noise and the tilt it reads. ``design = "hand-set"``: H is
+    ``filter``; ``"optimal"``: the H2 optimal H for ``ground_motion``,
+    ``seismometer_noise`` and, for a horizontal seismometer, the ground ``tilt``,
+    designed when the model is built (:func:`idworkbench.system.blends.sensor_correction`)."""
+
+    sensor: str = field(metadata={"kind": "signal", "doc": "position sensor (stage minus ground, m)"})
+    seismometer: str = field(metadata={"kind": "signal", "doc": "ground seismometer along it (m)"})
+    design: str = _choice("how the filter is made", ("hand-set", "optimal"), default="hand-set")
+    filter: Any = _filter("correction filter H (hand-set)")
+    ground_motion: Any = _filter("ASD of the ground along the sensor (optimal), m/rtHz")
+    seismometer_noise: Any = _filter("ASD of the seismometer's self-noise (optimal), m/rtHz")
+    tilt: Any = _filter("ASD of the ground tilt a horizontal seismometer reads (optimal), rad/rtHz")
+
+    @property
+    def inputs(self) -> dict[str, str]:
+        """The two signals it combines, by field."""
+        return {"sensor": self.sensor, "seismometer": self.seismometer}
+
+    def describe(self) -> str:
+        return f"{self.sensor} corrected by {self.seismometer} ({self.design})"
+
+
+CONTROL_KINDS: dict[str, type] = {"loop": Loop, "blend": Blend, "correction": Correction}
 SPRING_KINDS: dict[str, type] = {"wire": Wire, "blade": Blade, "general": GeneralSpring}
 Spring = Union[Wire, Blade, GeneralSpring]
 

@@ -21,7 +21,7 @@ from typing import Any, Iterable, Mapping
 import numpy as np
 
 from . import expressions
-from .elements import (DESIGN, INERTIAL_SENSORS, Actuator, Bank, Blade, Blend, GeneralSpring, Loop,
+from .elements import (DESIGN, INERTIAL_SENSORS, Actuator, Bank, Blade, Blend, Correction, GeneralSpring, Loop,
                        Sensor, Spring, Stage, Value, Wire, kind_of, value_fields)
 from ..errors import ModelError
 from .filters import Filter, StateSpaceFilter
@@ -66,7 +66,7 @@ class Model:
     sensors: Mapping[str, Sensor] = field(default_factory=dict)
     actuators: Mapping[str, Actuator] = field(default_factory=dict)
     banks: Mapping[str, Bank] = field(default_factory=dict)
-    controls: Mapping[str, Loop | Blend] = field(default_factory=dict)
+    controls: Mapping[str, Loop | Blend | Correction] = field(default_factory=dict)
     history: tuple[Mapping, ...] = ()   # fits that made this model: step, effects, chi2, error
     source: Source = field(default_factory=Source, compare=False, repr=False)
 
@@ -291,7 +291,7 @@ class Numbers:
     sensors: dict[str, Sensor]
     actuators: dict[str, Actuator]
     banks: dict[str, Bank]
-    controls: dict[str, Loop | Blend]
+    controls: dict[str, Loop | Blend | Correction]
 
     def check(self) -> None:
         err = self.model.error
@@ -325,6 +325,14 @@ class Numbers:
         for name, bank in self.banks.items():
             self._check_bank(name, bank)
         for name, law in self.controls.items():
+            if isinstance(law, Correction):
+                needed = ("filter",) if law.design == "hand-set" else ("ground_motion", "seismometer_noise")
+                for what in needed:
+                    if getattr(law, what) is None:
+                        raise err(f"{'a hand-set' if law.design == 'hand-set' else 'an optimal'} correction "
+                                  f"needs {what}", f"controls.{name}.{what}",
+                                  "{ gain = ..., zeros_hz = [...], poles_hz = [...] }")
+                continue
             if not isinstance(law, Blend):
                 continue
             if law.design == "classical" and not law.crossover_hz > 0:

@@ -11,7 +11,7 @@ Layout of a model file::
     [sensors.NAME]     fields of idworkbench.model.elements.Sensor
     [actuators.NAME]   fields of idworkbench.model.elements.Actuator
     [banks.NAME]       stage, members
-    [controls.NAME]    kind = "loop" | "blend", then that kind's fields
+    [controls.NAME]    kind = "loop" | "blend" | "correction", then that kind's fields
     [mounts.NAME]      model, on, replaces, prefix, position, rotation: a whole model
                        placed under a body of this one (idworkbench.model.mount)
 

@@ -9,17 +9,21 @@ the noise as sum_i H_i n_i. With H_N = 1 - sum_{i<N} H_i the blended noise is
     n_N + sum_{i<N} H_i (n_i - n_N)
 
 a feedback problem for the row K = [H_1 .. H_{N-1}] (measurements n_i - n_N, control
-added to n_N): the generalized plant of Dehaeze's two-sensor method (KAGRA's `kontrol`
+added to n_N; sensor N the one least noisy at high frequency, where the K found rolls
+off): the generalized plant of Dehaeze's two-sensor method (KAGRA's `kontrol`
 solves that one by Riccati synthesis), here for any N and solved by
 :func:`synthesis.design.synthesize`. Objectives, each sensor's noise times its weight W_i:
 
 - 'hinf': the peak over frequency of the blended noise ASD, sqrt(sum_i |H_i W_i N_i|^2);
-- 'h2': its H2 norm in a band, sqrt(2 int_0^inf sum_i |H_i W_i N_i B|^2 df) with B a
-  band-pass of the band asked for (second order at each edge): the band-passed
-  blended noise's rms times sqrt(2), for one-sided ASDs.
+- 'h2': its H2 norm, sqrt(2 int_0^inf sum_i |H_i W_i N_i B|^2 df): the blended noise's
+  rms times sqrt(2), for one-sided ASDs; B a band-pass of the band asked for (second
+  order at each edge), or 1 over all frequencies (finite where sensor N's noise falls).
+
+A weight W on the blended noise itself (every sensor's) multiplies each W_i N_i.
 
 The filters are those of one state-space controller, so their sum is one to rounding;
-its order is the sum of the noises' (and weights') orders.
+its order is the sum of the noises' (and weights') orders. What a blend achieves is
+computed over frequency, filter by filter and noise by noise (:func:`_norm`).
 """
 
 from __future__ import annotations
@@ -31,9 +35,11 @@ from typing import Mapping, Sequence
 import control
 import numpy as np
 import scipy.linalg
+import scipy.optimize
 
 from ..errors import ModelError
 from ..model.filters import TWO_PI, Filter, StateSpaceFilter
+from .freqresp import frequency_response
 from synthesis.design import synthesize
 from synthesis.export import SAMPLE_RATE, export_controller
 from synthesis.plant import GeneralizedPlant
@@ -43,7 +49,8 @@ OBJECTIVES = ("hinf", "h2")
 RELAX = 1e-3           # H-infinity: the filters certified within this share of the optimum (the
                        # synthesis's default, tuned for controllers, had left a three-sensor blend 5 % above
                        # a nested pair's)
-CONTROL_WEIGHT = 1e-3   # H2 only: the weight of the control beside the band's blended noise (both scaled to 1)
+CONTROL_WEIGHT = 1e-3   # the weight of the control beside a band's (or a strictly proper weight's) blended
+                        # noise (both scaled to 1)
 
 
 @dataclass(frozen=True)
@@ -53,7 +60,7 @@ class Blend:
     objective: str
     sensors: tuple[str, ...]
     filters: tuple[control.StateSpace, ...]     # H_i, in the order of ``sensors``
-    noises: tuple[control.StateSpace, ...]      # W_i N_i (B for h2 in a band): what the objective weighs
+    noises: tuple[control.StateSpace, ...]      # W W_i N_i (B too for h2): what the objective weighs
     achieved: float                             # the objective, from the filters and noises computed anew
     bound: float                                # the synthesis's certified bound (inf: none, said in the notes)
     limit: float                                # what no blend beats, causal or not (see :func:`noise_limit`)
@@ -66,8 +73,7 @@ class Blend:
 
     def response(self, freq_hz) -> np.ndarray:
         """[sensor, f] complex response of each filter."""
-        s = 1j * TWO_PI * np.asarray(freq_hz, dtype=float)
-        return np.array([h(s) for h in self.filters]).reshape(len(self.filters), -1)
+        return np.array([_response(h, freq_hz)[:, 0, 0] for h in self.filters])
 
     def blended_noise(self) -> control.StateSpace:
         """The blended weighted noise sum_i H_i W_i N_i, one output, every noise input."""
@@ -75,7 +81,7 @@ class Blend:
 
     def blended_asd(self, freq_hz) -> np.ndarray:
         """sqrt(sum_i |H_i W_i N_i|^2) at ``freq_hz`` (Hz): the weighted blended noise."""
-        return _asd(self.blended_noise(), freq_hz)
+        return np.sqrt(_blended_power(self.filters, self.noises, freq_hz))
 
     def complementarity_error(self, freq_hz=None) -> float:
         """max |sum_i H_i - 1| over ``freq_hz`` (default 1e-4 to 1e4 Hz)."""
@@ -191,10 +197,13 @@ def _band_pass(band_hz: tuple[float, float]) -> control.StateSpace:
 
 def optimal_blend(noises: Mapping[str, Filter | control.StateSpace], *, objective: str = "hinf",
                   weights: Mapping[str, Filter | control.StateSpace] | None = None,
+                  weight: Filter | control.StateSpace | None = None,
                   band_hz: Sequence[float] | None = None) -> Blend:
     """Complementary filters for the named sensors' ``noises`` (filters or one-output
     systems, at least two), optimal in ``objective`` (see the module), each noise
-    multiplied by its weight; ``band_hz`` for 'h2'."""
+    multiplied by its weight in ``weights``, and the blended noise by ``weight`` (one
+    for every sensor: the inverse of a requirement, say, which asks for the blend
+    nearest what the sensors allow at every frequency at once); ``band_hz`` for 'h2'."""
     if objective not in OBJECTIVES:
         raise ModelError(f"objective {objective!r}", key="objective", expected=" or ".join(OBJECTIVES))
     if len(noises) < 2:
@@ -204,9 +213,6 @@ def optimal_blend(noises: Mapping[str, Filter | control.StateSpace], *, objectiv
         if objective != "h2" or len(band_hz) != 2 or not 0 < band_hz[0] < band_hz[1] < np.inf:
             raise ModelError(f"band {band_hz}", key="band",
                              expected="[low, high] in Hz, 0 < low < high, with objective = 'h2'")
-    if objective == "h2" and band_hz is None:
-        raise ModelError("an h2 blend needs its band (the noise power over all frequencies of a flat noise "
-                         "is infinite)", key="band", expected="band_hz = (low, high) in Hz")
     names = tuple(noises)
     weighted = []
     for name in names:
@@ -214,19 +220,41 @@ def optimal_blend(noises: Mapping[str, Filter | control.StateSpace], *, objectiv
         if weights and name in weights:
             sys = _system(weights[name], f"sensors.{name}.weight") * sys
         weighted.append(sys)
-    # one scale for every noise (the blend is unchanged by it): O(1) numbers for the solver
-    probe = np.logspace(-4, 4, 401)
-    scale = max(float(np.max(np.abs(np.asarray(n(1j * TWO_PI * probe))))) for n in weighted) or 1.0
-    scaled = [_balanced(control.ss(n.A, n.B, n.C / scale, n.D / scale)) for n in weighted]
-    band = _band_pass(band_hz) if objective == "h2" else None
-    design = synthesize(_plant(scaled, band), objective, relax=RELAX)
+    output = None if weight is None else _system(weight, "weight")
+    if band_hz is not None:
+        output = _band_pass(band_hz) if output is None else _band_pass(band_hz) * output
+    # The sensor whose filter is 1 - (the others) must pass at high frequency, where the
+    # synthesis's controllers roll off: the least noisy there (with a geophone first, a
+    # weighted geophone / seismometer pair had come out 36 times its limit).
+    top = [float(np.abs(np.asarray(n(1j * TWO_PI * 1e4))).max()) for n in weighted]
+    last = int(np.argmin(top))
+    order = [i for i in range(len(names)) if i != last] + [last]
+    if objective == "h2" and output is None and np.any(weighted[last].D):
+        raise ModelError(f"an h2 blend over all frequencies needs the sensor least noisy at high frequency "
+                         f"({names[last]}) to fall there (strictly proper): a flat noise's power is infinite",
+                         key="band", expected="a band [low, high] (Hz), or a noise that falls at high frequency")
+    # one scale for the noises and one for the weight (the blend is unchanged by them):
+    # O(1) numbers for the solver
+    probe = 1j * TWO_PI * np.logspace(-4, 4, 401)
+    peak = lambda sys: float(np.max(np.abs(np.asarray(sys(probe))))) or 1.0
+    scale = max(peak(n) for n in weighted)
+    scaled = [_balanced(control.ss(n.A, n.B, n.C / scale, n.D / scale)) for n in (weighted[i] for i in order)]
+    realized = None
+    if output is not None:
+        out_scale = peak(output)
+        realized = _balanced(control.ss(output.A, output.B, output.C / out_scale, output.D / out_scale))
+        scale *= out_scale
+    design = synthesize(_plant(scaled, realized), objective, relax=RELAX)
     k = design.controller
-    filters = [control.ss(k.A, k.B[:, [i]], k.C, k.D[:, [i]]) for i in range(len(names) - 1)]
+    filters = [control.ss(k.A, k.B[:, [j]], k.C, k.D[:, [j]]) for j in range(len(names) - 1)]
     filters.append(control.ss(k.A, -k.B.sum(axis=1, keepdims=True), k.C, 1 - k.D.sum(axis=1, keepdims=True)))
-    judged = tuple(weighted if band is None else [band * n for n in weighted])
-    notes = tuple(design.notes) + ((f"the synthesis weighs the control by {CONTROL_WEIGHT:g} besides the band's "
-                                    "blended noise (a band-pass alone feeds no control through); 'achieved' "
-                                    "is the blend's own H2 norm without it",) if band is not None else ())
+    filters = [filters[order.index(i)] for i in range(len(names))]
+    judged = tuple(weighted if output is None else [output * n for n in weighted])
+    notes = tuple(design.notes)
+    if output is not None and not np.any(output.D):
+        notes += (f"the synthesis weighs the control by {CONTROL_WEIGHT:g} besides the weighted blended noise "
+                  "(a strictly proper weight or band feeds no control through); 'achieved' is the blend's own "
+                  "norm without it",)
     achieved, bound = _norm(filters, judged, objective), design.gamma_bound * scale
     if objective == "h2" and not bound >= achieved * (1 - 1e-6):
         # the synthesis's H2 comes from its closed loop's Lyapunov equation, which near-DC
@@ -259,25 +287,24 @@ def with_tilt(noise: Filter | control.StateSpace, tilt: Filter | control.StateSp
     return control.ss(both.A, both.B, np.ones((1, 2)) @ both.C, np.ones((1, 2)) @ both.D)
 
 
-CORRECTION_BAND_HZ = (0.01, 10.0)   # where a sensor correction's H2 weighs the corrected noise
-
-
 def sensor_correction(ground: Filter | control.StateSpace, seismometer: Filter | control.StateSpace, *,
                       tilt: Filter | control.StateSpace | None = None, objective: str = "h2",
-                      band_hz: Sequence[float] | None = CORRECTION_BAND_HZ) -> Blend:
+                      band_hz: Sequence[float] | None = None) -> Blend:
     """The sensor-correction filter H of a ground seismometer fed forward into a
     position sensor that reads stage minus ground (the seed's "feed-forward from the
     low-frequency sensors"): the corrected sensor reads the stage minus
     (1 - H) ground + H (seismometer noise + tilt), a blend of two "sensors": the ground
     motion itself, through 1 - H, and the seismometer's noise and tilt (``tilt``, rad
     per sqrt(Hz), read as g theta / w^2), through H. ``ground`` is the ground motion's
-    ASD (m per sqrt(Hz)). The blend's filters are named "ground" (1 - H) and
-    "seismometer" (H, the filter to apply).
+    ASD (m per sqrt(Hz)), falling at high frequency. The blend's filters are named
+    "ground" (1 - H) and "seismometer" (H, the filter to apply).
 
-    H2 in a band by default: the H-infinity optimum fixes H only where the corrected
-    noise peaks and leaves it free elsewhere; on a microseism-like ground it passes 19
-    times the seismometer at 1 Hz, so the corrected sensor reads 18 times the ground
-    there (tested)."""
+    H2 over all frequencies by default. In a band (``band_hz``) H is free outside it: on
+    a microseism-like ground with tilt, H2 in 0.01-10 Hz left |H| at 0.93 at 1 mHz (where
+    the tilt is largest) and 1.4 at 100 Hz, against 0.023 and 0.005 over all frequencies
+    (tested). The H-infinity optimum fixes H only where the corrected noise peaks: it
+    passes 19 times the seismometer at 1 Hz, so the corrected sensor reads 18 times the
+    ground there (tested)."""
     noise = _system(seismometer, "sensors.seismometer.noise") if tilt is None else \
         with_tilt(seismometer, tilt, "sensors.seismometer")
     return optimal_blend({"ground": ground, "seismometer": noise}, objective=objective,
@@ -311,30 +338,47 @@ def _blended(filters: Sequence[control.StateSpace], noises: Sequence[control.Sta
     return control.ss(row.A, row.B, np.ones((1, row.noutputs)) @ row.C, np.ones((1, row.noutputs)) @ row.D)
 
 
+def _response(sys: control.StateSpace, freq_hz) -> np.ndarray:
+    """[f, output, input] complex response at ``freq_hz`` (Hz)."""
+    return frequency_response(sys.A, sys.B, sys.C, sys.D, np.atleast_1d(np.asarray(freq_hz, dtype=float)))
+
+
 def _asd(noise: control.StateSpace, freq_hz) -> np.ndarray:
     """The ASD of a one-output noise system driven by unit white inputs: the root sum of
     squares over its inputs."""
-    s = 1j * TWO_PI * np.asarray(freq_hz, dtype=float)
-    return np.sqrt(np.sum(np.abs(np.asarray(noise(s)).reshape(noise.ninputs, -1)) ** 2, axis=0))
+    return np.sqrt(np.sum(np.abs(_response(noise, freq_hz)[:, 0, :]) ** 2, axis=1))
+
+
+def _blended_power(filters: Sequence[control.StateSpace], noises: Sequence[control.StateSpace],
+                   freq_hz) -> np.ndarray:
+    """sum_i |H_i|^2 |n_i|^2 at ``freq_hz`` (Hz), each filter and noise evaluated on its
+    own: the realization of the whole sum (38 states, with a weight of 9e12) had read
+    7.19 at 44 Hz where its factors give 3.31."""
+    return np.sum([np.abs(_response(h, freq_hz)[:, 0, 0]) ** 2 * _asd(n, freq_hz) ** 2
+                   for h, n in zip(filters, noises)], axis=0)
 
 
 def _norm(filters: Sequence[control.StateSpace], noises: Sequence[control.StateSpace], objective: str) -> float:
-    """The objective of the blend, from its filters and the weighted noises alone: the
-    H-infinity norm of the blended noise, or its H2 norm integrated over frequency on
-    the grid of the limit (the Lyapunov equation of a blend of a blend, 40 states
-    with nearly cancelling poles, had given 0)."""
-    from synthesis.verify import hinf_norm
-    summed = _blended(filters, noises)
-    if objective == "hinf":
-        return hinf_norm(summed.A, summed.B, summed.C, summed.D)[0]
-    return _h2_on_grid(_asd(summed, GRID_HZ) ** 2, GRID_HZ)
+    """The objective of the blend, from its filters and the weighted noises alone, over
+    frequency (GRID_HZ, with DC and 1e8 Hz): the peak of the blended ASD, refined between
+    the grid's neighbours of the largest point, or its H2 norm integrated. (A Lyapunov
+    equation of a blend of a blend, 40 states with nearly cancelling poles, had given 0;
+    the Hamiltonian of a weighted one's sum, 3.375 for 3.310.)"""
+    power = _blended_power(filters, noises, GRID_HZ)
+    if objective == "h2":
+        return _h2_on_grid(power, GRID_HZ)
+    ends = _blended_power(filters, noises, [0.0, 1e8])
+    i = int(np.argmax(power))
+    lo, hi = np.log10(GRID_HZ[max(i - 1, 0)]), np.log10(GRID_HZ[min(i + 1, len(GRID_HZ) - 1)])
+    inner = scipy.optimize.minimize_scalar(lambda x: -_blended_power(filters, noises, [10 ** x])[0],
+                                           bounds=(lo, hi), method="bounded", options={"xatol": 1e-9})
+    return float(np.sqrt(max(power[i], -inner.fun, *ends)))
 
 
 def _balanced(sys: control.StateSpace) -> control.StateSpace:
     """The same system by a diagonal change of its states that balances A's rows and
     columns and makes B and C alike in size: a noise of 1e-10 / sqrt(Hz) realized with
     the 1e-10 in B and 3e10 in C had looked disconnected to the synthesis."""
-    import scipy.linalg
     if not sys.nstates:
         return sys
     _, (t, _) = scipy.linalg.matrix_balance(sys.A, permute=False, separate=True)
@@ -344,12 +388,12 @@ def _balanced(sys: control.StateSpace) -> control.StateSpace:
     return control.ss(a, b * k, c / k, sys.D)
 
 
-def _plant(noises: list[control.StateSpace], band: control.StateSpace | None = None) -> GeneralizedPlant:
+def _plant(noises: list[control.StateSpace], output: control.StateSpace | None = None) -> GeneralizedPlant:
     """The generalized plant: disturbances the noise inputs of every sensor, one
     control u (added to the last sensor's noise), measurements n_i - n_N, performance
-    the blended noise e = n_N + u; for H2, e through the ``band`` filter, and
-    CONTROL_WEIGHT u (the band-pass has no feedthrough, so u alone would reach the
-    performance only through states, a singular problem)."""
+    the blended noise e = n_N + u, through the ``output`` filter (a weight, a band) if
+    given; then, if that filter is strictly proper (a band-pass), also CONTROL_WEIGHT u,
+    as u alone would reach the performance only through states, a singular problem."""
     blocks = lambda key, rows, cols: scipy.linalg.block_diag(
         *[np.reshape(getattr(n, key), (rows(n), cols(n))) for n in noises])
     states, inputs, one = (lambda n: n.nstates), (lambda n: n.ninputs), (lambda n: 1)
@@ -357,16 +401,18 @@ def _plant(noises: list[control.StateSpace], band: control.StateSpace | None = N
     c, d = blocks("C", one, states), blocks("D", one, inputs)          # row i: n_i's output
     last = len(noises) - 1
     measured = {"C2": c[:last] - c[[last]], "D21": d[:last] - d[[last]]}
-    if band is None:
+    if output is None:
         return GeneralizedPlant.from_arrays(
             {"A": a, "B1": b1, "B2": np.zeros((a.shape[0], 1)), "C1": c[[last]], "D11": d[[last]],
              "D12": np.ones((1, 1)), **measured}, name="blend")
-    nb, n = band.nstates, a.shape[0]
-    # e = c_N x + d_N w + u drives the band-pass: x_b' = A_b x_b + B_b e, z = C_b x_b + D_b e
+    no, n = output.nstates, a.shape[0]
+    weighed = [] if np.any(output.D) else [CONTROL_WEIGHT]
+    rows = np.zeros((len(weighed), n + no))
+    # e = c_N x + d_N w + u drives the output filter: x_o' = A_o x_o + B_o e, z = C_o x_o + D_o e
     return GeneralizedPlant.from_arrays(
-        {"A": np.block([[a, np.zeros((n, nb))], [band.B @ c[[last]], band.A]]),
-         "B1": np.vstack([b1, band.B @ d[[last]]]), "B2": np.vstack([np.zeros((n, 1)), band.B]),
-         "C1": np.block([[band.D @ c[[last]], band.C], [np.zeros((1, n + nb))]]),
-         "D11": np.vstack([band.D @ d[[last]], np.zeros((1, b1.shape[1]))]),
-         "D12": np.vstack([band.D, [[CONTROL_WEIGHT]]]),
-         "C2": np.hstack([measured["C2"], np.zeros((last, nb))]), "D21": measured["D21"]}, name="blend")
+        {"A": np.block([[a, np.zeros((n, no))], [output.B @ c[[last]], output.A]]),
+         "B1": np.vstack([b1, output.B @ d[[last]]]), "B2": np.vstack([np.zeros((n, 1)), output.B]),
+         "C1": np.vstack([np.hstack([output.D @ c[[last]], output.C]), rows]),
+         "D11": np.vstack([output.D @ d[[last]], np.zeros((len(weighed), b1.shape[1]))]),
+         "D12": np.vstack([output.D, np.reshape(weighed, (-1, 1))]),
+         "C2": np.hstack([measured["C2"], np.zeros((last, no))]), "D21": measured["D21"]}, name="blend")

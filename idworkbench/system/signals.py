@@ -26,7 +26,7 @@ from typing import Iterable, Mapping, Sequence
 import control
 import numpy as np
 
-from ..model.elements import DOF6, DOF_LABELS, VELOCITY_SENSORS, Actuator, Blend, Loop, Sensor
+from ..model.elements import DOF6, DOF_LABELS, VELOCITY_SENSORS, Actuator, Blend, Correction, Loop, Sensor, kind_of
 from ..errors import ModelError, WorkbenchError, unknown_name
 from ..model.filters import Filter, complementary_pair
 from .freqresp import frequency_response
@@ -93,7 +93,7 @@ class System:
     sensors: dict[str, Transducer]
     actuators: dict[str, Transducer]
     banks: dict[str, BankMatrix]
-    blends: dict[str, Blend]
+    blends: dict[str, Blend | Correction]     # signals combined from two others
     loops: dict[str, Loop]
     open_loop: control.StateSpace = field(repr=False)
 
@@ -183,7 +183,7 @@ def build(model: Model, banks: Mapping[str, BankMatrix] | None = None) -> System
     given = banks or {}
     banks = {n: _given_bank(given[n], b, model) if n in given else _bank_matrix(n, b, sensors, actuators, mech, model)
              for n, b in numbers.banks.items()}
-    blends = {n: c for n, c in numbers.controls.items() if isinstance(c, Blend)}
+    blends = {n: c for n, c in numbers.controls.items() if isinstance(c, (Blend, Correction))}
     loops = {n: c for n, c in numbers.controls.items() if isinstance(c, Loop)}
     plant = _assemble_plant(mech, sensors, actuators, banks, blends, model)
     _check_loops(loops, plant, model)
@@ -367,13 +367,14 @@ def _assemble_plant(mech, sensors, actuators, banks, blends, model) -> control.S
             d = np.hstack([d, d[:, members] @ bank.matrix])
             inputs += bank.signals
 
-    # Blends: L(s) low + H(s) high, as extra states and one output each; a blend of
-    # blends (position, seismometer and geophone) comes after the blends it takes.
+    # Blends: L(s) low + H(s) high, as extra states and one output each (a sensor
+    # correction is one too: the sensor + H(s) the seismometer); a blend of blends
+    # (position, seismometer and geophone) comes after the blends it takes.
     designed: dict = {}        # optimal pairs by their noises: one design for the sensors alike
     for name, blend in _blend_order(blends):
         for what, signal in blend.inputs.items():
             if signal not in outputs:
-                raise model.error(f"blend input '{signal}' is not a sensor, sensor-bank output or blend",
+                raise model.error(f"{kind_of(blend)} input '{signal}' is not a sensor, sensor-bank output or blend",
                                   f"controls.{name}.{what}", "one of " + ", ".join(outputs[nf + ng:]))
         pair = _blend_pair(name, blend, model, designed)
         rows = [outputs.index(signal) for signal in blend.inputs.values()]
@@ -389,26 +390,38 @@ def _assemble_plant(mech, sensors, actuators, banks, blends, model) -> control.S
     return control.ss(a, b, c, d, inputs=inputs, outputs=outputs, states=states, name=model.name)
 
 
-def _blend_pair(name: str, blend: Blend, model, designed: dict) -> control.StateSpace:
+def _blend_pair(name: str, blend: Blend | Correction, model, designed: dict) -> control.StateSpace:
     """The blend's two filters side by side (two inputs, two outputs): the classical
-    pair, or the optimal pair for its noises (designed once for each pair of noises)."""
-    if blend.design == "classical":
+    pair, or the optimal pair for its noises (designed once for each set of noises); a
+    correction's 1 and H."""
+    if isinstance(blend, Correction) and blend.design == "hand-set":
+        return control.append(control.ss([], [], [], 1.0), blend.filter.statespace())
+    if isinstance(blend, Blend) and blend.design == "classical":
         return control.append(*complementary_pair(blend.crossover_hz, blend.order))
-    key = (repr(blend.low_noise), repr(blend.high_noise))
+    noises = ((blend.ground_motion, blend.seismometer_noise, blend.tilt) if isinstance(blend, Correction)
+              else (blend.low_noise, blend.high_noise))
+    band = None if isinstance(blend, Correction) or not np.any(blend.band_hz) else \
+        tuple(float(f) for f in np.ravel(blend.band_hz))
+    key = tuple(map(repr, noises)) + (() if isinstance(blend, Correction) else (blend.objective, band))
     if key not in designed:
-        from .blends import optimal_blend    # the synthesis (and cvxpy, 0.2 s) only for models that need it
+        from .blends import optimal_blend, sensor_correction    # the synthesis (and cvxpy, 0.2 s) only when needed
         try:
-            optimal = optimal_blend({"low": blend.low_noise, "high": blend.high_noise})
+            if isinstance(blend, Correction):
+                h = sensor_correction(*noises[:2], tilt=noises[2]).filters[1]
+                designed[key] = control.append(control.ss([], [], [], 1.0), h)
+            else:
+                designed[key] = control.append(*optimal_blend(dict(zip(("low", "high"), noises)),
+                                                              objective=blend.objective, band_hz=band).filters)
         except ModelError as err:
-            raise model.error(err.message, f"controls.{name}", "noise models that are stable and proper") from None
-        designed[key] = control.append(*optimal.filters)
+            raise model.error(err.message, f"controls.{name}",
+                              err.expected or "noise models that are stable and proper") from None
     return designed[key]
 
 
-def _blend_order(blends: dict[str, Blend]) -> list[tuple[str, Blend]]:
+def _blend_order(blends: dict[str, Blend | Correction]) -> list[tuple[str, Blend | Correction]]:
     """Blends ordered so that each comes after the blends it takes as inputs (a cycle,
     or an input that is no blend, is left for the caller's check to report)."""
-    done: list[tuple[str, Blend]] = []
+    done: list[tuple[str, Blend | Correction]] = []
     left = dict(blends)
     while left:
         ready = [n for n, bl in left.items() if not (set(bl.inputs.values()) & set(left))]
