@@ -425,3 +425,14 @@ def test_a_sensor_correction_from_the_measured_floor(shared, tmp_path, capsys):
     band = _band_pass((1.0, 19.0))
     none, full = (_h2_on_grid(_asd(band * n.statespace(), GRID_HZ) ** 2, GRID_HZ) for n in (ground, SEISMOMETER))
     assert out["achieved"] < min(none, full)
+
+
+def test_a_weighted_h2_blend_is_designed_with_its_states():
+    """The weight on the blended noise realized balanced, as the noises are: unbalanced,
+    the weighted H2 blend of the three band-limited sensors had come out with no states
+    (152 against a limit of 5.5). Measured now: 10.84 with 12 states, no better than
+    the geophone and seismometer blended first (10.84): in H2 three at once are not
+    shown to beat nesting."""
+    noises = {"pos": POS, "geo": GEO_HF, "t240": T240_HF}
+    blend = optimal_blend(noises, objective="h2", band_hz=(0.01, 10.0), weight=FLAT)
+    assert blend.order == 12 and blend.limit < blend.achieved < 2.5 * blend.limit

@@ -320,6 +320,7 @@ def test_compleib_singular_plants(shared, name):
     assert d.stable and d.gamma_achieved <= d.gamma_bound * (1 + 1e-6)
 
 
+@pytest.mark.slow      # 12-13 s; test_singular_plants_that_need_the_careful_fallbacks runs singular plants by default
 def test_singular_plants_near_their_optimum(shared):
     """AC18 (measurements of 1e-2 and 5e4 beside each other) and UWV (D21 = 0, its
     infimum near zero). The central controllers of the regularized plants, by their

@@ -240,7 +240,7 @@ def optimal_blend(noises: Mapping[str, Filter | control.StateSpace], *, objectiv
     scale = max(peak(n) for n in weighted)
     scaled = [_balanced(control.ss(n.A, n.B, n.C / scale, n.D / scale)) for n in (weighted[i] for i in order)]
     realized = None
-    if output is not None:
+    if output is not None:      # balanced too: unbalanced, a weighted H2 design had come out with no states
         out_scale = peak(output)
         realized = _balanced(control.ss(output.A, output.B, output.C / out_scale, output.D / out_scale))
         scale *= out_scale
