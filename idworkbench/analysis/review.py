@@ -144,8 +144,8 @@ class BlendComparison:
         from ..plots import figure
         fig, axes = figure(len(self.budgets), height=2.8)
         for ax, (target, budgets) in zip(axes, self.budgets.items()):
-            for name, budget, style in zip(("hand-set",) + self.designed_models, budgets, ("k", "C0", "C1", "C2", "C3")):
-                ax.loglog(budget.freq_hz, budget.total, style,
+            for k, (name, budget) in enumerate(zip(("hand-set",) + self.designed_models, budgets)):
+                ax.loglog(budget.freq_hz, budget.total, "k" if k == 0 else f"C{k - 1}",
                           label=f"{name}: {budget.cumulative_rms[0]:.3g} {budget.unit} rms")
             ax.set_ylabel(f"{target} ASD ({budgets[0].unit}/rtHz)")
             ax.grid(True, which="both", alpha=0.3)

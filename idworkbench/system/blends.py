@@ -223,11 +223,7 @@ def optimal_blend(noises: Mapping[str, Filter | control.StateSpace], *, objectiv
     output = None if weight is None else _system(weight, "weight")
     if band_hz is not None:
         output = _band_pass(band_hz) if output is None else _band_pass(band_hz) * output
-    # The sensor whose filter is 1 - (the others) must pass at high frequency, where the
-    # synthesis's controllers roll off: the least noisy there (with a geophone first, a
-    # weighted geophone / seismometer pair had come out 36 times its limit).
-    top = [float(np.abs(np.asarray(n(1j * TWO_PI * 1e4))).max()) for n in weighted]
-    last = int(np.argmin(top))
+    last = _passing_sensor(weighted)
     order = [i for i in range(len(names)) if i != last] + [last]
     if objective == "h2" and output is None and np.any(weighted[last].D):
         raise ModelError(f"an h2 blend over all frequencies needs the sensor least noisy at high frequency "
@@ -263,6 +259,14 @@ def optimal_blend(noises: Mapping[str, Filter | control.StateSpace], *, objectiv
         bound = np.inf
     return Blend(objective, names, tuple(filters), judged, achieved, bound, noise_limit(judged, objective),
                  band_hz, notes)
+
+
+def _passing_sensor(noises: Sequence[control.StateSpace]) -> int:
+    """The sensor whose filter is 1 - (the others): it must pass at high frequency,
+    where the synthesis's controllers roll off, so the least noisy there (at 10 kHz).
+    With a geophone given first, a weighted geophone / seismometer pair had come out 36
+    times its limit."""
+    return int(np.argmin([float(np.abs(np.asarray(n(1j * TWO_PI * 1e4))).max()) for n in noises]))
 
 
 G = 9.81                # m/s^2, what a tilted horizontal inertial sensor reads as acceleration

@@ -392,26 +392,34 @@ def _assemble_plant(mech, sensors, actuators, banks, blends, model) -> control.S
 
 def _blend_pair(name: str, blend: Blend | Correction, model, designed: dict) -> control.StateSpace:
     """The blend's two filters side by side (two inputs, two outputs): the classical
-    pair, or the optimal pair for its noises (designed once for each set of noises); a
-    correction's 1 and H."""
-    if isinstance(blend, Correction) and blend.design == "hand-set":
-        return control.append(control.ss([], [], [], 1.0), blend.filter.statespace())
-    if isinstance(blend, Blend) and blend.design == "classical":
+    pair, or the optimal pair for its noises; a correction's 1 and H (hand-set, or
+    designed for its noises). The synthesis (and cvxpy, 0.2 s) is imported only for the
+    models that design."""
+    if isinstance(blend, Correction):
+        if blend.design == "hand-set":
+            h = blend.filter.statespace()
+        else:
+            from .blends import sensor_correction
+            h = _designed(name, model, designed, (blend.ground_motion, blend.seismometer_noise, blend.tilt),
+                          lambda: sensor_correction(blend.ground_motion, blend.seismometer_noise,
+                                                    tilt=blend.tilt).filters[1])
+        return control.append(control.ss([], [], [], 1.0), h)
+    if blend.design == "classical":
         return control.append(*complementary_pair(blend.crossover_hz, blend.order))
-    noises = ((blend.ground_motion, blend.seismometer_noise, blend.tilt) if isinstance(blend, Correction)
-              else (blend.low_noise, blend.high_noise))
-    band = None if isinstance(blend, Correction) or not np.any(blend.band_hz) else \
-        tuple(float(f) for f in np.ravel(blend.band_hz))
-    key = tuple(map(repr, noises)) + (() if isinstance(blend, Correction) else (blend.objective, band))
+    from .blends import optimal_blend
+    band = tuple(float(f) for f in np.ravel(blend.band_hz)) if np.any(blend.band_hz) else None
+    return _designed(name, model, designed, (blend.low_noise, blend.high_noise, blend.objective, band),
+                     lambda: control.append(*optimal_blend({"low": blend.low_noise, "high": blend.high_noise},
+                                                           objective=blend.objective, band_hz=band).filters))
+
+
+def _designed(name: str, model, designed: dict, asked: tuple, design) -> control.StateSpace:
+    """``design()``, made once for each set of noises and objective ``asked`` (the six
+    sensors alike share one), its objections located at the law ``name``."""
+    key = tuple(map(repr, asked))
     if key not in designed:
-        from .blends import optimal_blend, sensor_correction    # the synthesis (and cvxpy, 0.2 s) only when needed
         try:
-            if isinstance(blend, Correction):
-                h = sensor_correction(*noises[:2], tilt=noises[2]).filters[1]
-                designed[key] = control.append(control.ss([], [], [], 1.0), h)
-            else:
-                designed[key] = control.append(*optimal_blend(dict(zip(("low", "high"), noises)),
-                                                              objective=blend.objective, band_hz=band).filters)
+            designed[key] = design()
         except ModelError as err:
             raise model.error(err.message, f"controls.{name}",
                               err.expected or "noise models that are stable and proper") from None
