@@ -265,9 +265,10 @@ def _blend_comparison(system: System, spec: ReviewSpec) -> BlendComparison:
     of its own: a sensor correction's ground seismometers), and the margins of the loops
     of ``spec.blend_loops`` that read a blend whose filters differ from the design's."""
     systems = [system] + [build(load_model(name)) for name in spec.designed_blends]
-    budgets = {target: tuple(compute_budget(s, dataclasses.replace(read_budget_spec(spec.budget, s), target=target,
-                                                                   band_hz=spec.blend_band_hz, requirement=None))
-                             for s in systems) for target in spec.blend_targets}
+    read = [read_budget_spec(spec.budget, s) for s in systems]
+    budgets = {target: tuple(compute_budget(s, dataclasses.replace(b, target=target, band_hz=spec.blend_band_hz,
+                                                                   requirement=None))
+                             for s, b in zip(systems, read)) for target in spec.blend_targets}
     rms = {target: tuple(float(b.cumulative_rms[0]) for b in pair) for target, pair in budgets.items()}
     # by their text: evaluated vector fields are arrays, which == does not compare
     changed = {n for s in systems[1:] for n, bl in s.blends.items()

@@ -15,7 +15,7 @@ import numpy as np
 
 from ..model.elements import Loop
 from .freqresp import frequency_response
-from .signals import loop_block
+from .signals import laws_matrices
 
 
 @dataclass(frozen=True)
@@ -84,7 +84,6 @@ def drives_to_sensor(plant: control.StateSpace, drives: list[str], sensor: str) 
 
 
 def laws_as_controller(laws: list[Loop]) -> control.StateSpace:
-    """Laws that read one sensor as one controller from it to their drives (m x 1)."""
-    blocks = control.append(*[control.ss(*loop_block(law)) for law in laws])
-    ones = np.ones((len(laws), 1))
-    return control.ss(blocks.A, blocks.B @ ones, blocks.C, blocks.D @ ones)
+    """Laws that read one sensor as one controller from it to their drives (m x 1, a
+    row per law, as :func:`drives_to_sensor` takes them)."""
+    return control.ss(*laws_matrices(dict(enumerate(laws)), [laws[0].input], [law.output for law in laws]))
