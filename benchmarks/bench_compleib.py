@@ -32,7 +32,7 @@ def main() -> None:
         limit = float(args[k + 1])
         del args[k:k + 2]
     folder = Path(args.pop(0)) if args and Path(args[0]).is_dir() else \
-        Path(__file__).resolve().parents[1].parent / "shared" / "data" / "compleib"
+        Path(__file__).resolve().parents[1] / "tests" / "data" / "compleib"
     files = sorted(folder.glob("*.npz"), key=lambda f: (len(f.stem), f.stem))
     if args:
         files = [f for f in files if f.stem in args]

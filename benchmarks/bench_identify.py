@@ -19,7 +19,7 @@ import numpy as np
 from sysid.refine import refine
 from sysid.subspace import identify, stabilization
 
-DAISY = Path(__file__).resolve().parents[2] / "shared" / "data" / "daisy" / "flexible_structure_dat.mat"
+DAISY = Path(__file__).resolve().parents[1] / "tests" / "data" / "daisy" / "flexible_structure_dat.mat"
 
 
 def data():

@@ -79,7 +79,7 @@ METHODS = {"LMI state feedback": _state_feedback, "LMI output feedback, full ord
            "dkpy HinfSynLmi": _dkpy}
 
 
-COMPLEIB = Path(__file__).resolve().parents[1].parent / "shared" / "data" / "compleib"
+COMPLEIB = Path(__file__).resolve().parents[1] / "tests" / "data" / "compleib"
 
 
 def plant_named(name: str) -> GeneralizedPlant:

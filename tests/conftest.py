@@ -2,15 +2,14 @@ from pathlib import Path
 
 import pytest
 
-SHARED = Path(__file__).resolve().parents[1].parent / "shared"
+TEST_DATA = Path(__file__).resolve().parent / "data"
 
 
 @pytest.fixture(scope="session")
-def shared() -> Path:
-    """The project's read-only shared material, when this checkout has it beside it."""
-    if not SHARED.exists():
-        pytest.skip("../shared is not present")
-    return SHARED
+def test_data() -> Path:
+    """Real files the tests read (DTT, COMPleib, DaISy, the LIGO control problems, the quad's
+    reference table), copied into the repository with their licences: see data/README.md."""
+    return TEST_DATA
 
 
 @pytest.fixture(scope="module")

@@ -1,6 +1,6 @@
 """Run by tests/test_fuzz.py in a subprocess: seeded mutations of every built-in model
-file, of text and HDF5 measurement files, channel maps, a DTT file (where the shared
-data is), plant files and the built-in budget, review and synthesis specifications,
+file, of text and HDF5 measurement files, channel maps, a real DTT file (tests/data/dtt),
+plant files and the built-in budget, review and synthesis specifications,
 each under a time limit. Prints one JSON line per case
 whose outcome is neither a success nor the project's own error (or a hang)."""
 
@@ -146,7 +146,7 @@ def map_case(base: iw.TransferData, system, folder: Path, rng: random.Random):
     return path
 
 
-DTT = Path(__file__).resolve().parents[2] / "shared" / "data" / "dtt" / "2020-01-03_H1_DARM_OLGTF_LF_SS_5to1100Hz_15min.xml"
+DTT = Path(__file__).resolve().parent / "data" / "dtt" / "2020-01-03_H1_DARM_OLGTF_LF_SS_5to1100Hz_15min.xml"
 
 
 def dtt_case(folder: Path, rng: random.Random):
@@ -229,7 +229,7 @@ def main(seed: int, models: int, datas: int) -> None:
         cases = ([("model", files[k % len(files)]) for k in range(models)] + [("data", None)] * datas
                  + [("h5", None), ("map", None), ("plant", None), ("budgets", None), ("reviews", None),
                     ("specs", None)] * others
-                 + [("dtt", DTT)] * (others if DTT.exists() else 0))
+                 + [("dtt", DTT)] * others)
         run = {"model": lambda path, r: model_case(path, folder, r),
                "data": lambda path, r: data_case(base, platform, folder, r),
                "h5": lambda path, r: h5_case(base, platform, folder, r),

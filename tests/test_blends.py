@@ -406,12 +406,12 @@ def test_a_measured_noise_in_a_spec_is_fitted_and_blended(tmp_path, capsys):
     assert "sensors.geo.noise" in capsys.readouterr().err
 
 
-def test_a_sensor_correction_from_the_measured_floor(shared, tmp_path, capsys):
+def test_a_sensor_correction_from_the_measured_floor(test_data, tmp_path, capsys):
     """The end station's floor seismometer (DTT, 19 lines 1-19 Hz, nm/s) as the ground
     of a sensor correction, H2 in its band: designed below the ground alone and the
     seismometer alone, and the fit's 0.17 decades from the bumpy lines is said (real
     corners do not follow its 8 and 19 Hz peaks)."""
-    floor = shared / "data" / "dtt" / "test_DTT_20_f_pts.xml"
+    floor = test_data / "dtt" / "test_DTT_20_f_pts.xml"
     spec = tmp_path / "correction.toml"
     spec.write_text(f'objective = "h2"\nband = [1, 19]\n[sensors.ground]\n'
                     f'noise = {{ file = "{floor}", scale = 1e-9, integrate = 1 }}\n'

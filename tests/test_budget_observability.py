@@ -48,16 +48,16 @@ def test_cumulative_rms_of_a_flat_spectrum(tmp_path, quad):
     assert b.cumulative_rms[-1] == 0 and np.all(np.diff(b.cumulative_rms) <= 0)
 
 
-def test_measured_ground_spectrum_from_a_dtt_file(tmp_path, quad, shared):
+def test_measured_ground_spectrum_from_a_dtt_file(tmp_path, quad, test_data):
     """The floor seismometer's DTT spectrum as ground motion: its ASD, scaled from the
     file's units and integrated once (a velocity ASD to a displacement ASD)."""
     import shutil
-    shutil.copy(shared / "data" / "dtt" / "test_DTT_20_f_pts.xml", tmp_path / "floor.xml")
+    shutil.copy(test_data / "dtt" / "test_DTT_20_f_pts.xml", tmp_path / "floor.xml")
     (tmp_path / "b.toml").write_text('target = "tst_x"\nband_hz = [1.0, 19.0]\npoints = 200\n'
                                      '[sources.ground]\ninputs = ["structure_x"]\nfile = "floor.xml"\n'
                                      'scale = 1e-9\nintegrate = 1\n')
     b = compute_budget(quad, read_budget_spec(tmp_path / "b.toml", quad))
-    text = np.loadtxt(shared / "data" / "dtt" / "test_DTT_20_f_pts.txt")[1:]      # 1..19 Hz
+    text = np.loadtxt(test_data / "dtt" / "test_DTT_20_f_pts.txt")[1:]      # 1..19 Hz
     at = np.searchsorted(b.freq_hz, 5.0)
     cl = quad.closed_loop()
     i, o = list(cl.input_labels).index("structure_x"), list(cl.output_labels).index("tst_x")

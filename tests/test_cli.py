@@ -122,8 +122,8 @@ def test_measure_compare_diagnose_fit_loop(capsys, tmp_path):
     assert [s["effects"] for s in doc["steps"]] == [["sensor gain error of geo_v3"]]
 
 
-def test_identify_from_time_series_and_from_a_measurement(capsys, tmp_path, shared):
-    daisy = shared / "data" / "daisy" / "flexible_structure_dat.mat"
+def test_identify_from_time_series_and_from_a_measurement(capsys, tmp_path, test_data):
+    daisy = test_data / "daisy" / "flexible_structure_dat.mat"
     code, out, _ = run(capsys, "identify", str(daisy), "--fs", "1024", "--inputs", "1", "2", "--outputs",
                        *[str(c) for c in range(3, 31)], "--band", "10:500", "--orders", "10:60", "--json",
                        "--plots", str(tmp_path))

@@ -1,4 +1,4 @@
-"""Real DTT files (../shared/data/dtt): every file reads, against DTT's own text
+"""Real DTT files (tests/data/dtt): every file reads, against DTT's own text
 exports where there is one, and against the raw spectra where there is none."""
 
 from __future__ import annotations
@@ -17,8 +17,8 @@ SPECTRUM = "test_DTT_20_f_pts.xml"
 
 
 @pytest.fixture(scope="module")
-def dtt(shared):
-    return shared / "data" / "dtt"
+def dtt(test_data):
+    return test_data / "dtt"
 
 
 def test_swept_sine_agrees_with_dtts_text_export(dtt):

@@ -1,6 +1,6 @@
 """quad2005 against the independent (Mathematica-derived) model of the same design.
 
-Reference: shared/references/quad-2005.md, M. Barton's ssmake4pv2eMB2 evaluated with
+Reference: tests/data/references/quad-2005.md, M. Barton's ssmake4pv2eMB2 evaluated with
 the quadopt.m v14 parameters; frequencies quoted to 5 significant digits.
 """
 
@@ -27,8 +27,8 @@ def quad():
     return iw.linearize(iw.load_model("quad2005"))
 
 
-def test_reference_table_is_the_shared_one(shared):
-    text = (shared / "references" / "quad-2005.md").read_text()
+def test_reference_table_is_the_shared_one(test_data):
+    text = (test_data / "references" / "quad-2005.md").read_text()
     for family, values in REFERENCE_HZ.items():
         row = next(line for line in text.splitlines() if line.startswith(f"| {family} |"))
         assert [float(v) for v in re.findall(r"\d+\.\d+", row)] == values

@@ -276,14 +276,14 @@ def test_peterson_models_against_pygwinc():
     assert np.max(np.abs(ours / seismic.seismic_ground_NHNM(1 / periods) - 1)) < 1e-3
 
 
-def test_a_measured_floor_spectrum_extended_by_the_standard_model(tmp_path, shared, bsc):
+def test_a_measured_floor_spectrum_extended_by_the_standard_model(tmp_path, test_data, bsc):
     import shutil
-    shutil.copy(shared / "data" / "dtt" / "test_DTT_20_f_pts.xml", tmp_path / "floor.xml")
+    shutil.copy(test_data / "dtt" / "test_DTT_20_f_pts.xml", tmp_path / "floor.xml")
     (tmp_path / "b.toml").write_text('target = "quad_tst_x"\nband_hz = [0.1, 100.0]\npoints = 200\n'
                                      '[sources.ground]\ninputs = ["ground_x"]\nfile = "floor.xml"\n'
                                      'scale = 1e-9\nintegrate = 1\nstandard = "peterson_low"\nasd = 10\n')
     spectrum = read_budget_spec(tmp_path / "b.toml", bsc).sources[0].spectrum
-    text = np.loadtxt(shared / "data" / "dtt" / "test_DTT_20_f_pts.txt")[1:]      # 1..19 Hz
+    text = np.loadtxt(test_data / "dtt" / "test_DTT_20_f_pts.txt")[1:]      # 1..19 Hz
     measured = 1e-9 * text[:, 1] / (2 * np.pi * text[:, 0])
     assert spectrum(np.array([5.0]))[0] == pytest.approx(measured[4], rel=1e-9)
     for f in (0.3, 50.0):     # outside the file's lines, the model

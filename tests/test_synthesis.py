@@ -100,20 +100,20 @@ def test_hinf_output_feedback_against_riccati_to_40_states(seed):
     check_against_riccati(4 + (seed * 36) // 19, seed)
 
 
-def test_the_riccati_infimum_is_the_sdp_optimum(shared):
+def test_the_riccati_infimum_is_the_sdp_optimum(test_data):
     """The bisection on the elimination LMIs' Riccati equations finds the optimum the
     SDP finds, or below it: the SDP sits above the infimum by its margins and
     tolerances (3e-5 on a random 10-state plant, 1.8e-4 on AC8, whose central
     controller reaches the lower value). D11 zero (AC8, random) and not zero (HE6)."""
-    for p in (random_plant(10, 0), load_plant(shared / "data" / "compleib" / "AC8.npz"),
-              load_plant(shared / "data" / "compleib" / "HE6.npz")):
+    for p in (random_plant(10, 0), load_plant(test_data / "compleib" / "AC8.npz"),
+              load_plant(test_data / "compleib" / "HE6.npz")):
         cond = lmi._condition(p)
         infimum = riccati.infimum(cond.plant)
         sdp = lmi._elimination(p, False, None)[1]
         assert sdp * (1 - 1e-3) <= infimum <= sdp * (1 + 1e-7), p.name
 
 
-def test_the_central_controller_reaches_the_gamma_it_is_built_for(shared):
+def test_the_central_controller_reaches_the_gamma_it_is_built_for(test_data):
     """The general central-controller formula (D11, D12' C1 and B1 D21' not zero, D12
     and D21 not normalized) on HE6 (D11 not zero) and a random plant whose channels are
     scaled 1e3 apart: the closed-loop norm is at most the gamma it is built for, and
@@ -121,7 +121,7 @@ def test_the_central_controller_reaches_the_gamma_it_is_built_for(shared):
     p = random_plant(8, 4)
     p = p._replace(D12=p.D12 * [1e3, 1.0], B2=p.B2 * [1e3, 1.0], C2=p.C2 * [[1e-2], [1.0]],
                    D21=p.D21 * [[1e-2], [1.0]])
-    for q in (p, lmi._condition(load_plant(shared / "data" / "compleib" / "HE6.npz")).plant):
+    for q in (p, lmi._condition(load_plant(test_data / "compleib" / "HE6.npz")).plant):
         infimum = riccati.infimum(q)
         gamma = infimum * 1.001
         k = Controller(*riccati.controller_family(q, gamma).controller())
@@ -130,10 +130,10 @@ def test_the_central_controller_reaches_the_gamma_it_is_built_for(shared):
         assert riccati.controller_family(q, gamma / 1.002) is None     # below the infimum
 
 
-def test_a_bounded_real_certificate_holds_only_above_the_norm(shared):
+def test_a_bounded_real_certificate_holds_only_above_the_norm(test_data):
     """The certificate's Lyapunov matrix satisfies the LMI (checked here again, not by
     the function that built it) 0.1 % above the loop's norm, and none exists below it."""
-    p = lmi._condition(load_plant(shared / "data" / "compleib" / "AC8.npz")).plant
+    p = lmi._condition(load_plant(test_data / "compleib" / "AC8.npz")).plant
     k = Controller(*riccati.controller_family(p, riccati.infimum(p) * 1.001).controller())
     a, b, c, d = lmi._closed_loop_matrices(p, k)
     norm = verify(p, k).hinf
@@ -143,7 +143,7 @@ def test_a_bounded_real_certificate_holds_only_above_the_norm(shared):
     assert riccati.bounded_real_certificate(a, b, c, d, 0.999 * norm, norm) is None
 
 
-def test_riccati_designs_where_they_certify_and_the_sdp_elsewhere(shared):
+def test_riccati_designs_where_they_certify_and_the_sdp_elsewhere(test_data):
     """A 30-state random plant is designed by the Riccati equations (0.3 s; the SDP
     took 20 s), 2e-4 above the infimum. HE6's central controller (poles from -6477 to
     -0.0014 1/s in the loop) has no Lyapunov matrix that can be checked in double
@@ -153,7 +153,7 @@ def test_riccati_designs_where_they_certify_and_the_sdp_elsewhere(shared):
     fast = hinf_output_feedback(random_plant(30, 0))
     assert fast.method == "output feedback, elimination LMIs by their Riccati equations"
     assert fast.stable and fast.gamma_achieved <= fast.gamma_optimal * 1.0003
-    he6 = load_plant(shared / "data" / "compleib" / "HE6.npz")
+    he6 = load_plant(test_data / "compleib" / "HE6.npz")
     d = hinf_output_feedback(he6)
     assert d.method == "output feedback, elimination LMIs by their Riccati equations"
     assert "balanced minimal part" in d.notes[0] and d.gamma_achieved == pytest.approx(2.3875, rel=2e-3)
@@ -208,11 +208,11 @@ def test_tuning_lowers_the_worst_case_and_certifies_it():
     assert robust.gamma_achieved < worst_nominal * 0.97
 
 
-def test_a_stable_controller_is_tuned_lower_and_stays_stable(shared):
+def test_a_stable_controller_is_tuned_lower_and_stays_stable(test_data):
     """HE2's optimal controller has an unstable pole (2.4228); the stable design costs
     3.3599; tuned from it with stable_controller, 2.7652 (measured), still stable by
     itself. A start with unstable poles is refused."""
-    p = load_plant(shared / "data" / "compleib" / "HE2.npz")
+    p = load_plant(test_data / "compleib" / "HE2.npz")
     start = synthesize(p, stable_controller=True)
     tuned = tune([p], start.controller, iterations=60, stable_controller=True)
     assert tuned.controller.unstable_poles == 0 and tuned.stable
@@ -304,49 +304,49 @@ COMPLEIB_REFERENCE = {"AC4": 0.5573, "AC8": 1.616, "HE5": 1.765, "HE6": 2.3875}
 
 
 @pytest.mark.parametrize("name", sorted(COMPLEIB_REFERENCE))
-def test_compleib_reference_gammas(shared, name):
-    p = load_plant(shared / "data" / "compleib" / f"{name}.npz")
+def test_compleib_reference_gammas(test_data, name):
+    p = load_plant(test_data / "compleib" / f"{name}.npz")
     d = synthesize(p)
     assert d.stable
     assert d.gamma_achieved == pytest.approx(COMPLEIB_REFERENCE[name], rel=0.005)
 
 
 @pytest.mark.parametrize("name", ["AC1", "AC2", "DIS1", "REA1", "HE1"])
-def test_compleib_singular_plants(shared, name):
+def test_compleib_singular_plants(test_data, name):
     """Plants with D21 = 0 (singular for Riccati methods): solved and verified."""
-    p = load_plant(shared / "data" / "compleib" / f"{name}.npz")
+    p = load_plant(test_data / "compleib" / f"{name}.npz")
     assert not check_assumptions(p).riccati_ok
     d = synthesize(p)
     assert d.stable and d.gamma_achieved <= d.gamma_bound * (1 + 1e-6)
 
 
 @pytest.mark.slow      # 12-13 s; test_singular_plants_that_need_the_careful_fallbacks runs singular plants by default
-def test_singular_plants_near_their_optimum(shared):
+def test_singular_plants_near_their_optimum(test_data):
     """AC18 (measurements of 1e-2 and 5e4 beside each other) and UWV (D21 = 0, its
     infimum near zero). The central controllers of the regularized plants, by their
     Riccati equations, reach 5.428 and 9.9e-6 in 2 s each, where the exact SDP gives
     5.514 for AC18 and the SDP regularization search 0.0351 for UWV (the first
     regularization the solver got through had given 7.455 and 0.701); the SDP's
     optimum above the controller's norm is said."""
-    ac18 = synthesize(load_plant(shared / "data" / "compleib" / "AC18.npz"))
+    ac18 = synthesize(load_plant(test_data / "compleib" / "AC18.npz"))
     assert ac18.stable and ac18.gamma_achieved <= 5.43
     assert any("regularized by eps" in n for n in ac18.notes)
     assert any("the solver does not resolve this singular plant's infimum" in n for n in ac18.notes)
-    uwv = synthesize(load_plant(shared / "data" / "compleib" / "UWV.npz"))
+    uwv = synthesize(load_plant(test_data / "compleib" / "UWV.npz"))
     assert uwv.stable and uwv.gamma_achieved <= 1.5e-5
     assert any("achieving" in n and "on the original plant" in n for n in uwv.notes)
 
 
-def test_time_limit_names_the_step_or_keeps_the_best_controller(shared, monkeypatch):
+def test_time_limit_names_the_step_or_keeps_the_best_controller(test_data, monkeypatch):
     """A design stopped by its time limit says where; a singular plant has a controller
     before the SDPs start (the Riccati equations of its regularized plant), kept with
     the stop in the notes; a regularization search stopped after a verified controller
     returns it, with the stop in the notes."""
-    he6 = load_plant(shared / "data" / "compleib" / "HE6.npz")
+    he6 = load_plant(test_data / "compleib" / "HE6.npz")
     with pytest.raises(SynthesisTimeout, match=r"HE6\[0\]: H-infinity output feedback \(Riccati equations\): "
                                                "not started, the time limit is reached"):
         synthesize(he6, time_limit=0.0)
-    uwv = load_plant(shared / "data" / "compleib" / "UWV.npz")
+    uwv = load_plant(test_data / "compleib" / "UWV.npz")
     secured = synthesize(uwv, time_limit=0.0)
     assert secured.stable and any("regularized by eps" in n for n in secured.notes)
     assert secured.gamma_achieved <= 1.5e-5
@@ -369,11 +369,11 @@ def test_time_limit_names_the_step_or_keeps_the_best_controller(shared, monkeypa
 
 
 @pytest.mark.slow
-def test_je1_gets_a_verified_controller_within_the_default_time_limit(shared):
+def test_je1_gets_a_verified_controller_within_the_default_time_limit(test_data):
     """COMPleib JE1 (30 states, singular: D21 = 0), whose SDPs did not finish in 1500 s:
     within the command line's default limit (600 s) a verified controller, 4.2713 from
     the regularized plant's Riccati equations, and what became of the SDP said."""
-    d = synthesize(load_plant(shared / "data" / "compleib" / "JE1.npz"), time_limit=600.0)
+    d = synthesize(load_plant(test_data / "compleib" / "JE1.npz"), time_limit=600.0)
     assert d.stable and d.gamma_achieved <= 4.28 and d.solve_time_s < 660
     assert any("regularized by eps" in n for n in d.notes)
     print(d)
@@ -392,22 +392,22 @@ def test_channel_scaling_does_not_change_the_design():
     assert b.gamma_achieved <= b.gamma_bound * (1 + 1e-6)
 
 
-def test_singular_plants_that_need_the_careful_fallbacks(shared):
+def test_singular_plants_that_need_the_careful_fallbacks(test_data):
     """TF2 (an imaginary-axis zero of P21): with chordal decomposition Clarabel returns an
     optimum near 750 that no controller reaches (they achieve 5200); the retry without it
     gives a sound bound. NN3 (D12 = D21 = 0): the controller is sound only 10 % above
     the infimum, which the bound then says."""
-    tf2 = synthesize(load_plant(shared / "data" / "compleib" / "TF2.npz"))
+    tf2 = synthesize(load_plant(test_data / "compleib" / "TF2.npz"))
     assert tf2.stable and tf2.gamma_achieved <= tf2.gamma_bound * (1 + 1e-6)
     assert tf2.gamma_bound > 4000 and any("chordal" in n for n in tf2.notes)
-    nn3 = synthesize(load_plant(shared / "data" / "compleib" / "NN3.npz"))
+    nn3 = synthesize(load_plant(test_data / "compleib" / "NN3.npz"))
     assert nn3.stable and nn3.gamma_achieved <= nn3.gamma_bound * (1 + 1e-6)
     assert nn3.gamma_bound <= 1.1 * nn3.gamma_optimal * (1 + 1e-9)
 
 
-def test_against_dkpy(shared):
+def test_against_dkpy(test_data):
     dkpy = pytest.importorskip("dkpy")
-    plants = [load_plant(shared / "data" / "compleib" / f"{n}.npz") for n in ("HE5", "AC2", "REA1", "DIS1")]
+    plants = [load_plant(test_data / "compleib" / f"{n}.npz") for n in ("HE5", "AC2", "REA1", "DIS1")]
     plants += [random_plant(6, s) for s in range(3)]
     compared = 0
     for p in plants:
@@ -625,7 +625,7 @@ def foton_zpk(design: str, freq_hz):
 
 
 @pytest.mark.parametrize("name, stable_controller", [("AC8", False), ("HE2", True), ("quad2005_control", True)])
-def test_python_foton_reads_the_export_of_a_stable_controller(shared, tmp_path, capfd, name, stable_controller):
+def test_python_foton_reads_the_export_of_a_stable_controller(test_data, tmp_path, capfd, name, stable_controller):
     """LIGO's Foton library (python-foton) reads the export of a stable controller
     (AC8's; HE2's and the quad's designed stable: the quad's unconstrained controller
     has 6 unstable poles, which Foton does not load) without a message, every filter
@@ -637,7 +637,7 @@ def test_python_foton_reads_the_export_of_a_stable_controller(shared, tmp_path, 
         model = iw.load_model(name)
         plant = read_spec(builtin_spec(name)).plant(iw.build(model), name=name)
     else:
-        plant = load_plant(shared / "data" / "compleib" / f"{name}.npz")
+        plant = load_plant(test_data / "compleib" / f"{name}.npz")
     d = synthesize(plant, stable_controller=stable_controller)
     assert d.controller.unstable_poles == 0
     filters = discretize(d.controller)
@@ -772,11 +772,11 @@ def test_controller_stability_is_reported_and_json_is_strict(quad_design):
     assert ("warning" in exported) == (unstable > 0)
 
 
-def test_a_controller_stable_already_is_kept_when_a_stable_one_is_asked(shared):
+def test_a_controller_stable_already_is_kept_when_a_stable_one_is_asked(test_data):
     """COMPleib HE3 (singular): the central controller of its regularized plant is
     stable by itself (0.7993; the exact SDP's controller had an unstable pole and cost
     +0.05 % to make stable), so asking for a stable controller changes nothing."""
-    p = load_plant(shared / "data" / "compleib" / "HE3.npz")
+    p = load_plant(test_data / "compleib" / "HE3.npz")
     free = synthesize(p)
     assert free.controller.unstable_poles == 0 and free.stable
     d = synthesize(p, stable_controller=True)
@@ -784,11 +784,11 @@ def test_a_controller_stable_already_is_kept_when_a_stable_one_is_asked(shared):
 
 
 @pytest.mark.parametrize("name, cost", [("HE2", 0.6)])
-def test_a_stable_controller_on_request_with_its_cost(shared, name, cost):
+def test_a_stable_controller_on_request_with_its_cost(test_data, name, cost):
     """COMPleib HE2: the unconstrained H-infinity controller has an unstable pole;
     asked for a stable one, the design has none, still stabilizes the plant, and says
     what it costs in gamma (measured +38.5 %)."""
-    p = load_plant(shared / "data" / "compleib" / f"{name}.npz")
+    p = load_plant(test_data / "compleib" / f"{name}.npz")
     free = synthesize(p)
     assert free.controller.unstable_poles >= 1
     d = synthesize(p, stable_controller=True)
@@ -801,33 +801,33 @@ def test_a_stable_controller_on_request_with_its_cost(shared, name, cost):
     assert d.to_dict()["controller_unstable_poles"] == 0
 
 
-def test_the_stable_controller_search_stops_at_the_time_limit(shared):
+def test_the_stable_controller_search_stops_at_the_time_limit(test_data):
     """AC4's optimal controller is unstable; asked for a stable one with the time limit
     already reached, the Youla search says where it stopped."""
     import time
-    ac4 = load_plant(shared / "data" / "compleib" / "AC4.npz")
+    ac4 = load_plant(test_data / "compleib" / "AC4.npz")
     unconstrained = hinf_output_feedback(ac4)
     assert unconstrained.controller.unstable_poles
     with pytest.raises(SynthesisTimeout, match=r"stable controller, Youla parameter at 1x\): stopped at the time limit"):
         lmi.hinf_stable_output_feedback(ac4, unconstrained, deadline=time.perf_counter())
 
 
-def test_a_stable_controller_that_cannot_be_found_says_so(shared, capsys):
+def test_a_stable_controller_that_cannot_be_found_says_so(test_data, capsys):
     """HE1 (a singular plant): no stable controller from the fixed-Lyapunov LMI up to 5x,
     said with what each bound gave; a stable controller is asked of H-infinity only."""
-    path = shared / "data" / "compleib" / "HE1.npz"
+    path = test_data / "compleib" / "HE1.npz"
     with pytest.raises(SynthesisError, match=r"no stable controller found up to 5 times .*1x centred: infeasible"):
         synthesize(load_plant(path), stable_controller=True)
     with pytest.raises(SynthesisError, match="a stable controller is designed for H-infinity, not 'h2'"):
         synthesize(load_plant(path), "h2", stable_controller=True)
-    assert main(["synthesize", str(shared / "data" / "compleib" / "HE2.npz"), "--stable-controller", "--json",
+    assert main(["synthesize", str(test_data / "compleib" / "HE2.npz"), "--stable-controller", "--json",
                  "--quiet"]) == 0
     assert strict_json(capsys.readouterr().out)["controller_unstable_poles"] == 0
 
 
-def test_cli_synthesize_json_and_export(tmp_path, capsys, shared):
+def test_cli_synthesize_json_and_export(tmp_path, capsys, test_data):
     out = tmp_path / "ac4.txt"
-    code = main(["synthesize", str(shared / "data" / "compleib" / "AC4.npz"), "--json",
+    code = main(["synthesize", str(test_data / "compleib" / "AC4.npz"), "--json",
                  "--export", "foton", "--out", str(out)])
     printed = capsys.readouterr()
     result = strict_json(printed.out)

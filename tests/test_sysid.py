@@ -66,14 +66,14 @@ def test_stabilization_tells_physical_from_spurious_poles():
     assert sum(not p.physical for p in st.clusters) > 0          # the extra orders' poles are flagged
 
 
-def test_daisy_steel_subframe_modes_stay_put(shared):
+def test_daisy_steel_subframe_modes_stay_put(test_data):
     """Real data (2 shakers, 28 accelerometers, 1024 Hz): the lightly damped modes
     between 200 and 500 Hz are found consistently across orders 10-60 and told apart
     from the spurious poles, and the same modes come out of the even and of the odd
     frequency lines separately (independent halves of the data)."""
     import scipy.io
     from idworkbench.data.measurement import h1_estimate
-    x = scipy.io.loadmat(shared / "data" / "daisy" / "flexible_structure_dat.mat")["flexible_structure_dat"]
+    x = scipy.io.loadmat(test_data / "daisy" / "flexible_structure_dat.mat")["flexible_structure_dat"]
     data = h1_estimate(x[None, :, :2], x[None, :, 2:], 1024.0, nperseg=1024, input_names=["u1", "u2"],
                        output_names=[f"a{i}" for i in range(28)]).select(band_hz=(10, 500))
     halves = []
@@ -101,13 +101,13 @@ def test_daisy_steel_subframe_modes_stay_put(shared):
 
 
 @pytest.mark.slow
-def test_daisy_subframe_refined_without_poles_outside_its_band(shared):
+def test_daisy_subframe_refined_without_poles_outside_its_band(test_data):
     """The refinement on the real subframe lowers the FRF error of the order-40 model
     (0.604 -> 0.487) and calls no pole outside the 10-500 Hz data physical."""
     import scipy.io
     from idworkbench.data.measurement import h1_estimate
     from sysid.modal import identify_modes
-    x = scipy.io.loadmat(shared / "data" / "daisy" / "flexible_structure_dat.mat")["flexible_structure_dat"]
+    x = scipy.io.loadmat(test_data / "daisy" / "flexible_structure_dat.mat")["flexible_structure_dat"]
     data = h1_estimate(x[None, :, :2], x[None, :, 2:], 1024.0, nperseg=1024, input_names=["u1", "u2"],
                        output_names=[f"a{i}" for i in range(28)]).select(band_hz=(10, 500))
     plain = identify_modes(data.frequency_hz, data.response, data.uncertainty, order=40)
@@ -168,7 +168,7 @@ def test_physical_parameters_are_updated_from_identified_modes():
 
 
 @pytest.mark.xfail(strict=True, reason="the steadiness rule (median deviation 3e-4 over the upper half of the orders) keeps one of the CD arm's poles (1.5e-4); the others deviate 8.6e-4 to 1.5e-3, as much as the simulated platform's noise poles (7.7e-4 to 2.8e-3)")
-def test_daisy_cd_player_arm(shared):
+def test_daisy_cd_player_arm(test_data):
     """The CD player arm (2 inputs, 2 outputs, normalized frequency: DaISy gives no
     sample rate). Recurring poles are found across orders. Fitted without weights
     the model reproduces the FRF to 0.47 at order 16; weighted by the uncertainties
@@ -177,7 +177,7 @@ def test_daisy_cd_player_arm(shared):
     weight per frequency let it grow to 2.66."""
     import scipy.io
     from idworkbench.data.measurement import h1_estimate
-    x = scipy.io.loadmat(shared / "data" / "daisy" / "CD_player_arm_dat.mat")["CD_player_arm_dat"]
+    x = scipy.io.loadmat(test_data / "daisy" / "CD_player_arm_dat.mat")["CD_player_arm_dat"]
     d = h1_estimate(x[None, :, :2], x[None, :, 2:], 1.0, nperseg=256, input_names=["u1", "u2"],
                     output_names=["y1", "y2"])
     st = stabilization(d.frequency_hz, d.response, range(4, 31, 2), uncertainty=d.uncertainty)
