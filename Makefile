@@ -37,6 +37,7 @@ benchmark: $(VENV)/.installed-test
 	$(BIN)/python benchmarks/bench_reference.py
 	$(BIN)/python benchmarks/bench_diagnose.py
 	$(BIN)/python benchmarks/bench_identify.py
+	$(BIN)/python benchmarks/bench_identify_family.py
 	$(BIN)/python benchmarks/bench_synthesis.py
 	$(BIN)/python benchmarks/bench_blends.py
 	$(BIN)/python benchmarks/bench_compleib.py

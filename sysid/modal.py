@@ -19,6 +19,14 @@ each mode told physical or spurious and the fit judged channel by channel
 
 Without refinement a physical mode's uncertainty is its spread across the orders of
 the diagram; refined, the covariance of the nonlinear fit.
+
+Where the chosen model's rank-one realization of its poles (one shape and one
+participation a pole) misses the noise, the same poles are realized from their free
+residues, each at the rank the data ask for (:func:`sysid.realization.residue_realization`),
+and that model is kept where it fits better. Every result carries its
+:class:`Verdict`: at the noise or not (chi2 per point over every judged channel), the
+channels and bands that miss it, unstable poles, and drives whose responses the model
+does not carry.
 """
 
 from __future__ import annotations
@@ -31,6 +39,7 @@ import numpy as np
 from .errors import IdentificationError
 from .quality import ChannelErrors, channel_errors
 from .refine import refine as refine_model
+from .scaling import channel_scaling
 from .subspace import (Identified, Mode, Stabilization, _finite, default_block_rows, identify, modal_parameters,
                        stabilization)
 
@@ -39,7 +48,87 @@ AUTO_MAX_ORDER = 100    # the highest order the automatic choice looks at (the q
 AUTO_STEP = 4           # orders between the chi2 evaluations above the stable order ...
 AUTO_STEPS = 3          # ... and how many of them at most
 NOISE_CHI2 = 2.0        # chi2 per point at which a fit has reached the noise
+CONSISTENT_CHI2 = 3.0   # a model above this chi2 per point (every judged channel) is not at the noise
+UNFITTED = 0.5          # a drive whose every judged channel misses by more than this (relative) is not fitted
+BANDS = 8               # log-spaced bands in which a model's misfit is located
 FALLING = 0.1           # a chi2 that falls by less than this fraction per step has levelled off
+
+
+@dataclass(frozen=True)
+class Verdict:
+    """Whether an identified model can be trusted, in the data's own terms."""
+
+    chi2: float                            # per point, over every judged channel (NaN: no uncertainties)
+    consistent: bool | None                # at the noise (None: no uncertainties to judge by)
+    poor_channels: tuple[str, ...]         # output/input of the channels far from their noise
+    bands: tuple[tuple[float, float, float], ...]   # (low Hz, high Hz, chi2 per point) above the noise
+    unstable_hz: tuple[float, ...]         # frequencies of the poles in the right half-plane
+    unfitted_inputs: tuple[str, ...]       # drives whose every judged channel misses by more than UNFITTED
+
+    @property
+    def stable(self) -> bool:
+        return not self.unstable_hz
+
+    def words(self) -> str:
+        """The verdict in one phrase, for the summary line."""
+        if self.consistent is None:
+            parts = ["not judged against the noise (no uncertainties)"]
+        elif self.consistent:
+            parts = [f"at the noise (chi2 per point {self.chi2:.3g})"]
+        else:
+            where = ", ".join(f"{lo:.3g}-{hi:.3g} Hz ({c:.3g})" for lo, hi, c in self.bands[:3])
+            parts = [f"NOT at the noise (chi2 per point {self.chi2:.3g} > {CONSISTENT_CHI2:g}"
+                     + (f"; worst bands {where}" if where else "")
+                     + (f"; worst channels {', '.join(self.poor_channels[:3])}" if self.poor_channels else "") + ")"]
+        if self.unfitted_inputs:
+            parts.append(f"ERROR: the responses to {', '.join(self.unfitted_inputs)} are not fitted")
+        if self.unstable_hz:
+            parts.append(f"UNSTABLE: {len(self.unstable_hz)} poles in the right half-plane, at "
+                         + ", ".join(f"{f:.4g}" for f in self.unstable_hz[:4]) + " Hz")
+        return "; ".join(parts)
+
+    def to_dict(self) -> dict:
+        return {"consistent": self.consistent, "chi2": _finite(self.chi2), "consistent_chi2": CONSISTENT_CHI2,
+                "poor_channels": list(self.poor_channels),
+                "bands": [{"low_hz": lo, "high_hz": hi, "chi2": c} for lo, hi, c in self.bands],
+                "stable": self.stable, "unstable_hz": list(self.unstable_hz),
+                "unfitted_inputs": list(self.unfitted_inputs)}
+
+
+def verdict(model: Identified, f: np.ndarray, h: np.ndarray, sigma: np.ndarray | None, errors: ChannelErrors,
+            inputs=None, outputs=None) -> Verdict:
+    """The :class:`Verdict` of ``model`` on the data ``h[f, o, i]`` it was fitted to."""
+    poles = model.poles()          # continuous (a sampled model's zero-order-hold equivalent)
+    unstable = poles[poles.real > 0]
+    unstable_hz = tuple(sorted({round(float(abs(p) / (2 * np.pi)), 12) for p in unstable}))
+    name_out = (lambda o: outputs[o]) if outputs is not None else (lambda o: f"y{o + 1}")
+    name_in = (lambda i: inputs[i]) if inputs is not None else (lambda i: f"u{i + 1}")
+    unfitted = tuple(name_in(i) for i in range(h.shape[2])
+                     if errors.judged[:, i].any() and np.all(errors.error[errors.judged[:, i], i] > UNFITTED))
+    if sigma is None or not errors.judged.any():
+        return Verdict(float("nan"), None, (), (), unstable_hz, unfitted)
+    chi2 = errors.mean_chi2
+    poor = tuple(f"{name_out(o)}/{name_in(i)}" for o, i in sorted(errors.poor(), key=lambda k: -errors.chi2[k]))
+    bands = ()
+    if chi2 > CONSISTENT_CHI2:
+        misfit = _point_chi2(model.response(f), h, sigma, errors.judged)
+        edges = np.geomspace(f[0], f[-1] * (1 + 1e-12), BANDS + 1)
+        found = []
+        for lo, hi in zip(edges[:-1], edges[1:]):
+            inside = (f >= lo) & (f < hi)
+            if inside.any() and misfit[inside].mean() > CONSISTENT_CHI2:
+                found.append((float(lo), float(hi), float(misfit[inside].mean())))
+        bands = tuple(sorted(found, key=lambda b: -b[2]))
+    return Verdict(chi2, bool(chi2 <= CONSISTENT_CHI2 and not unfitted), poor, bands, unstable_hz, unfitted)
+
+
+def _point_chi2(prediction, h, sigma, judged) -> np.ndarray:
+    """Each frequency's chi2 per point over the judged channels, each point's noise
+    taken as identification takes it (:mod:`sysid.scaling`)."""
+    scaling = channel_scaling(h)
+    noise = scaling.noise(scaling.scale(h), sigma)
+    misfit = np.abs(scaling.scale(prediction - h)) ** 2 / np.maximum(noise, 1e-300) ** 2
+    return misfit[:, judged].mean(axis=1)
 
 
 @dataclass(frozen=True)
@@ -60,9 +149,11 @@ class ModalIdentification:
     frequency_hz: np.ndarray | None = None
     inputs: tuple[str, ...] | None = None
     outputs: tuple[str, ...] | None = None
+    verdict: Verdict | None = None
 
     def to_dict(self) -> dict:
-        return {"order": self.order, "order_reason": self.order_reason,
+        return {"order": self.order, "states": self.model.order, "order_reason": self.order_reason,
+                **(self.verdict.to_dict() if self.verdict is not None else {}),
                 "frf_relative_error": self.frf_relative_error, "refined": self.refined, "note": self.note,
                 "channel_errors": self.channel_errors.to_dict(self.outputs, self.inputs),
                 "modes": [{"frequency_hz": m.frequency_hz, "damping_ratio": _finite(m.damping_ratio),
@@ -71,8 +162,11 @@ class ModalIdentification:
                           for m, ok in zip(self.modes, self.physical)]}
 
     def __str__(self) -> str:
-        lines = [f"order {self.order}{' (refined)' if self.refined else ''}: relative FRF error "
-                 f"{self.frf_relative_error:.3g} over {self.points} points" + (f"; {self.note}" if self.note else "")]
+        states = f" ({self.model.order} states)" if self.model.order != self.order else ""
+        lines = [f"order {self.order}{states}{' (refined)' if self.refined else ''}: "
+                 + (f"{self.verdict.words()}; " if self.verdict is not None else "")
+                 + f"relative FRF error {self.frf_relative_error:.3g} over {self.points} points"
+                 + (f"; {self.note}" if self.note else "")]
         if self.order_reason:
             lines.append(self.order_reason)
         lines.append(self.channel_errors.summary(self.outputs, self.inputs))
@@ -217,7 +311,8 @@ def choose_order(stab: Stabilization, chi2) -> tuple[int, str]:
 def identify_modes(freqs_hz: np.ndarray, response: np.ndarray, uncertainty: np.ndarray | None = None, *,
                    order: int | None = None, orders: range | None = None, refine: bool = False,
                    sample_rate: float | None = None, weighting: str = "covariance",
-                   inputs=None, outputs=None, max_order: int = AUTO_MAX_ORDER) -> ModalIdentification:
+                   inputs=None, outputs=None, max_order: int = AUTO_MAX_ORDER,
+                   residue_ranks: bool = True) -> ModalIdentification:
     """Identify ``response[f, output, input]`` at one ``order``, over ``orders`` (the
     model of the highest), or, with neither, at the order :func:`choose_order` picks
     from a diagram up to :data:`AUTO_MAX_ORDER`; refine it if asked, classify its
@@ -225,7 +320,9 @@ def identify_modes(freqs_hz: np.ndarray, response: np.ndarray, uncertainty: np.n
     unmeasured (infinite uncertainty) are left out. ``inputs`` / ``outputs``: the
     channels' names, for the result's text, JSON and file. ``max_order``: the top of
     the automatic choice's diagram (a caller that knows how many modes to expect
-    spares the orders far above them)."""
+    spares the orders far above them). ``residue_ranks``: where the rank-one model
+    misses the noise, try its poles at their residues' ranks (False: the rank-one
+    realization only, one state a pole)."""
     if order is not None and orders is not None:
         raise IdentificationError("give an order or a range of orders, not both")
     f = np.asarray(freqs_hz, dtype=float)
@@ -248,7 +345,7 @@ def identify_modes(freqs_hz: np.ndarray, response: np.ndarray, uncertainty: np.n
 
         def chi2(n: int) -> float:
             models[n] = stab.model(n)
-            return channel_errors(models[n].response(f), h, sigma).median_chi2       # NaN without uncertainties
+            return channel_errors(models[n].response(f), h, sigma).mean_chi2       # NaN without uncertainties
 
         if orders is not None:
             chosen = stab.orders[-1]
@@ -269,16 +366,71 @@ def identify_modes(freqs_hz: np.ndarray, response: np.ndarray, uncertainty: np.n
                              sample_rate=sample_rate, weighting=weighting)
         physical = _recurring(modes, stab, chosen, 0.01)
     note = ""
+    if sigma is not None:
+        model, modes, physical, note = _realized(model, modes, physical, f, h, sigma, order is None and stab,
+                                                 (chosen, sample_rate, weighting), residue_ranks)
     refined = False
     if refine:
         result = refine_model(model, f, h, sigma)
-        note, refined = result.note, result.improved
+        note, refined = "; ".join(filter(None, (note, result.note))), result.improved
         if refined:
             physical = _inherited(result.modes, modes, physical)
             model, modes = result.model, result.modes
     prediction = model.response(f)
     error = float(np.linalg.norm(prediction - h) / np.linalg.norm(h))
-    return ModalIdentification(model, chosen, tuple(modes), tuple(physical), error, h.size,
-                               channel_errors(prediction, h, sigma), stab if order is None else None, refined,
-                               note, reason, f, tuple(inputs) if inputs is not None else None,
-                               tuple(outputs) if outputs is not None else None)
+    errors = channel_errors(prediction, h, sigma)
+    return ModalIdentification(model, chosen, tuple(modes), tuple(physical), error, h.size, errors,
+                               stab if order is None else None, refined, note, reason, f,
+                               tuple(inputs) if inputs is not None else None,
+                               tuple(outputs) if outputs is not None else None,
+                               verdict(model, f, h, sigma, errors, inputs, outputs))
+
+
+def _realized(model, modes, physical, f, h, sigma, stab, identify_args, residue_ranks: bool):
+    """The best realization of the chosen order's poles: as identified (rank one a
+    pole; poles in the right half-plane stay, and the verdict says so), or, where that
+    misses the noise (chi2 per point above :data:`NOISE_CHI2` over every judged
+    channel), the same poles, unstable ones reflected, at their residues' ranks, kept
+    where the misfit falls by more than the parameters the extra states add. (Reflected
+    in a rank-one model that is at the noise, two spare poles of the lossless quad
+    beside true modes had looked like two more lightly damped modes.) Returns the
+    model, its modes and which are physical, and a note."""
+    order, sample_rate, weighting = identify_args
+
+    def realize(ranks: bool, stable: bool):
+        if stab:
+            return stab.model(order, residue_ranks=ranks, stable=stable)
+        return identify(f, h, order, uncertainty=sigma, sample_rate=sample_rate, weighting=weighting,
+                        residue_ranks=ranks, stable=stable)
+
+    before = channel_errors(model.response(f), h, sigma)
+    notes = []
+    unstable = int(np.sum(model.poles().real > 0))
+    if residue_ranks and before.mean_chi2 > NOISE_CHI2:
+        ranked = realize(True, True)
+        after = channel_errors(ranked.response(f), h, sigma)
+        # Akaike's criterion: the misfit (sum over points of |misfit / noise|^2) must fall
+        # by more than the real parameters the extra states add, a B row and a C column each
+        added = (ranked.order - model.order) * sum(h.shape[1:])
+        if (before.mean_chi2 - after.mean_chi2) * before.judged.sum() * len(f) > added:
+            notes.append(f"the poles realized at their residues' ranks ({ranked.order} states for {order}"
+                         + (", unstable ones reflected" if unstable else "")
+                         + f"): chi2 per point {before.mean_chi2:.3g} -> {after.mean_chi2:.3g}")
+            model = ranked
+    if not notes:
+        return model, modes, physical, ""
+    new_modes = [_as_before(m, modes) for m in modal_parameters(model)]
+    return model, new_modes, _inherited(new_modes, modes, physical), "; ".join(notes)
+
+
+def _as_before(mode: Mode, before) -> Mode:
+    """A mode of a new realization: where its pole is one of the rank-one model's, or
+    that pole reflected, that model's mode (its shape is the best single shape of the
+    pole; a residue of higher rank mixes in what the pole's neighbours leave, and its
+    dominant direction paired two of the whole quad's modes wrongly), with the
+    uncertainty the pole had and the new damping."""
+    for b in before:
+        if abs(b.frequency_hz / mode.frequency_hz - 1) < 1e-9 and (
+                abs(b.damping_ratio - mode.damping_ratio) < 1e-9 or abs(b.damping_ratio + mode.damping_ratio) < 1e-9):
+            return replace(b, damping_ratio=mode.damping_ratio)
+    return mode

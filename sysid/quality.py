@@ -47,6 +47,12 @@ class ChannelErrors:
     def median_chi2(self) -> float:
         return float(np.median(self.chi2[self.judged])) if self.judged.any() else float("nan")
 
+    @property
+    def mean_chi2(self) -> float:
+        """The chi2 per point over every judged channel (a median hides a few channels
+        far from their noise)."""
+        return float(np.mean(self.chi2[self.judged])) if self.judged.any() else float("nan")
+
     def poor(self) -> list[tuple[int, int]]:
         """(output, input) of the judged channels whose chi2 exceeds :data:`POOR_CHI2`."""
         return [tuple(map(int, k)) for k in np.argwhere(self.judged & (self.chi2 > POOR_CHI2))]
@@ -57,7 +63,7 @@ class ChannelErrors:
         if not judged:
             return "no channel to judge"
         line = (f"per-channel error median {self.median_error:.3g} (noise {self.median_noise:.3g}), "
-                f"chi2 per point median {self.median_chi2:.3g}, over {judged} channels")
+                f"chi2 per point median {self.median_chi2:.3g}, mean {self.mean_chi2:.3g}, over {judged} channels")
         poor = self.poor()
         if poor:
             name = lambda o, i: (f"{outputs[o]}/{inputs[i]}" if outputs is not None and inputs is not None
@@ -70,7 +76,7 @@ class ChannelErrors:
     def to_dict(self, outputs=None, inputs=None) -> dict:
         finite = lambda a: [[float(x) if np.isfinite(x) else None for x in row] for row in a]
         out = {"median_error": self.median_error, "median_noise": self.median_noise,
-               "median_chi2": self.median_chi2, "poor_chi2": POOR_CHI2, "poor": [list(k) for k in self.poor()],
+               "median_chi2": self.median_chi2, "mean_chi2": self.mean_chi2, "poor_chi2": POOR_CHI2, "poor": [list(k) for k in self.poor()],
                "error": finite(self.error), "noise": finite(self.noise), "chi2": finite(self.chi2),
                "judged": self.judged.tolist()}
         if outputs is not None:

@@ -7,11 +7,13 @@ by channel, in the scaled units identification uses, each point weighted by 1 / 
 noise (:mod:`sysid.scaling`: |H| sigma, floored at the dynamic range). The Jacobian at the optimum
 gives the covariance of the poles, hence of each mode's frequency and damping ratio
 (scaled by the residual's own chi2 per degree of freedom, so a wrong noise level does
-not make the uncertainties wrong). The refined state-space model keeps the order:
+not make the uncertainties wrong). A continuous model's poles are kept in the left
+half-plane (bounds on their real parts; a start's unstable poles are reflected). The
+refined state-space model has one state a pole where one shape a pole fits best:
 each mode's shape at the outputs starts from the start model's or from its refined
-residue's dominant rank-one factor, whichever realizes better (a physical mode's
-residue is its shape times its participation), then B and D, C and D are refitted in
-turn. The refined
+residue's dominant rank-one factor (a physical mode's residue is its shape times its
+participation), then B and D, C and D are refitted in turn; or each residue at its
+rank (:func:`sysid.realization.residue_realization`), whichever realizes best. The refined
 model is kept only where it lowers both the weighted error and the median
 per-channel error (:mod:`sysid.quality`).
 
@@ -29,14 +31,15 @@ import numpy as np
 from scipy.linalg import block_diag
 from scipy.optimize import least_squares
 
-from .realization import alternate
+from .realization import alternate, partial_fraction_basis, residue_realization, solve_partial_fractions
 from .quality import channel_errors
 from .scaling import ChannelScaling, channel_scaling
-from .subspace import Identified, Mode, zoh_continuous, modal_parameters
+from .subspace import Identified, Mode, distinct_poles, zoh_continuous, modal_parameters
 
 
 REALIZATION_SWEEPS = 3    # alternating C and B refits from the start's mode shapes
 FTOL = 1e-6               # the fit ends when the weighted error falls by less than this fraction
+STABLE_EDGE = 1e-9        # a continuous pole's damping ratio is kept at least this (stable)
 
 
 @dataclass(frozen=True)
@@ -48,36 +51,6 @@ class Refinement:
     iterations: int
     improved: bool = True             # False: the fit did not lower the error, the start is kept
     note: str = ""
-
-
-def _basis(x: np.ndarray, pairs: np.ndarray, reals: np.ndarray) -> np.ndarray:
-    """Real basis of the partial fractions in x (s, or z for sampled data): per complex
-    pair two columns (1/(x-l) + 1/(x-l*), j(1/(x-l) - 1/(x-l*))), whose coefficients
-    x1, x2 make the residue of 1/(x - l) equal to x1 + j x2; per real pole one; then
-    the constant."""
-    cols = []
-    for lam in pairs:
-        a, b = 1 / (x - lam), 1 / (x - np.conj(lam))
-        cols += [a + b, 1j * (a - b)]
-    cols += [1 / (x - r) for r in reals]
-    cols.append(np.ones_like(x))
-    return np.stack(cols, axis=1)
-
-
-def _solve_linear(phi: np.ndarray, h: np.ndarray, w: np.ndarray, with_q: bool = False):
-    """Per channel, all at once: coefficients minimizing |w (phi c - h)|, and the
-    weighted residual (a batched QR: one Python loop less per function evaluation);
-    with ``with_q`` also the per-channel orthonormal bases of the weighted columns."""
-    nf, p, m = h.shape
-    a = phi[None, :, :] * w.reshape(nf, p * m).T[:, :, None]                      # (pm, nf, k)
-    y = (h * w).reshape(nf, p * m).T                                              # (pm, nf)
-    a_real = np.concatenate([a.real, a.imag], axis=1)
-    y_real = np.concatenate([y.real, y.imag], axis=1)
-    q, r = np.linalg.qr(a_real)
-    coef = np.linalg.solve(r, np.einsum("cnk,cn->ck", q, y_real)[..., None])[..., 0]   # (pm, k)
-    res = np.einsum("cnk,ck->cn", a, coef) - y
-    out = coef.T.reshape(-1, p, m), res.T.reshape(nf, p, m)
-    return out + (q, coef) if with_q else out
 
 
 def _jacobian(x: np.ndarray, pairs: np.ndarray, reals: np.ndarray, q: np.ndarray, coef: np.ndarray,
@@ -114,6 +87,8 @@ def refine(model: Identified, freqs_hz: np.ndarray, response: np.ndarray,
     noise = scaling.noise(h, uncertainty)
     w = np.ones(h.shape) if noise is None else 1.0 / np.maximum(noise, 1e-300)
     lam, v = np.linalg.eig(model.discrete[0] if sampled else model.A)
+    first = distinct_poles(lam)              # a pole realized at a residue of rank r is one pole
+    lam, v = lam[first], v[:, first]
     is_pair = lam.imag > 1e-9 * np.abs(lam)
     is_real = np.abs(lam.imag) <= 1e-9 * np.abs(lam)
     pairs, reals = lam[is_pair], lam[is_real].real
@@ -133,28 +108,42 @@ def refine(model: Identified, freqs_hz: np.ndarray, response: np.ndarray,
 
     def residual(theta):
         pr, rr = unpack(theta)
-        _, res = _solve_linear(_basis(x, pr, rr), hs, ws)
+        _, res = solve_partial_fractions(partial_fraction_basis(x, pr, rr), hs, ws)
         return np.concatenate([res.real.ravel(), res.imag.ravel()])
 
     def jacobian(theta):
         pr, rr = unpack(theta)
-        _, _, q, coef = _solve_linear(_basis(x, pr, rr), hs, ws, with_q=True)
+        _, _, q, coef = solve_partial_fractions(partial_fraction_basis(x, pr, rr), hs, ws, with_q=True)
         return _jacobian(x, pr, rr, q, coef, ws)
 
-    theta0 = np.concatenate([pairs.real, pairs.imag, reals])
-    fit = least_squares(residual, theta0, jac=jacobian, method="lm", max_nfev=max_iterations,
-                        x_scale=np.abs(theta0) + 1e-12, ftol=FTOL)
+    # a continuous model's poles stay in the left half-plane: their real parts bounded
+    # below zero (unbounded, the platform's spare poles at 6.24 and 13.9 Hz had gone to
+    # damping -0.024 and -0.055, and one of them was taken for the 14.0 Hz mode); a
+    # sampled model's poles in z are not bounded
+    edge = np.where(sampled, -np.inf, STABLE_EDGE * np.abs(np.concatenate([pairs, reals])))
+    theta0 = np.concatenate([np.minimum(pairs.real, -2 * edge[:npair]), pairs.imag,
+                             np.minimum(reals, -2 * edge[npair:])])
+    upper = np.concatenate([-edge[:npair], np.full(npair, np.inf), -edge[npair:]])
+    fit = least_squares(residual, theta0, jac=jacobian, method="lm" if sampled else "trf", max_nfev=max_iterations,
+                        x_scale=np.abs(theta0) + 1e-12, ftol=FTOL, bounds=(-np.inf, upper))
     dof = max(len(fit.fun) - len(theta0) - int(signal.sum()) * (2 * npair + len(reals) + 1), 1)
     cov = np.linalg.pinv(fit.jac.T @ fit.jac) * float(fit.fun @ fit.fun) / dof
     pr, rr = unpack(fit.x)
     coef = np.zeros((2 * npair + len(rr) + 1,) + h.shape[1:])
-    coef[:, signal] = _solve_linear(_basis(x, pr, rr), hs, ws)[0][:, :, 0]
+    coef[:, signal] = solve_partial_fractions(partial_fraction_basis(x, pr, rr), hs, ws)[0][:, :, 0]
     n_points = h.size
     chi2 = lambda m: float(np.sum(np.abs((scaling.scale(m.response(freqs_hz)) - h) * w) ** 2)) / n_points
     # two starts for the shapes: the start model's, and each refined residue's dominant
-    # rank-one factor (near-degenerate pairs, as the platform's, need the latter)
-    refined = min((_realize(pr, rr, shapes, x, h, w, scaling, model.sample_rate if sampled else None)
+    # rank-one factor (near-degenerate pairs, as the platform's, need the latter); and
+    # every residue at its rank, where one shape a pole cannot carry the data
+    rate = model.sample_rate if sampled else None
+    refined = min((_realize(pr, rr, shapes, x, h, w, scaling, rate)
                    for shapes in (start_shapes, _residue_shapes(coef, npair, len(rr)))), key=chi2)
+    ranked = _realize_ranked(np.concatenate([pr, np.conj(pr), rr]), x, h, w, scaling, rate)
+    # Akaike's criterion, as identification applies it: the extra states must lower the
+    # misfit by more than the parameters they add, a B row and a C column each
+    if (chi2(refined) - chi2(ranked)) * n_points > (ranked.order - refined.order) * sum(h.shape[1:]):
+        refined = ranked
     before, after = chi2(model), chi2(refined)
     errors = [channel_errors(m.response(freqs_hz), response, uncertainty).median_error for m in (model, refined)]
     if not (after < before and errors[1] <= errors[0]):
@@ -168,7 +157,7 @@ def refine(model: Identified, freqs_hz: np.ndarray, response: np.ndarray,
 
 def _residue_shapes(coef: np.ndarray, npair: int, nreal: int):
     """Each pole's shape as the dominant left factor of its residue matrix (see
-    :func:`_basis` for how the coefficients hold the residues)."""
+    :func:`sysid.realization.partial_fraction_basis` for how the coefficients hold the residues)."""
     def left(residue):
         u, sv, _ = np.linalg.svd(residue)
         return u[:, 0] * np.sqrt(sv[0])
@@ -194,7 +183,18 @@ def _realize(pairs, reals, shapes, x, h, w, scaling: ChannelScaling, sample_rate
         blocks.append(np.array([[r]]))
         cols.append(np.real(phi)[:, None])
     a = block_diag(*blocks)
-    b, c, d = alternate(a, np.hstack(cols), x, h, w, REALIZATION_SWEEPS)
+    return _identified(a, *alternate(a, np.hstack(cols), x, h, w, REALIZATION_SWEEPS), scaling, sample_rate)
+
+
+def _realize_ranked(poles, x, h, w, scaling: ChannelScaling, sample_rate: float | None) -> Identified:
+    """The refined poles, each at its residue's rank (:func:`sysid.realization.residue_realization`),
+    fitted to the scaled data ``h`` and returned in the data's units."""
+    return _identified(*residue_realization(poles, x, h, w, ~scaling.negligible), scaling, sample_rate)
+
+
+def _identified(a, b, c, d, scaling: ChannelScaling, sample_rate: float | None) -> Identified:
+    """A model fitted in scaled units, in the data's units (the continuous one from a
+    discrete realization of sampled data, as identification gives it)."""
     b, c, d = scaling.unscale(b, c, d)
     if sample_rate is None:
         return Identified(a, b, c, d, np.zeros(0), 0.0)

@@ -16,7 +16,9 @@ continuous-time state-space model (A, B, C, D) of a chosen order n:
 3. C is its first block row, A_d solves the shift equation in least squares.
 4. B_d and D_d follow from linear least squares on H_k = D + C (z_k I - A_d)^-1 B, each
    point weighted by 1 / its noise when uncertainties are given; then C and D are
-   refitted for that B, and B and D again (:mod:`sysid.realization`).
+   refitted for that B, and B and D again (:mod:`sysid.realization`). Where that
+   rank-one realization of A_d's poles misses the noise, they can be realized from
+   their free residues instead, each at the rank it needs (:meth:`Projection.model`).
 All of it on the data scaled channel by channel (:mod:`sysid.scaling`), so that the
 model does not depend on units or on how many decades separate the channels.
 5. The discrete model is mapped back: A = alpha (A_d - I)(A_d + I)^-1, and so on.
@@ -31,7 +33,7 @@ import scipy.linalg
 from threadpoolctl import threadpool_limits
 
 from .errors import IdentificationError
-from .realization import alternate
+from .realization import alternate, residue_realization
 from .scaling import ChannelScaling, channel_scaling
 
 PHYSICAL_DAMPING = 0.4    # damping ratio below which a stable pole can be a mechanical mode (the
@@ -87,7 +89,8 @@ class Identified:
 
 def identify(freqs_hz: np.ndarray, response: np.ndarray, order: int, *, block_rows: int | None = None,
              uncertainty: np.ndarray | None = None, stable: bool = False,
-             sample_rate: float | None = None, weighting: str = "covariance") -> Identified:
+             sample_rate: float | None = None, weighting: str = "covariance",
+             residue_ranks: bool = False) -> Identified:
     """A model of ``order`` states from ``response[f, output, input]`` at ``freqs_hz``.
 
     ``block_rows`` (q): the observability matrix has q p rows and needs q p > order
@@ -101,13 +104,14 @@ def identify(freqs_hz: np.ndarray, response: np.ndarray, order: int, *, block_ro
     ``sample_rate``: the data come from a sampled system (a digital measurement of a
     plant behind a zero-order hold, as DaISy's): identify exactly on z = exp(j w T)
     instead of the bilinear map, and give the continuous model through the matrix
-    logarithm (poles s = log(z) / T)."""
+    logarithm (poles s = log(z) / T). ``residue_ranks``: realize the poles at their
+    residues' ranks (:meth:`Projection.model`)."""
     h = np.asarray(response, dtype=complex)
     q = block_rows or default_block_rows(order, h.shape[1])
     if q * h.shape[1] <= order:
         raise IdentificationError(f"block_rows = {q} with {h.shape[1]} outputs cannot hold {order} states (need q p > order)")
     _check_support(order, q, len(freqs_hz))
-    return Projection.of(freqs_hz, h, q, uncertainty, sample_rate, weighting).model(order, stable=stable)
+    return Projection.of(freqs_hz, h, q, uncertainty, sample_rate, weighting).model(order, stable, residue_ranks)
 
 
 def default_block_rows(order: int, outputs: int) -> int:
@@ -196,12 +200,21 @@ class Projection:
         return [Pole(frequency, damping, shapes[:, k] / max(np.linalg.norm(shapes[:, k]), 1e-300))
                 for k, frequency, damping in _by_frequency(lam)]
 
-    def model(self, order: int, stable: bool = False) -> Identified:
+    def model(self, order: int, stable: bool = False, residue_ranks: bool = False) -> Identified:
+        """The model of ``order`` states: the shift equation's A and C, then B and D
+        fitted and C refitted (:func:`sysid.realization.alternate`). With
+        ``residue_ranks``, the same poles realized from their free residues, each at
+        the rank the data ask for (:func:`sysid.realization.residue_realization`): a
+        model with more states than poles where a pole's residue is not rank one."""
         a_d, c_d = self._shift(order)
         if stable:
             a_d = _reflect_unstable(a_d)
         w = np.ones(self.response.shape) if self.noise is None else 1.0 / np.maximum(self.noise, 1e-300)
-        b_d, c_d, d_d = alternate(a_d, c_d, self.z, self.response, w, REALIZATION_SWEEPS)
+        if residue_ranks:
+            a_d, b_d, c_d, d_d = residue_realization(np.linalg.eigvals(a_d), self.z, self.response, w,
+                                                     ~self.scaling.negligible, REALIZATION_SWEEPS)
+        else:
+            b_d, c_d, d_d = alternate(a_d, c_d, self.z, self.response, w, REALIZATION_SWEEPS)
         b_d, c_d, d_d = self.scaling.unscale(b_d, c_d, d_d)
         if self.sample_rate:
             a, b, c, d = zoh_continuous(a_d, b_d, c_d, d_d, self.sample_rate)
@@ -282,15 +295,37 @@ def _by_frequency(lam: np.ndarray):
 
 
 def modal_parameters(model: Identified) -> list[Mode]:
-    """One mode per complex pole pair (and per real pole), sorted by frequency."""
+    """One mode per distinct complex pole pair (and per real pole), sorted by
+    frequency. A pole realized at a residue of rank r (r copies of it in A,
+    :func:`sysid.realization.residue_realization`) is one mode: its residue is the
+    copies' sum, its shape that residue's dominant output direction."""
     lam, v = np.linalg.eig(model.A)
     left = np.linalg.inv(v)
-    modes = []
+    modes, taken = [], np.zeros(len(lam), bool)
     for k, frequency, damping in _by_frequency(lam):
-        shape = model.C @ v[:, k]
+        if taken[k]:
+            continue
+        copies = np.flatnonzero(~taken & _copies(lam, k))
+        taken[copies] = True
+        residue = (model.C @ v[:, copies]) @ (left[copies] @ model.B)
+        shape = np.linalg.svd(residue)[0][:, 0] if len(copies) > 1 else model.C @ v[:, k]
         norm = np.linalg.norm(shape)
-        modes.append(Mode(frequency, damping, shape / norm if norm > 0 else shape, np.outer(shape, left[k] @ model.B)))
+        modes.append(Mode(frequency, damping, shape / norm if norm > 0 else shape, residue))
     return modes
+
+
+def _copies(lam: np.ndarray, k: int) -> np.ndarray:
+    """Which eigenvalues are copies of ``lam[k]`` (one pole realized several times)."""
+    return np.abs(lam - lam[k]) <= 1e-10 * max(abs(lam[k]), 1e-300)
+
+
+def distinct_poles(lam: np.ndarray) -> np.ndarray:
+    """Indices of the first of each pole's copies in ``lam``, in order."""
+    first = []
+    for k in range(len(lam)):
+        if not any(_copies(lam, k)[j] for j in first):
+            first.append(k)
+    return np.array(first, int)
 
 
 @dataclass(frozen=True)
@@ -342,10 +377,10 @@ class Stabilization:
     def physical(self) -> list[StablePole]:
         return [c for c in self.clusters if c.physical]
 
-    def model(self, order: int) -> Identified:
+    def model(self, order: int, residue_ranks: bool = False, stable: bool = False) -> Identified:
         if order not in self.orders:
             raise IdentificationError(f"order {order} is not in the diagram's orders {self.orders[0]}-{self.orders[-1]}")
-        return self.projection.model(order)
+        return self.projection.model(order, stable, residue_ranks)
 
     def to_dict(self) -> dict:
         return {"orders": list(self.orders),
@@ -455,10 +490,23 @@ def _stabilization(freqs_hz, response, orders, uncertainty, frequency_tolerance,
         local = float(np.interp(pole.frequency_hz, f[:-1] if len(f) > 1 else f, spacing))
         return noise * local / (2 * pole.frequency_hz)
 
+    def narrow(pole: Pole) -> float:
+        """Where a peak is narrower than the lines (half-power width 2 zeta f below the
+        spacing), the orders of the diagram, not yet at the noise, pin its damping no
+        better than that: spacing / (2 f). Such a mode's track is kept whole to that
+        (a quad of another design, an undamped 9.6 Hz mode 680 times above the noise:
+        dampings 2.1e-4, -3.2e-5, 3.9e-5 at successive orders had cut it in three).
+        Called physical it is only down to minus the noise's resolution: down to minus
+        this, the lossless quad's 300 lines had given two more physical modes beside
+        true ones."""
+        local = float(np.interp(pole.frequency_hz, f[:-1] if len(f) > 1 else f, spacing))
+        width = local / (2 * pole.frequency_hz)
+        return width if abs(pole.damping_ratio) < width else 0.0
+
     def joins(pole: Pole, last: Pole) -> bool:
         return (abs(pole.frequency_hz / last.frequency_hz - 1) < frequency_tolerance
                 and abs(pole.damping_ratio - last.damping_ratio)
-                <= max(damping_tolerance * abs(last.damping_ratio), resolution(last))
+                <= max(damping_tolerance * abs(last.damping_ratio), resolution(last), narrow(last))
                 and mac(pole.shape, last.shape) > mac_threshold)
 
     clusters: list[list[tuple[int, Pole]]] = []

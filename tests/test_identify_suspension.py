@@ -28,7 +28,8 @@ def measured(name, seed=1):
     return noisy, np.full(h.shape, 0.01), f[keep], z[keep]
 
 
-@pytest.fixture(scope="module", params=["quad2005_damped", "quad2005_local"])
+@pytest.fixture(scope="module", params=["quad2005_damped",
+                                        pytest.param("quad2005_local", marks=pytest.mark.slow)])   # 20 s each
 def identified(request):
     h, sigma, f, z = measured(request.param)
     return request.param, h, sigma, f, z, identify_modes(F, h, sigma, inputs=DRIVES, outputs=MOTIONS)
@@ -69,7 +70,10 @@ def test_the_answer_does_not_depend_on_units():
     h, sigma, _, _ = measured("quad2005_damped", seed=2)
     rng = np.random.default_rng(0)
     rows, cols = 10.0 ** rng.uniform(-9, 9, h.shape[1]), 10.0 ** rng.uniform(-9, 9, h.shape[2])
-    results = [identify_modes(F, x, sigma) for x in (h, 1e3 * rows[None, :, None] * h * cols[None, None, :])]
+    # the rank-one path (residue_ranks=False): the realization at residues' ranks runs
+    # in the same scaled units, and would double this test's 16 s
+    results = [identify_modes(F, x, sigma, residue_ranks=False)
+               for x in (h, 1e3 * rows[None, :, None] * h * cols[None, None, :])]
     assert channel_scaling(h).negligible.sum() == 104
     base = results[0]
     for other in results[1:]:
@@ -78,7 +82,11 @@ def test_the_answer_does_not_depend_on_units():
         np.testing.assert_allclose(physical(other)[:, 0], physical(base)[:, 0], rtol=1e-8)
         np.testing.assert_allclose(physical(other)[:, 1], physical(base)[:, 1], rtol=0, atol=1e-9)
         # every pole, the overdamped real ones of the loops too, to rounding of the SVD
-        np.testing.assert_allclose(np.sort(other.model.poles()), np.sort(base.model.poles()), rtol=1e-6)
+        # (each pole against its nearest: copies of a pole realized at its residue's rank
+        # sort in either order of a conjugate pair)
+        theirs, ours = other.model.poles(), base.model.poles()
+        assert len(theirs) == len(ours)
+        assert np.max(np.min(np.abs(theirs[:, None] - ours[None]), axis=1) / np.abs(theirs)) < 1e-6
         np.testing.assert_allclose(other.channel_errors.error[base.channel_errors.judged],
                                    base.channel_errors.error[base.channel_errors.judged], rtol=1e-6)
 

@@ -88,10 +88,13 @@ def test_the_loop_runs_to_the_noise_and_says_so(platform, pool):
     both values found."""
     truth = platform.with_values({"stages.platform.com.y": 0.006, "actuators.vc_h2.gain": 20.0 * 1.04}, recut=True)
     data = measure(truth, 101, band_hz=(3, 30), resolution_hz=0.5)          # 55 lines: a quicker loop
-    result = run_loop(platform, data, executor=pool)
+    told = []
+    result = run_loop(platform, data, executor=pool, on_model=told.append)
     print(result)
     assert result.consistent and result.stopped.startswith("at the noise")
     assert [s.how for s in result.steps] == [DIAGNOSIS, DIAGNOSIS]
+    # each step's model as the step ends (what the command line writes), the last the result
+    assert len(told) == 2 and told[-1] is result.model and len(told[0].history) < len(told[1].history)
     assert {s.effects[0] for s in result.steps} == {"centre-of-mass offset of platform", "actuator gain error of vc_h2"}
     assert result.chi2_after <= 1.1 * compare(iw.build(truth), data).chi2_per_point
     history = [h["chi2_after"] for h in result.model.history]

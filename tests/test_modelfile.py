@@ -112,6 +112,16 @@ def test_builtin_round_trip(name, tmp_path):
         iw.save_model(model, path)          # never overwrite a user's file
 
 
+def test_a_file_the_run_wrote_itself_is_replaced_whole(tmp_path):
+    """The loop's model after each step replaces the one it wrote at the step before, in
+    one rename (no partial file left beside it)."""
+    first, second = iw.load_model("quad2005"), iw.load_model("quad2005").with_values({"parameters.m_tst": 40.0},
+                                                                                        recut=True)
+    path = iw.save_model(first, tmp_path / "loop.toml")
+    iw.save_model(second, path, replace_own=True)
+    assert iw.load_model(path) == second and sorted(p.name for p in tmp_path.iterdir()) == ["loop.toml"]
+
+
 def test_python_built_model_round_trips_and_equals_the_file_version():
     model = iw.Model(
         name="bad", parameters={"m": 2.0},

@@ -322,7 +322,7 @@ def test_cli_identify_refine_reports_uncertainties(tmp_path, capsys):
     import control
     saved = np.load(tmp_path / "model.npz")
     loaded = control.ss(*(saved[k] for k in "ABCD"))
-    assert loaded.nstates == out["order"] and list(saved["inputs"]) == data.inputs
+    assert loaded.nstates == out["states"] and list(saved["inputs"]) == data.inputs
     assert main(["identify", str(path), "--out", str(tmp_path / "model.npz")]) == 2       # never overwritten
 
 
@@ -394,6 +394,9 @@ def test_a_refinement_that_does_not_help_is_not_kept(monkeypatch):
     model = identify(f, h, 6)
     realize = refinement._realize
     monkeypatch.setattr(refinement, "_realize", lambda *args: dataclasses.replace(realize(*args), D=realize(*args).D + 1.0))
+    ranked = refinement._realize_ranked
+    monkeypatch.setattr(refinement, "_realize_ranked",
+                        lambda *args: dataclasses.replace(ranked(*args), D=ranked(*args).D + 1.0))
     result = refine(model, f, h)
     assert not result.improved and result.model is model and "kept" in result.note
     assert result.chi2_after == result.chi2_before

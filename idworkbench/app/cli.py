@@ -265,10 +265,17 @@ def _loop(args, out) -> int:
     from ..fitting.loop import run_loop
     from ..model.modelfile import save_model
     model = load_model(args.model)
+    written = []
+
+    def write(step_model):
+        # each step's model as the step ends: a run stopped part-way keeps what it reached
+        save_model(step_model, out, replace_own=bool(written))
+        written.append(True)
+
     result = run_loop(model, _load_data(args, model), closed=args.closed, max_steps=args.steps,
                       executor=None if args.serial else "local", progress=_progress("ranking candidates"),
-                      on_step=None if args.json else print)
-    save_model(result.model, out)
+                      on_step=None if args.json else print, on_model=write)
+    save_model(result.model, out, replace_own=bool(written))
     if args.json:
         _print_json({"out": str(out), **result.to_dict()})
     else:
@@ -303,6 +310,10 @@ def _identify(args) -> int:
         print(result)
         if args.out:
             print(f"model written to {args.out}")
+    unfitted = result.verdict.unfitted_inputs
+    if unfitted:
+        print(f"idwb identify: the model does not carry the responses to {', '.join(unfitted)}", file=sys.stderr)
+        return 1
     return 0
 
 

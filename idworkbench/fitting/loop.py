@@ -87,19 +87,23 @@ class LoopResult:
 def run_loop(model: Model, data: TransferData, *, closed: bool = False, max_steps: int = MAX_STEPS,
              stall: float = STALL, block_kinds: Sequence[str] = BLOCK_KINDS, executor="local",
              progress: Callable[[int, int], None] | None = None,
-             on_step: Callable[[Step], None] | None = None) -> LoopResult:
+             on_step: Callable[[Step], None] | None = None,
+             on_model: Callable[[Model], None] | None = None) -> LoopResult:
     """Run the loop from ``model`` against ``data`` (see the module's description).
     ``executor`` as for :func:`~idworkbench.fitting.diagnose.diagnose`, opened once for
-    every step; ``on_step`` is told of each step as it ends (the command line prints it)."""
+    every step; ``on_step`` is told of each step as it ends (the command line prints it),
+    ``on_model`` of the best model so far after each step that lowered chi2 (the command
+    line writes it, so that a run stopped part-way loses nothing)."""
     pool, close = open_executor(executor)
     try:
-        return _loop(freeze_design(model), data, closed, max_steps, stall, block_kinds, pool, progress, on_step)
+        return _loop(freeze_design(model), data, closed, max_steps, stall, block_kinds, pool, progress, on_step,
+                     on_model)
     finally:
         close()
 
 
 def _loop(current: Model, data: TransferData, closed: bool, max_steps: int, stall: float,
-          block_kinds: Sequence[str], pool, progress, on_step) -> LoopResult:
+          block_kinds: Sequence[str], pool, progress, on_step, on_model) -> LoopResult:
     start = chi2 = compare_arrays(model_response(build(current), data, closed=closed), data).chi2_per_point
     steps: list[Step] = []
     kinds = [k for k in block_kinds if k in {e.kind for e in candidate_effects(current, data)}]
@@ -129,6 +133,8 @@ def _loop(current: Model, data: TransferData, closed: bool, max_steps: int, stal
             on_step(step)
         if after < chi2:
             current = fitted
+            if on_model is not None:
+                on_model(current)
         # a step that did not lower chi2 has stalled wherever it is (repeating it gains nothing)
         stalled = after >= chi2 or (after > stall * chi2 and after > FAR)
         before, chi2 = chi2, min(chi2, after)

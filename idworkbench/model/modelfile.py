@@ -233,9 +233,16 @@ def write_model(model: Model) -> str:
     return tomli_w.dumps(doc)
 
 
-def save_model(model: Model, path: str | Path) -> Path:
-    """Write a model file; refuses to overwrite an existing file."""
+def save_model(model: Model, path: str | Path, *, replace_own: bool = False) -> Path:
+    """Write a model file; refuses to overwrite an existing file. ``replace_own``: the
+    file is one this run wrote itself (the loop's model after each step), replaced
+    whole in one rename, so that a run stopped while writing leaves the last one."""
     path = Path(path)
+    if replace_own:
+        partial = path.with_name(f".{path.name}.partial")
+        partial.write_text(write_model(model))
+        partial.replace(path)
+        return path
     if path.exists():
         raise FileExistsError(f"{path} exists; a model file is never overwritten, choose a new name")
     path.write_text(write_model(model))
