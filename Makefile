@@ -26,6 +26,7 @@ demo: $(VENV)/.installed
 test: $(VENV)/.installed-test
 	@command -v chromium >/dev/null 2>&1 || (apt-get update -qq && apt-get install -y -qq chromium >/dev/null) \
 		|| echo "make test: could not install chromium; the browser test will be skipped"
+	$(BIN)/ruff check .
 	$(BIN)/python -m pytest
 
 test-slow: $(VENV)/.installed-test

@@ -9,12 +9,10 @@ from __future__ import annotations
 import sys
 import time
 
-import numpy as np
-
 import idworkbench as iw
-from idworkbench.physics.equilibrium import solve_equilibrium, stiffness
-from idworkbench.physics.assembly import assemble
 from idworkbench import builtin
+from idworkbench.physics.assembly import assemble
+from idworkbench.physics.equilibrium import solve_equilibrium, stiffness
 
 
 def best_of(fn, repeats: int = 20) -> float:

@@ -16,10 +16,10 @@ from concurrent.futures import ProcessPoolExecutor
 import numpy as np
 
 import idworkbench as iw
-from idworkbench.fitting.diagnose import diagnose
-from idworkbench.fitting.effects import candidate_effects
 from idworkbench.data.measurement import TransferData
 from idworkbench.data.simulate import simulate_measurement
+from idworkbench.fitting.diagnose import diagnose
+from idworkbench.fitting.effects import candidate_effects
 
 
 def main() -> None:

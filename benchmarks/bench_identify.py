@@ -25,12 +25,14 @@ DAISY = Path(__file__).resolve().parents[1] / "tests" / "data" / "daisy" / "flex
 def data():
     if DAISY.exists():
         import scipy.io
+
         from idworkbench.data.measurement import h1_estimate
         x = scipy.io.loadmat(DAISY)["flexible_structure_dat"]
         d = h1_estimate(x[None, :, :2], x[None, :, 2:], 1024.0, nperseg=2048, input_names=["u1", "u2"],
                         output_names=[f"a{i}" for i in range(28)]).select(band_hz=(10, 510))
         return "DaISy steel subframe", d.frequency_hz[:1000], d.response[:1000], d.uncertainty[:1000]
     import scipy.linalg
+
     from idworkbench.system.freqresp import frequency_response
     rng = np.random.default_rng(0)
     wn = 2 * np.pi * np.geomspace(20, 480, 20)
@@ -65,6 +67,7 @@ def main() -> None:
 
 def suspension() -> None:
     from threadpoolctl import threadpool_limits
+
     import idworkbench as iw
     from sysid.modal import identify_modes
     system = iw.build(iw.load_model("quad2005_damped"))

@@ -22,8 +22,8 @@ from pathlib import Path
 import numpy as np
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "tests"))
-import suspension_family as family   # noqa: E402
-from sysid.modal import identify_modes   # noqa: E402
+import suspension_family as family  # noqa: E402
+from sysid.modal import identify_modes  # noqa: E402
 
 SPACINGS = {"log": np.geomspace(0.2, 10, 800), "even": np.linspace(0.05, 10, 800)}
 

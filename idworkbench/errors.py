@@ -38,7 +38,7 @@ class WorkbenchError(ValueError):
         return text
 
     def located(self, *, file: str | None = None, line: int | None = None,
-                key: str | None = None) -> "WorkbenchError":
+                key: str | None = None) -> WorkbenchError:
         """The same error with location details filled in where they were missing."""
         return type(self)(self.message, key=self.key or key, file=self.file or file,
                           line=self.line or line, expected=self.expected)
@@ -58,7 +58,7 @@ class DataError(WorkbenchError):
         super().__init__(message, **where)
 
     def located(self, *, file: str | None = None, line: int | None = None,
-                key: str | None = None) -> "DataError":
+                key: str | None = None) -> DataError:
         return DataError(self.message, point=self.point, key=self.key or key, file=self.file or file,
                          line=self.line or line, expected=self.expected)
 
@@ -77,8 +77,8 @@ def read_toml(path, what: str) -> dict:
     file (and the line, where TOML says it). ``what`` names the file's role."""
     import re
     import tomllib
-    from pathlib import Path
-    from .limits import check_file, check_document
+
+    from .limits import check_document, check_file
     source = str(path)
     try:
         document = tomllib.loads(check_file(path, what).read_text())

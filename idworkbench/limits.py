@@ -23,6 +23,8 @@ CHAIN = 200                      # parameters referring to parameters at most th
 STAGES = 500                     # stages in a model: 3,000 degrees of freedom (5,000 stages had
                                  # taken 24 GB before the machine stopped them)
 FILTER_ORDER = 64                # zeros or poles of one filter (2,000 poles had overflowed)
+CONTROLLER_ORDER = 100           # states of a fixed-order controller (tuned nonsmoothly: its cost grows as
+                                 # the order squared; a full-order design needs no order)
 
 
 def check_document(document, what: str, file: str | None) -> None:
@@ -31,7 +33,7 @@ def check_document(document, what: str, file: str | None) -> None:
     raised OverflowError in four readers), naming the key path (walked without
     recursion)."""
     level = [("", document)]
-    for depth in range(NESTING + 1):
+    for _ in range(NESTING + 1):
         deeper = []
         for key, value in level:
             items = value.items() if isinstance(value, dict) else enumerate(value) if isinstance(value, list) else ()

@@ -38,7 +38,7 @@ class Part:
     performance: list[int]
     measurements: list[int]
 
-    def of(self, plant: GeneralizedPlant, name: str) -> "Part":
+    def of(self, plant: GeneralizedPlant, name: str) -> Part:
         """The same part (same indices) of another plant of the same shape."""
         x, w, u, z, y = self.states, self.disturbances, self.controls, self.performance, self.measurements
         sub = GeneralizedPlant(

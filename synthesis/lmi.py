@@ -42,8 +42,8 @@ from __future__ import annotations
 import dataclasses
 import logging
 import time
+from collections.abc import Sequence
 from dataclasses import dataclass, field
-from typing import Sequence
 
 import cvxpy as cp
 import numpy as np
@@ -658,7 +658,8 @@ def _regularized(p: GeneralizedPlant, eps: float, states: bool) -> GeneralizedPl
     d11[:nz, :nw] = p.D11
     return GeneralizedPlant(p.A, b1, p.B2, c1, p.C2, d11, d12, d21, p.D22,
                             p.disturbances + tuple(f"eps_y{i}" for i in range(ny)) + tuple(f"eps_x{i}" for i in range(k)),
-                            p.controls, p.performance + tuple(f"eps_u{i}" for i in range(nu)) + tuple(f"eps_x{i}" for i in range(k)),
+                            p.controls,
+                            p.performance + tuple(f"eps_u{i}" for i in range(nu)) + tuple(f"eps_x{i}" for i in range(k)),
                             p.measurements, name=f"{p.name}_regularized")
 
 
@@ -769,11 +770,11 @@ def _hinf_exact(plant: GeneralizedPlant, relax: float, careful: bool = False,
         if not design.stable:
             raise SynthesisError(f"{plant.name}: the LMI solutions are too inaccurate to give a "
                                  f"stabilizing controller (LMI optimum {g_opt:.6g}; a numerically "
-                                 "hard plant: try other weights or a reduced plant)")
+                                 "hard plant: try other weights or a reduced plant)") from None
         if design.gamma_achieved > design.gamma_bound * (1 + VERIFY_SLACK):
             raise SynthesisError(f"{plant.name}: the recovered controller achieves "
                                  f"{design.gamma_achieved:.6g}, above its bound {design.gamma_bound:.6g} "
-                                 "(the LMI solution is inaccurate)")
+                                 "(the LMI solution is inaccurate)") from None
         return design
     return Design(k, "hinf", "output feedback LMI, elimination form", g_bound, g_opt,
                   [check], time.perf_counter() - t0, notes)
@@ -944,7 +945,7 @@ def _inverse_sqrt(x: np.ndarray) -> np.ndarray:
     return (v / np.sqrt(w)) @ v.T
 
 
-def _hinf_full(plant: GeneralizedPlant, cond: "_Conditioned", relax: float = RELAX,
+def _hinf_full(plant: GeneralizedPlant, cond: _Conditioned, relax: float = RELAX,
                careful: bool = False, deadline: float | None = None) -> Design:
     """H-infinity output feedback in the change of variables of SGC (1997): gamma
     minimized, then the variables re-centred at (1 + relax/2) gamma with the largest

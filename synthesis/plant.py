@@ -20,9 +20,9 @@ from __future__ import annotations
 
 import json
 import zipfile
+from collections.abc import Mapping, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Mapping, Sequence
 
 import control
 import numpy as np
@@ -76,7 +76,7 @@ class GeneralizedPlant:
                 self.C2.shape[0])
 
     @classmethod
-    def from_arrays(cls, arrays: Mapping[str, np.ndarray], **names) -> "GeneralizedPlant":
+    def from_arrays(cls, arrays: Mapping[str, np.ndarray], **names) -> GeneralizedPlant:
         """From A, B1, B2, C1, C2 and any of the D blocks (missing D blocks are zero)."""
         a = np.atleast_2d(np.asarray(arrays["A"], dtype=float))
         b1, b2 = (np.asarray(arrays[k], dtype=float).reshape(a.shape[0], -1) for k in ("B1", "B2"))
@@ -102,13 +102,13 @@ class GeneralizedPlant:
                           inputs=list(self.disturbances + self.controls),
                           outputs=list(self.performance + self.measurements), name=self.name)
 
-    def similar(self, t: np.ndarray, t_inv: np.ndarray | None = None) -> "GeneralizedPlant":
+    def similar(self, t: np.ndarray, t_inv: np.ndarray | None = None) -> GeneralizedPlant:
         """The same plant in state coordinates x = T x_new."""
         ti = np.linalg.inv(t) if t_inv is None else t_inv
         return self._replace(A=ti @ self.A @ t, B1=ti @ self.B1, B2=ti @ self.B2,
                              C1=self.C1 @ t, C2=self.C2 @ t)
 
-    def _replace(self, **changes) -> "GeneralizedPlant":
+    def _replace(self, **changes) -> GeneralizedPlant:
         values = {k: getattr(self, k) for k in KEYS + ("disturbances", "controls", "performance",
                                                        "measurements", "name")}
         values.update(changes)

@@ -23,8 +23,8 @@ is the worst achieved norm, and the notes say which plant and why.
 from __future__ import annotations
 
 import time
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass
-from typing import Callable, Sequence
 
 import numpy as np
 import scipy.linalg as sla
@@ -32,7 +32,7 @@ from threadpoolctl import threadpool_limits
 
 from . import riccati
 from .errors import SynthesisError
-from .lmi import Design, _closed_loop_pieces, _condition, _channels_scaled, _time_scaled, _undo_d22
+from .lmi import Design, _channels_scaled, _closed_loop_pieces, _condition, _time_scaled, _undo_d22
 from .plant import GeneralizedPlant
 from .verify import Controller, closed_loop, hinf_norm, is_stable, verify
 

@@ -40,8 +40,7 @@ from .errors import IdentificationError
 from .quality import ChannelErrors, channel_errors
 from .refine import refine as refine_model
 from .scaling import channel_scaling
-from .subspace import (Identified, Mode, Stabilization, _finite, default_block_rows, identify, modal_parameters,
-                       stabilization)
+from .subspace import Identified, Mode, Stabilization, _finite, default_block_rows, identify, modal_parameters, stabilization
 
 NEIGHBOURS = 2          # orders above a single one that classify its modes (steps of 2)
 AUTO_MAX_ORDER = 100    # the highest order the automatic choice looks at (the quads need 52-60)
@@ -331,9 +330,19 @@ def identify_modes(freqs_hz: np.ndarray, response: np.ndarray, uncertainty: np.n
     h = np.asarray(response, dtype=complex)
     measured = np.all(np.isfinite(h), axis=(1, 2))
     if uncertainty is not None:
+        uncertainty = np.asarray(uncertainty, dtype=float)
+        bad = np.argwhere(uncertainty <= 0)              # NaN or infinite: a point not measured
+        if len(bad):
+            k, o, i = bad[0]
+            raise IdentificationError(f"uncertainty[{k}, {o}, {i}] (at {f[k]:.6g} Hz) is {uncertainty[k, o, i]:g}: "
+                                      "a relative standard uncertainty is above zero "
+                                      "(NaN or infinite for a point not measured)")
         measured &= np.all(np.isfinite(uncertainty), axis=(1, 2))
+    if not np.any(measured):
+        raise IdentificationError("nothing to judge: no frequency has a finite response and a finite uncertainty "
+                                  "in every channel")
     f, h = f[measured], h[measured]
-    sigma = None if uncertainty is None else np.asarray(uncertainty, dtype=float)[measured]
+    sigma = None if uncertainty is None else uncertainty[measured]
     if not np.any(h):
         raise IdentificationError("the response is zero at every frequency: nothing to identify")
     reason = ""

@@ -76,7 +76,8 @@ class ChannelErrors:
     def to_dict(self, outputs=None, inputs=None) -> dict:
         finite = lambda a: [[float(x) if np.isfinite(x) else None for x in row] for row in a]
         out = {"median_error": self.median_error, "median_noise": self.median_noise,
-               "median_chi2": self.median_chi2, "mean_chi2": self.mean_chi2, "poor_chi2": POOR_CHI2, "poor": [list(k) for k in self.poor()],
+               "median_chi2": self.median_chi2, "mean_chi2": self.mean_chi2, "poor_chi2": POOR_CHI2,
+               "poor": [list(k) for k in self.poor()],
                "error": finite(self.error), "noise": finite(self.noise), "chi2": finite(self.chi2),
                "judged": self.judged.tolist()}
         if outputs is not None:

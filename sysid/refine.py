@@ -31,11 +31,10 @@ import numpy as np
 from scipy.linalg import block_diag
 from scipy.optimize import least_squares
 
-from .realization import alternate, partial_fraction_basis, residue_realization, solve_partial_fractions
 from .quality import channel_errors
+from .realization import alternate, partial_fraction_basis, residue_realization, solve_partial_fractions
 from .scaling import ChannelScaling, channel_scaling
-from .subspace import Identified, Mode, distinct_poles, zoh_continuous, modal_parameters
-
+from .subspace import Identified, Mode, distinct_poles, modal_parameters, zoh_continuous
 
 REALIZATION_SWEEPS = 3    # alternating C and B refits from the start's mode shapes
 FTOL = 1e-6               # the fit ends when the weighted error falls by less than this fraction

@@ -109,7 +109,8 @@ def identify(freqs_hz: np.ndarray, response: np.ndarray, order: int, *, block_ro
     h = np.asarray(response, dtype=complex)
     q = block_rows or default_block_rows(order, h.shape[1])
     if q * h.shape[1] <= order:
-        raise IdentificationError(f"block_rows = {q} with {h.shape[1]} outputs cannot hold {order} states (need q p > order)")
+        raise IdentificationError(f"block_rows = {q} with {h.shape[1]} outputs cannot hold {order} states "
+                                  "(need q p > order)")
     _check_support(order, q, len(freqs_hz))
     return Projection.of(freqs_hz, h, q, uncertainty, sample_rate, weighting).model(order, stable, residue_ranks)
 
@@ -147,7 +148,7 @@ class Projection:
 
     @classmethod
     def of(cls, freqs_hz, h: np.ndarray, q: int, uncertainty=None, sample_rate: float | None = None,
-           weighting: str = "covariance") -> "Projection":
+           weighting: str = "covariance") -> Projection:
         """``weighting``: how the uncertainties weigh the projection: 'scalar' (one
         weight per frequency, the RMS absolute uncertainty over the channels), or
         'covariance' (also the noise covariance of G's rows, McKelvey's weighted

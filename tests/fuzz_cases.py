@@ -179,7 +179,7 @@ PLANT_NASTY = [None, np.full((2, 2), np.nan), np.zeros((3, 3, 3)), np.array(["a"
 
 def plant_case(folder: Path, rng: random.Random):
     """A small plant file with one matrix removed or replaced, read and checked."""
-    from synthesis.plant import GeneralizedPlant, check_assumptions, load_plant
+    from synthesis.plant import check_assumptions, load_plant
     nrng = np.random.default_rng(rng.randrange(2 ** 32))
     n, arrays = 3, {}
     arrays = dict(A=-np.eye(n) + 0.1 * nrng.standard_normal((n, n)), B1=nrng.standard_normal((n, 2)),

@@ -21,10 +21,9 @@ from __future__ import annotations
 import numpy as np
 
 import idworkbench as iw
-from idworkbench.data.measurement import TransferData
-
 import independent_mechanics as mech
-from independent_mechanics import DOFS, Suspension, Truth, Wire
+from idworkbench.data.measurement import TransferData
+from independent_mechanics import DOFS, Suspension, Truth, Wire  # noqa: F401  (Suspension: for the tests, as Q.Suspension)
 
 BODIES = ("top", "uim", "pum", "tst")
 LOSS = 1e-3

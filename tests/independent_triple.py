@@ -13,10 +13,9 @@ from __future__ import annotations
 import numpy as np
 
 import idworkbench as iw
-from idworkbench.data.measurement import TransferData
-
 import independent_mechanics as mech
-from independent_mechanics import DOFS, G, Suspension, Truth, Wire
+from idworkbench.data.measurement import TransferData
+from independent_mechanics import DOFS, G, Suspension, Truth, Wire  # noqa: F401  (Suspension: for the tests, as T.Suspension)
 
 E_STEEL = 2.0e11
 BODIES = ("top", "mid", "bot")

@@ -89,6 +89,17 @@ class Measured:
         signal = peak > 1e-9 * peak.max()           # exact zeros of symmetry are no channel
         return float(np.max(np.abs(term)[:, signal] / noise[:, signal]))
 
+    def transfer_data(self) -> iw.TransferData:
+        """The measurement in SI units (m or rad per N or N m), as a model is compared
+        with: the uncertainty of the real and of the imaginary part each (the noise's
+        complex standard deviation over the square root of 2); channels zero by
+        symmetry unusable (infinite uncertainty)."""
+        scale = self.design.output_units[None, :, None] * self.design.drive_units[None, None, :]
+        peak = np.abs(self.truth).max(axis=0)
+        uncertainty = np.where((peak > 1e-9 * peak.max())[None], self.uncertainty / np.sqrt(2), np.inf)
+        return iw.TransferData(self.frequency_hz, self.response / scale, list(self.design.motions),
+                               list(self.design.drives), uncertainty)
+
     @cached_property
     def _modal(self):
         """The closed loop's poles, and each one's shape at the motions and participation
@@ -108,29 +119,40 @@ def _box(inertia, mass):
     return np.sqrt(np.maximum([(iy + iz - ix) / 2, (ix + iz - iy) / 2, (ix + iy - iz) / 2], 1e-8))
 
 
-def draw(seed: int, kind: str | None = None) -> Design:
-    """A suspension of another design (see the module's docstring)."""
+WIDE = {"mass": (0.6, 1.6), "box": (0.7, 1.4), "length": (0.7, 1.4), "blade": (0.7, 1.4), "loop": (0.5, 5.0)}
+
+
+def as_built(off: float) -> dict[str, tuple[float, float]]:
+    """Ranges of a production suspension against its own design model: every mass,
+    box side, wire length and blade frequency within 1 +- ``off``; the damping loops
+    as designed (their filters are digital, known exactly)."""
+    return {**{k: (1 - off, 1 + off) for k in ("mass", "box", "length", "blade")}, "loop": (1.0, 1.0)}
+
+
+def draw(seed: int, kind: str | None = None, ranges: dict[str, tuple[float, float]] = WIDE) -> Design:
+    """A suspension of another design (see the module's docstring), its factors drawn
+    log-uniform in ``ranges`` (:data:`WIDE`, or :func:`as_built`'s)."""
     rng = np.random.default_rng(seed)
     kind = kind or ("quad", "triple")[seed % 2]
     name, bank, stages, blades, links, boxes = KINDS[kind]
     base = iw.load_model(name)
-    scale = lambda lo, hi: float(np.exp(rng.uniform(np.log(lo), np.log(hi))))
+    scale = lambda what: float(np.exp(rng.uniform(*np.log(ranges[what]))))
     p = lambda key: base.get(f"parameters.{key}")
     changes: dict[str, float] = {}
-    masses = {st: p(f"m_{st}") * scale(0.6, 1.6) for st in stages if f"m_{st}" in base.parameters}
+    masses = {st: p(f"m_{st}") * scale("mass") for st in stages if f"m_{st}" in base.parameters}
     for st, m in masses.items():
         changes[f"parameters.m_{st}"] = m
     for st in boxes:
-        sides = _box([p(f"I_{st}_{a}") for a in "xyz"], p(f"m_{st}")) * [scale(0.7, 1.4) for _ in range(3)]
+        sides = _box([p(f"I_{st}_{a}") for a in "xyz"], p(f"m_{st}")) * [scale("box") for _ in range(3)]
         sq = sides ** 2
         for a, (j, k) in zip("xyz", ((1, 2), (0, 2), (0, 1))):
             changes[f"parameters.I_{st}_{a}"] = masses[st] * (sq[j] + sq[k]) / 12
     for k in links:
-        changes[f"parameters.L{k}"] = p(f"L{k}") * scale(0.7, 1.4)
+        changes[f"parameters.L{k}"] = p(f"L{k}") * scale("length")
     for k in blades:
-        changes[f"parameters.f_blade{k}"] = p(f"f_blade{k}") * scale(0.7, 1.4)
+        changes[f"parameters.f_blade{k}"] = p(f"f_blade{k}") * scale("blade")
     for d in LOOP_DOFS:
-        changes[f"parameters.c_{d}"] = p(f"c_{d}") * scale(0.5, 5.0)
+        changes[f"parameters.c_{d}"] = p(f"c_{d}") * scale("loop")
     model = base.with_values(changes, recut=True)
     drives = [f"{bank}_drive_{d}" for d in LOOP_DOFS]
     motions = [f"{st}_{d}" for st in stages for d in DOFS]

@@ -12,9 +12,9 @@ import numpy as np
 import pytest
 
 from idworkbench.app.cli import main
-from idworkbench.system.blends import _norm, noise_limit, optimal_blend
 from idworkbench.errors import ModelError
 from idworkbench.model.filters import Filter
+from idworkbench.system.blends import _norm, noise_limit, optimal_blend
 
 # ASD models (units / sqrt(Hz)): a relative position sensor, flat; a geophone, 1e-8 at DC
 # falling as f^-2 from 0.01 Hz to 1e-12 above 1 Hz; a broadband seismometer, 1e-9 at DC
@@ -286,7 +286,7 @@ def test_sensor_correction_beats_none_and_full_and_rolls_off_for_tilt():
     seismometer with its tilt (H = 1), within 2 x of what no filter beats; H never amplifies
     the seismometer by more than 1.3 in the band; the tilt makes H roll off lower in
     frequency (0.54 at 3 mHz against 0.96 without, measured)."""
-    from idworkbench.system.blends import _h2_on_grid, GRID_HZ, sensor_correction, tilt_noise, _asd
+    from idworkbench.system.blends import GRID_HZ, _asd, _h2_on_grid, sensor_correction, tilt_noise
     plain = sensor_correction(GROUND, SEISMOMETER, band_hz=BAND)
     tilted = sensor_correction(GROUND, SEISMOMETER, tilt=TILT, band_hz=BAND)
     band = tilted.noises        # ground and seismometer, band-passed as the objective weighs them
@@ -311,11 +311,12 @@ def test_sensor_correction_beats_none_and_full_and_rolls_off_for_tilt():
 def test_sensor_correction_over_all_frequencies_rolls_off_at_both_ends():
     """The default objective, H2 over every frequency (the ground falls, so it is
     finite): H passes the seismometer where it beats the ground and its tilt (0.1-0.3
-    Hz, within 10 %; at most 1.32, near 1 Hz) and rolls off on both sides, where the band's design is free and does not (measured:
+    Hz, within 10 %; at most 1.32, near 1 Hz) and rolls off on both sides, where the
+    band's design is free and does not (measured:
     |H| 0.023 at 1 mHz and 0.005 at 100 Hz, against 0.93 and 1.4 for the band's). It beats
     no correction and full correction over all frequencies (7.7e-8 against 2.85e-7 and
     1.1e-6, limit 4.26e-8)."""
-    from idworkbench.system.blends import _h2_on_grid, GRID_HZ, sensor_correction, _asd
+    from idworkbench.system.blends import GRID_HZ, _asd, _h2_on_grid, sensor_correction
     every = sensor_correction(GROUND, SEISMOMETER, tilt=TILT)
     banded = sensor_correction(GROUND, SEISMOMETER, tilt=TILT, band_hz=BAND)
     assert every.band_hz is None and every.limit < every.achieved <= every.bound
@@ -332,6 +333,7 @@ def test_a_blend_claims_no_bound_its_own_norm_exceeds(monkeypatch):
     come out 0 for an achieved 2.77e-8 with the tilt's near-DC poles): a bound below the
     blend's own norm is dropped and said."""
     import dataclasses
+
     import idworkbench.system.blends as blends
     real = blends.synthesize
     monkeypatch.setattr(blends, "synthesize", lambda *a, **k: dataclasses.replace(real(*a, **k), gamma_bound=0.0))
@@ -392,7 +394,8 @@ def test_a_measured_noise_in_a_spec_is_fitted_and_blended(tmp_path, capsys):
     the blend of the model it was drawn from to 1 %; the fit is in the JSON and the text."""
     rng = np.random.default_rng(1)
     f = np.linspace(1e-3, 30, 3000)
-    np.savetxt(tmp_path / "geo.txt", np.column_stack([f, np.abs(GEO.response(f)) * np.exp(0.05 * rng.standard_normal(f.size))]))
+    noisy = np.abs(GEO.response(f)) * np.exp(0.05 * rng.standard_normal(f.size))
+    np.savetxt(tmp_path / "geo.txt", np.column_stack([f, noisy]))
     spec = tmp_path / "blend.toml"
     spec.write_text('[sensors.pos]\nnoise = { gain = 1e-10 }\n[sensors.geo]\nnoise = { file = "geo.txt" }\n')
     assert main(["blend", str(spec), "--json"]) == 0
@@ -419,7 +422,7 @@ def test_a_sensor_correction_from_the_measured_floor(test_data, tmp_path, capsys
     assert main(["blend", str(spec), "--json"]) == 0
     out = json.loads(capsys.readouterr().out)
     assert 0.1 < out["noise_fits"]["ground"]["rms_error_decades"] < 0.2
-    from idworkbench.system.blends import _band_pass, _h2_on_grid, GRID_HZ, _asd
+    from idworkbench.system.blends import GRID_HZ, _asd, _band_pass, _h2_on_grid
     fit = out["noise_fits"]["ground"]
     ground = Filter(fit["gain"], tuple(fit["zeros_hz"]), tuple(fit["poles_hz"]))
     band = _band_pass((1.0, 19.0))

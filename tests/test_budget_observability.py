@@ -9,9 +9,9 @@ import pytest
 
 import idworkbench as iw
 from idworkbench.analysis.budget import Budget, builtin_budget, compute_budget, read_budget_spec
+from idworkbench.analysis.observability import reachability
 from idworkbench.app.cli import main
 from idworkbench.system.freqresp import frequency_response
-from idworkbench.analysis.observability import reachability
 
 
 @pytest.fixture(scope="module")

@@ -42,8 +42,8 @@ def test_transfer_function_json_and_plot(capsys, tmp_path):
     doc = json.loads(out)
     assert doc["frequency_hz"] == [1.0, 12.3, 100.0] and doc["unit"] == "V/V" and doc["closed_loop"]
     h = [complex(r, i) for r, i in zip(doc["real"], doc["imag"])]
-    from idworkbench.system.signals import build
     import idworkbench as iw
+    from idworkbench.system.signals import build
     ref = build(iw.load_model("stanford_platform")).response("vc_v1", "geo_v1", [1.0, 12.3, 100.0])
     assert max(abs(a - b) / abs(b) for a, b in zip(h, ref)) < 1e-12
     code, out, _ = run(capsys, "tf", "stanford_platform", "--input", "vc_v1", "--output", "geo_v1",
@@ -120,6 +120,11 @@ def test_measure_compare_diagnose_fit_loop(capsys, tmp_path):
     doc = json.loads(out)
     assert code == 0 and doc["consistent"] and doc["stopped"].startswith("at the noise") and looped.exists()
     assert [s["effects"] for s in doc["steps"]] == [["sensor gain error of geo_v3"]]
+    # a time limit that has run out before the first step: no step, the reason, the model as it was
+    code, out, _ = run(capsys, "fit", "stanford_platform", str(data), "--until-noise", "--time-limit", "1e-9",
+                       "--out", str(tmp_path / "no_time.toml"), "--json", "--serial")
+    doc = json.loads(out)
+    assert code == 0 and doc["steps"] == [] and "time limit" in doc["stopped"] and not doc["consistent"]
 
 
 def test_identify_from_time_series_and_from_a_measurement(capsys, tmp_path, test_data):
@@ -149,3 +154,15 @@ def test_identify_a_simulated_measurement(capsys, tmp_path):
              if d.startswith("platform.") and f < 50]
     # the six closed-loop suspension modes are among the identified ones
     assert all(min(abs(f - t) / t for f in found) < 0.02 for t in truth), (found, truth)
+
+
+@pytest.mark.parametrize("argv", [["--help"], ["fit", "--help"], ["fit", "m", "d", "--out", "x", "--steps", "0"],
+                                  ["nosuch"]])
+def test_help_and_argument_errors_import_no_numerical_library(argv):
+    """`idwb --help` and an argument error answer before any numerical library is
+    imported (measured: 0.12 s for --help, against 3.8 s when the package imported
+    everything): the commands are imported only when one runs."""
+    probe = (f"import sys\nfrom idworkbench.app.cli import main\ntry:\n    main({argv!r})\nexcept SystemExit:\n    pass\n"
+             "print(sorted(m for m in ('numpy', 'scipy', 'control', 'cvxpy', 'matplotlib', 'h5py') if m in sys.modules))")
+    out = subprocess.run([sys.executable, "-c", probe], capture_output=True, text=True, timeout=60)
+    assert out.stdout.strip().splitlines()[-1] == "[]", out.stdout + out.stderr

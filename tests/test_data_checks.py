@@ -71,7 +71,8 @@ def test_bad_text_file_names_the_line(tmp_path):
 @pytest.mark.parametrize("spoil, why", [
     (lambda h: h * np.nan, "fewer than 10"),
     (lambda h: h * 0, "fewer than 10"),
-    (lambda h: np.stack([h[:, 0], h[:, 1] * np.nan], axis=1), "channel geo_v2 <- vc_v1 has no usable point (no finite value)"),
+    (lambda h: np.stack([h[:, 0], h[:, 1] * np.nan], axis=1),
+     "channel geo_v2 <- vc_v1 has no usable point (no finite value)"),
     (lambda h: np.stack([h[:, 0], h[:, 1] * 0], axis=1), "channel geo_v2 <- vc_v1 has no usable point (all zero)"),
 ])
 def test_data_without_information_is_never_consistent(system, platform, spoil, why):

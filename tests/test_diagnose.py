@@ -11,12 +11,12 @@ import numpy as np
 import pytest
 
 import idworkbench as iw
+from idworkbench.data.simulate import simulate_measurement
 from idworkbench.fitting.compare import compare
 from idworkbench.fitting.diagnose import diagnose
 from idworkbench.fitting.effects import Resonator, candidate_effects, find_effects
 from idworkbench.fitting.modal_start import modal_targets
 from idworkbench.model.filters import Filter
-from idworkbench.data.simulate import simulate_measurement
 
 TRIALS = 30
 MEASUREMENT = dict(band_hz=(2, 50), resolution_hz=0.25, averages=10, readout_noise=0.01)

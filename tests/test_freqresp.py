@@ -203,8 +203,9 @@ def test_threads_share_the_frequencies_and_give_the_one_thread_answer():
     in one thread): the modal and direct answers are those of one thread to the bit
     (the same products on the same parts), the Schur path's (parts of another size)
     to rounding; and a call too small to pay for a thread stays in the caller's."""
-    import idworkbench as iw
     from threadpoolctl import threadpool_info, threadpool_limits
+
+    import idworkbench as iw
     from idworkbench.system.signals import build
     cl = build(iw.load_model("quad2005_local")).closed_loop()
     a, b, c, d = cl.A, cl.B[:, :48], cl.C[:40], cl.D[:40, :48]     # LU refined in double (40 columns)

@@ -59,7 +59,8 @@ def six_dof_chain(sus, soften_last=0.0):
     return iw.Model(name="gwinc_chain", gravity=const.g, stages=model_stages, springs=springs)
 
 
-def ours(sus, soften_last=np.zeros(len(FREQS))) -> np.ndarray:
+def ours(sus, soften_last: np.ndarray | None = None) -> np.ndarray:
+    soften_last = np.zeros(len(FREQS)) if soften_last is None else soften_last
     out = []
     for f, soften in zip(FREQS, soften_last):
         sys = iw.linearize(six_dof_chain(sus, soften)).statespace()

@@ -37,10 +37,16 @@ def run(capsys, *argv):
     (["tf", "stanford_platform", "--input", "vc_v1", "--output", "geo_v1", "--freqs", "nan"], "finite and positive"),
     (["tf", "stanford_platform", "--input", "vc_v1", "--output", "geo_v1", "--plot", "{t}/no/b.png"], "cannot write here"),
     (["compare", "stanford_platform", "{d}", "--plots", "{t}/no/such"], "cannot be made"),
-    (["compare", "stanford_platform", "{d}", "--map", "geo_v1=nosuch"], "no model output for the data channel named 'nosuch'"),
+    (["compare", "stanford_platform", "{d}", "--map", "geo_v1=nosuch"],
+     "no model output for the data channel named 'nosuch'"),
     (["identify", "{d}", "--order", "100000"], "more than the data's"),
     (["identify", "{d}", "--order", "0"], "must be at least 1"),
     (["diagnose", "stanford_platform", "{d}", "--refit", "0"], "must be at least 1"),
+    (["synthesize", "quad2005_control", "--time-limit", "-5"], "--time-limit: -5 must be above 0"),
+    (["synthesize", "quad2005_control", "--time-limit", "nan"], "--time-limit: nan is not a finite number"),
+    (["synthesize", "quad2005_control", "--order", "100000"], "over the limit of 100 for a fixed order"),
+    (["fit", "stanford_platform", "{d}", "--until-noise", "--time-limit", "inf", "--out", "{t}/n.toml"],
+     "--time-limit: inf is not a finite number"),
     (["synthesize", "quad2005_control", "--prefix", "a b;c"], "letters, digits and underscores only"),
     (["synthesize", "quad2005_control", "--export", "foton", "--fs", "0", "--out", "{t}/c.txt"], "0 must be above 0"),
     (["synthesize", "{t}/nan.npz"], "A[0, 0] is nan: a plant's matrices must be finite"),
@@ -54,11 +60,17 @@ def run(capsys, *argv):
     (["fit", "stanford_platform", "{d}", "--out", "{t}/x.toml", "--plot", "{t}/./x.toml"], "name the same file"),
     (["identify", "{t}/none.txt", "--fs", "256", "--inputs", "1", "--outputs", "2"], "none.txt: no such time-series file"),
     (["model", "{t}"], "is a folder"),
+    (["review", "ham_reference", "--blends-plot", "{t}/no/b.png"], "cannot write here"),
+    (["review", "ham_reference", "--blends-plot", "{t}/b.xyz"], "figures cannot be written as .xyz"),
+    (["blend", "{t}/blend.toml", "--export", "json", "--out", "{t}/no/f.json"], "cannot write here"),
+    (["blend", "{t}/blend.toml", "--export", "json", "--out", "{t}/exists.json"], "exists; choose another name"),
     (["synthesize", "{t}/empty.npz"], "empty.npz: cannot read a plant"),
 ])
 def test_bad_arguments_are_refused_before_any_work(files, capsys, args, said):
     tmp, data = files
     (tmp / "empty.npz").write_bytes(b"")
+    (tmp / "exists.json").write_text("{}")
+    (tmp / "blend.toml").write_text("")        # never read: the outputs are checked first
     np.savez(tmp / "nan.npz", A=[[np.nan]], B1=[[1.0]], B2=[[1.0]], C1=[[1.0]], C2=[[1.0]], D11=[[0.0]],
              D12=[[1.0]], D21=[[1.0]])
     argv = [a.replace("{t}", str(tmp)).replace("{d}", str(data)) for a in args]

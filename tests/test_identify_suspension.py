@@ -97,6 +97,7 @@ def vector_fit_modes(h, complex_poles=24, real_poles=4, iterations=10):
     fit weights responses by their norm). Returns the frequencies (Hz) and damping
     ratios of its complex poles."""
     import warnings
+
     import skrf
     from skrf.vectorFitting import VectorFitting
 

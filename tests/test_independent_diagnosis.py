@@ -13,11 +13,10 @@ import numpy as np
 import pytest
 
 import idworkbench as iw
+import independent_triple as T
 from idworkbench.fitting.compare import compare
 from idworkbench.fitting.diagnose import diagnose, fit
 from idworkbench.fitting.effects import PLAUSIBLE
-
-import independent_triple as T
 
 E = T.E_STEEL
 BASE = T.DESIGN

@@ -22,10 +22,9 @@ import numpy as np
 import pytest
 
 import idworkbench as iw
+import independent_quad as Q
 from idworkbench.fitting.compare import compare
 from idworkbench.fitting.diagnose import diagnose
-
-import independent_quad as Q
 
 LINK = {"top": 1, "uim": 2, "pum": 3, "tst": 4}     # the link each stage hangs from
 CUT = Q.mech.design_lengths(Q.DESIGN)
@@ -127,3 +126,34 @@ def test_the_independent_quad_agrees_with_the_workbench():
     ours = np.sort(iw.linearize(iw.load_model("quad2005")).modes().frequency_hz)
     assert np.max(np.abs(ours / theirs - 1)) < 1e-8
     assert compare(iw.build(Q.workbench_model()), Q.measure(Q.DESIGN, 0)).chi2_per_point < 1.05
+
+
+@pytest.mark.slow          # 20 s: four refits of the independent quad
+def test_a_refit_stuck_in_a_false_minimum_starts_again_from_the_screening(model):
+    """One UIM blade 3 % soft, its refit started from +3 % without the measured modes:
+    it stops in a false minimum (measured: -1.32 %, chi2 per point 637), behind the
+    pair of blades (315), which the screening ranked below it. The diagnosis's restart
+    (:func:`_restarted`) fits it again from each of the screening's estimates (the
+    start, the modes', the plain first-order step): it reaches the truth, -3.00 %, at
+    the noise, and is first again."""
+    import dataclasses
+
+    from idworkbench.fitting import diagnose as D
+    truth, expected, _ = case("blade", "uim", model)
+    data = Q.measure(truth, 0)
+    frozen = iw.freeze_design(model)
+    base = compare(iw.build(frozen), data)
+    library, modes = D._library(frozen, data, False)
+    pair = expected.replace("alone (its tip sags)", "... (2 alike) (tips sag)")
+    effects = [next(e for e in library if e.name == name) for name in (expected, pair)]
+    problem = D.Problem(frozen, data, False, modes)
+    r0 = D._stacked(base.residual, data)
+    screened = {e.name: (p, s) for p, e, s in D._rank(effects, [D._sensitivity((problem, e, r0)) for e in effects], r0)}
+    assert screened[expected][0] < screened[pair][0]          # the screening ranks the truth first
+    tasks = {e.name: (problem, e, screened[e.name][1], r0, screened[e.name][0], base, 2, ()) for e in effects}
+    stuck = D._refit(dataclasses.replace(problem, modes=None), effects[0], np.array([0.03]), *tasks[expected][3:])
+    both = D._refit(*tasks[pair])
+    assert stuck.chi2_after > both.chi2_after > 10 and abs(stuck.theta[0] + 0.03) > 0.01, stuck.describe()
+    again = D._restarted([both, stuck], tasks, None)
+    assert again[0] is both and again[1].effect.name == expected and again[1].chi2_after < both.chi2_after
+    assert again[1].theta[0] == pytest.approx(-0.03, rel=0.01) and again[1].chi2_after < 1.5, again[1].describe()

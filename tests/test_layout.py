@@ -1,5 +1,6 @@
-"""The architecture, checked: which package may import which, and the library
-policies the command line only calls."""
+"""The architecture, checked: which package may import which, no circle in the import
+graph, the command line's files short, and the library policies the command line only
+calls."""
 
 from __future__ import annotations
 
@@ -141,3 +142,84 @@ def test_design_controller_keeps_the_nominal_design_when_the_robust_one_fails(mo
     assert "robust design failed" in result.design.notes[-1]
     record = result.to_dict()
     assert record["robust_error"] and [p["stable"] for p in record["plants"]][0]
+
+
+PACKAGES = ("idworkbench", "sysid", "synthesis")
+
+
+def module_imports() -> dict[str, set[str]]:
+    """Each module's imports made when it loads (module level; those inside functions
+    wait until they run), of modules of the three packages; a module imports its
+    parent packages too."""
+    files = {}
+    for package in PACKAGES:
+        for f in (ROOT / package).rglob("*.py"):
+            parts = f.relative_to(ROOT).with_suffix("").parts
+            files[".".join(parts[:-1] if parts[-1] == "__init__" else parts)] = f
+    graph = {}
+    for name, f in files.items():
+        here = name.split(".") if f.name == "__init__.py" else name.split(".")[:-1]
+        found = {".".join(name.split(".")[:k]) for k in range(1, name.count(".") + 1)}
+        for node in ast.parse(f.read_text()).body:
+            if isinstance(node, ast.Import):
+                found |= {a.name for a in node.names}
+            elif isinstance(node, ast.ImportFrom):
+                module = ".".join(here[:len(here) - node.level + 1] + [node.module or ""]).strip(".") \
+                    if node.level else node.module
+                found |= {module} | {f"{module}.{a.name}" for a in node.names}
+        graph[name] = {m for m in found if m in files and m != name}
+    return graph
+
+
+def circles(graph: dict[str, set[str]]) -> list[list[str]]:
+    """The strongly connected components of more than one module (Tarjan, iterative)."""
+    index, low, on, stack, out, counter = {}, {}, set(), [], [], 0
+    for root in graph:
+        if root in index:
+            continue
+        work = [(root, iter(sorted(graph[root])))]
+        index[root] = low[root] = counter
+        counter += 1
+        stack.append(root)
+        on.add(root)
+        while work:
+            v, children = work[-1]
+            w = next(children, None)
+            if w is None:
+                work.pop()
+                if work:
+                    low[work[-1][0]] = min(low[work[-1][0]], low[v])
+                if low[v] == index[v]:
+                    component = []
+                    while True:
+                        u = stack.pop()
+                        on.discard(u)
+                        component.append(u)
+                        if u == v:
+                            break
+                    if len(component) > 1:
+                        out.append(sorted(component))
+            elif w not in index:
+                index[w] = low[w] = counter
+                counter += 1
+                stack.append(w)
+                on.add(w)
+                work.append((w, iter(sorted(graph[w]))))
+            elif w in on:
+                low[v] = min(low[v], index[w])
+    return out
+
+
+def test_no_circle_in_the_import_graph():
+    graph = module_imports()
+    assert len(graph) > 60 and "idworkbench.fitting.diagnose" in graph["idworkbench.fitting.loop"]
+    assert circles(graph) == []
+
+
+def test_the_circle_finder_finds_a_circle():
+    assert circles({"a": {"b"}, "b": {"c"}, "c": {"a"}, "d": {"a"}}) == [["a", "b", "c"]]
+
+
+def test_no_file_of_the_command_line_passes_400_lines():
+    lengths = {f.name: len(f.read_text().splitlines()) for f in (ROOT / "idworkbench" / "app").glob("*.py")}
+    assert max(lengths.values()) <= 400, lengths

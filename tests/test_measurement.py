@@ -6,9 +6,9 @@ import scipy.io
 import scipy.signal
 
 import idworkbench as iw
-from idworkbench.fitting.compare import compare
 from idworkbench.data.measurement import TransferData, h1_estimate
 from idworkbench.data.simulate import simulate_measurement
+from idworkbench.fitting.compare import compare
 
 
 @pytest.fixture(scope="module")

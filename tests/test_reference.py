@@ -18,8 +18,8 @@ from idworkbench.analysis.ground import ground_displacement_asd
 from idworkbench.analysis.review import builtin_review, read_review_spec, review_design
 from idworkbench.app.cli import main
 from idworkbench.controls.loops import hierarchical_loops
-from idworkbench.system.margins import loop_margins
 from idworkbench.model.modelfile import read_model
+from idworkbench.system.margins import loop_margins
 
 GLOBAL = ["global_tst", "global_pum", "global_uim"]
 
@@ -99,8 +99,8 @@ def test_mount_errors_are_located():
     with pytest.raises(iw.ModelError, match="at 'mounts.quad.rotation': the rotation must be numbers"):
         read_model(text.replace("rotation = [0, 0, 0]", 'rotation = [0, 0, "a"]'))
     twice = text + '[mounts.again]\nmodel = "quad2005"\non = "floor"\nprefix = "quad_"\n'
-    with pytest.raises(iw.ModelError, match="mounts.again.prefix': mount 'again' brings parameter 'quad_phi_loss', which the models "
-                                            "before it have"):
+    with pytest.raises(iw.ModelError, match="mounts.again.prefix': mount 'again' brings parameter 'quad_phi_loss', "
+                                            "which the models before it have"):
         read_model(twice)
     with pytest.raises(iw.ModelError, match="at 'mounts.quad.model': no model file or built-in model named"):
         read_model(text.replace('model = "quad2005"', 'model = "quad2099"'))
@@ -327,6 +327,7 @@ def test_the_review_report_holds_its_figures(review, tmp_path):
     blends' figure, the budget's, every image a decodable PNG."""
     import base64
     import re
+
     from idworkbench.app.report import Report, review_section
     report = Report("bsc_reference: review")
     review_section(report, review)

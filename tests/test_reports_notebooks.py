@@ -8,13 +8,12 @@ import shutil
 import subprocess
 from pathlib import Path
 
-import numpy as np
 import pytest
 
 import idworkbench as iw
 from idworkbench.analysis.budget import builtin_budget, compute_budget, read_budget_spec
-from idworkbench.app.cli import main
 from idworkbench.analysis.observability import reachability
+from idworkbench.app.cli import main
 from idworkbench.app.report import Report, budget_section, model_section, observability_section
 
 ROOT = Path(__file__).resolve().parents[1]

@@ -32,7 +32,7 @@ def test_front_vertical_voice_coil_to_front_vertical_geophone(stanford):
     along its axis, times the geophone's response, times the coil driver."""
     h = stanford.response("vc_v1", "geo_v1", F, closed=False)
     # the same point's displacement along z: the platform's z, pitch and roll at that point
-    x, y, z = 0.45, 0.0, -0.05
+    x, y = 0.45, 0.0
     motion = stanford.response("vc_v1", ["platform_z", "platform_roll", "platform_pitch"], F, closed=False)
     point = motion[:, 0, 0] + y * motion[:, 1, 0] - x * motion[:, 2, 0]
     s = 2j * np.pi * F

@@ -53,7 +53,7 @@ def euler_rotation(phi, theta, psi):
 def sympy_model():
     q = sp.symbols("x1 y1 z1 phi1 theta1 psi1 x2 y2 z2 phi2 theta2 psi2")
     pose = {"ground": (sp.zeros(3, 1), sp.eye(3))}
-    for i, (name, (m, _, com)) in enumerate(STAGES.items()):
+    for i, (name, (_, _, com)) in enumerate(STAGES.items()):
         c = q[6 * i: 6 * i + 6]
         pose[name] = (sp.Matrix(com) + sp.Matrix(c[:3]), euler_rotation(*c[3:]))
 
@@ -96,7 +96,7 @@ def sympy_model():
 
     # Kinetic energy in the Euler coordinates: (1/2) qdot' M_q qdot
     mass = np.zeros((12, 12))
-    for i, (name, (m, inertia, _)) in enumerate(STAGES.items()):
+    for i, (m, inertia, _) in enumerate(STAGES.values()):
         rot_eq = np.array(euler_rotation(*x[6 * i + 3: 6 * i + 6]).evalf(), dtype=float)
         inertia_world = rot_eq @ np.diag(inertia) @ rot_eq.T
         jr = jacobians[i][3:, 3:]

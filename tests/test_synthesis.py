@@ -5,8 +5,8 @@ from __future__ import annotations
 
 import dataclasses
 import json
-import time
 import re
+import time
 from pathlib import Path
 
 import control
@@ -17,16 +17,21 @@ import scipy.signal as sig
 
 import idworkbench as iw
 from idworkbench.app.cli import main
-from synthesis.design import decouple, synthesize, synthesize_robust
-from synthesis.export import discretize, read_foton, write_controller, write_foton
+from idworkbench.controls.spec import builtin_spec, read_spec
 from synthesis import lmi, riccati
+from synthesis.design import decouple, synthesize, synthesize_robust
 from synthesis.errors import SynthesisError, SynthesisTimeout
-from synthesis.lmi import (h2_output_feedback, h2_state_feedback, hinf_output_feedback,
-                           hinf_state_feedback, mixed_output_feedback)
-from synthesis.tuning import CERTIFICATE_MARGIN, _Loop, certify, tune
+from synthesis.export import discretize, read_foton, write_controller, write_foton
+from synthesis.lmi import (
+    h2_output_feedback,
+    h2_state_feedback,
+    hinf_output_feedback,
+    hinf_state_feedback,
+    mixed_output_feedback,
+)
 from synthesis.plant import GeneralizedPlant, check_assumptions, load_plant, save_plant
 from synthesis.reduce import balanced_truncation
-from idworkbench.controls.spec import builtin_spec, read_spec
+from synthesis.tuning import CERTIFICATE_MARGIN, _Loop, certify, tune
 from synthesis.verify import Controller, h2_norm, hinf_norm, verify
 
 pytestmark = pytest.mark.filterwarnings("ignore:Solution may be inaccurate")
@@ -765,8 +770,9 @@ def test_controller_stability_is_reported_and_json_is_strict(quad_design):
     strict_json(json.dumps(record))
     if record["h2_achieved"] is None:
         assert "h2_achieved_reason" in record
-    from synthesis.export import export_controller
     import tempfile
+
+    from synthesis.export import export_controller
     with tempfile.TemporaryDirectory() as tmp:
         exported = export_controller(d.controller, "json", Path(tmp) / "k.json")
     assert ("warning" in exported) == (unstable > 0)
@@ -853,8 +859,8 @@ def test_velocity_damping_helper_damps_and_reports_margins():
     assert m.stable and m.phase_margin_deg > 20 and 1.0 <= m.unity_gain_hz < 5.0 and m.gain_margin_db > 6
     assert design.loop.gain < 0      # damping on a displacement sensor is negative feedback
     # closing it damps the top-mass longitudinal modes the model leaves undamped
-    from synthesis.verify import spectral_abscissa
     from idworkbench.system.signals import close_loops
+    from synthesis.verify import spectral_abscissa
     opened = system.closed_loop(open=list(system.loops))
     closed = close_loops(opened, {"mine": design.loop})
     modes_before = np.linalg.eigvals(opened.A)

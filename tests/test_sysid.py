@@ -72,6 +72,7 @@ def test_daisy_steel_subframe_modes_stay_put(test_data):
     from the spurious poles, and the same modes come out of the even and of the odd
     frequency lines separately (independent halves of the data)."""
     import scipy.io
+
     from idworkbench.data.measurement import h1_estimate
     x = scipy.io.loadmat(test_data / "daisy" / "flexible_structure_dat.mat")["flexible_structure_dat"]
     data = h1_estimate(x[None, :, :2], x[None, :, 2:], 1024.0, nperseg=1024, input_names=["u1", "u2"],
@@ -105,6 +106,7 @@ def test_daisy_subframe_refined_without_poles_outside_its_band(test_data):
     """The refinement on the real subframe lowers the FRF error of the order-40 model
     (0.604 -> 0.487) and calls no pole outside the 10-500 Hz data physical."""
     import scipy.io
+
     from idworkbench.data.measurement import h1_estimate
     from sysid.modal import identify_modes
     x = scipy.io.loadmat(test_data / "daisy" / "flexible_structure_dat.mat")["flexible_structure_dat"]
@@ -167,7 +169,9 @@ def test_physical_parameters_are_updated_from_identified_modes():
     assert report.sigma[0] / 3.06e5 < 0.01
 
 
-@pytest.mark.xfail(strict=True, reason="the steadiness rule (median deviation 3e-4 over the upper half of the orders) keeps one of the CD arm's poles (1.5e-4); the others deviate 8.6e-4 to 1.5e-3, as much as the simulated platform's noise poles (7.7e-4 to 2.8e-3)")
+@pytest.mark.xfail(strict=True, reason="the steadiness rule (median deviation 3e-4 over the upper half of the orders) "
+                   "keeps one of the CD arm's poles (1.5e-4); the others deviate 8.6e-4 to 1.5e-3, as much as the "
+                   "simulated platform's noise poles (7.7e-4 to 2.8e-3)")
 def test_daisy_cd_player_arm(test_data):
     """The CD player arm (2 inputs, 2 outputs, normalized frequency: DaISy gives no
     sample rate). Recurring poles are found across orders. Fitted without weights
@@ -176,6 +180,7 @@ def test_daisy_cd_player_arm(test_data):
     projection's noise covariance (McKelvey) keeps the FRF error at 0.97 and one
     weight per frequency let it grow to 2.66."""
     import scipy.io
+
     from idworkbench.data.measurement import h1_estimate
     x = scipy.io.loadmat(test_data / "daisy" / "CD_player_arm_dat.mat")["CD_player_arm_dat"]
     d = h1_estimate(x[None, :, :2], x[None, :, 2:], 1.0, nperseg=256, input_names=["u1", "u2"],
@@ -204,6 +209,7 @@ def test_agrees_with_an_independent_time_domain_subspace_method():
     nfoursid = pytest.importorskip("nfoursid.nfoursid")
     pd = pytest.importorskip("pandas")
     import scipy.signal
+
     from idworkbench.data.measurement import h1_estimate
     a, b, c, d = structure(3, 2, 2, 4, fmin=3.0, fmax=40.0)
     d = np.zeros_like(d)
@@ -300,6 +306,7 @@ def test_refinement_reaches_the_noise_and_its_uncertainties_hold():
 
 def test_cli_identify_refine_reports_uncertainties(tmp_path, capsys):
     import json
+
     import idworkbench as iw
     from idworkbench.app.cli import main
     from idworkbench.data.simulate import simulate_measurement
@@ -387,6 +394,7 @@ def test_a_refinement_that_does_not_help_is_not_kept(monkeypatch):
     """When the refined model fits worse than the start (here its realization is
     spoiled on purpose), the start is returned, and the result says why."""
     import dataclasses
+
     import sysid.refine as refinement
     response, _ = complex_shaped(1, modes=3, outputs=2, inputs=2)
     f = np.linspace(1.0, 50.0, 200)
@@ -433,3 +441,20 @@ def test_an_order_chosen_without_uncertainties_does_not_claim_the_noise():
     assert "not judged against the noise" in result.order_reason and "at the noise" not in result.order_reason
     physical = sorted(m.frequency_hz for m, ok in zip(result.modes, result.physical) if ok)
     np.testing.assert_allclose(physical, np.sort(np.abs(lam)) / (2 * np.pi), rtol=1e-6)
+
+
+def test_identification_with_nothing_to_judge_or_no_uncertainty_says_so():
+    """Every point unusable (infinite uncertainty) is nothing to judge, as compare says;
+    an uncertainty of zero or below is an error naming the point (it had ended in
+    numpy's LinAlgError)."""
+    from sysid.errors import IdentificationError
+    from sysid.modal import identify_modes
+    f = np.linspace(1, 10, 50)
+    h = (1 / (2j * np.pi * f - (-0.1 + 2j * np.pi * 5)))[:, None, None]
+    with pytest.raises(IdentificationError, match="nothing to judge"):
+        identify_modes(f, h, np.full(h.shape, np.inf))
+    for value in (0.0, -0.01):
+        sigma = np.full(h.shape, 0.01)
+        sigma[7] = value
+        with pytest.raises(IdentificationError, match=r"uncertainty\[7, 0, 0\] \(at 2.28571 Hz\)"):
+            identify_modes(f, h, sigma)

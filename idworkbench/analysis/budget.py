@@ -41,18 +41,19 @@ top of the band down.
 from __future__ import annotations
 
 import json
+from collections.abc import Callable
 from dataclasses import dataclass, field
 from fnmatch import fnmatchcase
 from pathlib import Path
-from typing import Callable
 
 import numpy as np
 
 from .. import builtin
-from .ground import MODELS as GROUND_MODELS, ground_displacement_asd
-from ..errors import ModelError, read_toml
 from ..data.noise_model import read_asd
+from ..errors import ModelError, read_toml
 from ..system.signals import NoiseModel, System
+from .ground import MODELS as GROUND_MODELS
+from .ground import ground_displacement_asd
 
 SOURCE_KEYS = {"inputs", "asd", "corner_hz", "slope", "standard", "file", "channel", "scale", "integrate"}
 MAX_POINTS = 100_000   # frequencies of a budget (`points = 1e9` had asked for 7.45 GiB)
@@ -201,7 +202,7 @@ class Budget:
         return path
 
     @classmethod
-    def load(cls, path: str | Path) -> "Budget":
+    def load(cls, path: str | Path) -> Budget:
         path = Path(path)
         if path.suffix in (".h5", ".hdf5"):
             import h5py

@@ -147,7 +147,7 @@ def reachability(system: System, *, rank_tol: float = RANK_TOL, weak: float = WE
     all_c, all_o = [True] * len(lam), [True] * len(lam)
     for members in clusters:
         v = vr[:, members].copy()
-        for k, r in enumerate(members):         # unit modal mass
+        for k in range(len(members)):         # unit modal mass
             pos = v[:n, k]
             v[:, k] /= np.sqrt(abs(np.conj(pos) @ mech.mass @ pos))
         w = np.zeros_like(v)

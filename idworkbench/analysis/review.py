@@ -35,8 +35,8 @@ import numpy as np
 from .. import builtin
 from ..errors import ModelError, read_toml
 from ..model.modelfile import load_model
-from ..system.signals import System, build
 from ..system.margins import Margins, drives_to_sensor, laws_as_controller, loop_margins
+from ..system.signals import System, build
 from .budget import Budget, BudgetSpec, _rms, builtin_budget, compute_budget, read_budget_spec
 from .observability import Reachability, reachability
 

@@ -19,16 +19,25 @@ from pathlib import Path
 import numpy as np
 
 from ..analysis.budget import builtin_budget, compute_budget, read_budget_spec
-from ..fitting.compare import compare
-from ..fitting.diagnose import diagnose, fit_effects
-from ..physics.assembly import freeze_design
-from ..model.modelfile import load_model
 from ..analysis.observability import reachability
 from ..analysis.review import builtin_review, read_review_spec, review_design
-from .report import (IDENTIFY_ORDERS, Report, budget_section, comparison_section, control_section, identification_section,
-                     model_section, observability_section, review_section)
-from ..system.signals import build
 from ..data.simulate import simulate_measurement
+from ..fitting.compare import compare
+from ..fitting.diagnose import diagnose, fit_effects
+from ..model.modelfile import load_model
+from ..physics.assembly import freeze_design
+from ..system.signals import build
+from .report import (
+    IDENTIFY_ORDERS,
+    Report,
+    budget_section,
+    comparison_section,
+    control_section,
+    identification_section,
+    model_section,
+    observability_section,
+    review_section,
+)
 
 
 def fresh(path: Path) -> Path:
@@ -93,6 +102,7 @@ def run(out: Path, progress=None) -> Path:
             "system runs it open loop when a loop is off), verified and exported")
     from synthesis.export import discretize, write_foton
     from synthesis.verify import closed_loop
+
     from ..controls.design import design_controller
     from ..controls.spec import builtin_spec, read_spec
     from ..system.freqresp import frequency_response

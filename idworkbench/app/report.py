@@ -13,10 +13,10 @@ from __future__ import annotations
 import base64
 import html
 import io
+from collections.abc import Sequence
 from dataclasses import dataclass, field
-from datetime import datetime, timezone
+from datetime import UTC, datetime
 from pathlib import Path
-from typing import Sequence
 
 import numpy as np
 
@@ -39,25 +39,25 @@ class Section:
     title: str
     parts: list[str] = field(default_factory=list)
 
-    def text(self, words: str) -> "Section":
+    def text(self, words: str) -> Section:
         self.parts.append(f"<p>{html.escape(words)}</p>")
         return self
 
-    def verdict(self, words: str) -> "Section":
+    def verdict(self, words: str) -> Section:
         self.parts.append(f'<p class="verdict">{html.escape(words)}</p>')
         return self
 
-    def pre(self, words: str) -> "Section":
+    def pre(self, words: str) -> Section:
         self.parts.append(f"<pre>{html.escape(words)}</pre>")
         return self
 
-    def table(self, header: Sequence[str], rows: Sequence[Sequence]) -> "Section":
+    def table(self, header: Sequence[str], rows: Sequence[Sequence]) -> Section:
         head = "".join(f"<th>{html.escape(str(h))}</th>" for h in header)
         body = "".join("<tr>" + "".join(_cell(c) for c in row) + "</tr>" for row in rows)
         self.parts.append(f"<table><thead><tr>{head}</tr></thead><tbody>{body}</tbody></table>")
         return self
 
-    def figure(self, fig, caption: str) -> "Section":
+    def figure(self, fig, caption: str) -> Section:
         """Embed a matplotlib figure (closed afterwards) as a PNG data URI."""
         import matplotlib.pyplot as plt
         buf = io.BytesIO()
@@ -88,7 +88,7 @@ class Report:
         return s
 
     def html(self) -> str:
-        stamp = datetime.now(timezone.utc).strftime("%Y-%m-%d %H:%M UTC")
+        stamp = datetime.now(UTC).strftime("%Y-%m-%d %H:%M UTC")
         toc = "".join(f'<li><a href="#s{i}">{html.escape(s.title)}</a></li>' for i, s in enumerate(self.sections))
         body = "".join(f'<h2 id="s{i}">{html.escape(s.title)}</h2>' + "".join(s.parts)
                        for i, s in enumerate(self.sections))
@@ -182,6 +182,7 @@ def review_section(report: Report, review) -> None:
 
 def comparison_section(report: Report, comparison, diagnosis=None, history=None) -> None:
     import tempfile
+
     from ..plots import comparison_plots, error_history
     s = report.section("Comparison with the measurement")
     s.text(f"chi2 per point {comparison.chi2_per_point:.4g} over {comparison.data.response.size} points "
@@ -250,10 +251,10 @@ def standard_report(kind: str, model_name: str | None, *, data: str | None = Non
     'compare' and 'identify', a measurement file (through ``channel_map``, a
     :class:`idworkbench.data.channelmap.ChannelMap`, when given)."""
     from ..analysis.budget import builtin_budget, compute_budget, read_budget_spec
-    from ..errors import ModelError
-    from ..model.modelfile import load_model
     from ..analysis.observability import reachability
     from ..analysis.review import builtin_review, read_review_spec, review_design
+    from ..errors import ModelError
+    from ..model.modelfile import load_model
     from ..system.signals import build
     if kind not in KINDS:
         raise WorkbenchError(f"unknown report kind {kind!r} (expected {', '.join(KINDS)})")
@@ -265,15 +266,16 @@ def standard_report(kind: str, model_name: str | None, *, data: str | None = Non
     if kind in ("model", "all"):
         model_section(report, model, system, input=input, output=output)
     if kind == "compare":
+        from ..data.measurement import TransferData
         from ..fitting.compare import compare
         from ..fitting.diagnose import diagnose
-        from ..data.measurement import TransferData
         measured = TransferData.load(data)
         if channel_map:
             measured = channel_map.apply(measured, system.input_names() + system.output_names())
         comparison_section(report, compare(system, measured), diagnose(model, measured), model.history or None)
     if kind == "identify":
         from sysid.modal import identify_modes
+
         from ..data.measurement import TransferData
         measured = TransferData.load(data)
         measured = channel_map.apply(measured) if channel_map else measured
@@ -281,6 +283,7 @@ def standard_report(kind: str, model_name: str | None, *, data: str | None = Non
                                                       measured.uncertainty, orders=IDENTIFY_ORDERS))
     if kind == "control":
         from synthesis.export import discretize
+
         from ..controls.design import design_controller
         from ..controls.spec import builtin_spec, read_spec
         spec_path = spec or builtin_spec(model.name)

@@ -13,13 +13,16 @@ from __future__ import annotations
 import dataclasses
 from dataclasses import dataclass
 
+import numpy as np
+
 from synthesis.design import synthesize, synthesize_robust
 from synthesis.errors import SynthesisError
 from synthesis.lmi import Design
 from synthesis.plant import GeneralizedPlant
 from synthesis.verify import Controller, verify
 
-from ..errors import ModelError
+from ..errors import ModelError, WorkbenchError
+from ..limits import CONTROLLER_ORDER
 from ..model.model import Model
 from ..system.signals import System, build, laws_matrices
 from .spec import Spec
@@ -79,6 +82,12 @@ def design_controller(target: Model | GeneralizedPlant, spec: Spec | None = None
     specification opens where they stabilize every plant (their worst norm over the
     set is said in the notes, the classical design to beat), else from the nominal
     design."""
+    if order is not None and not (isinstance(order, int) and 1 <= order <= CONTROLLER_ORDER):
+        raise WorkbenchError(f"controller order {order!r}", key="order",
+                             expected=f"a whole number of states from 1 to {CONTROLLER_ORDER} (the limit)")
+    if time_limit is not None and not (np.isfinite(time_limit) and time_limit > 0):
+        raise WorkbenchError(f"time limit {time_limit!r} s", key="time_limit",
+                             expected="a finite number of seconds above 0 (or None for none)")
     if isinstance(target, GeneralizedPlant):
         plants, classical = [target], None
         max_states = None

@@ -9,8 +9,8 @@ L(s) = -gain * filter(s) * G(s) with G the plant from drive to sensor.
 
 from __future__ import annotations
 
+from collections.abc import Iterable, Sequence
 from dataclasses import dataclass
-from typing import Iterable, Sequence
 
 import control
 import numpy as np

@@ -55,7 +55,6 @@ from ..model.model import Model
 from ..physics.assembly import freeze_design
 from ..system.signals import System, build
 
-
 WEIGHT_KEYS = {"gain", "zeros_hz", "poles_hz", "resonant_zeros", "resonant_poles"}
 
 

@@ -34,12 +34,12 @@ from __future__ import annotations
 
 import dataclasses
 import string
+from collections.abc import Mapping, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Mapping, Sequence
 
 import numpy as np
-import re2        # linear-time matching: a user's pattern can never take exponential time
+import re2  # linear-time matching: a user's pattern can never take exponential time
 
 from ..errors import DataError, read_toml, unknown_name
 from ..model.filters import Filter
@@ -67,7 +67,7 @@ class Rule:
     in the name, so no pattern hangs the reader; '(a+)+b' had taken 2.1 s at 24
     characters and x8 per 2 more with Python's engine) and the model signal it maps to."""
 
-    pattern: "re2._Regexp"
+    pattern: re2._Regexp
     template: tuple[tuple[str, str | None], ...]   # (literal text, named group or None), in turn
     rename: Mapping[str, Mapping[str, str]]
     calibration: Calibration

@@ -26,9 +26,9 @@ unmeasured (infinite uncertainty, so it is neither fitted nor counted) where
 from __future__ import annotations
 
 import re
+from collections.abc import Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Sequence
 
 import numpy as np
 

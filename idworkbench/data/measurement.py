@@ -14,9 +14,9 @@ and MATLAB files; :func:`h1_estimate` turns input and output time series into on
 from __future__ import annotations
 
 import json
+from collections.abc import Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Sequence
 
 import control
 import numpy as np
@@ -136,7 +136,7 @@ class TransferData:
         return self.response[:, o, i], self.uncertainty[:, o, i]
 
     def select(self, outputs: Sequence[str] | None = None, inputs: Sequence[str] | None = None,
-               band_hz: tuple[float, float] | None = None) -> "TransferData":
+               band_hz: tuple[float, float] | None = None) -> TransferData:
         outputs = list(outputs or self.outputs)
         inputs = list(inputs or self.inputs)
         for what, names, known in (("output", outputs, self.outputs), ("input", inputs, self.inputs)):
@@ -178,7 +178,7 @@ class TransferData:
         return path
 
     @classmethod
-    def load(cls, path: str | Path) -> "TransferData":
+    def load(cls, path: str | Path) -> TransferData:
         """Read a file written by :meth:`save`, or import .txt/.csv/.mat/.xml (DTT) by extension."""
         if not isinstance(path, (str, Path)):
             raise DataError(f"a measurement is named by a file path, not {type(path).__name__} {path!r}",

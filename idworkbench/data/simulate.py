@@ -16,7 +16,7 @@ Hidden-effect test data is made by changing the built hardware first
 from __future__ import annotations
 
 import dataclasses
-from typing import Mapping, Sequence
+from collections.abc import Mapping, Sequence
 
 import numpy as np
 

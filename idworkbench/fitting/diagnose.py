@@ -23,9 +23,10 @@ of (H_model - H_data) / (|H_data| sigma), unit variance each for a right model.
 from __future__ import annotations
 
 import dataclasses
+import time
+from collections.abc import Callable, Iterable, Sequence
 from concurrent.futures import Executor, ProcessPoolExecutor
 from dataclasses import dataclass
-from typing import Callable, Iterable, Sequence
 
 import numpy as np
 import scipy.optimize
@@ -39,18 +40,29 @@ from ..physics.equilibrium import EquilibriumError
 from ..system.freqresp import blas_controller
 from ..system.signals import build
 from .compare import CONSISTENT, Comparison, compare_arrays, json_value, model_response, residuals
-from .effects import (PLAUSIBLE, Effect, Parameter, Resonator, candidate_effects, earlier_effects, effect_targets,
-                      find_effects, joint)
+from .effects import (
+    PLAUSIBLE,
+    Effect,
+    Parameter,
+    Resonator,
+    candidate_effects,
+    earlier_effects,
+    effect_targets,
+    find_effects,
+    joint,
+)
 from .modal_start import ModalTargets, modal_fit, modal_targets
 
 EXPLAINS = 0.95           # share of the excess chi2 a real effect removes (one of several)
 ROBUST = 10.0             # residual (in sigma) beyond which a point stops steering the ranking
 SIGNIFICANCE = 1e-3       # family-wise false-alarm probability for calling an effect real
 REACH = 30.0              # refit every candidate whose first-order excess chi2 is within this factor of the best's
-EQUIVALENT = 1.1          # when the best explains the data, challengers whose first-order score is within this factor of its are refitted too
+EQUIVALENT = 1.1          # when the best explains the data, challengers whose first-order score is within
+                          # this factor of its are refitted too
 SCHEDULER_TIMEOUT = 10.0  # seconds to reach a Dask scheduler (its default is 30)
 MODAL_REFITS = 3          # effects refitted for moving the model's modes best, beside the first-order ranking
 HELD = 0.5                # a parameter whose posterior width is above this share of its prior: not identifiable
+RESTART = 2.0             # a refit ending above this many times the chi2 its screening predicted is stuck
 FEW_FROM_BOTH = 6         # a fit step of at most this many parameters runs from its first-order and its modal
                           # start, and keeps the better end (a block runs from the better start only: from the
                           # quad's first-order start a block of 23 stalled at 28x the noise after 598 s)
@@ -198,6 +210,7 @@ class Problem:
     data: TransferData
     closed: bool = False
     modes: ModalTargets | None = None     # the measured modes paired with the model's
+    deadline: float | None = None         # time.time() after which a fit stops at its next iteration
 
     def residual(self, effect: Effect | None = None, theta: Sequence[float] = ()) -> np.ndarray:
         """Real and imaginary parts of the normalized residual of the model with
@@ -232,7 +245,7 @@ def _stacked(r: np.ndarray, data: TransferData) -> np.ndarray:
     return np.concatenate([r.real[use], r.imag[use]])
 
 
-def _judgeable(comparison: Comparison) -> None:
+def judgeable(comparison: Comparison) -> None:
     """A fit needs data that can judge the model, in the model's own units."""
     data = comparison.data
     if comparison.nothing_to_judge:
@@ -271,7 +284,7 @@ def _map(function, tasks: list, executor: Executor | None, progress) -> list:
 
 def diagnose(model: Model, data: TransferData, *, effects: Iterable[Effect] | None = None,
              refit: int = 12, closed: bool = False, executor: Executor | str | None = "local",
-             progress: Callable[[int, int], None] | None = None) -> Diagnosis:
+             progress: Callable[[int, int], None] | None = None, deadline: float | None = None) -> Diagnosis:
     """Screen the candidate effects by their first-order power to explain the
     residual; refit, side by side, every candidate within reach of the best (first-
     order excess chi2 within REACH of the best's; at least 3, at most ``refit``; only
@@ -280,7 +293,9 @@ def diagnose(model: Model, data: TransferData, *, effects: Iterable[Effect] | No
     (posterior misfit, implausible values last), and decide which are significant.
 
     ``executor``: 'local' (a process pool on the local cores), None (serial), a Dask
-    scheduler address 'tcp://host:port', or any concurrent.futures Executor."""
+    scheduler address 'tcp://host:port', or any concurrent.futures Executor. Past
+    ``deadline`` (time.time()) every refit stops at its next iteration: the loop's time
+    limit."""
     progress = progress or (lambda done, total: None)
     # the model stands for built hardware: its wires are cut and blades preloaded for
     # the nominal design, so an added effect moves the stages instead of re-cutting them
@@ -289,11 +304,16 @@ def diagnose(model: Model, data: TransferData, *, effects: Iterable[Effect] | No
     if base.nothing_to_judge:
         return Diagnosis(float("nan"), float("nan"), [], f"nothing to judge: {base.nothing_to_judge}", [],
                          base.nothing_to_judge)
-    _judgeable(base)
+    judgeable(base)
     library, modes = _library(model, data, closed)
     earlier = earlier_effects(model, library)
+    if sum(len(e.parameters) for e in earlier) > FEW_FROM_BOTH:
+        # held where they were fitted: a block update's 20 parameters in every refit took
+        # the far-away quad's diagnosis past 8 minutes; the step that adds the best
+        # (fit_effects) refits them jointly with it
+        earlier = ()
     effects = list(effects) if effects is not None else library
-    problem = Problem(model, data, closed)
+    problem = Problem(model, data, closed, deadline=deadline)
     r0 = _stacked(base.residual, data)
     chi2_0 = float(r0 @ r0) / len(r0)
 
@@ -309,7 +329,7 @@ def diagnose(model: Model, data: TransferData, *, effects: Iterable[Effect] | No
         # equivalents to name: a mass error and a stiffness error that only the ratio
         # k / m separates).
         refitted = _map(_refit_task, tasks[:1], None, lambda d, t: None)
-        first = refitted[0] if refitted else None
+        first, first_task = (refitted[0] if refitted else None), tasks[:1]
         if chi2_0 < CONSISTENT:                  # nothing to explain: the best says whether anything is significant
             tasks = []
         elif first is not None and first.plausible and first.chi2_after < CONSISTENT:
@@ -329,6 +349,8 @@ def diagnose(model: Model, data: TransferData, *, effects: Iterable[Effect] | No
                          for predicted, effect, step in chosen]
                 refitted = []
         refitted += _map(_refit_task, tasks, pool, lambda d, t: None)
+        refitted = [c for c in refitted if c.chi2_after is not None]     # not those the deadline left as screened
+        refitted = _restarted(refitted, {t[1].name: t for t in first_task + tasks}, pool)
     finally:
         close()
     fitted = {c.effect.name for c in refitted}       # by name: a worker returns a copy of the effect
@@ -345,6 +367,27 @@ def _library(model: Model, data: TransferData, closed: bool) -> tuple[list[Effec
     cannot say where), and the measured modes paired with the model's."""
     modes = modal_targets(model, data, closed)
     return candidate_effects(model, data, resonances_hz=None if modes is None else modes.unpartnered_hz), modes
+
+
+def _restarted(refitted: list[Candidate], tasks: dict[str, tuple], pool) -> list[Candidate]:
+    """The refits with those that are stuck done again from every start of the
+    screening (:func:`_fit_jointly`'s ``every_start``), each kept where it ends lower.
+    Stuck: ranked above the best refit by the screening, its refit ended above the
+    best's and above RESTART times what the screening predicted (or the noise): its
+    start led it into a false minimum (one UIM blade 3 % soft had stopped at -0.06 %
+    and was named as the pair of blades). At most MODAL_REFITS, the screening's best
+    first (a refit from every start costs three)."""
+    if not refitted:
+        return refitted
+    best = min(refitted, key=lambda c: c.rank)
+    stuck = sorted((c for c in refitted if c.predicted_chi2 < best.predicted_chi2 and c.effect.name in tasks
+                    and c.chi2_after > max(best.chi2_after, RESTART * max(c.predicted_chi2, CONSISTENT))),
+                   key=lambda c: c.predicted_chi2)[:MODAL_REFITS]
+    again = {c.effect.name: c for c in _map(_refit_task, [tasks[c.effect.name] + (True,) for c in stuck], pool,
+                                            lambda d, t: None)}
+    better = {name: c for name, c in again.items() if c.chi2_after is not None}    # not those past the deadline
+    return [better[c.effect.name] if c.effect.name in better and better[c.effect.name].chi2_after < c.chi2_after
+            else c for c in refitted]
 
 
 def _modal_task(task) -> float:
@@ -373,12 +416,13 @@ def _within_reach(ranked: list[tuple], most: int) -> int:
     return int(min(most, max(3, reach), len(ranked)))
 
 
-def _first_order_step(jac: np.ndarray, r0: np.ndarray, prior: np.ndarray) -> np.ndarray:
-    """The robust first-order step (see :func:`_rank`), pulled towards the model by
-    the prior: what the residual cannot see does not move."""
-    weight = 1 - np.tanh(r0 / ROBUST) ** 2          # sech^2, without overflow
+def _first_order_step(jac: np.ndarray, r0: np.ndarray, prior: np.ndarray, robust: bool = True) -> np.ndarray:
+    """The robust first-order step (see :func:`_rank`; or the plain Gauss-Newton
+    step, every point at its full weight), pulled towards the model by the prior:
+    what the residual cannot see does not move."""
+    weight = 1 - np.tanh(r0 / ROBUST) ** 2 if robust else np.ones_like(r0)     # sech^2, without overflow
     lhs = np.vstack([weight[:, None] * jac, np.diag(1 / prior)])
-    rhs = np.concatenate([-ROBUST * np.tanh(r0 / ROBUST), np.zeros(len(prior))])
+    rhs = np.concatenate([-ROBUST * np.tanh(r0 / ROBUST) if robust else -r0, np.zeros(len(prior))])
     step, *_ = np.linalg.lstsq(lhs, rhs, rcond=1e-10)
     return step
 
@@ -419,7 +463,7 @@ def open_executor(executor) -> tuple[Executor | None, Callable[[], None]]:
         pool = ProcessPoolExecutor(workers)
         return pool, pool.shutdown
     if isinstance(executor, str) and executor.startswith("tcp://"):
-        from distributed import Client      # dask.distributed: work that outgrows one machine
+        from distributed import Client  # dask.distributed: work that outgrows one machine
         try:
             client = Client(executor, timeout=SCHEDULER_TIMEOUT)
         except OSError as err:
@@ -477,33 +521,48 @@ class _Posterior:
         return np.concatenate([self.problem.residual(self.effect, theta), theta / self.prior])
 
 
-def _fit_jointly(problem: "Problem", effects: Sequence[Effect], r0: np.ndarray,
+def _fit_jointly(problem: Problem, effects: Sequence[Effect], r0: np.ndarray,
                  start: np.ndarray | None = None, pool: Executor | None = None,
                  every_start: bool = False) -> _JointFit:
     """Fit the effects' parameters together from ``start`` (default: the robust
     first-order step of all of them) or, with the measured modes, from where their
-    frequencies put them if that costs less; with ``every_start``, from both (for up to
-    FEW_FROM_BOTH parameters) and keep the better end. The Jacobian's columns are
-    computed in ``pool`` if given."""
+    frequencies put them if that costs less. With ``every_start`` (for up to
+    FEW_FROM_BOTH parameters), from each of the screening's estimates: ``start``, the
+    modes' and the plain first-order step (every point at full weight), keeping the
+    best end. The Jacobian's columns are computed in ``pool`` if given."""
     together = joint(effects)
     prior = _priors(together)
     if start is None:
         start = _first_order_step(_sensitivity((problem, together, r0)), r0, prior)
     scales = np.array([p.scale for p in together.parameters])
     lower = np.array([p.lower for p in together.parameters])
-    starts = [_physical_start(problem, together, np.clip(start, -PLAUSIBLE * prior, PLAUSIBLE * prior))]
+    every_start = every_start and len(prior) <= FEW_FROM_BOTH
+    plausible = lambda t: _physical_start(problem, together, np.clip(t, -PLAUSIBLE * prior, PLAUSIBLE * prior))
+    starts = [plausible(start)]
     if problem.modes is not None:         # and where the paired modal frequencies put them
         starts.append(modal_fit(problem.modes, problem.model, together, prior, lower)[0])
-        if not every_start or len(prior) > FEW_FROM_BOTH or np.allclose(starts[0], starts[1]):
-            starts = [min(starts, key=lambda t: _cost(problem, together, t, prior))]
-    fit = min((_robust_fit(_Posterior(problem, together, prior), s, scales, lower, pool) for s in starts),
-              key=lambda result: result.cost)
+    if every_start:
+        starts.append(plausible(_first_order_step(_sensitivity((problem, together, r0)), r0, prior, robust=False)))
+    else:
+        starts = [min(starts, key=lambda t: _cost(problem, together, t, prior))]
+    posterior = _Posterior(problem, together, prior)
+    fits = [_robust_fit(posterior, t, scales, lower, pool, problem.deadline) for t in _distinct(starts)]
+    fit = min(fits, key=lambda result: result.cost)
     data_part = fit.fun[:len(r0)]
     before, after = float(r0 @ r0), float(data_part @ data_part)
     inflation = max(1.0, after / (len(r0) - len(start)))   # misfit beyond the noise widens the errors
     width = _uncertainties(fit.jac)
     return _JointFit(together, fit.x, width * np.sqrt(inflation), before, after, inflation,
                      tuple(bool(h) for h in width > HELD * prior))
+
+
+def _distinct(starts: list[np.ndarray]) -> list[np.ndarray]:
+    """The starts in order, each only once."""
+    out: list[np.ndarray] = []
+    for t in starts:
+        if not any(np.allclose(t, u) for u in out):
+            out.append(t)
+    return out
 
 
 def _physical_start(problem: Problem, effect: Effect, start: np.ndarray) -> np.ndarray:
@@ -524,10 +583,15 @@ def _cost(problem: Problem, effect: Effect, theta: np.ndarray, prior: np.ndarray
 
 
 def _refit(problem: Problem, effect: Effect, start: np.ndarray, r0: np.ndarray, predicted: float,
-           base: Comparison, tests: int, earlier: tuple[Effect, ...] = ()) -> Candidate:
-    """Refit one candidate (with the earlier effects, jointly); report its own parameters."""
+           base: Comparison, tests: int, earlier: tuple[Effect, ...] = (), every_start: bool = False) -> Candidate:
+    """Refit one candidate (with the earlier effects, jointly; from every start of the
+    screening with ``every_start``); report its own parameters. Past the problem's
+    deadline it is left as screened."""
+    if past(problem.deadline):
+        return Candidate(effect, predicted, base.error, float(r0 @ r0) / len(r0))
     n_earlier = sum(len(e.parameters) for e in earlier)
-    fit = _fit_jointly(problem, earlier + (effect,), r0, np.concatenate([np.zeros(n_earlier), start]))
+    fit = _fit_jointly(problem, earlier + (effect,), r0, np.concatenate([np.zeros(n_earlier), start]),
+                       every_start=every_start)
     theta, sigma = fit.theta[n_earlier:], fit.sigma[n_earlier:]
     prior = _priors(effect)
     plausible = bool(np.all(np.abs(theta) <= PLAUSIBLE * prior))
@@ -548,17 +612,23 @@ def _refit(problem: Problem, effect: Effect, start: np.ndarray, r0: np.ndarray, 
                      fit.chi2_after / n_real, p_value, significant, channels, plausible, held, penalty, n_real)
 
 
-def _robust_fit(residual, start: np.ndarray, scales: np.ndarray, lower: np.ndarray, pool: Executor | None = None):
+def _robust_fit(residual, start: np.ndarray, scales: np.ndarray, lower: np.ndarray, pool: Executor | None = None,
+                deadline: float | None = None):
     """Bounded least squares that first ignores the points a far-off start cannot
-    explain yet (soft-L1 loss at ROBUST sigma), then polishes with the plain chi2."""
+    explain yet (soft-L1 loss at ROBUST sigma), then polishes with the plain chi2.
+    Past ``deadline`` (time.time()) each stage ends at its next iteration, where it is."""
     start = np.maximum(start, lower + 1e-3 * scales)           # strictly inside the bounds
     residual = _Remembered(residual, 1e-2 * scales, pool)
-    options = dict(x_scale=scales, jac=residual.jacobian, method="trf", bounds=(lower, np.inf))
+    options = dict(x_scale=scales, jac=residual.jacobian, method="trf", bounds=(lower, np.inf),
+                   callback=None if deadline is None else _Deadline(deadline))
     # The rough stage only has to reach the right basin: a few steps. A right effect
     # then converges in a few more; a wrong one would wander (each step also costs a
     # finite-difference Jacobian), so both are capped.
     rough = scipy.optimize.least_squares(residual, start, loss="soft_l1", f_scale=ROBUST,
                                          max_nfev=5 * (len(start) + 1), **options)
+    if past(deadline):               # where the rough stage ended, its cost as the plain chi2's
+        rough.cost = 0.5 * float(rough.fun @ rough.fun)
+        return rough
     fit = scipy.optimize.least_squares(residual, rough.x, max_nfev=15 * (len(start) + 1), **options)
     # A lightly damped resonance pins its parameter far finer than the difference step:
     # the undamped quad's PUM mass has a basin 1e-5 wide, so the fit stopped at chi2
@@ -566,11 +636,28 @@ def _robust_fit(residual, start: np.ndarray, scales: np.ndarray, lower: np.ndarr
     # steps, polish again with steps of a tenth of it.
     width = _uncertainties(fit.jac)
     fine = np.where(np.isfinite(width), np.clip(0.1 * width, 1e-6 * scales, residual.steps), residual.steps)
-    if np.any(fine < residual.steps):
+    if np.any(fine < residual.steps) and not past(deadline):
         residual.steps = fine
         polished = scipy.optimize.least_squares(residual, fit.x, max_nfev=15 * (len(start) + 1), **options)
         fit = polished if polished.cost <= fit.cost else fit
     return fit
+
+
+def past(deadline: float | None) -> bool:
+    """Whether ``deadline`` (time.time(), or None for none) has passed."""
+    return deadline is not None and time.time() > deadline
+
+
+@dataclass(frozen=True)
+class _Deadline:
+    """A least-squares callback that ends the fit where it is once the deadline has
+    passed (picklable: fits run in other processes, which share the clock)."""
+
+    deadline: float
+
+    def __call__(self, intermediate_result) -> None:
+        if past(self.deadline):
+            raise StopIteration
 
 
 class _Remembered:
@@ -731,23 +818,24 @@ def _unexplained(comparison) -> list[str]:
 
 # --- adding effects: the loop compare, diagnose, add, refit ----------------------------
 def fit_effects(model: Model, data: TransferData, effects: Sequence[Effect], *,
-                closed: bool = False, executor: Executor | str | None = None) -> tuple[Model, list[Candidate]]:
+                closed: bool = False, executor: Executor | str | None = None,
+                deadline: float | None = None) -> tuple[Model, list[Candidate]]:
     """Add the effects to the (design-frozen) model and refit their parameters jointly
     with those of every effect an earlier step added (from the model's history), so
     that an effect fitted first cannot keep what a later one explains. Returns the new
     model, with the step appended to its history, and the fitted candidates; they are
     significant when the step's likelihood-ratio test (on the added parameters)
     passes at :data:`SIGNIFICANCE`. ``executor`` as for :func:`diagnose` (the fit's
-    Jacobians are computed there; serial by default)."""
+    Jacobians are computed there; serial by default); ``deadline`` as for :func:`diagnose`."""
     base = freeze_design(model)
     new_names = [e.name for e in effects]
     effects = [e for e in earlier_effects(base, candidate_effects(base, data, resonances_hz=()))
                if e.name not in new_names] + list(effects)
     before = compare_arrays(model_response(build(base), data, closed=closed), data)
-    _judgeable(before)
+    judgeable(before)
     # many effects at once start where the measured modes put them (far from the data,
     # a first-order step from the model leads into a false minimum)
-    problem = Problem(base, data, closed, modal_targets(base, data, closed))
+    problem = Problem(base, data, closed, modal_targets(base, data, closed), deadline)
     r0 = _stacked(before.residual, data)
     # the earlier effects start where they were fitted, the new ones at their first-order
     # step, and again from the modes: each start a diagnosis may have refitted from, so
@@ -779,12 +867,13 @@ def fit_effects(model: Model, data: TransferData, effects: Sequence[Effect], *,
 
 def fit(model: Model, data: TransferData, effect_names: Sequence[str] | None = None, *, closed: bool = False,
         kinds: Sequence[str] | None = None, executor: Executor | str | None = "local",
-        progress: Callable[[int, int], None] | None = None) -> tuple[Model, list[Candidate]]:
+        progress: Callable[[int, int], None] | None = None, deadline: float | None = None
+        ) -> tuple[Model, list[Candidate]]:
     """One step of the loop: the effects named (exactly, or by a unique part of a
     name), every effect of the ``kinds`` given (a block: e.g. mass, stiffness, length
     and breakoff update every stage's mass and every link's wires at once, for a model
     that differs from the data in many parameters), or else the diagnosis's best,
-    added and refitted jointly by :func:`fit_effects`."""
+    added and refitted jointly by :func:`fit_effects` (``deadline`` as for :func:`diagnose`)."""
     if effect_names or kinds:
         library = _library(freeze_design(model), data, closed)[0]
         effects = find_effects(library, effect_names) if effect_names else []
@@ -797,7 +886,7 @@ def fit(model: Model, data: TransferData, effect_names: Sequence[str] | None = N
             named = {e.name for e in effects}
             effects += [e for e in library if e.kind in kinds and e.name not in named]
     else:
-        diagnosis = diagnose(model, data, closed=closed, executor=executor, progress=progress)
+        diagnosis = diagnose(model, data, closed=closed, executor=executor, progress=progress, deadline=deadline)
         if diagnosis.nothing_to_judge:
             raise DataError(diagnosis.verdict, file=data.source or data.metadata.get("source"))
         best = diagnosis.best
@@ -805,4 +894,4 @@ def fit(model: Model, data: TransferData, effect_names: Sequence[str] | None = N
             raise WorkbenchError("the diagnosis finds no significant effect to add",
                                  expected="an effect named by hand (idwb fit --effect NAME)")
         effects = [best.effect]
-    return fit_effects(model, data, effects, closed=closed, executor=executor)
+    return fit_effects(model, data, effects, closed=closed, executor=executor, deadline=deadline)

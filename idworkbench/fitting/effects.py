@@ -16,8 +16,8 @@ or a stiffness above a tenth of the model's, a wire above a tenth of its length)
 from __future__ import annotations
 
 import dataclasses
+from collections.abc import Sequence
 from dataclasses import dataclass, field
-from typing import Sequence
 
 import numpy as np
 
@@ -26,7 +26,6 @@ from ..errors import WorkbenchError
 from ..model.elements import DESIGN, DOF6, INERTIA, RPY, XYZ, Blade, GeneralSpring, Stage, Wire
 from ..model.model import Model
 from ..physics.assembly import freeze_design
-
 
 # Prior widths: how far from the model a built suspension plausibly is, by the unit
 # of a parameter (relative ones: masses, inertias, stiffnesses, gains). A fit is
@@ -75,7 +74,7 @@ class Effect:
     name: str
     kind: str
     parameters: tuple[Parameter, ...]
-    structure: "Resonator | Rebalanced | Joint | None" = field(default=None, compare=False, repr=False)
+    structure: Resonator | Rebalanced | Joint | None = field(default=None, compare=False, repr=False)
 
     def apply(self, model: Model, theta: Sequence[float]) -> Model:
         """The model with this effect of size ``theta`` added."""
@@ -245,7 +244,8 @@ def _transducer_effects(section: str, kind: str, name: str, element, model: Mode
     tilt = tuple(Parameter(f"tilt {k}", tuple((f"{key}.direction.{a}", norm * w[i]) for i, a in enumerate(XYZ)
                                               if abs(w[i]) > 1e-12), False, 1e-2, "rad")
                  for k, w in (("1", u), ("2", v)))
-    out = [Effect(f"{kind} gain error of {name}", f"{kind}_gain", (Parameter("gain", ((f"{key}.gain", 1.0),), True, 1e-3, ""),)),
+    out = [Effect(f"{kind} gain error of {name}", f"{kind}_gain",
+                  (Parameter("gain", ((f"{key}.gain", 1.0),), True, 1e-3, ""),)),
            Effect(f"{kind} orientation error of {name}", f"{kind}_orientation", tilt),
            Effect(f"unmodelled pole (lag) in the {kind} chain of {name}", f"{kind}_lag",
                   (Parameter("time constant", ((f"{key}.time_constant", 1.0),), False, 1e-4, "s", lower=0.0),))]

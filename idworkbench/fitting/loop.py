@@ -8,33 +8,45 @@ each explains a little of a misfit that many parameters share (the 2005 quad aga
 a production suspension of another design: chi2 per point 9.9e4 -> 7.9e4 -> 7.7e4
 in two single steps). So where a single step leaves chi2 above :data:`STALL` of where
 it started while far above the noise (:data:`FAR`), or does not lower it at all, or
-the diagnosis finds no significant effect, the next step is the block update from the identified modes:
-every mass, stiffness, length and break-off at once
+the diagnosis finds no significant effect, the next step is the block update from the
+identified modes: every mass, stiffness, length and break-off at once
 (:func:`~idworkbench.fitting.diagnose.fit` with ``kinds``), started where the measured
 modes put them (:mod:`idworkbench.fitting.modal_start`). After a block step that helps,
-the loop goes back to single effects. It stops at the noise (chi2 per point at most
-:data:`~idworkbench.fitting.compare.CONSISTENT`), when a block step stalls too, or
-after ``max_steps``, and says which.
+the loop goes back to single effects; a block that would follow a block (it stalled, or
+the diagnosis after it finds nothing) is the wider one of :data:`BLOCKS`, with every
+inertia too. It stops at the noise (chi2 per point at most
+:data:`~idworkbench.fitting.compare.CONSISTENT`), when the widest block stalls too, after
+``max_steps``, or when its time limit runs out (every fit then ends at its next
+iteration: a step cut short keeps what it reached if that lowered chi2), and says which.
 """
 
 from __future__ import annotations
 
+import time
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass
-from typing import Callable, Sequence
+
+import numpy as np
 
 from ..data.measurement import TransferData
+from ..errors import WorkbenchError
 from ..model.model import Model
 from ..physics.assembly import freeze_design
 from ..system.signals import build
 from .compare import CONSISTENT, compare_arrays, json_value, model_response
-from .diagnose import diagnose, fit, fit_effects, open_executor
+from .diagnose import diagnose, fit, fit_effects, judgeable, open_executor, past
 from .effects import candidate_effects
 
 STALL = 0.5                 # a step that leaves chi2 above this fraction of where it began has stalled
 FAR = 10.0                  # ... when chi2 per point is still above this (near the noise a small
                             # gain is what is left to gain)
-BLOCK_KINDS = ("mass", "stiffness", "length", "breakoff")
+# the blocks, narrow to wide: a block that follows a block (nothing between them changed
+# the model) is the next wider one. Inertia only in the second: in the first it cost the
+# undamped quad of another design the noise within 10 minutes (23 effects: 551 -> 49),
+# without it a production quad stalls at 110 (its top and UIM inertias 2-5 % off)
+BLOCKS = (("mass", "stiffness", "length", "breakoff"), ("mass", "inertia", "stiffness", "length", "breakoff"))
 MAX_STEPS = 8
+TIME_LIMIT = 600.0          # s: the loop's default time limit
 DIAGNOSIS = "diagnosis"
 BLOCK = "block update from the modes"
 
@@ -85,46 +97,74 @@ class LoopResult:
 
 
 def run_loop(model: Model, data: TransferData, *, closed: bool = False, max_steps: int = MAX_STEPS,
-             stall: float = STALL, block_kinds: Sequence[str] = BLOCK_KINDS, executor="local",
+             stall: float = STALL, blocks: Sequence[Sequence[str]] = BLOCKS, executor="local",
              progress: Callable[[int, int], None] | None = None,
              on_step: Callable[[Step], None] | None = None,
-             on_model: Callable[[Model], None] | None = None) -> LoopResult:
-    """Run the loop from ``model`` against ``data`` (see the module's description).
+             on_model: Callable[[Model], None] | None = None,
+             time_limit_s: float | None = TIME_LIMIT) -> LoopResult:
+    """Run the loop from ``model`` against ``data`` (see the module's description),
+    for at most ``time_limit_s`` seconds (None: no limit; a step under way when it
+    runs out ends at its fits' next iterations).
     ``executor`` as for :func:`~idworkbench.fitting.diagnose.diagnose`, opened once for
     every step; ``on_step`` is told of each step as it ends (the command line prints it),
     ``on_model`` of the best model so far after each step that lowered chi2 (the command
     line writes it, so that a run stopped part-way loses nothing)."""
+    if time_limit_s is not None and not (np.isfinite(time_limit_s) and time_limit_s >= 0):
+        raise WorkbenchError(f"time limit {time_limit_s!r} s", key="time_limit_s",
+                             expected="a finite number of seconds, at least 0 (or None for none)")
     pool, close = open_executor(executor)
     try:
-        return _loop(freeze_design(model), data, closed, max_steps, stall, block_kinds, pool, progress, on_step,
-                     on_model)
+        deadline = None if time_limit_s is None else time.time() + time_limit_s
+        return _loop(freeze_design(model), data, closed, max_steps, stall, blocks, pool, progress, on_step,
+                     on_model, deadline)
     finally:
         close()
 
 
 def _loop(current: Model, data: TransferData, closed: bool, max_steps: int, stall: float,
-          block_kinds: Sequence[str], pool, progress, on_step, on_model) -> LoopResult:
-    start = chi2 = compare_arrays(model_response(build(current), data, closed=closed), data).chi2_per_point
+          blocks: Sequence[Sequence[str]], pool, progress, on_step, on_model, deadline) -> LoopResult:
+    began = time.time()
+    base = compare_arrays(model_response(build(current), data, closed=closed), data)
+    judgeable(base)                            # no verdict, not even "stalled", on data that cannot judge
+    start = chi2 = base.chi2_per_point
     steps: list[Step] = []
-    kinds = [k for k in block_kinds if k in {e.kind for e in candidate_effects(current, data)}]
+    known = {e.kind for e in candidate_effects(current, data)}
+    tiers = []                                 # the blocks this model has parameters for, each wider
+    for block in blocks:
+        kinds = [k for k in block if k in known]
+        if kinds and (not tiers or set(kinds) > set(tiers[-1])):
+            tiers.append(kinds)
     why = ""                                   # set when the next step is to be a block update
+    tier = -1                                  # the block the last step fitted (-1: it was no block)
     stopped = f"stopped after {max_steps} steps, above the noise"
     for number in range(1, max_steps + 1):
         if chi2 <= CONSISTENT:
             break
+        if past(deadline):
+            stopped = _out_of_time(began, deadline, number, chi2)
+            break
         if not why:
-            best = diagnose(current, data, closed=closed, executor=pool, progress=progress).best
+            best = diagnose(current, data, closed=closed, executor=pool, progress=progress, deadline=deadline).best
+            if past(deadline):            # its refits were cut short: no step on a ranking they did not finish
+                stopped = _out_of_time(began, deadline, number, chi2, "in its diagnosis")
+                break
             if best is None:
                 why = "the diagnosis finds no significant single effect"
-        if why and not kinds:
-            stopped = f"{why}, and the model has no parameters of the block's kinds ({', '.join(block_kinds)})"
+        if why and tier + 1 >= len(tiers):
+            stopped = (f"{why}, and the model has no parameters of the blocks' kinds "
+                       f"({', '.join(sorted({k for b in blocks for k in b}))})" if not tiers else
+                       f"{why}, and the widest block ({', '.join(tiers[-1])}) was the last step: the model misses "
+                       "something neither single effects nor its own parameters explain")
             break
         if why:
-            fitted, candidates = fit(current, data, kinds=kinds, closed=closed, executor=pool)
+            tier += 1
+            fitted, candidates = fit(current, data, kinds=tiers[tier], closed=closed, executor=pool,
+                                     deadline=deadline)
             how = BLOCK
         else:
-            fitted, candidates = fit_effects(current, data, [best.effect], closed=closed, executor=pool)
-            how = DIAGNOSIS
+            fitted, candidates = fit_effects(current, data, [best.effect], closed=closed, executor=pool,
+                                             deadline=deadline)
+            how, tier = DIAGNOSIS, -1
         after = float(fitted.history[-1]["chi2_after"])
         step = Step(number, how, tuple(c.effect.name for c in candidates
                                        if how == BLOCK or c.effect.name == best.effect.name), chi2, after, why)
@@ -138,12 +178,19 @@ def _loop(current: Model, data: TransferData, closed: bool, max_steps: int, stal
         # a step that did not lower chi2 has stalled wherever it is (repeating it gains nothing)
         stalled = after >= chi2 or (after > stall * chi2 and after > FAR)
         before, chi2 = chi2, min(chi2, after)
-        if how == BLOCK and stalled:
-            stopped = (f"the block update from the modes stalled too (chi2 per point {before:.4g} -> {after:.4g}): "
-                       "the model misses something neither single effects nor its own parameters explain")
+        if past(deadline):
+            stopped = _out_of_time(began, deadline, number, chi2, "in its fit")
             break
-        why = (f"the last single effect took chi2 per point from {before:.4g} only to {after:.4g}"
-               if how == DIAGNOSIS and stalled else "")
+        if how == BLOCK and stalled:
+            why = f"the block of {', '.join(tiers[tier])} took chi2 per point from {before:.4g} only to {after:.4g}"
+        else:
+            why = (f"the last single effect took chi2 per point from {before:.4g} only to {after:.4g}"
+                   if how == DIAGNOSIS and stalled else "")
     if chi2 <= CONSISTENT:
         stopped = f"at the noise (chi2 per point {chi2:.4g} <= {CONSISTENT})"
     return LoopResult(current, tuple(steps), start, chi2, stopped)
+
+
+def _out_of_time(began: float, deadline: float, number: int, chi2: float, where: str = "before it began") -> str:
+    return (f"the time limit ({deadline - began:.0f} s) ran out at step {number}, {where}, above the noise "
+            f"(chi2 per point {chi2:.4g}); the best model so far is kept")

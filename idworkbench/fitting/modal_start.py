@@ -41,8 +41,8 @@ from sysid.errors import IdentificationError
 from sysid.modal import identify_modes
 from sysid.scaling import channel_scaling
 
-from ..errors import ModelError, WorkbenchError
 from ..data.measurement import TransferData
+from ..errors import ModelError, WorkbenchError
 from ..model.model import Model
 from ..physics.equilibrium import EquilibriumError
 from ..system.signals import build

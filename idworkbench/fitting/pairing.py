@@ -17,8 +17,8 @@ paired); scaled, by 0.99.
 
 from __future__ import annotations
 
+from collections.abc import Sequence
 from dataclasses import dataclass
-from typing import Sequence
 
 import numpy as np
 

@@ -14,9 +14,9 @@ from __future__ import annotations
 
 import dataclasses
 from dataclasses import dataclass, field
-from typing import Any, Union
+from typing import Any
 
-Value = Union[float, str]
+Value = float | str
 """A number or an arithmetic expression in the model's parameters."""
 
 DESIGN = "design"
@@ -326,7 +326,7 @@ class Correction:
 
 CONTROL_KINDS: dict[str, type] = {"loop": Loop, "blend": Blend, "correction": Correction}
 SPRING_KINDS: dict[str, type] = {"wire": Wire, "blade": Blade, "general": GeneralSpring}
-Spring = Union[Wire, Blade, GeneralSpring]
+Spring = Wire | Blade | GeneralSpring
 
 
 def kind_of(element) -> str:

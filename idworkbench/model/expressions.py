@@ -10,8 +10,8 @@ from __future__ import annotations
 
 import ast
 import math
+from collections.abc import Mapping
 from functools import lru_cache
-from typing import Mapping
 
 from ..errors import ModelError
 from ..limits import CHAIN

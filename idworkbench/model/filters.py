@@ -59,7 +59,7 @@ class Filter:
         s = 1j * TWO_PI * np.asarray(freq_hz, dtype=float)
         return np.polyval(num, s) / np.polyval(den, s)
 
-    def times(self, other: "Filter | StateSpaceFilter") -> "Filter | StateSpaceFilter":
+    def times(self, other: Filter | StateSpaceFilter) -> Filter | StateSpaceFilter:
         """The product; identical zero and pole factors cancel exactly (a geophone's
         calibration filter undoing its proof-mass resonance leaves no states behind).
         With a filter given by its matrices, the product is one too."""
@@ -100,7 +100,7 @@ class StateSpaceFilter:
     def relative_degree(self) -> int:
         return 0          # proper by construction
 
-    def times(self, other: "Filter | StateSpaceFilter") -> "StateSpaceFilter":
+    def times(self, other: Filter | StateSpaceFilter) -> StateSpaceFilter:
         """The series connection with ``other`` (a proper filter of either form)."""
         a1, b1, c1, d1 = self.matrices()
         a2, b2, c2, d2 = other.matrices()

@@ -15,15 +15,32 @@ from __future__ import annotations
 import dataclasses
 import functools
 import math
+from collections.abc import Iterable, Mapping
 from dataclasses import dataclass, field
-from typing import Any, Iterable, Mapping
+from typing import Any
 
 import numpy as np
 
-from . import expressions
-from .elements import (DESIGN, INERTIAL_SENSORS, Actuator, Bank, Blade, Blend, Correction, GeneralSpring, Loop,
-                       Sensor, Spring, Stage, Value, Wire, kind_of, value_fields)
 from ..errors import ModelError
+from . import expressions
+from .elements import (
+    DESIGN,
+    INERTIAL_SENSORS,
+    Actuator,
+    Bank,
+    Blade,
+    Blend,
+    Correction,
+    GeneralSpring,
+    Loop,
+    Sensor,
+    Spring,
+    Stage,
+    Value,
+    Wire,
+    kind_of,
+    value_fields,
+)
 from .filters import Filter, StateSpaceFilter
 
 SECTIONS = ("stages", "springs", "sensors", "actuators", "banks", "controls")
@@ -36,7 +53,7 @@ class Source:
 
     file: str | None = None
     lines: Mapping[str, int] = field(default_factory=dict)
-    base: "Source | None" = None
+    base: Source | None = None
 
     def locate(self, key: str) -> tuple[str | None, int | None]:
         """File and line of a key path: an error in stages.top.com.z is reported at the
@@ -107,7 +124,7 @@ class Model:
         except ModelError as exc:
             raise self._locate(exc, address) from None
 
-    def with_values(self, changes: Mapping[str, Value], *, recut: bool = False) -> "Model":
+    def with_values(self, changes: Mapping[str, Value], *, recut: bool = False) -> Model:
         """A copy with the values at the given addresses replaced (numbers or expressions).
 
         On a model with "design" zero-force lengths or preloads, a change is either to
@@ -139,7 +156,7 @@ class Model:
                 if f.metadata.get("design") and isinstance(getattr(element, f.name), str)
                 and getattr(element, f.name) == DESIGN]
 
-    def _with_value(self, address: str, value: Value) -> "Model":
+    def _with_value(self, address: str, value: Value) -> Model:
         section, rest = self._split(address)
         if section in ("parameters", "model"):
             _check_value(value, address, self)
@@ -227,7 +244,7 @@ class Model:
         except ModelError as exc:
             raise self._locate(exc) from None
 
-    def evaluate(self) -> "Numbers":
+    def evaluate(self) -> Numbers:
         """Every value as a number, checked: references resolve, masses and inertias are
         physical. Raises ModelError naming the file, key path and line."""
         scope = self._scope

@@ -34,10 +34,10 @@ from typing import Any
 import tomli_w
 
 from .. import builtin
+from ..errors import ModelError, WorkbenchError
+from ..limits import FILTER_ORDER, STAGES, check_document, check_file
 from . import expressions
 from .elements import CONTROL_KINDS, DESIGN, SPRING_KINDS, Actuator, Bank, Sensor, Stage, kind_of
-from ..errors import ModelError, WorkbenchError
-from ..limits import FILTER_ORDER, STAGES, check_file, check_document
 from .filters import Filter, StateSpaceFilter
 from .model import SECTIONS, Model, Source
 from .mount import Mount, mounted

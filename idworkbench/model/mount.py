@@ -27,17 +27,18 @@ from __future__ import annotations
 
 import dataclasses
 import re
+from collections.abc import Mapping
 from dataclasses import dataclass
-from typing import Any, Mapping
+from typing import Any
 
 import numpy as np
 from scipy.spatial.transform import Rotation
 
+from ..errors import ModelError
 from . import expressions
 from .elements import Actuator, Blade, GeneralSpring, Sensor, Stage, Value, Wire
 from .filters import Filter
 from .model import SECTIONS, Model, _evaluate_value
-from ..errors import ModelError
 
 ZERO3 = (0.0, 0.0, 0.0)
 _NAME = re.compile(r"[A-Za-z_]\w*")

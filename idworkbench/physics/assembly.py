@@ -32,7 +32,7 @@ class Configuration:
     R: np.ndarray   # (..., nbody, 3, 3) body-to-world rotations
     s: np.ndarray   # (..., nblade) blade-tip displacements along their directions, m
 
-    def moved(self, dq: np.ndarray, nbody: int) -> "Configuration":
+    def moved(self, dq: np.ndarray, nbody: int) -> Configuration:
         """The configuration after a small step ``dq`` in the generalized coordinates."""
         body = dq[..., :6 * nbody].reshape(dq.shape[:-1] + (nbody, 6))
         return Configuration(self.r + body[..., :3], rotation(body[..., 3:]) @ self.R,

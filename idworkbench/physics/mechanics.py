@@ -23,9 +23,9 @@ import numpy as np
 import scipy.linalg
 
 from ..model.elements import DOF6
-from .equilibrium import Equilibrium, solve_equilibrium
-from .assembly import Assembly, assemble, transducer_patterns
 from ..model.model import Model, Numbers
+from .assembly import Assembly, assemble, transducer_patterns
+from .equilibrium import Equilibrium, solve_equilibrium
 from .modes import Modes, modal_analysis
 
 ROTATIONS = set(DOF6[3:])

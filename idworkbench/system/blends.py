@@ -28,22 +28,23 @@ computed over frequency, filter by filter and noise by noise (:func:`_norm`).
 
 from __future__ import annotations
 
+from collections.abc import Mapping, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Mapping, Sequence
 
 import control
 import numpy as np
 import scipy.linalg
 import scipy.optimize
 
-from ..errors import ModelError
-from ..model.filters import TWO_PI, Filter, StateSpaceFilter
-from .freqresp import frequency_response
 from synthesis.design import synthesize
 from synthesis.export import SAMPLE_RATE, export_controller
 from synthesis.plant import GeneralizedPlant
 from synthesis.verify import Controller
+
+from ..errors import ModelError
+from ..model.filters import TWO_PI, Filter, StateSpaceFilter
+from .freqresp import frequency_response
 
 OBJECTIVES = ("hinf", "h2")
 RELAX = 1e-3           # H-infinity: the filters certified within this share of the optimum (the

@@ -497,7 +497,7 @@ class _RealSchur:
     poles: np.ndarray
 
     @classmethod
-    def of(cls, a, b, c) -> "_RealSchur":
+    def of(cls, a, b, c) -> _RealSchur:
         a, b, c = _balanced(a, b, c)
         t, z = scipy.linalg.schur(a, output="real", check_finite=False)
         return cls(a, b, c, t, z, _quasi_triangular_eigenvalues(t))

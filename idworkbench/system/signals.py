@@ -20,19 +20,19 @@ it with their own controllers by signal name (``control.interconnect``).
 
 from __future__ import annotations
 
+from collections.abc import Iterable, Mapping, Sequence
 from dataclasses import dataclass, field
-from typing import Iterable, Mapping, Sequence
 
 import control
 import numpy as np
 
-from ..model.elements import DOF6, DOF_LABELS, VELOCITY_SENSORS, Actuator, Blend, Correction, Loop, Sensor, kind_of
 from ..errors import ModelError, WorkbenchError, unknown_name
+from ..model.elements import DOF6, DOF_LABELS, VELOCITY_SENSORS, Actuator, Blend, Correction, Loop, Sensor, kind_of
 from ..model.filters import Filter, complementary_pair
-from .freqresp import frequency_response
-from ..physics.mechanics import Mechanics, Signal, linearize
 from ..model.model import Model
+from ..physics.mechanics import Mechanics, Signal, linearize
 from ..physics.modes import Modes, statespace_modes
+from .freqresp import frequency_response
 
 DEFAULT_NATURAL_FREQUENCY = {"geophone": 1.0, "seismometer": 1 / 120}
 DEFAULT_DAMPING_RATIO = 0.7
@@ -511,7 +511,6 @@ def close_loops(plant: control.StateSpace, loops: dict[str, Loop]) -> control.St
         sy[i, outputs.index(l.input)] = 1.0
         su[inputs.index(l.output), i] = 1.0
     a, b, c, d = plant.A, plant.B, plant.C, plant.D
-    n, nk = a.shape[0], ak.shape[0]
     dc = su @ dk @ sy
     q = np.linalg.inv(np.eye(len(outputs)) - d @ dc)
     # y = Y_x x + Y_k xk + Y_u u_ext ; u = U_x x + U_k xk + U_u u_ext
