@@ -23,6 +23,10 @@ CHAIN = 200                      # parameters referring to parameters at most th
 STAGES = 500                     # stages in a model: 3,000 degrees of freedom (5,000 stages had
                                  # taken 24 GB before the machine stopped them)
 FILTER_ORDER = 64                # zeros or poles of one filter (2,000 poles had overflowed)
+FILTER_STATES = 200              # states of one state-space filter (its a is checked number by number)
+BLEND_SENSORS = 16               # sensors blended for one degree of freedom (the design grows as their
+                                 # square; a real blend has 2-4)
+EXTENDS = 16                     # models in one chain of `extends` (a real one has 2-3)
 CONTROLLER_ORDER = 100           # states of a fixed-order controller (tuned nonsmoothly: its cost grows as
                                  # the order squared; a full-order design needs no order)
 

@@ -152,6 +152,8 @@ _SENSOR = ('[sensors.extra]\nkind = "geophone"\nstage = "top"\nposition = [0, 0,
     (_STAGES, "at 'stages': the model has 605 stages, over the limit of 500"),
     (_SENSOR + "filter = { poles_hz = [" + ", ".join(["1.0"] * 2000) + "] }\n",
      "at 'sensors.extra.filter': the filter has 2000 poles, over the limit of 64"),
+    (_SENSOR + "filter = { a = [" + ", ".join(["[0.0]"] * 300) + "], b = [[1.0]], c = [[1.0]], d = [[0.0]] }\n",
+     "at 'sensors.extra.filter.a': the state-space filter has 300 states, over the limit of 200"),
 ])
 def test_model_files_beyond_the_limits_are_refused(tmp_path, text, said):
     path = tmp_path / "big.toml"
@@ -168,6 +170,24 @@ def test_extends_cycles_are_found_and_named(tmp_path):
         iw.load_model(tmp_path / "a.toml")
     with pytest.raises(iw.ModelError, match="cycle: self.toml -> self.toml"):
         iw.load_model(tmp_path / "self.toml")
+
+
+def test_a_chain_of_extends_beyond_the_limit_is_refused(tmp_path):
+    """20 models each extending the next (the last a built-in): refused at the 17th,
+    naming the file; a chain of 3 loads."""
+    for k in range(20):
+        (tmp_path / f"m{k}.toml").write_text(f'[model]\nextends = "{f"m{k + 1}.toml" if k < 19 else "platform"}"\n')
+    with pytest.raises(iw.ModelError, match=r"m16.toml.*more than 16 models \(idworkbench.limits.EXTENDS\)"):
+        iw.load_model(tmp_path / "m0.toml")
+    assert iw.load_model(tmp_path / "m17.toml").stages
+
+
+def test_a_blend_of_too_many_sensors_is_refused(tmp_path):
+    from idworkbench.controls.blends import read_blend_spec
+    path = tmp_path / "many.toml"
+    path.write_text("".join(f"[sensors.s{k}]\nnoise = {{ gain = 1.0 }}\n" for k in range(17)))
+    with pytest.raises(iw.ModelError, match=r"many.toml.*17 sensors, over the limit of 16"):
+        read_blend_spec(path)
 
 
 def test_general_spring_stiffness_and_gravity_are_checked(tmp_path):

@@ -26,6 +26,7 @@ from pathlib import Path
 
 from ..data.noise_model import NoiseFit, fit_asd, read_asd
 from ..errors import ModelError, read_toml
+from ..limits import BLEND_SENSORS
 from ..model.filters import Filter
 from ..system.blends import Blend, optimal_blend, with_tilt
 from .spec import filter_table
@@ -67,6 +68,9 @@ def read_blend_spec(path: str | Path) -> BlendSpec:
     if not isinstance(sensors, dict) or len(sensors) < 2:
         raise ModelError("needs two or more sensors", file=source, key="sensors",
                          expected="[sensors.NAME] tables with noise = { gain, zeros_hz, poles_hz }")
+    if len(sensors) > BLEND_SENSORS:
+        raise ModelError(f"{len(sensors)} sensors, over the limit of {BLEND_SENSORS} (idworkbench.limits.BLEND_SENSORS)",
+                         file=source, key="sensors", expected="the sensors of one degree of freedom")
     noises, weights, fits = {}, {}, {}
     for name, table in sensors.items():
         where = f"sensors.{name}"

@@ -35,7 +35,7 @@ import tomli_w
 
 from .. import builtin
 from ..errors import ModelError, WorkbenchError
-from ..limits import FILTER_ORDER, STAGES, check_document, check_file
+from ..limits import EXTENDS, FILTER_ORDER, FILTER_STATES, STAGES, check_document, check_file
 from . import expressions
 from .elements import CONTROL_KINDS, DESIGN, SPRING_KINDS, Actuator, Bank, Sensor, Stage, kind_of
 from .filters import Filter, StateSpaceFilter
@@ -78,6 +78,9 @@ def load_model(source: str | Path, *, relative_to: Path | None = None, extending
     if path.is_dir():
         raise ModelError("is a folder", file=str(path), expected="a model file (.toml) or a built-in model name")
     resolved = str(path.resolve())
+    if len(extending) >= EXTENDS:
+        raise ModelError(f"extends leads through more than {EXTENDS} models (idworkbench.limits.EXTENDS)",
+                         file=str(path), key="model.extends", expected="a shorter chain of models")
     if resolved in extending:
         cycle = " -> ".join(Path(p).name for p in extending[extending.index(resolved):] + (resolved,))
         raise ModelError(f"extends forms a cycle: {cycle}", file=str(path), key="model.extends",
@@ -359,6 +362,9 @@ def _statespace_filter(table: dict, key: str, fail) -> StateSpaceFilter:
         raise fail(f"a state-space filter needs a, b, c and d; missing {', '.join(missing)}", key,
                    "a = [[...]], b = [[...]], c = [[...]], d = [[...]]")
     n = len(table["a"]) if isinstance(table["a"], list) else -1
+    if n > FILTER_STATES:
+        raise fail(f"the state-space filter has {n} states, over the limit of {FILTER_STATES} "
+                   "(idworkbench.limits.FILTER_STATES)", f"{key}.a", "a filter of fewer states")
     shapes = {"a": (n, n), "b": (n, 1), "c": (1, n), "d": (1, 1)}
     out = {}
     for k, (rows, cols) in shapes.items():
