@@ -17,7 +17,7 @@ import importlib
 # name -> the module that defines it; each imported on first use (PEP 562), so that
 # `import idworkbench` and the command line's help need no numerical library
 _WHERE = {
-    "TransferData": "data.measurement",
+    "TransferData": "data.measurement", "load_measurement": "data.files",
     "ModelError": "errors", "WorkbenchError": "errors",
     "Comparison": "fitting.compare", "compare": "fitting.compare",
     "Diagnosis": "fitting.diagnose", "diagnose": "fitting.diagnose", "fit": "fitting.diagnose",

@@ -72,32 +72,6 @@ def unknown_name(what: str, name: str, known, *, file: str | None = None, hint: 
     return WorkbenchError(f"no {what} named {name!r}", file=file, key=name, expected=expected)
 
 
-def read_toml(path, what: str) -> dict:
-    """A TOML file as a dict; unreadable or invalid files raise ModelError naming the
-    file (and the line, where TOML says it). ``what`` names the file's role."""
-    import re
-    import tomllib
-
-    from .limits import check_document, check_file
-    source = str(path)
-    try:
-        document = tomllib.loads(check_file(path, what).read_text())
-    except RecursionError:
-        raise ModelError(f"the {what} nests tables or arrays deeper than TOML's reader can follow", file=source,
-                         expected="a flatter file") from None
-    except OSError as err:
-        raise ModelError(f"cannot read the {what}: {err.strerror}", file=source) from err
-    except UnicodeDecodeError as err:
-        raise ModelError(f"the {what} is not text (byte {err.start} is not UTF-8)", file=source,
-                         expected="a TOML file") from None
-    except tomllib.TOMLDecodeError as err:
-        match = re.search(r"line (\d+)", str(err))
-        raise ModelError(f"not valid TOML: {err}", file=source,
-                         line=int(match.group(1)) if match else None) from err
-    check_document(document, what, source)
-    return document
-
-
 def user_errors() -> tuple[type[Exception], ...]:
     """Every error a user can cause, across the three packages: what the command line
     reports in one line (any other exception is a bug, and shows its traceback)."""

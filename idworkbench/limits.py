@@ -12,7 +12,7 @@ import stat
 import sys
 from pathlib import Path
 
-from .errors import WorkbenchError
+from .errors import ModelError, WorkbenchError
 
 ARRAY_BYTES = 512 * 2 ** 20      # the largest working array one request may allocate
 FILE_BYTES = 256 * 2 ** 20       # the largest file a reader opens (`extends = "/dev/zero"` had read
@@ -85,3 +85,28 @@ def check_allocation(what: str, count: int, item_bytes: int, *, key: str | None 
         raise WorkbenchError(f"{what} would need {need / 2 ** 30:.3g} GiB, over the limit of "
                              f"{ARRAY_BYTES / 2 ** 30:.3g} GiB (idworkbench.limits.ARRAY_BYTES)", key=key,
                              expected=expected)
+
+
+def read_toml(path, what: str) -> dict:
+    """A TOML file as a dict; unreadable or invalid files raise ModelError naming the
+    file (and the line, where TOML says it). ``what`` names the file's role."""
+    import re
+    import tomllib
+
+    source = str(path)
+    try:
+        document = tomllib.loads(check_file(path, what).read_text())
+    except RecursionError:
+        raise ModelError(f"the {what} nests tables or arrays deeper than TOML's reader can follow", file=source,
+                         expected="a flatter file") from None
+    except OSError as err:
+        raise ModelError(f"cannot read the {what}: {err.strerror}", file=source) from err
+    except UnicodeDecodeError as err:
+        raise ModelError(f"the {what} is not text (byte {err.start} is not UTF-8)", file=source,
+                         expected="a TOML file") from None
+    except tomllib.TOMLDecodeError as err:
+        match = re.search(r"line (\d+)", str(err))
+        raise ModelError(f"not valid TOML: {err}", file=source,
+                         line=int(match.group(1)) if match else None) from err
+    check_document(document, what, source)
+    return document

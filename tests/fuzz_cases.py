@@ -87,7 +87,7 @@ def data_case(base: iw.TransferData, system, folder: Path, rng: random.Random):
         else:
             header[1] = rng.choice(["# averages: 0", "# averages: -3", "# averages: x", "# nothing"])
     path.write_text("\n".join(header + rows) + "\n")
-    data = iw.TransferData.load(path)
+    data = iw.load_measurement(path)
     iw.compare(system, data)
     return path
 
@@ -117,7 +117,7 @@ def h5_case(base: iw.TransferData, system, folder: Path, rng: random.Random):
                     h5.attrs[target] = value
             except (TypeError, ValueError):      # h5py cannot store it: not a file a user can have
                 pass
-    iw.compare(system, iw.TransferData.load(path))
+    iw.compare(system, iw.load_measurement(path))
     return path
 
 

@@ -65,7 +65,7 @@ def test_bad_text_file_names_the_line(tmp_path):
     path = tmp_path / "tf.txt"
     path.write_text("# output: geo_v1\n# input: vc_v1\n1.0 1 0\n\n2.0 1 0\n2.0 1 0\n")
     with pytest.raises(iw.WorkbenchError, match=r"tf.txt:6 at 'frequency_hz': frequency point 3 \(2 Hz\)"):
-        iw.TransferData.load(path)
+        iw.load_measurement(path)
 
 
 @pytest.mark.parametrize("spoil, why", [
@@ -190,7 +190,7 @@ def test_mat_names_stored_as_cell_arrays(tmp_path):
     h = np.ones((3, 2, 1), complex)
     scipy.io.savemat(path, {"f": [1.0, 2.0, 3.0], "H": h, "outputs": np.array(["geo_v1", "geo_v2"], dtype=object),
                             "inputs": np.array(["vc_v1"], dtype=object)})
-    data = iw.TransferData.load(path)
+    data = iw.load_measurement(path)
     assert data.outputs == ["geo_v1", "geo_v2"] and data.inputs == ["vc_v1"]
 
 

@@ -87,7 +87,7 @@ def test_floor_seismometer_spectrum_agrees_with_dtts_text_export(dtt):
 def test_every_shared_dtt_file_reads(dtt):
     for path in sorted(dtt.glob("*.xml")):
         try:
-            data = iw.TransferData.load(path)
+            data = iw.load_measurement(path)
             assert data.usable.any(), path.name
         except iw.WorkbenchError:
             assert read_dtt_spectrum(path).asd.size > 0, path.name

@@ -221,12 +221,12 @@ def test_bad_measurement_files_are_located(tmp_path, capsys):
         h5.attrs["format"] = "idworkbench.TransferData/1"
         h5["frequency_hz"] = [1.0, 2.0]
     with pytest.raises(iw.WorkbenchError, match="no_response.h5: lacks response, uncertainty"):
-        iw.TransferData.load(bad)
+        iw.load_measurement(bad)
     (tmp_path / "empty.mat").write_bytes(b"")
     with pytest.raises(iw.WorkbenchError, match="empty.mat: cannot read it as a MATLAB file"):
-        iw.TransferData.load(tmp_path / "empty.mat")
+        iw.load_measurement(tmp_path / "empty.mat")
     with pytest.raises(iw.WorkbenchError, match="is a folder"):
-        iw.TransferData.load(tmp_path)
+        iw.load_measurement(tmp_path)
     with pytest.raises(iw.WorkbenchError, match="frequency point 2 of 2 is inf Hz"):
         iw.TransferData(np.array([1.0, np.inf]), np.ones((2, 1, 1), complex), ["geo_v1"], ["vc_v1"],
                         np.full((2, 1, 1), 0.01))
@@ -267,7 +267,7 @@ def test_measurement_files_that_are_not_what_they_say(tmp_path, name, edit, said
     path = _edited(tmp_path, name, edit)
     assert path.stat().st_size < 1e6
     with pytest.raises(iw.WorkbenchError, match=said):
-        iw.TransferData.load(path)
+        iw.load_measurement(path)
 
 
 def test_infinite_mass_is_located(tmp_path):
@@ -313,7 +313,7 @@ def test_a_state_space_filter_on_a_transducer_is_its_response():
 @pytest.mark.parametrize("call, said", [
     (lambda: iw.load_model(None), "a model is named by a file path or a built-in name, not NoneType"),
     (lambda: iw.load_model(5), "not int 5"),
-    (lambda: iw.TransferData.load(None), "a measurement is named by a file path, not NoneType"),
+    (lambda: iw.load_measurement(None), "a measurement is named by a file path, not NoneType"),
     (lambda: iw.build(iw.load_model("platform")).response(["platform_x_force"], ["platform_x"], "abc"),
      "frequencies 'abc' are not numbers"),
     (lambda: iw.TransferData(["1", "2"], np.ones((2, 1, 1)), ["a"], ["b"], np.full((2, 1, 1), 0.01)),
@@ -409,13 +409,13 @@ def test_text_headers_that_say_too_little_or_wrongly(tmp_path, header, said):
     path = tmp_path / "tf.txt"
     path.write_text(header + "1 1 0 0.9\n2 1 0 0.9\n")
     with pytest.raises(iw.WorkbenchError, match=re.escape(said)):
-        iw.TransferData.load(path)
+        iw.load_measurement(path)
 
 
 def test_an_assumed_uncertainty_is_said(tmp_path):
     path = tmp_path / "tf.txt"
     path.write_text("# freq real imag\n1 1 0\n2 1 0\n")
-    assert "median uncertainty 1.00% (assumed: the file gives no coherence and averages)" in str(iw.TransferData.load(path))
+    assert "median uncertainty 1.00% (assumed: the file gives no coherence and averages)" in str(iw.load_measurement(path))
 
 
 @pytest.mark.parametrize("line, said", [

@@ -148,9 +148,10 @@ PACKAGES = ("idworkbench", "sysid", "synthesis")
 
 
 def module_imports() -> dict[str, set[str]]:
-    """Each module's imports made when it loads (module level; those inside functions
-    wait until they run), of modules of the three packages; a module imports its
-    parent packages too."""
+    """Each module's imports of modules of the three packages, those inside functions
+    too (a circle through a deferred import is a circle of design all the same: the
+    measurement had imported its readers, which import the measurement); a module
+    imports its parent packages too."""
     files = {}
     for package in PACKAGES:
         for f in (ROOT / package).rglob("*.py"):
@@ -160,7 +161,7 @@ def module_imports() -> dict[str, set[str]]:
     for name, f in files.items():
         here = name.split(".") if f.name == "__init__.py" else name.split(".")[:-1]
         found = {".".join(name.split(".")[:k]) for k in range(1, name.count(".") + 1)}
-        for node in ast.parse(f.read_text()).body:
+        for node in ast.walk(ast.parse(f.read_text())):
             if isinstance(node, ast.Import):
                 found |= {a.name for a in node.names}
             elif isinstance(node, ast.ImportFrom):

@@ -6,7 +6,8 @@ import scipy.io
 import scipy.signal
 
 import idworkbench as iw
-from idworkbench.data.measurement import TransferData, h1_estimate
+from idworkbench.data.files import load_measurement
+from idworkbench.data.measurement import h1_estimate
 from idworkbench.data.simulate import simulate_measurement
 from idworkbench.fitting.compare import compare
 
@@ -24,7 +25,7 @@ def data(platform):
 
 def test_hdf5_round_trip_is_lossless_and_never_overwrites(data, tmp_path):
     path = data.save(tmp_path / "m.h5")
-    again = TransferData.load(path)
+    again = load_measurement(path)
     for key in ("frequency_hz", "response", "uncertainty", "coherence"):
         np.testing.assert_array_equal(getattr(again, key), getattr(data, key))
     assert (again.outputs, again.inputs, again.averages, again.output_units, again.metadata) == \
@@ -71,24 +72,24 @@ def test_text_and_mat_imports(tmp_path):
     h = np.array([1 + 1j, 0.5 - 0.2j, 0.1 + 0.0j])
     text = tmp_path / "tf.txt"
     np.savetxt(text, np.column_stack([f, h.real, h.imag, [0.99, 0.98, 0.9]]), header="freq real imag coh\naverages: 10")
-    d = TransferData.load(text)
+    d = load_measurement(text)
     np.testing.assert_allclose(d.response[:, 0, 0], h)
     assert d.averages == 10 and d.uncertainty[2, 0, 0] == pytest.approx(np.sqrt(0.1 / (20 * 0.9)))
     polar = tmp_path / "polar.txt"
     np.savetxt(polar, np.column_stack([f, np.abs(h), np.degrees(np.angle(h))]), header="freq mag phase")
-    np.testing.assert_allclose(TransferData.load(polar).response[:, 0, 0], h)
+    np.testing.assert_allclose(load_measurement(polar).response[:, 0, 0], h)
     mat = tmp_path / "tf.mat"
     scipy.io.savemat(mat, {"f": f, "H": h.reshape(3, 1, 1), "outputs": ["geo"], "inputs": ["coil"]})
-    m = TransferData.load(mat)
+    m = load_measurement(mat)
     assert m.outputs == ["geo"] and m.inputs == ["coil"]
     np.testing.assert_allclose(m.response[:, 0, 0], h)
     bad = tmp_path / "bad.txt"
     bad.write_text("1 2\n3 4\n")
     with pytest.raises(iw.WorkbenchError, match=r"bad.txt:1: 2 columns"):
-        TransferData.load(bad)
+        load_measurement(bad)
     with pytest.raises(iw.WorkbenchError, match="x.h5.*(not an idworkbench measurement|cannot read)"):
         (tmp_path / "x.h5").write_bytes(b"not hdf5")
-        TransferData.load(tmp_path / "x.h5")
+        load_measurement(tmp_path / "x.h5")
 
 
 def test_comparison_report_and_plots(platform, data, tmp_path):
@@ -129,7 +130,7 @@ def test_dtt_xml_import(tmp_path):
            + "</LIGO_LW>")
     path = tmp_path / "meas.xml"
     path.write_text(xml)
-    d = TransferData.load(path)
+    d = load_measurement(path)
     assert d.inputs == ["H1:SUS-ETMX_M0_EXC"] and d.outputs == ["H1:SUS-ETMX_M0_OSEM_F1", "H1:SUS-ETMX_M0_OSEM_F2"]
     np.testing.assert_allclose(d.frequency_hz, f)
     np.testing.assert_allclose(d.response[:, :, 0], h.T, rtol=1e-6)        # stored as complex64
@@ -137,7 +138,7 @@ def test_dtt_xml_import(tmp_path):
     np.testing.assert_allclose(d.uncertainty[:, 1, 0], np.sqrt(0.1 / (24 * 0.9)), rtol=1e-5)
     (tmp_path / "empty.xml").write_text('<?xml version="1.0"?><LIGO_LW Name="Diag"></LIGO_LW>')
     with pytest.raises(iw.WorkbenchError, match="empty.xml.*no transfer-function measurement"):
-        TransferData.load(tmp_path / "empty.xml")
+        load_measurement(tmp_path / "empty.xml")
 
 
 def test_mimo_h1_separates_inputs_driven_together():

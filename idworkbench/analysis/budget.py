@@ -50,7 +50,8 @@ import numpy as np
 
 from .. import builtin
 from ..data.noise_model import read_asd
-from ..errors import ModelError, read_toml
+from ..errors import ModelError
+from ..limits import read_toml
 from ..system.signals import NoiseModel, System
 from .ground import MODELS as GROUND_MODELS
 from .ground import ground_displacement_asd

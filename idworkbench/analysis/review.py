@@ -33,7 +33,8 @@ from pathlib import Path
 import numpy as np
 
 from .. import builtin
-from ..errors import ModelError, read_toml
+from ..errors import ModelError
+from ..limits import read_toml
 from ..model.modelfile import load_model
 from ..system.margins import Margins, drives_to_sensor, laws_as_controller, loop_margins
 from ..system.signals import System, build

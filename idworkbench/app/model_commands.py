@@ -101,8 +101,8 @@ def _load_data(args, model=None):
     channels it neither maps nor finds among the ``model``'s signals are left out, with
     a note; then the channels chosen by --outputs / --inputs (model signal names)."""
     from ..data.channelmap import channel_map, notes
-    from ..data.measurement import TransferData
-    data = TransferData.load(args.data)
+    from ..data.files import load_measurement
+    data = load_measurement(args.data)
     mapping = channel_map(args.map)
     if mapping:
         system = None if model is None else build(model)

@@ -266,18 +266,18 @@ def standard_report(kind: str, model_name: str | None, *, data: str | None = Non
     if kind in ("model", "all"):
         model_section(report, model, system, input=input, output=output)
     if kind == "compare":
-        from ..data.measurement import TransferData
+        from ..data.files import load_measurement
         from ..fitting.compare import compare
         from ..fitting.diagnose import diagnose
-        measured = TransferData.load(data)
+        measured = load_measurement(data)
         if channel_map:
             measured = channel_map.apply(measured, system.input_names() + system.output_names())
         comparison_section(report, compare(system, measured), diagnose(model, measured), model.history or None)
     if kind == "identify":
         from sysid.modal import identify_modes
 
-        from ..data.measurement import TransferData
-        measured = TransferData.load(data)
+        from ..data.files import load_measurement
+        measured = load_measurement(data)
         measured = channel_map.apply(measured) if channel_map else measured
         identification_section(report, identify_modes(measured.frequency_hz, measured.response,
                                                       measured.uncertainty, orders=IDENTIFY_ORDERS))

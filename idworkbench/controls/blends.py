@@ -25,8 +25,8 @@ from dataclasses import dataclass, field
 from pathlib import Path
 
 from ..data.noise_model import NoiseFit, fit_asd, read_asd
-from ..errors import ModelError, read_toml
-from ..limits import BLEND_SENSORS
+from ..errors import ModelError
+from ..limits import BLEND_SENSORS, read_toml
 from ..model.filters import Filter
 from ..system.blends import Blend, optimal_blend, with_tilt
 from .spec import filter_table

@@ -49,7 +49,8 @@ from synthesis.errors import PlantError
 from synthesis.plant import GeneralizedPlant, from_system
 
 from .. import builtin
-from ..errors import ModelError, read_toml
+from ..errors import ModelError
+from ..limits import read_toml
 from ..model.filters import Filter
 from ..model.model import Model
 from ..physics.assembly import freeze_design

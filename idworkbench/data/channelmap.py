@@ -41,7 +41,8 @@ from pathlib import Path
 import numpy as np
 import re2  # linear-time matching: a user's pattern can never take exponential time
 
-from ..errors import DataError, read_toml, unknown_name
+from ..errors import DataError, unknown_name
+from ..limits import read_toml
 from ..model.filters import Filter
 from .measurement import TransferData
 

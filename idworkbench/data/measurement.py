@@ -178,22 +178,9 @@ class TransferData:
         return path
 
     @classmethod
-    def load(cls, path: str | Path) -> TransferData:
-        """Read a file written by :meth:`save`, or import .txt/.csv/.mat/.xml (DTT) by extension."""
-        if not isinstance(path, (str, Path)):
-            raise DataError(f"a measurement is named by a file path, not {type(path).__name__} {path!r}",
-                            expected="the path of a measurement file")
-        path = Path(path)
-        if not path.exists():
-            raise DataError("no such measurement file", file=str(path))
-        if path.is_dir():
-            raise DataError("is a folder", file=str(path), expected="a measurement file")
-        if path.suffix.lower() in (".txt", ".csv", ".dat", ".mat"):
-            from .readers import read_mat, read_text
-            return read_mat(path) if path.suffix.lower() == ".mat" else read_text(path)
-        if path.suffix.lower() == ".xml":
-            from .dtt import read_dtt
-            return read_dtt(path)
+    def read_hdf5(cls, path: Path) -> TransferData:
+        """Read a file written by :meth:`save` (any kind of file:
+        :func:`idworkbench.data.files.load_measurement`)."""
         import h5py
         try:
             with h5py.File(path, "r") as h5:
