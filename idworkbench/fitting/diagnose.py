@@ -9,7 +9,9 @@ step that adds effects to the model.
    look-elsewhere (Bonferroni) correction decides which effects are significant.
    When the best refit leaves misfit beyond the noise, they are refitted again from
    where the identified modes put them (:mod:`idworkbench.fitting.modal_start`),
-   beside the effects that move the model's modes onto the measured ones best.
+   beside the effects that move the model's modes onto the measured ones best; a refit
+   stuck in a false minimum starts again from each of the screening's estimates
+   (:func:`_restarted`).
 4. The verdict says it in words; when nothing explains the residual it says where the
    unexplained part is.
 5. :func:`fit_effects` adds effects to the model and refits them jointly with every

@@ -42,8 +42,9 @@ FAR = 10.0                  # ... when chi2 per point is still above this (near 
                             # gain is what is left to gain)
 # the blocks, narrow to wide: a block that follows a block (nothing between them changed
 # the model) is the next wider one. Inertia only in the second: in the first it cost the
-# undamped quad of another design the noise within 10 minutes (23 effects: 551 -> 49),
-# without it a production quad stalls at 110 (its top and UIM inertias 2-5 % off)
+# undamped quad of another design the noise within 10 minutes (23 effects: 551 -> 49,
+# measured on a loaded machine); without it a production quad stalls at 110 (its top
+# and UIM inertias 2-5 % off)
 BLOCKS = (("mass", "stiffness", "length", "breakoff"), ("mass", "inertia", "stiffness", "length", "breakoff"))
 MAX_STEPS = 8
 TIME_LIMIT = 600.0          # s: the loop's default time limit
