@@ -82,8 +82,8 @@ class Verdict:
         if self.unfitted_inputs:
             parts.append(f"ERROR: the responses to {', '.join(self.unfitted_inputs)} are not fitted")
         if self.unstable_hz:
-            parts.append(f"UNSTABLE: {len(self.unstable_hz)} poles in the right half-plane, at "
-                         + ", ".join(f"{f:.4g}" for f in self.unstable_hz[:4]) + " Hz")
+            parts.append(f"UNSTABLE: poles in the right half-plane at {len(self.unstable_hz)} frequencies ("
+                         + ", ".join(f"{f:.4g}" for f in self.unstable_hz[:4]) + " Hz)")
         return "; ".join(parts)
 
     def to_dict(self) -> dict:
@@ -164,7 +164,9 @@ class ModalIdentification:
         states = f" ({self.model.order} states)" if self.model.order != self.order else ""
         lines = [f"order {self.order}{states}{' (refined)' if self.refined else ''}: "
                  + (f"{self.verdict.words()}; " if self.verdict is not None else "")
-                 + f"relative FRF error {self.frf_relative_error:.3g} over {self.points} points"
+                 + f"relative FRF error {self.frf_relative_error:.3g} over {self.points} points; "
+                 + f"{sum(self.physical)} of {len(self.modes)} modes physical"
+                 + (" (none: what was fitted may be noise)" if self.modes and not any(self.physical) else "")
                  + (f"; {self.note}" if self.note else "")]
         if self.order_reason:
             lines.append(self.order_reason)

@@ -458,3 +458,17 @@ def test_identification_with_nothing_to_judge_or_no_uncertainty_says_so():
         sigma[7] = value
         with pytest.raises(IdentificationError, match=r"uncertainty\[7, 0, 0\] \(at 2.28571 Hz\)"):
             identify_modes(f, h, sigma)
+
+
+def test_identification_of_random_data_says_it_found_nothing():
+    """Random numbers with a 10 % uncertainty: the summary says the model is not at the
+    noise, the drive unfitted, and that none of its modes is physical (an earlier
+    version called such a model at the noise with 0 of 50 modes physical, unsaid)."""
+    from sysid.modal import identify_modes
+    rng = np.random.default_rng(1)
+    f = np.linspace(1, 50, 200)
+    h = rng.standard_normal((200, 2, 1)) + 1j * rng.standard_normal((200, 2, 1))
+    result = identify_modes(f, h, np.full(h.shape, 0.1))
+    line = str(result).splitlines()[0]
+    assert not any(result.physical) and result.verdict.consistent is False
+    assert "NOT at the noise" in line and "not fitted" in line and f"0 of {len(result.modes)} modes physical (none" in line
