@@ -430,3 +430,23 @@ def test_budget_spec_numbers_are_checked(tmp_path, capsys, line, said):
     spec.write_text(f'target = "platform_z"\n{line}\n[sources.ground]\ninputs = ["ground_z"]\nasd = 1e-9\n')
     assert main(["budget", "stanford_platform", "--spec", str(spec)]) == 2
     assert said in capsys.readouterr().err
+
+
+def test_synthesis_and_blend_specifications_beyond_their_keys_and_limits_are_refused(tmp_path):
+    """An unknown key in [synthesis] (it had been ignored), a weight of 300 poles and a
+    blend noise of 300 poles (no FILTER_ORDER limit had held there): each a located
+    error before any polynomial is formed."""
+    from idworkbench.controls.blends import read_blend_spec
+    from idworkbench.controls.spec import builtin_spec, read_spec
+    text = builtin_spec("quad2005_control").read_text()
+    (tmp_path / "keys.toml").write_text(text.replace("[synthesis]\n", "[synthesis]\nspeed = 2\n"))
+    with pytest.raises(iw.ModelError, match=r"keys.toml.*'synthesis': unknown key\(s\) speed"):
+        read_spec(tmp_path / "keys.toml")
+    poles = "[" + ", ".join(["1.0"] * 300) + "]"
+    (tmp_path / "weight.toml").write_text(text.replace("tst_x = 1.0", f"tst_x = {{ poles_hz = {poles} }}"))
+    with pytest.raises(iw.ModelError, match=r"'performance.tst_x': the weight has 300 poles, over the limit of 64"):
+        read_spec(tmp_path / "weight.toml")
+    (tmp_path / "blend.toml").write_text(f"[sensors.a]\nnoise = {{ poles_hz = {poles} }}\n"
+                                         "[sensors.b]\nnoise = { gain = 1.0 }\n")
+    with pytest.raises(iw.ModelError, match=r"'sensors.a.noise': the noise has 300 poles, over the limit of 64"):
+        read_blend_spec(tmp_path / "blend.toml")

@@ -50,13 +50,14 @@ from synthesis.plant import GeneralizedPlant, from_system
 
 from .. import builtin
 from ..errors import ModelError
-from ..limits import read_toml
+from ..limits import FILTER_ORDER, read_toml
 from ..model.filters import Filter
 from ..model.model import Model
 from ..physics.assembly import freeze_design
 from ..system.signals import System, build
 
 WEIGHT_KEYS = {"gain", "zeros_hz", "poles_hz", "resonant_zeros", "resonant_poles"}
+SYNTHESIS_KEYS = {"objective", "gamma_max", "max_states"}
 
 
 @dataclass(frozen=True)
@@ -142,6 +143,14 @@ def filter_table(value, where: str, source: str, what: str = "weight") -> Filter
     if extra:
         raise ModelError(f"unknown {what} key(s) {', '.join(sorted(extra))}", file=source,
                          key=where, expected=", ".join(sorted(WEIGHT_KEYS)))
+    for kind in ("zeros", "poles"):        # before any polynomial is formed (2,000 poles had overflowed)
+        roots = value.get(f"{kind}_hz", ())
+        pairs = value.get(f"resonant_{kind}", ())
+        order = (len(roots) if isinstance(roots, list) else 0) + 2 * (len(pairs) if isinstance(pairs, list) else 0)
+        if order > FILTER_ORDER:
+            raise ModelError(f"the {what} has {order} {kind}, over the limit of {FILTER_ORDER} "
+                             "(idworkbench.limits.FILTER_ORDER)", file=source, key=where,
+                             expected=f"a {what} of lower order")
     try:
         fil = Filter(float(value.get("gain", 1.0)), tuple(float(f) for f in value.get("zeros_hz", ())),
                      tuple(float(f) for f in value.get("poles_hz", ())),
@@ -176,12 +185,16 @@ def read_spec(path: str | Path) -> Spec:
         if not (isinstance(data[key], list) and all(isinstance(x, str) for x in data[key])):
             raise ModelError("must be a list of signal names", file=source, key=key)
     syn = data.get("synthesis", {})
+    if not isinstance(syn, dict):
+        raise ModelError("is not a table", file=source, key="synthesis", expected="[synthesis] objective, ...")
+    unknown = set(syn) - SYNTHESIS_KEYS
+    if unknown:
+        raise ModelError(f"unknown key(s) {', '.join(sorted(unknown))}", file=source, key="synthesis",
+                         expected=", ".join(sorted(SYNTHESIS_KEYS)))
     objective = syn.get("objective", "hinf")
     if objective not in ("hinf", "h2", "mixed"):
         raise ModelError(f"unknown objective {objective!r}", file=source, key="synthesis.objective",
                          expected="hinf, h2 or mixed")
-    if not isinstance(syn, dict):
-        raise ModelError("is not a table", file=source, key="synthesis", expected="[synthesis] objective, ...")
     for key in ("disturbances", "performance"):
         if not isinstance(data[key], dict):
             raise ModelError("is not a table", file=source, key=key, expected="a table of signal = weight")
