@@ -534,17 +534,19 @@ def _fit_jointly(problem: Problem, effects: Sequence[Effect], r0: np.ndarray,
     best end. The Jacobian's columns are computed in ``pool`` if given."""
     together = joint(effects)
     prior = _priors(together)
+    every_start = every_start and len(prior) <= FEW_FROM_BOTH
+    # one rebuild per parameter: made once, for whichever first-order step needs it
+    jac = _sensitivity((problem, together, r0)) if start is None or every_start else None
     if start is None:
-        start = _first_order_step(_sensitivity((problem, together, r0)), r0, prior)
+        start = _first_order_step(jac, r0, prior)
     scales = np.array([p.scale for p in together.parameters])
     lower = np.array([p.lower for p in together.parameters])
-    every_start = every_start and len(prior) <= FEW_FROM_BOTH
     plausible = lambda t: _physical_start(problem, together, np.clip(t, -PLAUSIBLE * prior, PLAUSIBLE * prior))
     starts = [plausible(start)]
     if problem.modes is not None:         # and where the paired modal frequencies put them
         starts.append(modal_fit(problem.modes, problem.model, together, prior, lower)[0])
     if every_start:
-        starts.append(plausible(_first_order_step(_sensitivity((problem, together, r0)), r0, prior, robust=False)))
+        starts.append(plausible(_first_order_step(jac, r0, prior, robust=False)))
     else:
         starts = [min(starts, key=lambda t: _cost(problem, together, t, prior))]
     posterior = _Posterior(problem, together, prior)
