@@ -204,3 +204,46 @@ def test_damaged_dtt_files_are_located_and_impossible_coherences_unused(dtt, tmp
     above = np.asarray(clean.coherence) * 1.02 > 1 + 1e-5
     assert data.metadata["coherence_above_1_points"] == above.sum() and 0 < above.sum() < above.size
     assert not data.usable[above].any() and data.usable[~above].all()
+
+
+def etmx_through_chains(dtt):
+    """The worked example's model (the quad with the file's chains) and the file's
+    DELTAL transfer function mapped to the chains' signals."""
+    from idworkbench.data.channelmap import read_channel_map
+    model = iw.load_model(dtt / "etmx_uim.toml")
+    system = iw.build(model)
+    data = read_dtt(dtt / SUS).select(outputs=["H1:CAL-DELTAL_EXTERNAL_DQ"])
+    return model, read_channel_map(dtt / "etmx_uim_map.toml").apply(data, system.input_names() + system.output_names())
+
+
+def test_the_real_file_through_the_models_chains_compares_as_with_a_free_gain(dtt, tmp_path):
+    """The chains' nominal gain is the free gain a comparison fits: through them the
+    model misfits the file as the free-gain comparison does (chi2 per point 5.9e3),
+    and without a free gain, so that a diagnosis may run."""
+    model, data = etmx_through_chains(dtt)
+    assert data.inputs == ["l1_exc"] and data.outputs == ["deltal"] and "free_gain" not in data.metadata
+    through = iw.compare(iw.build(model), data)
+    (tmp_path / "sus.toml").write_text(SUS_MAP)
+    from idworkbench.data.channelmap import read_channel_map
+    free = iw.compare(iw.build(iw.load_model("quad2005_damped")),
+                      read_channel_map(tmp_path / "sus.toml").apply(read_dtt(dtt / SUS).select(
+                          outputs=["H1:CAL-DELTAL_EXTERNAL_DQ"])))
+    assert through.chi2_per_point == pytest.approx(free.chi2_per_point, rel=0.02)
+    assert 5000 < through.chi2_per_point < 7000
+
+
+@pytest.mark.slow       # 12-13 minutes on two cores
+def test_the_loop_explains_the_real_file_through_chain_effects(dtt, pool):
+    """The worked example (issue 47): from the quad with the file's chains, the loop
+    finds the crosstalk of the UIM drive into the PUM's (the data fall as f^-3.7, the
+    UIM's own path as f^-6) and the narrow resonance near 92.7 Hz, and takes chi2
+    per point at least 100 x below the 5.9e3 it starts at."""
+    model, data = etmx_through_chains(dtt)
+    result = iw.run_loop(model, data, executor=pool, time_limit_s=1500)
+    print(result)
+    named = [e for step in result.steps for e in step.effects]
+    assert any(e.startswith("inductive crosstalk of chain l1_exc into pum_x_force") for e in named)
+    assert any(e.startswith("unmodelled resonance in chain") and "91.8 Hz" in e for e in named)
+    assert result.chi2_after < result.chi2_before / 100
+    chain = result.model.chains["l1_exc"]
+    assert chain.resonance_hz == pytest.approx(92.7, abs=0.3) and chain.resonance_q > 50

@@ -46,12 +46,12 @@ from .effects import (
     PLAUSIBLE,
     Effect,
     Parameter,
-    Resonator,
     candidate_effects,
     earlier_effects,
     effect_targets,
     find_effects,
     joint,
+    nuisances,
 )
 from .modal_start import ModalTargets, modal_fit, modal_targets
 
@@ -117,9 +117,9 @@ class Candidate:
         sizes = ", ".join(f"{p.name} not identifiable (held at {_fmt(t, p)})" if h else
                           f"{p.name} = {_fmt(t, p)} +- {_fmt(s, p)}"
                           for p, t, s, h in zip(self.effect.parameters, self.theta, self.sigma, held))
-        if isinstance(self.effect.structure, Resonator):
-            # the name gives the grid point the search started from; say where it went
-            sizes += f"; fitted at {self.effect.structure.frequency_hz * (1 + self.theta[1]):.3g} Hz"
+        where = getattr(self.effect.structure, "where", None)
+        if where is not None and where(self.theta):
+            sizes += f"; {where(self.theta)}"
         return sizes
 
     def describe(self) -> str:
@@ -132,7 +132,7 @@ class Candidate:
 
 
 def _fmt(value: float, p: Parameter) -> str:
-    return f"{100 * value:.3g} %" if p.relative else f"{value:.3g} {p.unit}"
+    return f"{100 * value:.3g} %" if p.relative else f"{value:.3g} {p.unit}".rstrip()
 
 
 @dataclass(frozen=True)
@@ -181,6 +181,7 @@ class Diagnosis:
     unexplained: list[str]               # where the residual remains, when nothing explains it
     nothing_to_judge: str | None = None  # why the data cannot judge the model, if it cannot
     alike: tuple[Alike, ...] = ()        # candidates the data cannot tell from the best
+    nuisance_chi2: float | None = None   # chi2 per point with the chains' delays and gains fitted alone
 
     @property
     def best(self) -> Candidate | None:
@@ -213,6 +214,8 @@ class Problem:
     closed: bool = False
     modes: ModalTargets | None = None     # the measured modes paired with the model's
     deadline: float | None = None         # time.time() after which a fit stops at its next iteration
+    reference_chi2: float | None = None   # total chi2 with the chains' delays and gains fitted alone: what a
+                                          # candidate's likelihood-ratio test starts from (they are in its fit)
 
     def residual(self, effect: Effect | None = None, theta: Sequence[float] = ()) -> np.ndarray:
         """Real and imaginary parts of the normalized residual of the model with
@@ -314,10 +317,17 @@ def diagnose(model: Model, data: TransferData, *, effects: Iterable[Effect] | No
         # the far-away quad's diagnosis past 8 minutes; the step that adds the best
         # (fit_effects) refits them jointly with it
         earlier = ()
-    effects = list(effects) if effects is not None else library
+    nuisance = tuple(e for e in nuisances(library) if e.name not in {x.name for x in earlier})
+    earlier = earlier + nuisance
+    effects = [e for e in (effects if effects is not None else library) if e not in nuisance]
     problem = Problem(model, data, closed, deadline=deadline)
     r0 = _stacked(base.residual, data)
     chi2_0 = float(r0 @ r0) / len(r0)
+    nuisance_chi2 = None
+    if nuisance:
+        alone = _fit_jointly(problem, nuisance, r0, np.zeros(sum(len(e.parameters) for e in nuisance)))
+        problem = dataclasses.replace(problem, reference_chi2=alone.chi2_after)
+        nuisance_chi2 = alone.chi2_after / len(r0)
 
     pool, close = open_executor(executor)
     try:
@@ -360,7 +370,10 @@ def diagnose(model: Model, data: TransferData, *, effects: Iterable[Effect] | No
                   + [Candidate(e, p, base.error, chi2_0) for p, e, _ in ranked if e.name not in fitted])
     alike = _equivalents(candidates, chi2_0, problem)
     verdict, unexplained = _verdict(chi2_0, candidates, base, alike)
-    return Diagnosis(chi2_0, base.error, candidates, verdict, unexplained, alike=alike)
+    if nuisance_chi2 is not None:
+        verdict += (f" (the chains' delays and gains, refitted with every candidate, alone take chi2 per point "
+                    f"to {nuisance_chi2:.3g})")
+    return Diagnosis(chi2_0, base.error, candidates, verdict, unexplained, alike=alike, nuisance_chi2=nuisance_chi2)
 
 
 def _library(model: Model, data: TransferData, closed: bool) -> tuple[list[Effect], ModalTargets | None]:
@@ -501,11 +514,12 @@ class _JointFit:
     inflation: float           # chi2 per degree of freedom after the fit, at least 1
     held: tuple[bool, ...]     # parameters whose posterior is nearly their prior: the data cannot see them
 
-    def p_value(self, parameters: int, tests: int = 1) -> float:
+    def p_value(self, parameters: int, tests: int = 1, reference: float | None = None) -> float:
         """Likelihood ratio: the drop in chi2 is chi2(parameters) distributed if the
         effects are absent; scaled by the remaining misfit, and corrected (Bonferroni)
-        for looking at ``tests`` candidates."""
-        drop = (self.chi2_before - self.chi2_after) / self.inflation
+        for looking at ``tests`` candidates. The drop is from ``reference`` where the
+        fit holds nuisances (a chain's delay) that the test is not about."""
+        drop = ((self.chi2_before if reference is None else reference) - self.chi2_after) / self.inflation
         return min(1.0, float(scipy.stats.chi2.sf(max(drop, 0.0), parameters)) * tests)
 
 
@@ -601,8 +615,8 @@ def _refit(problem: Problem, effect: Effect, start: np.ndarray, r0: np.ndarray, 
     plausible = bool(np.all(np.abs(theta) <= PLAUSIBLE * prior))
     held, penalty = fit.held[n_earlier:], float(np.sum((theta / prior) ** 2))
     n_real = len(r0)
-    p_value = fit.p_value(len(effect.parameters), tests)
-    significant = p_value < SIGNIFICANCE and fit.chi2_after < fit.chi2_before
+    p_value = fit.p_value(len(effect.parameters), tests, problem.reference_chi2)
+    significant = p_value < SIGNIFICANCE and fit.chi2_after < min(fit.chi2_before, problem.reference_chi2 or np.inf)
     try:
         after_cmp = compare_arrays(model_response(build(fit.together.apply(problem.model, fit.theta)),
                                                   problem.data, closed=problem.closed), problem.data)
@@ -709,11 +723,13 @@ def _uncertainties(jac: np.ndarray) -> np.ndarray:
 
 
 def _supported(candidates: list[Candidate]) -> list[Candidate]:
-    """Only effects that fit nearly as well as the best are supported by the data: the
-    others lowered a large misfit without explaining it."""
+    """Only effects that fit nearly as well as the best plausible one are supported by
+    the data: the others lowered a large misfit without explaining it. (An implausible
+    fit sets no bar: a chain resonance of Q 0.02 had lowered the real ETMX file's chi2
+    further than the crosstalk that explains it.)"""
     if not candidates:
         return candidates
-    best = min(c.chi2_after for c in candidates)
+    best = min((c.chi2_after for c in candidates if c.plausible), default=min(c.chi2_after for c in candidates))
     return [dataclasses.replace(c, significant=c.significant and c.plausible and c.chi2_after <= 2 * max(best, 1.0))
             for c in candidates]
 
@@ -833,8 +849,10 @@ def fit_effects(model: Model, data: TransferData, effects: Sequence[Effect], *,
     Jacobians are computed there; serial by default); ``deadline`` as for :func:`diagnose`."""
     base = freeze_design(model)
     new_names = [e.name for e in effects]
-    effects = [e for e in earlier_effects(base, candidate_effects(base, data, resonances_hz=()))
-               if e.name not in new_names] + list(effects)
+    library = candidate_effects(base, data, resonances_hz=())
+    kept = list(earlier_effects(base, library))
+    kept += [e for e in nuisances(library) if e.name not in {k.name for k in kept}]
+    effects = [e for e in kept if e.name not in new_names] + list(effects)
     before = compare_arrays(model_response(build(base), data, closed=closed), data)
     judgeable(before)
     # many effects at once start where the measured modes put them (far from the data,
@@ -864,7 +882,8 @@ def fit_effects(model: Model, data: TransferData, effects: Sequence[Effect], *,
     p_value = fit.p_value(len(added.parameters))
     splits = np.cumsum([len(e.parameters) for e in effects])[:-1]
     out = [Candidate(effect, after.chi2_per_point, before.error, before.chi2_per_point, theta, s,
-                     after.error, after.chi2_per_point, p_value, p_value < SIGNIFICANCE)
+                     after.error, after.chi2_per_point, p_value, p_value < SIGNIFICANCE,
+                     plausible=bool(np.all(np.abs(theta) <= PLAUSIBLE * _priors(effect))))
            for effect, theta, s in zip(effects, np.split(fit.theta, splits), np.split(fit.sigma, splits))]
     return fitted, out
 

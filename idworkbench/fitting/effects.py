@@ -7,8 +7,12 @@ offset, mass and inertia errors and tilted principal axes of each stage; stiffne
 errors of each group of nominally identical springs and asymmetries within it, single
 stiffness components (axial, shear, rotational) of general springs, wire
 length and break-off height errors, extra loss; gain, orientation, position errors
-and unmodelled lags of each sensor and actuator; and unmodelled resonances (an extra
-mass on a spring) on each stage. Every parameter has a prior width (PRIOR_WIDTH) that
+and unmodelled lags of each sensor and actuator; unmodelled resonances (an extra
+mass on a spring) on each stage; and for
+each measurement chain an unknown delay, a lag, a stage of one zero and one pole, a
+narrow resonance, crosstalk into another stage's signal (flat or inductive) and, where
+stated uncertain, its gain (the delays and gains are refitted with every candidate:
+:func:`nuisances`). Every parameter has a prior width (PRIOR_WIDTH) that
 the fits respect, and physical bounds they keep to as constraints (a mass, an inertia
 or a stiffness above a tenth of the model's, a wire above a tenth of its length).
 """
@@ -37,6 +41,19 @@ POSITIVE = -0.9   # lower bound of a relative change of a mass, an inertia or a 
                   # fit may take it to a tenth of the model's, never through zero
 SHORTEST = 0.1    # a wire's zero-force length is fitted no shorter than this share of the model's
 RESONANCE = "unmodelled resonance near"        # how a resonance effect's name begins
+ROOTS = "unmodelled zero and pole in chain"    # how a chain's added stage begins
+STAGE_MOVED = "zero and pole of the stage of chain"   # ... and its refit, once the model has it
+CHAIN_RESONANCE = "unmodelled resonance in chain"
+RESONANCE_MOVED = "resonance of chain"
+CHAIN_RESONANCE_PRIOR = {True: 0.05, False: 1.5}    # ln-widths of a chain resonance's frequencies (a measured
+                          # mode's place: 5 %) and of its Q factors
+CHAIN_RESONANCE_Q = 30.0  # where a chain resonance's Q factors start
+NARROW = 2.0              # ... and the lowest they may reach: a broad bump (Q 0.2) is no resonance, it had
+                          # stood in for the real ETMX file's delay
+LEAK_PRIOR = 0.01         # a chain's crosstalk into another stage's drive: plausible to 3 %
+DELAY_PRIOR = 3.3e-3      # s: a chain's unknown delay is plausible to PLAUSIBLE widths, 10 ms
+ROOT_PRIOR = 1.15         # ln-frequency width of a chain's added zero and pole: within the decade
+                          # (a factor sqrt(10)) around where they start
 RESONANCE_PLACES = 0.05   # resonance candidates closer than this (relative) are one: the
                           # frequency parameter's prior spans 30 %, and a resonator's x, y and z
                           # modes are one resonance
@@ -74,7 +91,7 @@ class Effect:
     name: str
     kind: str
     parameters: tuple[Parameter, ...]
-    structure: Resonator | Rebalanced | Joint | None = field(default=None, compare=False, repr=False)
+    structure: Structure | None = field(default=None, compare=False, repr=False)   # how apply() changes the model
 
     def apply(self, model: Model, theta: Sequence[float]) -> Model:
         """The model with this effect of size ``theta`` added."""
@@ -131,7 +148,7 @@ def candidate_effects(model: Model, data: TransferData | None = None, resonance_
         for name, element in getattr(model, section).items():
             effects.extend(_transducer_effects(section, kind, name, element, model))
     if resonances_hz is None:
-        f = None if data is None else data.frequency_hz
+        f = _band(data)
         resonances_hz = () if f is None or not resonance_grid else np.geomspace(f.min() * 1.2, f.max() / 1.2,
                                                                                 resonance_grid)
     places: list[float] = []
@@ -140,7 +157,77 @@ def candidate_effects(model: Model, data: TransferData | None = None, resonance_
             places.append(fr)
     for name in free:
         effects.extend(_resonance_effect(name, fr) for fr in places)
+    for name in model.chains:
+        effects.extend(_chain_effects(name, model, _band(data), places))
     return effects
+
+
+def _band(data: TransferData | None) -> np.ndarray | None:
+    """The frequencies (Hz) the data measured: a DTT file records 16000 lines of which
+    a swept band of 1000 is measured."""
+    if data is None:
+        return None
+    f = data.frequency_hz[data.usable.any(axis=(1, 2))]
+    return f if f.size else None
+
+
+def _chain_effects(name: str, model: Model, freq_hz: np.ndarray | None, places: Sequence[float]) -> list[Effect]:
+    """What a measurement chain may hide: an unknown delay (the front end's, a
+    calibration's), a lag, a zero and a pole (a coil driver's or whitening stage not
+    modelled) near each of three places around the band, a gain where the chain
+    states it as uncertain, within that, crosstalk into another stage's signal (flat,
+    or inductive: rising with frequency up to a corner) and a narrow resonance at each
+    resonance place."""
+    key = f"chains.{name}"
+    delay, lag = (float(model.get(f"{key}.{f}")) for f in ("delay", "time_constant"))
+    out = [Effect(f"unknown delay in chain {name}", "chain_delay", (
+               Parameter("delay", ((f"{key}.delay", 1.0),), False, 1e-4, "s", lower=-delay, prior=DELAY_PRIOR),)),
+           Effect(f"unmodelled pole (lag) in chain {name}", "chain_lag", (
+               Parameter("time constant", ((f"{key}.time_constant", 1.0),), False, 1e-4, "s", lower=-lag),))]
+    uncertainty = float(model.get(f"{key}.gain_uncertainty"))
+    if uncertainty > 0:
+        out.append(Effect(f"gain error of chain {name}", "chain_gain", (
+            Parameter("gain", ((f"{key}.gain", 1.0),), True, 1e-3, "", lower=POSITIVE, prior=uncertainty),)))
+    chain = model.chains[name]
+    centre = None if freq_hz is None or not len(freq_hz) else float(np.sqrt(np.min(freq_hz) * np.max(freq_hz)))
+    for target in _leak_targets(model, chain):
+        size = Parameter("crosstalk", ((f"{key}.leak_gain", 1.0),), False, 1e-4, "", prior=LEAK_PRIOR)
+        corner = Parameter("corner", ((f"{key}.leak_corner_hz", 1.0),), True, 1e-2, "", lower=POSITIVE,
+                           prior=ROOT_PRIOR)
+        if chain.leak_signal == target:
+            inductive = float(model.get(f"{key}.leak_corner_hz")) > 0
+            out.append(Effect(f"{'inductive ' if inductive else ''}crosstalk of chain {name} into {target}",
+                              "chain_leak", (size, corner) if inductive else (size,)))
+            continue
+        out.append(Effect(f"crosstalk of chain {name} into {target}", "chain_leak", (size,), ChainLeak(name, target)))
+        if centre is not None:
+            out.append(Effect(f"inductive crosstalk of chain {name} into {target}", "chain_leak",
+                              (size, dataclasses.replace(corner, targets=(), lower=-np.inf)),
+                              ChainLeak(name, target, centre)))
+    if float(model.get(f"{key}.resonance_hz")) > 0:
+        lowest_q = {q: NARROW / float(model.get(f"{key}.{q}")) - 1 for q in ("resonance_q", "antiresonance_q")}
+        out.append(Effect(f"{RESONANCE_MOVED} {name}", "chain_resonance", tuple(
+            Parameter(what, ((f"{key}.{what}", 1.0),), True, 1e-3 if what.endswith("hz") else 1e-2, "",
+                      lower=lowest_q.get(what, POSITIVE), prior=CHAIN_RESONANCE_PRIOR[what.endswith("hz")])
+            for what in ("resonance_hz", "antiresonance_hz", "resonance_q", "antiresonance_q"))))
+    else:
+        out.extend(Effect(f"{CHAIN_RESONANCE} {name} near {place:.3g} Hz", "chain_resonance", tuple(
+            Parameter(what, (), True, 1e-3 if what.startswith("f") else 1e-2, "",
+                      lower=-np.inf if what.startswith("f") else float(np.log(NARROW / CHAIN_RESONANCE_Q)),
+                      prior=CHAIN_RESONANCE_PRIOR[what.startswith("f")])
+            for what in ("f resonance", "f antiresonance", "Q resonance", "Q antiresonance")),
+            ChainResonance(name, place)) for place in places)
+    if float(model.get(f"{key}.stage_zero_hz")) > 0:
+        out.append(Effect(f"{STAGE_MOVED} {name}", "chain_stage", tuple(
+            Parameter(what, ((f"{key}.stage_{what}_hz", 1.0),), True, 1e-2, "", lower=POSITIVE, prior=ROOT_PRIOR)
+            for what in ("zero", "pole"))))
+    elif freq_hz is not None and len(freq_hz):
+        low, high = float(np.min(freq_hz)), float(np.max(freq_hz))
+        for place in (low / np.sqrt(10), np.sqrt(low * high), high * np.sqrt(10)):
+            out.append(Effect(f"{ROOTS} {name} near {place:.3g} Hz", "chain_roots", (
+                Parameter("zero", (), True, 1e-2, "", prior=ROOT_PRIOR),
+                Parameter("pole", (), True, 1e-2, "", prior=ROOT_PRIOR)), ChainRoots(name, place)))
+    return out
 
 
 def _identical_spring_groups(model: Model) -> list[list[str]]:
@@ -265,6 +352,10 @@ class Resonator:
     stage: str
     frequency_hz: float
 
+    def where(self, theta: np.ndarray) -> str:
+        # the name gives the place the search started from; say where it went
+        return f"fitted at {self.frequency_hz * (1 + float(theta[1])):.3g} Hz"
+
     def __call__(self, m: Model, theta: np.ndarray) -> Model:
         mr = max(abs(float(theta[0])), 1e-9) * float(m.get(f"stages.{self.stage}.mass"))
         inertia = mr * 1e-3
@@ -284,17 +375,109 @@ class Resonator:
 
 
 @dataclass(frozen=True)
+class ChainRoots:
+    """A stage of one real zero and one real pole added to a chain that has none,
+    both starting at ``frequency_hz``, where they cancel: theta = (ln(zero / f0),
+    ln(pole / f0)). A coil driver's or a whitening board's stage is such a pair. Once
+    the model has it, its two frequencies are addresses that later fits refit."""
+
+    chain: str
+    frequency_hz: float
+
+    def roots_hz(self, theta: np.ndarray) -> tuple[float, float]:
+        return tuple(float(self.frequency_hz * np.exp(np.clip(t, -20, 20))) for t in theta[:2])
+
+    def where(self, theta: np.ndarray) -> str:
+        zero, pole = self.roots_hz(theta)
+        return f"zero at {zero:.3g} Hz, pole at {pole:.3g} Hz"
+
+    def __call__(self, m: Model, theta: np.ndarray) -> Model:
+        zero, pole = self.roots_hz(theta)
+        key = f"chains.{self.chain}"
+        return m.with_values({f"{key}.stage_zero_hz": zero, f"{key}.stage_pole_hz": pole})
+
+
+def _leak_targets(model: Model, chain) -> list[str]:
+    """Where a chain's signal may leak: the chain's own leak once it has one; else, for
+    a stage's force (``uim_x_force``) the same force on every other free stage, for
+    an actuator or a sensor the model's others, for a stage's motion (``tst_x``) the
+    same motion of the others."""
+    if chain.leak_signal is not None:
+        return [chain.leak_signal]
+    signal = chain.signal
+    free = [n for n, s in model.stages.items() if not s.fixed]
+    for group in (model.actuators, model.sensors):
+        if signal in group:
+            return [n for n in group if n != signal]
+    for stage in free:
+        if signal.startswith(f"{stage}_"):
+            rest = signal[len(stage):]
+            return [f"{other}{rest}" for other in free if other != stage]
+    return []
+
+
+@dataclass(frozen=True)
+class ChainLeak:
+    """A chain's signal leaking into another model signal (a coil driver's crosstalk
+    into another stage's drive): theta[0] is the share."""
+
+    chain: str
+    target: str
+    corner_hz: float = 0.0     # > 0: inductive, its corner starting here (theta[1] = ln(corner / corner_hz))
+
+    def __call__(self, m: Model, theta: np.ndarray) -> Model:
+        corner = self.corner_hz * float(np.exp(np.clip(theta[1], -20, 20))) if self.corner_hz else 0.0
+        chain = dataclasses.replace(m.chains[self.chain], leak_signal=self.target, leak_gain=float(theta[0]),
+                                    leak_corner_hz=corner)
+        return dataclasses.replace(m, chains={**m.chains, self.chain: chain})
+
+
+@dataclass(frozen=True)
+class ChainResonance:
+    """A narrow resonance in a chain (a resonant mount, a cable): a pole pair and the
+    zero pair beside it, starting together at ``frequency_hz`` with Q
+    CHAIN_RESONANCE_Q, where they cancel; theta = ln-offsets of the two frequencies
+    and of the two Q factors."""
+
+    chain: str
+    frequency_hz: float
+
+    def values(self, theta: np.ndarray) -> tuple[float, ...]:
+        x = np.exp(np.clip(np.asarray(theta[:4], dtype=float), -20, 20))
+        return (self.frequency_hz * x[0], self.frequency_hz * x[1], CHAIN_RESONANCE_Q * x[2], CHAIN_RESONANCE_Q * x[3])
+
+    def where(self, theta: np.ndarray) -> str:
+        fp, fz, qp, qz = self.values(theta)
+        return f"resonance {fp:.4g} Hz Q {qp:.3g}, antiresonance {fz:.4g} Hz Q {qz:.3g}"
+
+    def __call__(self, m: Model, theta: np.ndarray) -> Model:
+        key = f"chains.{self.chain}"
+        names = ("resonance_hz", "antiresonance_hz", "resonance_q", "antiresonance_q")
+        return m.with_values({f"{key}.{n}": float(v) for n, v in zip(names, self.values(theta))})
+
+
+@dataclass(frozen=True)
 class Joint:
     """Several effects applied in turn, their parameters one after the other: a
     candidate refitted together with the effects an earlier step already added."""
 
     effects: tuple[Effect, ...]
 
+    def _parts(self, theta: np.ndarray) -> list[np.ndarray]:
+        return np.split(np.asarray(theta, dtype=float), np.cumsum([len(e.parameters) for e in self.effects])[:-1])
+
+    def where(self, theta: np.ndarray) -> str:
+        return "; ".join(e.structure.where(part) for e, part in zip(self.effects, self._parts(theta))
+                         if hasattr(e.structure, "where"))
+
     def __call__(self, m: Model, theta: np.ndarray) -> Model:
-        splits = np.cumsum([len(e.parameters) for e in self.effects])[:-1]
-        for effect, part in zip(self.effects, np.split(theta, splits)):
+        for effect, part in zip(self.effects, self._parts(theta)):
             m = effect.apply(m, part)
         return m
+
+
+Structure = Resonator | Rebalanced | ChainRoots | ChainLeak | ChainResonance | Joint
+"""An effect that changes a model otherwise than by adding to its values."""
 
 
 def joint(effects: Sequence[Effect]) -> Effect:
@@ -326,6 +509,17 @@ def find_effects(library: Sequence[Effect], names: Sequence[str]) -> list[Effect
     return chosen
 
 
+NUISANCE_KINDS = ("chain_delay", "chain_gain")
+
+
+def nuisances(library: Sequence[Effect]) -> tuple[Effect, ...]:
+    """The chains' delays and stated-uncertain gains: refitted with every candidate
+    (as a comparison fits a free gain), for a real measurement's chain has a delay
+    that turns the phase of every effect the diagnosis tries (4 ms on the real ETMX
+    file: 130 degrees across its band), so that no effect fits alone."""
+    return tuple(e for e in library if e.kind in NUISANCE_KINDS)
+
+
 def effect_targets(effect: Effect) -> list[str]:
     """The addresses an effect changes, sorted: what identifies it in a model's history
     when its name no longer does."""
@@ -349,7 +543,10 @@ def earlier_effects(model: Model, library: Sequence[Effect]) -> tuple[Effect, ..
         targets = step.get("targets", [None] * len(names))
         for name, addresses in zip(names, targets):
             if name.startswith(RESONANCE):
-                continue
+                continue         # in the model now as elements of their own
+            for added, moved in ((ROOTS, STAGE_MOVED), (CHAIN_RESONANCE, RESONANCE_MOVED)):
+                if name.startswith(added):     # in the chain now: refit where it is
+                    name = f"{moved} {name[len(added):].split(' near ')[0].strip()}"
             effect = by_name.get(name) or next(
                 (e for e in library if addresses and e.kind != "resonance" and effect_targets(e) == sorted(addresses)),
                 None)

@@ -1,8 +1,10 @@
 """The loop to the end: compare, diagnose, add the best effect, refit, and again, until
 the model explains the data or a stated stop.
 
-Each step adds the diagnosis's best effect (:func:`idworkbench.fitting.diagnose.diagnose`)
-and refits it with every effect added before (:func:`~idworkbench.fitting.diagnose.fit_effects`).
+Each step adds the diagnosis's best effect (:func:`idworkbench.fitting.diagnose.diagnose`),
+or, where none explains the data, its top one if that removes half the excess chi2
+(:data:`GREEDY`: several effects hidden at once), and refits it with every effect added
+before (:func:`~idworkbench.fitting.diagnose.fit_effects`).
 A model far from its hardware in many parameters at once makes single effects stall:
 each explains a little of a misfit that many parameters share (the 2005 quad against
 a production suspension of another design: chi2 per point 9.9e4 -> 7.9e4 -> 7.7e4
@@ -34,8 +36,8 @@ from ..model.model import Model
 from ..physics.assembly import freeze_design
 from ..system.signals import build
 from .compare import CONSISTENT, compare_arrays, json_value, model_response
-from .diagnose import diagnose, fit, fit_effects, judgeable, open_executor, past
-from .effects import candidate_effects
+from .diagnose import Candidate, Diagnosis, diagnose, fit, fit_effects, judgeable, open_executor, past
+from .effects import NUISANCE_KINDS, candidate_effects, nuisances
 
 STALL = 0.5                 # a step that leaves chi2 above this fraction of where it began has stalled
 FAR = 10.0                  # ... when chi2 per point is still above this (near the noise a small
@@ -46,10 +48,15 @@ FAR = 10.0                  # ... when chi2 per point is still above this (near 
 # measured on a loaded machine); without it a production quad stalls at 110 (its top
 # and UIM inertias 2-5 % off)
 BLOCKS = (("mass", "stiffness", "length", "breakoff"), ("mass", "inertia", "stiffness", "length", "breakoff"))
+GREEDY = 0.5                # with no effect explaining 95 % of the excess chi2, the loop adds the top one if
+                            # it is significant, plausible and removes at least this share: with several
+                            # effects hidden at once none removes 95 % alone (a centre-of-mass offset beside
+                            # a chain's delay and coil-driver stage removed 78 %)
 MAX_STEPS = 8
 TIME_LIMIT = 600.0          # s: the loop's default time limit
 DIAGNOSIS = "diagnosis"
 BLOCK = "block update from the modes"
+CHAINS = "the chains' delays and gains"
 
 
 @dataclass(frozen=True)
@@ -63,16 +70,18 @@ class Step:
     chi2_before: float
     chi2_after: float
     why: str = ""                     # why a block update was chosen
+    implausible: tuple[str, ...] = () # effects of the model after it with a value beyond PLAUSIBLE prior widths
 
     def to_dict(self) -> dict:
         return {"step": self.number, "how": self.how, "effects": list(self.effects),
                 "chi2_before": json_value(self.chi2_before), "chi2_after": json_value(self.chi2_after),
-                "why": self.why}
+                "why": self.why, "implausible": list(self.implausible)}
 
     def __str__(self) -> str:
         names = ", ".join(self.effects) if len(self.effects) <= 3 else f"{len(self.effects)} effects"
         return (f"step {self.number} ({self.how}): {names}; chi2 per point {self.chi2_before:.4g} -> "
-                f"{self.chi2_after:.4g}" + (f" [{self.why}]" if self.why else ""))
+                f"{self.chi2_after:.4g}" + (f" [{self.why}]" if self.why else "")
+                + (f" [implausible: {', '.join(self.implausible)}, beyond 3 prior widths]" if self.implausible else ""))
 
 
 @dataclass(frozen=True)
@@ -145,7 +154,10 @@ def _loop(current: Model, data: TransferData, closed: bool, max_steps: int, stal
             stopped = _out_of_time(began, deadline, number, chi2)
             break
         if not why:
-            best = diagnose(current, data, closed=closed, executor=pool, progress=progress, deadline=deadline).best
+            diagnosis = diagnose(current, data, closed=closed, executor=pool, progress=progress, deadline=deadline)
+            best = _step_effect(diagnosis)
+            if best is None and _nuisances_explain(diagnosis):
+                best = CHAINS
             if past(deadline):            # its refits were cut short: no step on a ranking they did not finish
                 stopped = _out_of_time(began, deadline, number, chi2, "in its diagnosis")
                 break
@@ -162,13 +174,19 @@ def _loop(current: Model, data: TransferData, closed: bool, max_steps: int, stal
             fitted, candidates = fit(current, data, kinds=tiers[tier], closed=closed, executor=pool,
                                      deadline=deadline)
             how = BLOCK
+        elif best is CHAINS:
+            chain_effects = list(nuisances(candidate_effects(current, data)))
+            fitted, candidates = fit_effects(current, data, chain_effects, closed=closed, executor=pool,
+                                             deadline=deadline)
+            how, tier = CHAINS, -1
         else:
             fitted, candidates = fit_effects(current, data, [best.effect], closed=closed, executor=pool,
                                              deadline=deadline)
             how, tier = DIAGNOSIS, -1
         after = float(fitted.history[-1]["chi2_after"])
-        step = Step(number, how, tuple(c.effect.name for c in candidates
-                                       if how == BLOCK or c.effect.name == best.effect.name), chi2, after, why)
+        step = Step(number, how, tuple(c.effect.name for c in candidates if how in (BLOCK, CHAINS) or
+                                       c.effect.name == best.effect.name or _moved_nuisance(c)), chi2, after, why,
+                    tuple(c.effect.name for c in candidates if not c.plausible))
         steps.append(step)
         if on_step is not None:
             on_step(step)
@@ -190,6 +208,33 @@ def _loop(current: Model, data: TransferData, closed: bool, max_steps: int, stal
     if chi2 <= CONSISTENT:
         stopped = f"at the noise (chi2 per point {chi2:.4g} <= {CONSISTENT})"
     return LoopResult(current, tuple(steps), start, chi2, stopped)
+
+
+def _moved_nuisance(candidate: Candidate) -> bool:
+    """A chain's delay or gain that the step's fit moved by more than twice its
+    uncertainty: the step names it beside the effect it added."""
+    return (candidate.effect.kind in NUISANCE_KINDS and candidate.theta is not None
+            and bool(np.any(np.abs(candidate.theta) > 2 * candidate.sigma)))
+
+
+def _nuisances_explain(diagnosis: Diagnosis) -> bool:
+    """Whether the chains' delays and gains alone remove GREEDY of the excess chi2,
+    where no candidate adds to them significantly: then they are the step."""
+    excess = diagnosis.chi2_before - 1.0
+    return (diagnosis.nuisance_chi2 is not None and excess > 0
+            and diagnosis.chi2_before - diagnosis.nuisance_chi2 >= GREEDY * excess)
+
+
+def _step_effect(diagnosis: Diagnosis) -> Candidate | None:
+    """The effect a step adds: the diagnosis's best, or else its top candidate where
+    that one is significant, plausible and removes GREEDY of the excess chi2."""
+    if diagnosis.best is not None:
+        return diagnosis.best
+    top = diagnosis.candidates[0] if diagnosis.candidates else None
+    if top is None or not (top.significant and top.plausible) or top.chi2_after is None:
+        return None
+    excess = diagnosis.chi2_before - 1.0
+    return top if excess > 0 and diagnosis.chi2_before - top.chi2_after >= GREEDY * excess else None
 
 
 def _out_of_time(began: float, deadline: float, number: int, chi2: float, where: str = "before it began") -> str:

@@ -324,6 +324,60 @@ class Correction:
         return f"{self.sensor} corrected by {self.seismometer} ({self.design})"
 
 
+@dataclass(frozen=True)
+class Chain:
+    """A measurement chain: what lies between a model signal and the channel that
+    records it (the seed's "units chain" made explicit). A chain on a drive (an
+    actuator or a force input) makes a new input ``<name>`` in the units the data's
+    excitation is in: EXC counts -> digital filters -> DAC -> coil driver -> the
+    drive. A chain on an output makes a new output ``<name>``: the signal ->
+    whitening -> ADC -> digital filters, or a readout taken through a loop.
+
+    Every transfer function through the chain is multiplied by::
+
+        gain * converter * exp(-s (delay + delay_samples / sample_rate_hz))
+             * filter(s) * foton(z) / (1 + loop(s) exp(-s loop_delay)) / (1 + s time_constant)
+             * (1 + s / (2 pi stage_zero_hz)) / (1 + s / (2 pi stage_pole_hz))
+             * resonant(antiresonance_hz, antiresonance_q) / resonant(resonance_hz, resonance_q)
+
+    and on a drive reaches ``signal + leak_gain * leak_signal`` (on an output: reads it):
+    a coil driver's crosstalk into another stage's drive, say.
+
+    with converter = 1 / counts_per_volt on a drive (a DAC: counts in, volts out) and
+    counts_per_volt on an output (an ADC), 1 where it is 0. A chain is outside the
+    model's states and control laws: its delays and digital filters are exact at
+    every frequency. A signal is taken through it by the chain's name (as a channel
+    map names it, for compare, diagnose, fit and measure); the model's own signal
+    names, which budgets and reviews use, are the physics without it."""
+
+    signal: str = field(metadata={"kind": "signal", "doc": "model input or output the chain is on"})
+    gain: Value = _q("1", "gain of the chain's analog parts (e.g. a coil driver's A/V times N/A)", default=1.0)
+    gain_uncertainty: Value = _q("1", "relative 1-sigma uncertainty of gain (0: known; > 0: a diagnosis may "
+                                      "fit it within that)", default=0.0)
+    counts_per_volt: Value = _q("1", "a DAC on a drive or an ADC on an output (0: none)", default=0.0)
+    delay: Value = _q("s", "pure delay", default=0.0)
+    delay_samples: Value = _q("1", "delay in samples of sample_rate_hz", default=0.0)
+    sample_rate_hz: Value = _q("Hz", "rate of delay_samples", default=0.0)
+    time_constant: Value = _q("s", "first-order lag", default=0.0)
+    filter: Any = _filter("analog filter, roots in Hz (coil driver, whitening, anti-aliasing)")
+    stage_zero_hz: Value = _q("Hz", "a stage of one real zero and one real pole, as a diagnosis adds it "
+                                    "(0: none)", default=0.0)
+    stage_pole_hz: Value = _q("Hz", "its pole", default=0.0)
+    foton: Any = field(default=None, metadata={
+        "kind": "foton", "doc": "digital filter: { file = Foton file, module = NAME, filters = [FM numbers on] }"})
+    loop: Any = _filter("open-loop gain G of a loop the readout is taken through: the chain has 1 / (1 + G)")
+    loop_delay: Value = _q("s", "delay inside the loop's open-loop gain", default=0.0)
+    leak_signal: str | None = field(default=None, metadata={
+        "kind": "signal", "doc": "another model input (or output) that the chain's signal also reaches: crosstalk"})
+    leak_gain: Value = _q("1", "how much of it: the chain carries signal + leak_gain * leak_signal", default=0.0)
+    leak_corner_hz: Value = _q("Hz", "0: a flat leak; > 0: an inductive one (mutual inductance into a circuit "
+                                     "of this L/R corner), leak_gain * (s / w) / (1 + s / w)", default=0.0)
+    resonance_hz: Value = _q("Hz", "a narrow resonance of the chain (0: none), with resonance_q", default=0.0)
+    resonance_q: Value = _q("1", "its quality factor", default=0.0)
+    antiresonance_hz: Value = _q("Hz", "the zero pair beside it", default=0.0)
+    antiresonance_q: Value = _q("1", "its quality factor", default=0.0)
+
+
 CONTROL_KINDS: dict[str, type] = {"loop": Loop, "blend": Blend, "correction": Correction}
 SPRING_KINDS: dict[str, type] = {"wire": Wire, "blade": Blade, "general": GeneralSpring}
 Spring = Wire | Blade | GeneralSpring

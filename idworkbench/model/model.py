@@ -30,6 +30,7 @@ from .elements import (
     Bank,
     Blade,
     Blend,
+    Chain,
     Correction,
     GeneralSpring,
     Loop,
@@ -43,7 +44,7 @@ from .elements import (
 )
 from .filters import Filter, StateSpaceFilter
 
-SECTIONS = ("stages", "springs", "sensors", "actuators", "banks", "controls")
+SECTIONS = ("stages", "springs", "sensors", "actuators", "banks", "controls", "chains")
 
 
 @dataclass(frozen=True)
@@ -84,6 +85,7 @@ class Model:
     actuators: Mapping[str, Actuator] = field(default_factory=dict)
     banks: Mapping[str, Bank] = field(default_factory=dict)
     controls: Mapping[str, Loop | Blend | Correction] = field(default_factory=dict)
+    chains: Mapping[str, Chain] = field(default_factory=dict)
     history: tuple[Mapping, ...] = ()   # fits that made this model: step, effects, chi2, error
     source: Source = field(default_factory=Source, compare=False, repr=False)
 
@@ -309,6 +311,7 @@ class Numbers:
     actuators: dict[str, Actuator]
     banks: dict[str, Bank]
     controls: dict[str, Loop | Blend | Correction]
+    chains: dict[str, Chain]
 
     def check(self) -> None:
         err = self.model.error
@@ -341,6 +344,8 @@ class Numbers:
                 self._check_transducer(section, name, element)
         for name, bank in self.banks.items():
             self._check_bank(name, bank)
+        for name, chain in self.chains.items():
+            self._check_chain(name, chain)
         for name, law in self.controls.items():
             if isinstance(law, Correction):
                 needed = ("filter",) if law.design == "hand-set" else ("ground_motion", "seismometer_noise")
@@ -404,6 +409,33 @@ class Numbers:
                           "at least 1e-6 Hz")
             if e.damping_ratio is not None and not e.damping_ratio >= 0:
                 raise err(f"damping ratio {e.damping_ratio} is negative", f"{key}.damping_ratio", ">= 0")
+
+    def _check_chain(self, name: str, chain: Chain) -> None:
+        """Its numbers physical; its signal is checked when the model is built (the
+        signals are the built system's)."""
+        key = f"chains.{name}"
+        err = self.model.error
+        for f in ("gain_uncertainty", "counts_per_volt", "delay", "delay_samples", "sample_rate_hz",
+                  "time_constant", "loop_delay"):
+            if getattr(chain, f) < 0:
+                raise err(f"{f} is negative", f"{key}.{f}", ">= 0")
+        for f in ("delay", "loop_delay", "time_constant"):
+            if getattr(chain, f) > 1:
+                raise err(f"{f} {getattr(chain, f):g} s is over a second", f"{key}.{f}",
+                          "a measurement chain's delay or lag in s (a millisecond is 1e-3)")
+        if chain.gain == 0:
+            raise err("gain is zero: nothing passes the chain", f"{key}.gain", "a nonzero gain")
+        if (chain.stage_zero_hz > 0) != (chain.stage_pole_hz > 0) or min(chain.stage_zero_hz, chain.stage_pole_hz) < 0:
+            raise err(f"stage zero {chain.stage_zero_hz:g} Hz and pole {chain.stage_pole_hz:g} Hz", f"{key}.stage_zero_hz",
+                      "both > 0 Hz (a stage of one zero and one pole), or both 0 (none)")
+        pair = (chain.resonance_hz, chain.resonance_q, chain.antiresonance_hz, chain.antiresonance_q)
+        if any(pair) and not all(v > 0 for v in pair):
+            raise err(f"resonance {pair[0]:g} Hz Q {pair[1]:g}, antiresonance {pair[2]:g} Hz Q {pair[3]:g}",
+                      f"{key}.resonance_hz", "all four > 0 (a resonance and the zero pair beside it), or all 0")
+        if chain.leak_corner_hz < 0:
+            raise err("leak_corner_hz is negative", f"{key}.leak_corner_hz", ">= 0 Hz")
+        if chain.delay_samples > 0 and not chain.sample_rate_hz > 0:
+            raise err("delay_samples needs the sample rate", f"{key}.sample_rate_hz", "the rate in Hz, > 0")
 
     def _check_bank(self, name: str, bank: Bank) -> None:
         key = f"banks.{name}"

@@ -12,6 +12,8 @@ Layout of a model file::
     [actuators.NAME]   fields of idworkbench.model.elements.Actuator
     [banks.NAME]       stage, members
     [controls.NAME]    kind = "loop" | "blend" | "correction", then that kind's fields
+    [chains.NAME]      fields of idworkbench.model.elements.Chain: a measurement chain on a
+                       model signal (delays, DAC or ADC, analog and Foton filters, a loop)
     [mounts.NAME]      model, on, replaces, prefix, position, rotation: a whole model
                        placed under a body of this one (idworkbench.model.mount)
 
@@ -37,7 +39,8 @@ from .. import builtin
 from ..errors import ModelError, WorkbenchError
 from ..limits import EXTENDS, FILTER_ORDER, FILTER_STATES, STAGES, check_document, check_file
 from . import expressions
-from .elements import CONTROL_KINDS, DESIGN, SPRING_KINDS, Actuator, Bank, Sensor, Stage, kind_of
+from .digital import FotonFilter, read_foton_filter
+from .elements import CONTROL_KINDS, DESIGN, SPRING_KINDS, Actuator, Bank, Chain, Sensor, Stage, kind_of
 from .filters import Filter, StateSpaceFilter
 from .model import SECTIONS, Model, Source
 from .mount import Mount, mounted
@@ -45,10 +48,11 @@ from .mount import Mount, mounted
 TOP_LEVEL = ("model", "parameters", *SECTIONS, "mounts")
 MOUNT_KEYS = ("model", "on", "replaces", "prefix", "position", "rotation")
 MODEL_KEYS = ("name", "description", "gravity", "extends", "history")
-PLAIN = {"stages": Stage, "sensors": Sensor, "actuators": Actuator, "banks": Bank}
+PLAIN = {"stages": Stage, "sensors": Sensor, "actuators": Actuator, "banks": Bank, "chains": Chain}
 KINDED = {"springs": SPRING_KINDS, "controls": CONTROL_KINDS}
 FILTER_KEYS = ("gain", "zeros_hz", "poles_hz", "resonant_zeros", "resonant_poles")
 STATESPACE_KEYS = ("a", "b", "c", "d")
+FOTON_KEYS = ("file", "module", "filters")
 
 
 def builtin_names() -> list[str]:
@@ -153,7 +157,7 @@ def read_model(text: str, file: str | None = None, *, extending: tuple[str, ...]
                 cls = kinds[kind]
             else:
                 cls = PLAIN[section]
-            tables[section][name] = _element(cls, table, key, fail)
+            tables[section][name] = _element(cls, table, key, fail, Path(file).parent if file else Path.cwd())
 
     inherited = ({**base.parameters}, {section: dict(getattr(base, section)) for section in SECTIONS}) \
         if base is not None else ({}, {section: {} for section in SECTIONS})
@@ -264,6 +268,8 @@ def _fields_of(element) -> dict:
 
 
 def _plain(value):
+    if isinstance(value, FotonFilter):
+        return {"file": value.file, "module": value.module, "filters": list(value.filters)}
     if isinstance(value, StateSpaceFilter):
         return {k: _plain(getattr(value, k)) for k in STATESPACE_KEYS}
     if isinstance(value, Filter):
@@ -285,7 +291,7 @@ def _known_keys(table: dict, allowed, key: str, fail) -> None:
                        "one of " + ", ".join(allowed))
 
 
-def _element(cls, table: dict, key: str, fail):
+def _element(cls, table: dict, key: str, fail, folder: Path):
     fields = {f.name: f for f in dataclasses.fields(cls)}
     _known_keys(table, list(fields), key, fail)
     values = {}
@@ -320,6 +326,8 @@ def _element(cls, table: dict, key: str, fail):
             values[name] = tuple(raw)
         elif kind == "filter":
             values[name] = _filter(raw, where, fail)
+        elif kind == "foton":
+            values[name] = _foton(raw, where, folder, fail)
         else:
             values[name] = _value(raw, where, meta["shape"], meta["design"], fail)
     return cls(**values)
@@ -353,6 +361,21 @@ def _filter(raw, key: str, fail) -> Filter | StateSpaceFilter:
                        "a filter of lower order (a longer one loses its precision in polynomial form)")
     return Filter(_value(table.get("gain", 1.0), f"{key}.gain", (), False, fail), parts["zeros_hz"],
                   parts["poles_hz"], parts["resonant_zeros"], parts["resonant_poles"])
+
+
+def _foton(raw, key: str, folder: Path, fail) -> FotonFilter:
+    table = _table(raw, key, fail)
+    _known_keys(table, FOTON_KEYS, key, fail)
+    if not isinstance(table.get("file"), str) or not isinstance(table.get("module"), str):
+        raise fail("a Foton filter needs its file and module", key,
+                   'foton = { file = "H1SUSETMX.txt", module = "NAME", filters = [1, 2] }')
+    filters = table.get("filters")
+    if not isinstance(filters, list):
+        raise fail("filters is not a list of FM numbers", f"{key}.filters", "filters = [1, 2]: the sections on")
+    try:
+        return read_foton_filter(folder / table["file"], table["module"], tuple(filters))
+    except ModelError as exc:
+        raise fail(exc.message, key, exc.expected) from None
 
 
 def _statespace_filter(table: dict, key: str, fail) -> StateSpaceFilter:

@@ -11,7 +11,8 @@
 - ``system.closed_loop()``: the same with the model's control laws closed (or some
   of them opened), plus each law's output (its control signal) as an output.
 - ``system.transfer(input, output, freqs)``: any transfer function by name (python-control
-  frequency-response data; ``system.response`` gives the bare array).
+  frequency-response data; ``system.response`` gives the bare array), also through the
+  model's measurement chains (:mod:`idworkbench.system.chains`), by the chain's name.
 
 The open loop is assembled with numpy (it is rebuilt hundreds of times by
 diagnosis), but it is an ordinary named python-control system: users can interconnect
@@ -32,6 +33,7 @@ from ..model.filters import Filter, complementary_pair
 from ..model.model import Model
 from ..physics.mechanics import Mechanics, Signal, linearize
 from ..physics.modes import Modes, statespace_modes
+from .chains import MeasuredChain, compile_chains
 from .freqresp import frequency_response
 
 DEFAULT_NATURAL_FREQUENCY = {"geophone": 1.0, "seismometer": 1 / 120}
@@ -96,12 +98,15 @@ class System:
     blends: dict[str, Blend | Correction]     # signals combined from two others
     loops: dict[str, Loop]
     open_loop: control.StateSpace = field(repr=False)
+    chains: dict[str, MeasuredChain] = field(default_factory=dict)   # outside the state space
 
     def input_names(self) -> list[str]:
-        return list(self.open_loop.input_labels)
+        """The open loop's inputs, then the inputs that chains make."""
+        return list(self.open_loop.input_labels) + [n for n, c in self.chains.items() if c.on_input]
 
     def output_names(self) -> list[str]:
-        return list(self.open_loop.output_labels)
+        """The open loop's outputs, then the outputs that chains make."""
+        return list(self.open_loop.output_labels) + [n for n, c in self.chains.items() if not c.on_input]
 
     def signals(self) -> tuple[list[Signal], list[Signal]]:
         """Named inputs and outputs of the open loop, with units."""
@@ -120,6 +125,8 @@ class System:
             if b.kind == "sensors":
                 outputs += [Signal(s, "", f"{b.stage} {d} from bank {b.name}") for s, d in zip(b.signals, b.dofs)]
         outputs += [Signal(n, "", bl.describe()) for n, bl in self.blends.items()]
+        for n, c in self.chains.items():
+            (inputs if c.on_input else outputs).append(Signal(n, "", f"{c.signal} through measurement chain {n}"))
         return inputs, outputs
 
     def closed_loop(self, open: Iterable[str] = ()) -> control.StateSpace:
@@ -145,20 +152,56 @@ class System:
     def response(self, input: str | Sequence[str], output: str | Sequence[str], freqs_hz,
                  *, closed: bool = True, open: Iterable[str] = ()) -> np.ndarray:
         """The array form of :meth:`transfer`, for numerical work: the complex response
-        [f, output, input] at ``freqs_hz`` (or [f] for one input and one output)."""
+        [f, output, input] at ``freqs_hz`` (or [f] for one input and one output). A
+        chain's signal is its model signal's response times the chain's."""
         sys = self.closed_loop(open) if closed else self.open_loop
         ins = [input] if isinstance(input, str) else list(input)
         outs = [output] if isinstance(output, str) else list(output)
-        i = _indices(ins, list(sys.input_labels), "input")
-        o = _indices(outs, list(sys.output_labels), "output")
-        h = frequency_response(sys.A, sys.B[:, i], sys.C[o, :], sys.D[np.ix_(o, i)], _frequencies(freqs_hz))
+        through_in = [self._chain(n, True) for n in ins]
+        through_out = [self._chain(n, False) for n in outs]
+        f = _frequencies(freqs_hz)
+        base_in, mix_in = _mixing(ins, through_in, f)
+        base_out, mix_out = _mixing(outs, through_out, f)
+        i = _indices(base_in, list(sys.input_labels), "input")
+        o = _indices(base_out, list(sys.output_labels), "output")
+        h = frequency_response(sys.A, sys.B[:, i], sys.C[o, :], sys.D[np.ix_(o, i)], f)
+        if mix_out is not None:
+            h = mix_out @ h
+        if mix_in is not None:
+            h = h @ np.swapaxes(mix_in, 1, 2)
+        for k, c in enumerate(through_in):
+            if c:
+                h[:, :, k] *= c.response(f)[:, None]
+        for k, c in enumerate(through_out):
+            if c:
+                h[:, k, :] *= c.response(f)[:, None]
         return h[:, 0, 0] if isinstance(input, str) and isinstance(output, str) else h
+
+    def _chain(self, name: str, on_input: bool) -> MeasuredChain | None:
+        chain = self.chains.get(name)
+        return chain if chain is not None and chain.on_input == on_input else None
 
     def modes(self, *, closed: bool = True, open: Iterable[str] = ()) -> Modes:
         """Modes of the (closed-loop) system from its eigenvalues, named by the stage DOF
         that dominates each; filter states show up as their own modes."""
         sys = self.closed_loop(open) if closed else self.open_loop
         return statespace_modes(sys.A, self.mechanics.mass, self.mechanics.dofs, list(sys.state_labels))
+
+
+def _mixing(names: list[str], chains: list[MeasuredChain | None], f: np.ndarray) -> tuple[list[str], np.ndarray | None]:
+    """The model signals that ``names`` are made of, and the matrices (frequency x
+    names x signals) that make them; None where each is one signal (no chain leaks)."""
+    f = np.atleast_1d(f)
+    base = [c.signal if c else n for n, c in zip(names, chains)]
+    leaks = [(k, c) for k, c in enumerate(chains) if c and c.chain.leak_signal is not None and c.chain.leak_gain != 0]
+    if not leaks:
+        return base, None
+    signals = list(dict.fromkeys(base + [c.chain.leak_signal for _, c in leaks]))
+    mix = np.zeros((len(f), len(names), len(signals)), complex)
+    mix[:, np.arange(len(names)), [signals.index(b) for b in base]] = 1.0
+    for k, c in leaks:
+        mix[:, k, signals.index(c.chain.leak_signal)] += c.leak(f)
+    return signals, mix
 
 
 def _indices(names: list[str], labels: list[str], what: str) -> list[int]:
@@ -187,7 +230,8 @@ def build(model: Model, banks: Mapping[str, BankMatrix] | None = None) -> System
     loops = {n: c for n, c in numbers.controls.items() if isinstance(c, Loop)}
     plant = _assemble_plant(mech, sensors, actuators, banks, blends, model)
     _check_loops(loops, plant, model)
-    return System(model, mech, sensors, actuators, banks, blends, loops, open_loop=plant)
+    chains = compile_chains(numbers.chains, list(plant.input_labels), list(plant.output_labels), model)
+    return System(model, mech, sensors, actuators, banks, blends, loops, open_loop=plant, chains=chains)
 
 
 def _frequencies(freqs_hz) -> np.ndarray:
