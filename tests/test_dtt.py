@@ -232,7 +232,7 @@ def test_the_real_file_through_the_models_chains_compares_as_with_a_free_gain(dt
     assert 5000 < through.chi2_per_point < 7000
 
 
-@pytest.mark.slow       # 12-13 minutes on two cores
+@pytest.mark.slow       # 17-19 minutes on two cores
 def test_the_loop_explains_the_real_file_through_chain_effects(dtt, pool):
     """The worked example (issue 47): from the quad with the file's chains, the loop
     finds the crosstalk of the UIM drive into the PUM's (the data fall as f^-3.7, the
