@@ -81,7 +81,7 @@ def test_a_chain_is_its_formula_with_the_foton_module_as_python_foton_evaluates_
     readout = 8.0 / (1 + s * 1e-4) / (1 + loop)                                         # an ADC multiplies
     physics = system.response("uim_x_force", "tst_x", f)
     measured = system.response("l1_exc", "darm", f)
-    assert np.max(np.abs(measured / (physics * drive * readout) - 1)) < 1e-9
+    assert np.max(np.abs(measured / (physics * drive * readout) - 1)) < 1e-12
     # the chains are outside the physics: the model's own signals and states are as without them
     plain = iw.build(iw.load_model("quad2005_damped"))
     assert np.allclose(physics, plain.response("uim_x_force", "tst_x", f), rtol=1e-12)

@@ -290,7 +290,8 @@ class Model:
         springs = ", ".join(f"{v} {label[k]}{'s' if v > 1 else ''}" for k, v in kinds.items())
         return (f"{self.name}: {len(free)} stages ({', '.join(free)}), fixed: {', '.join(fixed) or 'none'}; "
                 f"springs: {springs or 'none'}; {len(self.sensors)} sensors, {len(self.actuators)} "
-                f"actuators, {len(self.banks)} banks, {len(self.controls)} control laws")
+                f"actuators, {len(self.banks)} banks, {len(self.controls)} control laws"
+                + (f", {len(self.chains)} measurement chains ({', '.join(self.chains)})" if self.chains else ""))
 
 
 # The largest magnitude a number of each unit may have in a model of a real system.
