@@ -7,6 +7,8 @@ one-line message. :class:`ModelError` is bad model (or specification) input,
 
 from __future__ import annotations
 
+SHOWN_KEY = 200         # characters of a key path an error message shows
+
 
 class WorkbenchError(ValueError):
     """Bad input or a request that cannot be met, located as precisely as the source
@@ -30,8 +32,9 @@ class WorkbenchError(ValueError):
         where = []
         if self.file:
             where.append(f"{self.file}" + (f":{self.line}" if self.line else ""))
-        if self.key:
-            where.append(f"at '{self.key}'")
+        if self.key:          # a key of 3000 parts is shown by its start, not in 20 kB
+            key = self.key if len(self.key) <= SHOWN_KEY else f"{self.key[:SHOWN_KEY]}... ({len(self.key)} characters)"
+            where.append(f"at '{key}'")
         text = (" ".join(where) + ": " if where else "") + self.message
         if self.expected:
             text += f" (expected {self.expected})"

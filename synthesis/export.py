@@ -218,10 +218,16 @@ def write_foton(filters: list[DiscreteFilter], path: str | Path, prefix: str = "
     if not filters:
         raise SynthesisError("nothing to write: the controller has no nonzero element")
     fs = filters[0].sample_rate
+    bases = [re.sub(r"[^A-Z0-9_]", "_", f"{prefix}_{f.output}_{f.input}".upper()) for f in filters]
+    for k, base in enumerate(bases):      # "a-b" and "a_b" (or "A" and "a") would be one module twice
+        if base in bases[:k]:
+            first = filters[bases.index(base)]
+            raise SynthesisError(f"elements {first.output} <- {first.input} and {filters[k].output} <- "
+                                 f"{filters[k].input} would both be the Foton module {base}: give the signals "
+                                 "names that differ in letters or digits, not only in case or punctuation")
     blocks, modules = [], []
-    for f in filters:
+    for f, base in zip(filters, bases):
         chunks = [f.sos[i:i + SECTIONS_PER_FILTER] for i in range(0, len(f.sos), SECTIONS_PER_FILTER)]
-        base = re.sub(r"[^A-Z0-9_]", "_", f"{prefix}_{f.output}_{f.input}".upper())
         for m in range(0, len(chunks), FILTERS_PER_MODULE):
             name = base if m == 0 else f"{base}_{m // FILTERS_PER_MODULE + 1}"
             modules.append(name)

@@ -1,6 +1,7 @@
 """Run by tests/test_fuzz.py in a subprocess: seeded mutations of every built-in model
 file, of text and HDF5 measurement files, channel maps, a real DTT file (tests/data/dtt),
-plant files and the built-in budget, review and synthesis specifications,
+plant files, the built-in budget, review and synthesis specifications, a model with
+measurement chains (a measured, calibrated loop and a chain resonance) and a blend spec,
 each under a time limit. Prints one JSON line per case
 whose outcome is neither a success nor the project's own error (or a hang)."""
 
@@ -216,6 +217,71 @@ def spec_case(kind: str, folder: Path, rng: random.Random, systems: dict):
     return path
 
 
+CHAINED = f"""[model]
+extends = "quad2005_damped"
+
+[chains.l1_exc]
+signal = "uim_x_force"
+gain = 5.5e4
+gain_uncertainty = 1.0
+counts_per_volt = 1638.4
+delay_samples = 2
+sample_rate_hz = 16384
+filter = {{ zeros_hz = [1], poles_hz = [10] }}
+stage_zero_hz = 30
+stage_pole_hz = 90
+leak_signal = "pum_x_force"
+leak_gain = 0.01
+leak_corner_hz = 300
+
+[resonances.mount]
+chain = "l1_exc"
+frequency_hz = 92.6
+q = 200
+antiresonance_hz = 93.4
+antiresonance_q = 210
+
+[chains.deltal]
+signal = "tst_x"
+loop = {{ file = "{DTT.parent / '2020-01-03_H1_DARM_OLGTF_LF_SS_A_DARMIN2_B_DARMIN1_tf.txt'}", sign = -1 }}
+loop_calibrated = true
+calibration_actuation_error = 0.1
+calibration_actuation_delay = 1e-4
+"""
+
+
+def chain_case(folder: Path, rng: random.Random):
+    """A model with measurement chains and a chain resonance, one line mutated, built
+    and taken through its chains."""
+    path = folder / f"n{rng.randrange(10**9)}.toml"
+    path.write_text(mutate_text(CHAINED, rng))
+    system = iw.build(iw.load_model(path))
+    chains = [n for n in ("l1_exc", "deltal") if n in system.signals()]
+    inputs = [n for n in chains if n in system.input_names()] or ["uim_x_force"]
+    outputs = [n for n in chains if n in system.output_names()] or ["tst_x"]
+    system.response(inputs[0], outputs[0], np.geomspace(40, 130, 50))
+    return path
+
+
+BLEND = """objective = "hinf"
+weight = { gain = 1e10, zeros_hz = [0.004], poles_hz = [0.06] }
+[sensors.pos]
+noise = { gain = 1e-10, zeros_hz = [0.1], poles_hz = [100] }
+[sensors.geo]
+noise = { gain = 1e-8, zeros_hz = [1, 1], poles_hz = [0.01, 0.01] }
+weight = { gain = 2 }
+"""
+
+
+def blend_case(folder: Path, rng: random.Random):
+    """A blend specification with one line mutated, read and designed."""
+    from idworkbench.controls.blends import read_blend_spec
+    path = folder / f"b{rng.randrange(10**9)}.toml"
+    path.write_text(mutate_text(BLEND, rng))
+    read_blend_spec(path).design()
+    return path
+
+
 def main(seed: int, models: int, datas: int) -> None:
     rng = random.Random(seed)
     signal.signal(signal.SIGALRM, _alarm)
@@ -229,13 +295,15 @@ def main(seed: int, models: int, datas: int) -> None:
         cases = ([("model", files[k % len(files)]) for k in range(models)] + [("data", None)] * datas
                  + [("h5", None), ("map", None), ("plant", None), ("budgets", None), ("reviews", None),
                     ("specs", None)] * others
-                 + [("dtt", DTT)] * others)
+                 + [("dtt", DTT)] * others + [("chain", None)] * (others // 2) + [("blend", None)] * (others // 4))
         run = {"model": lambda path, r: model_case(path, folder, r),
                "data": lambda path, r: data_case(base, platform, folder, r),
                "h5": lambda path, r: h5_case(base, platform, folder, r),
                "map": lambda path, r: map_case(base, platform, folder, r),
                "dtt": lambda path, r: dtt_case(folder, r),
                "plant": lambda path, r: plant_case(folder, r),
+               "chain": lambda path, r: chain_case(folder, r),
+               "blend": lambda path, r: blend_case(folder, r),
                **{kind: (lambda path, r, kind=kind: spec_case(kind, folder, r, systems))
                   for kind in ("budgets", "reviews", "specs")}}
         systems: dict = {}

@@ -6,6 +6,7 @@ from __future__ import annotations
 
 import itertools
 import json
+import re
 
 import control
 import numpy as np
@@ -14,7 +15,7 @@ import pytest
 from idworkbench.app.cli import main
 from idworkbench.errors import ModelError
 from idworkbench.model.filters import Filter
-from idworkbench.system.blends import _norm, noise_limit, optimal_blend
+from idworkbench.system.blends import _norm, noise_limit, optimal_blend, sensor_correction
 
 # ASD models (units / sqrt(Hz)): a relative position sensor, flat; a geophone, 1e-8 at DC
 # falling as f^-2 from 0.01 Hz to 1e-12 above 1 Hz; a broadband seismometer, 1e-9 at DC
@@ -174,10 +175,27 @@ def test_a_three_sensor_h2_blend_is_judged_by_its_own_spectrum():
     (lambda: optimal_blend({"pos": POS, "geo": GEO}, objective="hinf", band_hz=(1, 2)), "with objective = 'h2'"),
     (lambda: optimal_blend({"pos": POS, "geo": Filter(1.0, (1.0,))}), "more zeros than poles"),
     (lambda: optimal_blend({"pos": POS, "geo": Filter(1.0, (), (0.0,))}), "poles with Re >= 0"),
+    # an ASD is positive, finite and within a solver's range of its partner (each had been a LinAlgError)
+    (lambda: optimal_blend({"pos": POS, "geo": Filter(-1e-8, (), (1.0,))}), "sensors.geo.noise has gain -1e-08"),
+    (lambda: optimal_blend({"pos": POS, "geo": Filter(0.0, (), (1.0,))}), "sensors.geo.noise has gain 0"),
+    (lambda: optimal_blend({"pos": POS, "geo": Filter(1e200, (), (1.0,))}), "sensors.geo.noise peaks at 1e+200"),
+    (lambda: optimal_blend({"pos": POS, "geo": Filter(1e-300, (), (1.0,))}), "sensors.geo.noise peaks at 1e-300"),
+    (lambda: optimal_blend({"pos": Filter(1e-25, (), (1.0,)), "geo": Filter(1e-9, (), (1e-3,))}),
+     "times as noisy as pos at every frequency"),
+    (lambda: sensor_correction(Filter(1e-7, (), (0.1,)), Filter(1e-9, (1.0,), (0.01, 0.01)), tilt=Filter(0.0)),
+     "sensors.seismometer.tilt has gain 0"),
 ])
 def test_blends_that_cannot_be(call, said):
-    with pytest.raises(ModelError, match=said.replace("(", "\\(").replace(")", "\\)")):
+    with pytest.raises(ModelError, match=re.escape(said)):
         call()
+
+
+def test_flat_noises_blend_as_constants_weighed_by_their_power():
+    """Noises with no shape (a measured floor, flat): the best blend is constant, the
+    inverse-power weighting, at the pointwise limit (it had been a reshape error)."""
+    blend = optimal_blend({"a": Filter(1e-9), "b": Filter(3e-9)})
+    assert blend.order == 0 and blend.response([1.0])[:, 0].real == pytest.approx([0.9, 0.1])
+    assert blend.achieved == pytest.approx(blend.limit, rel=1e-9) == pytest.approx(1e-9 * 3 / np.sqrt(10))
 
 
 def test_the_command_line_designs_from_a_spec(tmp_path, capsys):
@@ -269,6 +287,12 @@ def test_the_command_line_exports_a_blend(tmp_path, capsys):
     assert written["design"]["achieved"] == out["achieved"]
     with pytest.raises(SystemExit):
         main(["blend", str(spec), "--export", "foton"])
+    # sensors "a-b" and "a_b" would be one Foton module twice: refused, nothing written
+    spec.write_text('[sensors."a-b"]\nnoise = { gain = 1e-9, zeros_hz = [1], poles_hz = [100] }\n'
+                    '[sensors.a_b]\nnoise = { gain = 1e-9, poles_hz = [1] }\n')
+    assert main(["blend", str(spec), "--export", "foton", "--out", str(tmp_path / "b.txt")]) != 0
+    assert "would both be the Foton module BLEND_BLEND_A_B" in capsys.readouterr().err
+    assert not (tmp_path / "b.txt").exists()
 
 
 # sensor correction: a microseism-like ground (m / sqrt(Hz): 3e-7 at DC, a Q = 2 peak at
@@ -387,6 +411,23 @@ def test_a_smooth_noise_is_fitted_to_its_filter():
     assert fit_asd(f, np.abs(GROUND.response(f)) * scatter()).rms_error > 0.05
     with pytest.raises(ModelError, match="1 of 3 points are not positive"):
         fit_asd([1.0, 2.0, 3.0], [1.0, -1.0, 1.0])
+
+
+@pytest.mark.parametrize("band", [(0.01, 100), (0.1, 10), (1e-3, 1e3)])
+def test_a_noise_with_a_flat_floor_and_an_f2_rise_is_fitted_closer_than_a_hand_drawn_filter(band):
+    """1e-8 sqrt(1 + f^-4) (a floor, rising as f^-2 below 1 Hz): from the spread start
+    alone the fit had ended 150-380 % rms off (its poles at the band's ends). Now each
+    is within 6 % rms and 18 % worst (measured 5.0 / 5.6 / 4.7 % rms); the baseline, the
+    filter anyone would draw, a double pole at the band's bottom / 100 and two zeros at
+    1 Hz, is 41 % off at 1 Hz."""
+    from idworkbench.data.noise_model import fit_asd
+    f = np.geomspace(*band, 500)
+    asd = 1e-8 * np.sqrt(1 + f ** -4.0)
+    fit = np.abs(fit_asd(f, asd).filter.response(f)) / asd - 1
+    p = band[0] / 100
+    hand = np.abs(Filter(1e-8 * p ** 2, (1.0, 1.0), (p, p)).response(f)) / asd - 1
+    assert np.sqrt(np.mean(fit ** 2)) < 0.06 and np.max(np.abs(fit)) < 0.18
+    assert np.max(np.abs(fit)) < np.max(np.abs(hand))
 
 
 def test_a_measured_noise_in_a_spec_is_fitted_and_blended(tmp_path, capsys):

@@ -13,7 +13,7 @@ from idworkbench.data.simulate import simulate_measurement
 from idworkbench.fitting.compare import compare
 from idworkbench.fitting.diagnose import diagnose, fit_effects
 from idworkbench.fitting.loop import CHAINS
-from idworkbench.model.elements import Chain
+from idworkbench.model.elements import Chain, Resonance
 from idworkbench.model.filters import Filter
 from idworkbench.model.modelfile import read_model, write_model
 
@@ -90,6 +90,103 @@ def test_a_chain_is_its_formula_with_the_foton_module_as_python_foton_evaluates_
     again = read_model(write_model(model), str(tmp_path / "again.toml"))
     assert again.chains == model.chains
     assert np.allclose(iw.build(again).response("l1_exc", "darm", f), measured, rtol=1e-12)
+
+
+RESONANCES = '''
+[resonances.mount]
+chain = "l1_exc"
+frequency_hz = 92.6
+q = 200
+antiresonance_hz = 93.4
+antiresonance_q = 210
+
+[resonances.cable]
+chain = "l1_exc"
+frequency_hz = 56.0
+q = 40
+antiresonance_hz = 55.0
+antiresonance_q = 35
+'''
+
+
+def resonant(s, f, q):
+    w = 2 * np.pi * f
+    return 1 + s / (w * q) + (s / w) ** 2
+
+
+def darm_like(f):
+    """An open-loop gain with a unity-gain frequency near 50 Hz and 30 degrees of margin."""
+    s = 2j * np.pi * np.asarray(f)
+    return 40 * (1 + s / (2 * np.pi * 20)) / (s / (2 * np.pi * 10)) ** 2 / (1 + s / (2 * np.pi * 300))
+
+
+@pytest.fixture
+def olg_file(tmp_path):
+    """A measured open-loop gain as DTT writes its text export of IN1 / IN2 (-G)."""
+    f = np.geomspace(5, 1100, 400)
+    table = np.column_stack([f, (-darm_like(f)).real, (-darm_like(f)).imag])
+    np.savetxt(tmp_path / "olg.txt", table)
+    return f
+
+
+def test_a_chains_resonances_and_a_calibrated_readout_are_their_formulas(tmp_path, olg_file):
+    """Every resonance of a chain multiplies it; a readout calibrated for its loop is
+    1 + e G / (1 + G) with e from the calibration's actuation error: 1 when that is
+    exact, and at the measured loop's own lines the formula exactly."""
+    calibrated = '''
+[chains.cal]
+signal = "tst_x"
+loop = { file = "olg.txt", sign = -1 }
+loop_calibrated = true
+calibration_actuation_error = 0.12
+calibration_actuation_delay = 3e-4
+'''
+    model = chain_model(tmp_path, '[chains.l1_exc]\nsignal = "uim_x_force"\n' + RESONANCES + calibrated)
+    assert "2 chain resonances" in model.summary()
+    system = iw.build(model)
+    f = olg_file[(olg_file > 40) & (olg_file < 130)]
+    s = 2j * np.pi * f
+    g = darm_like(f)
+    error = np.exp(s * 3e-4) / 1.12 - 1
+    expected = (resonant(s, 93.4, 210) / resonant(s, 92.6, 200) * resonant(s, 55.0, 35) / resonant(s, 56.0, 40)
+                * (1 + error * g / (1 + g)))
+    physics = system.response("uim_x_force", "tst_x", f)
+    assert np.max(np.abs(system.response("l1_exc", "cal", f) / (physics * expected) - 1)) < 1e-12
+    # between the lines: interpolated in log frequency, within 1e-4 of the loop itself
+    between = np.sqrt(f[1:] * f[:-1])
+    measured = model.chains["cal"].loop.response(between)
+    assert np.max(np.abs(measured / darm_like(between) - 1)) < 1e-4
+    exact = dataclasses.replace(model.chains["cal"], calibration_actuation_error=0.0, calibration_actuation_delay=0.0)
+    exact_system = iw.build(dataclasses.replace(model, chains={**model.chains, "cal": exact}))
+    assert np.allclose(exact_system.response("uim_x_force", "cal", f), physics, rtol=1e-12)
+    again = read_model(write_model(model), str(tmp_path / "again.toml"))
+    assert again.resonances == model.resonances and again.chains == model.chains
+    assert np.allclose(iw.build(again).response("l1_exc", "cal", f), system.response("l1_exc", "cal", f), rtol=1e-12)
+
+
+@pytest.mark.parametrize("table, message, where", [
+    ('[resonances.r]\nchain = "l1_exk"\nfrequency_hz = 9\nq = 9\nantiresonance_hz = 9\nantiresonance_q = 9',
+     "no measurement chain named 'l1_exk' (expected one of the nearest: l1_exc)", "resonances.r.chain"),
+    ('[resonances.r]\nchain = "l1_exc"\nfrequency_hz = 9\nq = 0\nantiresonance_hz = 9\nantiresonance_q = 9',
+     "q 0 is not positive", "resonances.r.q"),
+    ('[resonances.r]\nchain = "l1_exc"\nfrequency_hz = 9', "missing field 'q'", "resonances.r"),
+    ('[chains.cal]\nsignal = "tst_x"\nloop_calibrated = true', "needs the loop it is calibrated for",
+     "chains.cal.loop_calibrated"),
+    ('[chains.cal]\nsignal = "tst_x"\nloop = { file = "none.txt" }', "no measured response", "chains.cal.loop"),
+    ('[chains.cal]\nsignal = "tst_x"\nloop = { file = "olg.txt", sign = 2 }', "sign 2", "chains.cal.loop"),
+    ('[chains.cal]\nsignal = "tst_x"\nloop = { file = "olg.txt", sing = -1 }', "unknown key 'sing'",
+     "chains.cal.loop.sing"),
+    ('[chains.cal]\nsignal = "tst_x"\nloop = { file = "bad.txt" }', "bad.txt:3: '7 1.0 x'", "chains.cal.loop"),
+    ('[chains.cal]\nsignal = "tst_x"\nloop = { file = "back.txt" }', "back.txt:2: frequency 5 Hz after 6 Hz",
+     "chains.cal.loop"),
+])
+def test_a_wrong_resonance_or_measured_loop_is_a_located_error(tmp_path, olg_file, table, message, where):
+    (tmp_path / "bad.txt").write_text("# f re im\n5 1 0\n7 1.0 x\n")
+    (tmp_path / "back.txt").write_text("6 1 0\n5 1 0\n")
+    with pytest.raises(iw.ModelError) as err:
+        iw.build(chain_model(tmp_path, f'[chains.l1_exc]\nsignal = "uim_x_force"\n\n{table}\n'))
+    text = str(err.value)
+    assert message in text and "chained.toml:" in text and f"at '{where}" in text, text
 
 
 def test_a_foton_module_that_is_not_there_is_a_located_error(tmp_path, foton_file):
@@ -207,3 +304,52 @@ def test_a_hidden_delay_stage_and_mechanical_effect_are_each_named_at_their_size
     assert (chain.stage_zero_hz, chain.stage_pole_hz) == pytest.approx((4.0, 12.0), rel=0.03)
     assert result.model.get("stages.platform.com.y") == pytest.approx(0.006, rel=0.01)
 
+
+
+CALIBRATED = dict(loop=Filter(gain=37.0, zeros_hz=(4.0,), poles_hz=(0.0, 0.0)), loop_calibrated=True)
+
+
+def test_a_calibrated_readouts_actuation_error_is_named_at_its_size(chained_platform, pool):
+    """One geophone read as through a loop (unity gain near 10 Hz, in the band) and
+    calibrated for it, the calibration's actuation model 15 % weak and 0.5 ms early:
+    the diagnosis names the calibration's error at both sizes, within twice their
+    uncertainties, and the chain's own delay stays at zero."""
+    model = dataclasses.replace(chained_platform, chains={**chained_platform.chains,
+                                                          "geo_cal": Chain(signal="geo_h2", **CALIBRATED)})
+    truth = model.with_values({"chains.geo_cal.calibration_actuation_error": 0.15,
+                               "chains.geo_cal.calibration_actuation_delay": 5e-4})
+    system = iw.build(truth)
+    data = simulate_measurement(system, ["vc_h2", "vc_v1"], ["geo_cal", "geo_h1"], band_hz=(3, 30),
+                                resolution_hz=0.5, averages=10, readout_noise=0.01, seed=21)
+    d = diagnose(model, data, executor=pool)
+    print(d)
+    assert d.best is not None and d.best.effect.name == "actuation error of the calibration of chain geo_cal"
+    assert np.all(np.abs(d.best.theta - [0.15, 5e-4]) < 2 * d.best.sigma + [0.005, 2e-5]), (d.best.theta, d.best.sigma)
+    assert d.best.chi2_after < 1.5
+
+
+@pytest.mark.slow       # a few minutes on two cores
+def test_two_narrow_resonances_and_an_inductive_crosstalk_of_a_chain_are_each_named_where_they_are(
+        chained_platform, pool):
+    """Several narrow features in one chain (issue 47, item 3): two resonances with
+    their zero pairs (9.0 Hz Q 40 / 9.3 Hz Q 45 and 21 Hz Q 60 / 20.4 Hz Q 50) and an
+    inductive crosstalk of the drive into another voice coil (3 % at the band's centre,
+    its L/R corner at 5 kHz, far above the band: a derivative there). The loop names
+    each, the two resonances as two elements of the model at their frequencies."""
+    centre = np.sqrt(3 * 30)
+    truth = dataclasses.replace(
+        with_chain(chained_platform, leak_signal="vc_h1", leak_gain=0.03 * 5000 / centre, leak_corner_hz=5000),
+        resonances={"a": Resonance("h2_exc", 9.0, 40, 9.3, 45), "b": Resonance("h2_exc", 21.0, 60, 20.4, 50)})
+    data = measured(truth, 7)
+    result = iw.run_loop(chained_platform, data, executor=pool)
+    print(result)
+    named = [e for step in result.steps for e in step.effects]
+    assert "inductive crosstalk of chain h2_exc into vc_h1" in named
+    assert result.consistent and not any(s.implausible for s in result.steps)
+    found = sorted(result.model.resonances.values(), key=lambda r: r.frequency_hz)
+    assert [r.chain for r in found] == ["h2_exc", "h2_exc"]
+    for r, (fp, q, fz, qz) in zip(found, [(9.0, 40, 9.3, 45), (21.0, 60, 20.4, 50)]):
+        assert (r.frequency_hz, r.antiresonance_hz) == pytest.approx((fp, fz), rel=2e-3)
+        assert (r.q, r.antiresonance_q) == pytest.approx((q, qz), rel=0.15)
+    chain = result.model.chains["h2_exc"]
+    assert chain.leak_gain * centre / chain.leak_corner_hz == pytest.approx(0.03, rel=0.05)

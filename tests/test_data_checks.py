@@ -172,7 +172,11 @@ gain = 4.0
                        ('[[rules]]\npattern = "(?P<a>x)"\nsignal = "{a}"\nrename = 5\n', "rules\\[0\\].rename"),
                        ('[[rules]]\npattern = 5\nsignal = "{a}"\n', "needs pattern as text"),
                        ('[channels.a]\nsignal = "x"\nresonant_poles = [5]\n', "at 'channels.a': bad calibration"),
-                       ('[channels.a]\nsignal = "x"\npoles_hz = [nan]\n', "at 'channels.a': bad calibration")):
+                       ('[channels.a]\nsignal = "x"\npoles_hz = [nan]\n', "at 'channels.a': bad calibration"),
+                       # Python counts true as 1: a map must not
+                       ('[channels.a]\nsignal = "x"\ngain = true\n', "at 'channels.a.gain': gain = True holds true"),
+                       ('[channels.a]\nsignal = "x"\nresonant_poles = [[5, false]]\n',
+                        "at 'channels.a.resonant_poles': resonant_poles = \\[\\[5, False\\]\\] holds")):
         bad.write_text(text)
         with pytest.raises(iw.WorkbenchError, match=said):
             read_channel_map(bad)

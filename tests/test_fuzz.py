@@ -1,5 +1,6 @@
 """Seeded mutations of every built-in model file, of text and HDF5 measurement files,
-channel maps, plant files, specifications and a real DTT file: every outcome is a
+channel maps, plant files, specifications, a real DTT file, a model with measurement
+chains and a blend spec: every outcome is a
 success or the project's own located error, never a traceback or a hang."""
 
 from __future__ import annotations
@@ -23,5 +24,5 @@ def test_mutated_inputs_give_a_result_or_a_located_error(seed):
     assert run.returncode == 0, run.stderr[-2000:]
     assert findings == []
     # 240 models, 120 text files, 30 each of HDF5 files, maps, plants, budget, review and synthesis
-    # specifications and DTT files
-    assert lines[-1] == {"done": 570}
+    # specifications and DTT files, 15 models with chains, 7 blend specs
+    assert lines[-1] == {"done": 592}

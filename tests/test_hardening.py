@@ -450,3 +450,26 @@ def test_synthesis_and_blend_specifications_beyond_their_keys_and_limits_are_ref
                                          "[sensors.b]\nnoise = { gain = 1.0 }\n")
     with pytest.raises(iw.ModelError, match=r"'sensors.a.noise': the noise has 300 poles, over the limit of 64"):
         read_blend_spec(tmp_path / "blend.toml")
+    # true is no number, though Python counts it as 1 (a noise of gain = true had been designed on)
+    (tmp_path / "true.toml").write_text("[sensors.a]\nnoise = { gain = true }\n[sensors.b]\nnoise = { gain = 1.0 }\n")
+    with pytest.raises(iw.ModelError, match=r"true.toml at 'sensors.a.noise': the noise holds true or false"):
+        read_blend_spec(tmp_path / "true.toml")
+    (tmp_path / "pair.toml").write_text("[sensors.a]\nnoise = 1e-9\n[sensors.b]\nnoise = { gain = 1e-9, "
+                                        "resonant_poles = [[1, true]] }\n")
+    with pytest.raises(iw.ModelError, match=r"'sensors.b.noise': the noise holds true or false"):
+        read_blend_spec(tmp_path / "pair.toml")
+
+
+def test_an_address_of_3000_parts_through_extends_is_refused_at_once_and_shown_short():
+    """On a model three `extends` deep each part of the address had been looked up in
+    every file (over 60 s for 3000 parts); now only the first parts locate it, and the
+    message shows its start (it had been 21 kB)."""
+    import time
+    address = ".".join(["stages"] * 3000)
+    model = iw.load_model("quad2005_control")
+    began = time.perf_counter()
+    with pytest.raises(iw.ModelError) as err:
+        model.with_values({address: 1.0})
+    assert time.perf_counter() - began < 5.0          # a hang guard, not a timing: it takes milliseconds
+    assert "no stage named 'stages'" in str(err.value) and len(str(err.value)) < 600
+    assert "(20999 characters)" in str(err.value)

@@ -143,6 +143,12 @@ def filter_table(value, where: str, source: str, what: str = "weight") -> Filter
     if extra:
         raise ModelError(f"unknown {what} key(s) {', '.join(sorted(extra))}", file=source,
                          key=where, expected=", ".join(sorted(WEIGHT_KEYS)))
+    flat = [value.get("gain")] + [x for k in ("zeros_hz", "poles_hz", "resonant_zeros", "resonant_poles")
+                                  for v in (value.get(k) if isinstance(value.get(k), list) else [])
+                                  for x in (v if isinstance(v, list) else [v])]
+    if any(isinstance(x, bool) for x in flat):        # Python counts true as 1: a spec must not
+        raise ModelError(f"the {what} holds true or false", file=source, key=where,
+                         expected="numbers: a gain, frequencies (Hz), [f, Q] pairs")
     for kind in ("zeros", "poles"):        # before any polynomial is formed (2,000 poles had overflowed)
         roots = value.get(f"{kind}_hz", ())
         pairs = value.get(f"resonant_{kind}", ())

@@ -197,6 +197,10 @@ def notes(data: TransferData) -> list[str]:
 
 def _calibration(table: Mapping, where: str, source: str) -> Calibration:
     gain = table.get("gain", 1.0)
+    for k in ("gain", *FILTER_KEYS):          # true is no number, though Python counts it as 1
+        if k in table and any(isinstance(x, bool) for x in _flat(table[k])):
+            raise DataError(f"{k} = {str(table[k])[:40]} holds true or false", file=source, key=f"{where}.{k}",
+                            expected="numbers" if k != "gain" else 'a finite nonzero number or "free"')
     if gain == FREE:
         if any(k in table for k in FILTER_KEYS):
             raise DataError("a free gain takes no filter", file=source, key=where, expected='gain = "free" alone')
@@ -220,6 +224,10 @@ def _calibration(table: Mapping, where: str, source: str) -> Calibration:
     if not (np.isfinite(fil.gain) and fil.gain != 0):
         raise DataError(f"gain {gain!r}", file=source, key=f"{where}.gain", expected='a finite nonzero number or "free"')
     return Calibration(fil)
+
+
+def _flat(value) -> list:
+    return [x for v in value for x in _flat(v)] if isinstance(value, list) else [value]
 
 
 def read_channel_map(path: str | Path) -> ChannelMap:

@@ -33,6 +33,9 @@ POINTS = 200            # log-spaced bins the ASD is averaged in
 TOLERANCE = 0.02        # decades: the rms of log10(fit / ASD) that is good enough (5 %)
 MAX_ORDER = 6           # poles at most
 REACH = 100.0           # corners may sit this far outside the measured band
+STARTS = 2              # fits of each order from corners drawn at random, besides the spread,
+EVALUATIONS = 150       # ... each of at most this many evaluations (a fit that has not settled by then
+                        # is in a valley that leads nowhere: 900 had cost 5 of a fit's 6.6 s)
 
 
 @dataclass(frozen=True)
@@ -148,9 +151,19 @@ def _fit(f: np.ndarray, target: np.ndarray, zeros: int, poles: int) -> tuple[flo
     rank = np.argsort(bend)
     x0 = np.concatenate([[np.median(target)], np.sort(spread[rank[n - zeros:]]), np.sort(spread[rank[:poles]])])
     bounds = (np.r_[-np.inf, np.full(n, lo)], np.r_[np.inf, np.full(n, hi)])
-    result = scipy.optimize.least_squares(lambda x: _log_magnitude(x, zeros, f) - target, x0,
-                                          bounds=bounds, x_scale=1.0)
-    return float(np.sqrt(np.mean(result.fun ** 2))), result.x, zeros
+    # and from STARTS corners drawn over the reach (the same draws every call): from the
+    # spread alone, 1e-8 sqrt(1 + f^-4) over 0.01-100 Hz had ended 190 % rms off, its
+    # poles at the band's ends, where two near 0.01 Hz and a zero pair at 1 Hz fit it
+    draws = np.random.default_rng(0).uniform(lo, hi, (STARTS, n))
+    starts = [x0] + [np.concatenate([[np.median(target)], np.sort(d[:zeros]), np.sort(d[zeros:])]) for d in draws]
+    best = None
+    for start in starts:
+        result = scipy.optimize.least_squares(lambda x: _log_magnitude(x, zeros, f) - target, start,
+                                              bounds=bounds, x_scale=1.0, max_nfev=EVALUATIONS)
+        rms = float(np.sqrt(np.mean(result.fun ** 2)))
+        if best is None or rms < best[0]:
+            best = (rms, result.x, zeros)
+    return best
 
 
 def _filter(x: np.ndarray, zeros: int) -> Filter:

@@ -41,7 +41,7 @@ from ..physics.assembly import freeze_design
 from ..physics.equilibrium import EquilibriumError
 from ..system.freqresp import blas_controller
 from ..system.signals import build
-from .compare import CONSISTENT, Comparison, compare_arrays, json_value, model_response, residuals
+from .compare import CONSISTENT, Comparison, compare_arrays, data_resonances, json_value, model_response, residuals
 from .effects import (
     PLAUSIBLE,
     Effect,
@@ -53,7 +53,7 @@ from .effects import (
     joint,
     nuisances,
 )
-from .modal_start import ModalTargets, modal_fit, modal_targets
+from .modal_start import RESONANCE_DAMPING, ModalTargets, modal_fit, modal_targets
 
 EXPLAINS = 0.95           # share of the excess chi2 a real effect removes (one of several)
 ROBUST = 10.0             # residual (in sigma) beyond which a point stops steering the ranking
@@ -378,10 +378,14 @@ def diagnose(model: Model, data: TransferData, *, effects: Iterable[Effect] | No
 
 def _library(model: Model, data: TransferData, closed: bool) -> tuple[list[Effect], ModalTargets | None]:
     """The candidate effects, with unmodelled resonances only where a measured mode has
-    no partner in the model (on a frequency grid when none pairs: then the modes
-    cannot say where), and the measured modes paired with the model's."""
+    no partner in the model, and the measured modes paired with the model's. Where
+    none pairs (a band above every mode of the model: the real ETMX file's), at the
+    data's own narrow peaks, or else on a frequency grid."""
     modes = modal_targets(model, data, closed)
-    return candidate_effects(model, data, resonances_hz=None if modes is None else modes.unpartnered_hz), modes
+    if modes is not None:
+        return candidate_effects(model, data, resonances_hz=modes.unpartnered_hz), modes
+    peaks = [f for f, damping in data_resonances(data) if 0 < damping < RESONANCE_DAMPING]
+    return candidate_effects(model, data, resonances_hz=peaks or None), None
 
 
 def _restarted(refitted: list[Candidate], tasks: dict[str, tuple], pool) -> list[Candidate]:

@@ -9,10 +9,11 @@ stiffness components (axial, shear, rotational) of general springs, wire
 length and break-off height errors, extra loss; gain, orientation, position errors
 and unmodelled lags of each sensor and actuator; unmodelled resonances (an extra
 mass on a spring) on each stage; and for
-each measurement chain an unknown delay, a lag, a stage of one zero and one pole, a
-narrow resonance, crosstalk into another stage's signal (flat or inductive) and, where
-stated uncertain, its gain (the delays and gains are refitted with every candidate:
-:func:`nuisances`). Every parameter has a prior width (PRIOR_WIDTH) that
+each measurement chain an unknown delay, a lag, a stage of one zero and one pole,
+narrow resonances (one more at each place a measured mode has no partner, as many as
+the data show), crosstalk into another channel (flat or inductive), a calibrated
+readout's actuation error and, where stated uncertain, its gain (the delays and gains
+are refitted with every candidate: :func:`nuisances`). Every parameter has a prior width (PRIOR_WIDTH) that
 the fits respect, and physical bounds they keep to as constraints (a mass, an inertia
 or a stiffness above a tenth of the model's, a wire above a tenth of its length).
 """
@@ -27,7 +28,7 @@ import numpy as np
 
 from ..data.measurement import TransferData
 from ..errors import WorkbenchError
-from ..model.elements import DESIGN, DOF6, INERTIA, RPY, XYZ, Blade, GeneralSpring, Stage, Wire
+from ..model.elements import DESIGN, DOF6, INERTIA, RPY, XYZ, Blade, GeneralSpring, Resonance, Stage, Wire
 from ..model.model import Model
 from ..physics.assembly import freeze_design
 
@@ -44,13 +45,19 @@ RESONANCE = "unmodelled resonance near"        # how a resonance effect's name b
 ROOTS = "unmodelled zero and pole in chain"    # how a chain's added stage begins
 STAGE_MOVED = "zero and pole of the stage of chain"   # ... and its refit, once the model has it
 CHAIN_RESONANCE = "unmodelled resonance in chain"
-RESONANCE_MOVED = "resonance of chain"
+RESONANCE_MOVED = "chain resonance"
 CHAIN_RESONANCE_PRIOR = {True: 0.05, False: 1.5}    # ln-widths of a chain resonance's frequencies (a measured
                           # mode's place: 5 %) and of its Q factors
 CHAIN_RESONANCE_Q = 30.0  # where a chain resonance's Q factors start
-NARROW = 2.0              # ... and the lowest they may reach: a broad bump (Q 0.2) is no resonance, it had
-                          # stood in for the real ETMX file's delay
+NARROW = 5.0              # ... and the lowest they may reach: a broad bump is no narrow resonance (at Q 0.2 one
+                          # had stood in for the real ETMX file's delay, at Q 2 for a smooth shape of its readout)
 LEAK_PRIOR = 0.01         # a chain's crosstalk into another stage's drive: plausible to 3 %
+INDUCTIVE_RATIO_PRIOR = 1.0   # an inductive crosstalk's band centre / its L/R corner, starting at 1: plausible to
+                          # a corner at a quarter of the centre (below that the leak is flat in the band: the
+                          # flat crosstalk), and at any corner above it (a coil's L/R corner is often kHz)
+SHARPEST_RATIO = 1e-6     # ... and the least of that ratio (a corner a million times the centre: no corner)
+CALIBRATION_PRIOR = 0.1   # a calibration's actuation model: plausible to 30 % off (beside the model's own
+                          # error, a loop measured at another time than the data)
 DELAY_PRIOR = 3.3e-3      # s: a chain's unknown delay is plausible to PLAUSIBLE widths, 10 ms
 ROOT_PRIOR = 1.15         # ln-frequency width of a chain's added zero and pole: within the decade
                           # (a factor sqrt(10)) around where they start
@@ -151,14 +158,15 @@ def candidate_effects(model: Model, data: TransferData | None = None, resonance_
         f = _band(data)
         resonances_hz = () if f is None or not resonance_grid else np.geomspace(f.min() * 1.2, f.max() / 1.2,
                                                                                 resonance_grid)
+    measured = sorted({float(x) for x in resonances_hz})
     places: list[float] = []
-    for fr in sorted(float(x) for x in resonances_hz):
+    for fr in measured:
         if not places or fr > places[-1] * (1 + RESONANCE_PLACES):
             places.append(fr)
     for name in free:
         effects.extend(_resonance_effect(name, fr) for fr in places)
-    for name in model.chains:
-        effects.extend(_chain_effects(name, model, _band(data), places))
+    for name in model.chains:       # a chain's narrow resonances at every measured one: two 0.5 % apart are two
+        effects.extend(_chain_effects(name, model, _band(data), measured))
     return effects
 
 
@@ -176,9 +184,10 @@ def _chain_effects(name: str, model: Model, freq_hz: np.ndarray | None, places: 
     calibration's), a lag, a zero and a pole (a coil driver's or whitening stage not
     modelled) near each of three places around the band, a gain where the chain
     states it as uncertain, within that, crosstalk into another stage's signal (flat,
-    or inductive: rising with frequency up to a corner) and a narrow resonance at each
-    resonance place."""
+    or inductive), a narrow resonance at each resonance place where the chain has
+    none, and, for a calibrated readout, the calibration's actuation error."""
     key = f"chains.{name}"
+    chain = model.chains[name]
     delay, lag = (float(model.get(f"{key}.{f}")) for f in ("delay", "time_constant"))
     out = [Effect(f"unknown delay in chain {name}", "chain_delay", (
                Parameter("delay", ((f"{key}.delay", 1.0),), False, 1e-4, "s", lower=-delay, prior=DELAY_PRIOR),)),
@@ -188,35 +197,16 @@ def _chain_effects(name: str, model: Model, freq_hz: np.ndarray | None, places: 
     if uncertainty > 0:
         out.append(Effect(f"gain error of chain {name}", "chain_gain", (
             Parameter("gain", ((f"{key}.gain", 1.0),), True, 1e-3, "", lower=POSITIVE, prior=uncertainty),)))
-    chain = model.chains[name]
     centre = None if freq_hz is None or not len(freq_hz) else float(np.sqrt(np.min(freq_hz) * np.max(freq_hz)))
-    for target in _leak_targets(model, chain):
-        size = Parameter("crosstalk", ((f"{key}.leak_gain", 1.0),), False, 1e-4, "", prior=LEAK_PRIOR)
-        corner = Parameter("corner", ((f"{key}.leak_corner_hz", 1.0),), True, 1e-2, "", lower=POSITIVE,
-                           prior=ROOT_PRIOR)
-        if chain.leak_signal == target:
-            inductive = float(model.get(f"{key}.leak_corner_hz")) > 0
-            out.append(Effect(f"{'inductive ' if inductive else ''}crosstalk of chain {name} into {target}",
-                              "chain_leak", (size, corner) if inductive else (size,)))
-            continue
-        out.append(Effect(f"crosstalk of chain {name} into {target}", "chain_leak", (size,), ChainLeak(name, target)))
-        if centre is not None:
-            out.append(Effect(f"inductive crosstalk of chain {name} into {target}", "chain_leak",
-                              (size, dataclasses.replace(corner, targets=(), lower=-np.inf)),
-                              ChainLeak(name, target, centre)))
-    if float(model.get(f"{key}.resonance_hz")) > 0:
-        lowest_q = {q: NARROW / float(model.get(f"{key}.{q}")) - 1 for q in ("resonance_q", "antiresonance_q")}
-        out.append(Effect(f"{RESONANCE_MOVED} {name}", "chain_resonance", tuple(
-            Parameter(what, ((f"{key}.{what}", 1.0),), True, 1e-3 if what.endswith("hz") else 1e-2, "",
-                      lower=lowest_q.get(what, POSITIVE), prior=CHAIN_RESONANCE_PRIOR[what.endswith("hz")])
-            for what in ("resonance_hz", "antiresonance_hz", "resonance_q", "antiresonance_q"))))
-    else:
-        out.extend(Effect(f"{CHAIN_RESONANCE} {name} near {place:.3g} Hz", "chain_resonance", tuple(
-            Parameter(what, (), True, 1e-3 if what.startswith("f") else 1e-2, "",
-                      lower=-np.inf if what.startswith("f") else float(np.log(NARROW / CHAIN_RESONANCE_Q)),
-                      prior=CHAIN_RESONANCE_PRIOR[what.startswith("f")])
-            for what in ("f resonance", "f antiresonance", "Q resonance", "Q antiresonance")),
-            ChainResonance(name, place)) for place in places)
+    out += _leak_effects(name, model, centre)
+    out += _resonance_effects(name, model, places)
+    if chain.loop is not None and chain.loop_calibrated:
+        error = float(model.get(f"{key}.calibration_actuation_error"))
+        out.append(Effect(f"actuation error of the calibration of chain {name}", "chain_calibration", (
+            Parameter("actuation error", ((f"{key}.calibration_actuation_error", 1.0),), False, 1e-3, "",
+                      lower=POSITIVE - error, prior=CALIBRATION_PRIOR),
+            Parameter("actuation delay", ((f"{key}.calibration_actuation_delay", 1.0),), False, 1e-5, "s",
+                      prior=DELAY_PRIOR))))
     if float(model.get(f"{key}.stage_zero_hz")) > 0:
         out.append(Effect(f"{STAGE_MOVED} {name}", "chain_stage", tuple(
             Parameter(what, ((f"{key}.stage_{what}_hz", 1.0),), True, 1e-2, "", lower=POSITIVE, prior=ROOT_PRIOR)
@@ -228,6 +218,68 @@ def _chain_effects(name: str, model: Model, freq_hz: np.ndarray | None, places: 
                 Parameter("zero", (), True, 1e-2, "", prior=ROOT_PRIOR),
                 Parameter("pole", (), True, 1e-2, "", prior=ROOT_PRIOR)), ChainRoots(name, place)))
     return out
+
+
+def _leak_effects(name: str, model: Model, centre: float | None) -> list[Effect]:
+    """Crosstalk of a chain into another signal: flat, or inductive (its share at the
+    band's centre ``centre`` Hz and the ratio of that centre to its corner); once the
+    chain has one, that one refitted from where it is."""
+    chain = model.chains[name]
+    key = f"chains.{name}"
+    size = Parameter("crosstalk", ((f"{key}.leak_gain", 1.0),), False, 1e-4, "", prior=LEAK_PRIOR)
+    out = []
+    for target in _leak_targets(model, chain):
+        if chain.leak_signal == target and not float(model.get(f"{key}.leak_corner_hz")) > 0:
+            out.append(Effect(f"crosstalk of chain {name} into {target}", "chain_leak", (size,)))
+            continue
+        if chain.leak_signal != target:
+            out.append(Effect(f"crosstalk of chain {name} into {target}", "chain_leak", (size,),
+                              ChainLeak(name, target)))
+        if centre is None:
+            continue
+        start = (0.0, 1.0)                     # no share, the corner at the centre: the screening's first-order
+                                               # view of it then has a corner's shape (at no corner, none of the
+                                               # real ETMX file's ranked it within reach)
+        if chain.leak_signal == target:        # refit the inductive one the chain has, from where it is
+            ratio = centre / float(model.get(f"{key}.leak_corner_hz"))
+            start = (float(model.get(f"{key}.leak_gain")) * ratio, ratio)
+        out.append(Effect(f"inductive crosstalk of chain {name} into {target}", "chain_leak", (
+            dataclasses.replace(size, name="crosstalk at the band's centre", targets=()),
+            Parameter("centre / corner", (), False, 1e-2, "", lower=-start[1], prior=INDUCTIVE_RATIO_PRIOR)),
+            ChainLeak(name, target, centre, start)))
+    return out
+
+
+def _resonance_effects(name: str, model: Model, places: Sequence[float]) -> list[Effect]:
+    """The chain's resonances refitted where they are, and a new narrow one at each
+    resonance place outside their peaks (within half a peak's width of its centre)."""
+    out = []
+    have = {r: res for r, res in model.resonances.items() if res.chain == name}
+    for rname in have:
+        key = f"resonances.{rname}"
+        lowest_q = {q: NARROW / float(model.get(f"{key}.{q}")) - 1 for q in ("q", "antiresonance_q")}
+        out.append(Effect(f"{RESONANCE_MOVED} {rname} of chain {name}", "chain_resonance", tuple(
+            Parameter(what, ((f"{key}.{what}", 1.0),), True, 1e-3 if what.endswith("hz") else 1e-2, "",
+                      lower=lowest_q.get(what, POSITIVE), prior=CHAIN_RESONANCE_PRIOR[what.endswith("hz")])
+            for what in ("frequency_hz", "antiresonance_hz", "q", "antiresonance_q"))))
+    peaks = [(float(model.get(f"resonances.{r}.frequency_hz")), float(model.get(f"resonances.{r}.q"))) for r in have]
+    for place in places:
+        element = resonance_name(name, place)
+        if element in model.resonances or any(abs(place - f) < f / (2 * q) for f, q in peaks):
+            continue
+        out.append(Effect(f"{CHAIN_RESONANCE} {name} near {place:.3g} Hz", "chain_resonance", tuple(
+            Parameter(what, (), True, 1e-3 if what.startswith("f") else 1e-2, "",
+                      lower=-np.inf if what.startswith("f") else float(np.log(NARROW / CHAIN_RESONANCE_Q)),
+                      prior=CHAIN_RESONANCE_PRIOR[what.startswith("f")])
+            for what in ("f resonance", "f antiresonance", "Q resonance", "Q antiresonance")),
+            NewChainResonance(name, place, element)))
+    return out
+
+
+def resonance_name(chain: str, place_hz: float) -> str:
+    """The name a chain resonance found near ``place_hz`` takes in the model:
+    ``l1_exc_91p8hz`` (an address has no dots in its names)."""
+    return f"{chain}_{place_hz:.3g}hz".replace(".", "p")
 
 
 def _identical_spring_groups(model: Model) -> list[list[str]]:
@@ -399,18 +451,20 @@ class ChainRoots:
 
 def _leak_targets(model: Model, chain) -> list[str]:
     """Where a chain's signal may leak: the chain's own leak once it has one; else, for
-    a stage's force (``uim_x_force``) the same force on every other free stage, for
-    an actuator or a sensor the model's others, for a stage's motion (``tst_x``) the
-    same motion of the others."""
+    an actuator or a sensor the model's others, for a stage's force (``uim_x_force``,
+    a drive standing for its coils) the same force on every other free stage.
+    Crosstalk is between channels of electronics: a readout of a stage's motion
+    (``tst_x``, an interferometer's) has none (on the real ETMX file, "the readout
+    reads the UIM's motion" had been offered, and taken)."""
     if chain.leak_signal is not None:
         return [chain.leak_signal]
     signal = chain.signal
-    free = [n for n, s in model.stages.items() if not s.fixed]
     for group in (model.actuators, model.sensors):
         if signal in group:
             return [n for n in group if n != signal]
+    free = [n for n, s in model.stages.items() if not s.fixed]
     for stage in free:
-        if signal.startswith(f"{stage}_"):
+        if signal.startswith(f"{stage}_") and signal.endswith("_force"):
             rest = signal[len(stage):]
             return [f"{other}{rest}" for other in free if other != stage]
     return []
@@ -419,28 +473,48 @@ def _leak_targets(model: Model, chain) -> list[str]:
 @dataclass(frozen=True)
 class ChainLeak:
     """A chain's signal leaking into another model signal (a coil driver's crosstalk
-    into another stage's drive): theta[0] is the share."""
+    into another stage's drive). Flat (``centre_hz`` 0): theta[0] is the share.
+    Inductive: a mutual inductance into a circuit whose L/R corner is commonly far
+    above a suspension's band, so the share rises with frequency from the start and a
+    corner is what the data must show: theta = (the share at ``centre_hz`` were there
+    no corner, centre_hz / corner), each added to ``start`` (where a refit starts)."""
 
     chain: str
     target: str
-    corner_hz: float = 0.0     # > 0: inductive, its corner starting here (theta[1] = ln(corner / corner_hz))
+    centre_hz: float = 0.0
+    start: tuple[float, float] = (0.0, 0.0)
+
+    def values(self, theta: np.ndarray) -> tuple[float, float]:
+        """Share and corner (Hz; 0 for a flat leak) at theta."""
+        if not self.centre_hz:
+            return float(theta[0]), 0.0
+        share = self.start[0] + float(theta[0])
+        ratio = max(self.start[1] + float(theta[1]), SHARPEST_RATIO)
+        return share / ratio, self.centre_hz / ratio
+
+    def where(self, theta: np.ndarray) -> str:
+        gain, corner = self.values(theta)
+        if not corner:
+            return f"share {gain:.3g}"
+        return f"share {gain * self.centre_hz / corner:.3g} at {self.centre_hz:.3g} Hz, corner {corner:.3g} Hz"
 
     def __call__(self, m: Model, theta: np.ndarray) -> Model:
-        corner = self.corner_hz * float(np.exp(np.clip(theta[1], -20, 20))) if self.corner_hz else 0.0
-        chain = dataclasses.replace(m.chains[self.chain], leak_signal=self.target, leak_gain=float(theta[0]),
+        gain, corner = self.values(theta)
+        chain = dataclasses.replace(m.chains[self.chain], leak_signal=self.target, leak_gain=gain,
                                     leak_corner_hz=corner)
         return dataclasses.replace(m, chains={**m.chains, self.chain: chain})
 
 
 @dataclass(frozen=True)
-class ChainResonance:
-    """A narrow resonance in a chain (a resonant mount, a cable): a pole pair and the
-    zero pair beside it, starting together at ``frequency_hz`` with Q
+class NewChainResonance:
+    """A narrow resonance added to a chain (a resonant mount, a cable): a pole pair
+    and the zero pair beside it, starting together at ``frequency_hz`` with Q
     CHAIN_RESONANCE_Q, where they cancel; theta = ln-offsets of the two frequencies
-    and of the two Q factors."""
+    and of the two Q factors. It enters the model as ``[resonances.<element>]``."""
 
     chain: str
     frequency_hz: float
+    element: str
 
     def values(self, theta: np.ndarray) -> tuple[float, ...]:
         x = np.exp(np.clip(np.asarray(theta[:4], dtype=float), -20, 20))
@@ -451,9 +525,9 @@ class ChainResonance:
         return f"resonance {fp:.4g} Hz Q {qp:.3g}, antiresonance {fz:.4g} Hz Q {qz:.3g}"
 
     def __call__(self, m: Model, theta: np.ndarray) -> Model:
-        key = f"chains.{self.chain}"
-        names = ("resonance_hz", "antiresonance_hz", "resonance_q", "antiresonance_q")
-        return m.with_values({f"{key}.{n}": float(v) for n, v in zip(names, self.values(theta))})
+        fp, fz, qp, qz = (float(v) for v in self.values(theta))
+        resonance = Resonance(self.chain, fp, qp, fz, qz)
+        return dataclasses.replace(m, resonances={**m.resonances, self.element: resonance})
 
 
 @dataclass(frozen=True)
@@ -476,7 +550,7 @@ class Joint:
         return m
 
 
-Structure = Resonator | Rebalanced | ChainRoots | ChainLeak | ChainResonance | Joint
+Structure = Resonator | Rebalanced | ChainRoots | ChainLeak | NewChainResonance | Joint
 """An effect that changes a model otherwise than by adding to its values."""
 
 
@@ -544,9 +618,11 @@ def earlier_effects(model: Model, library: Sequence[Effect]) -> tuple[Effect, ..
         for name, addresses in zip(names, targets):
             if name.startswith(RESONANCE):
                 continue         # in the model now as elements of their own
-            for added, moved in ((ROOTS, STAGE_MOVED), (CHAIN_RESONANCE, RESONANCE_MOVED)):
-                if name.startswith(added):     # in the chain now: refit where it is
-                    name = f"{moved} {name[len(added):].split(' near ')[0].strip()}"
+            if name.startswith(ROOTS):         # in the chain now: refit where it is
+                name = f"{STAGE_MOVED} {name[len(ROOTS):].split(' near ')[0].strip()}"
+            elif name.startswith(CHAIN_RESONANCE):     # a resonance of its own now: refit where it is
+                chain, _, place = name[len(CHAIN_RESONANCE):].strip().partition(" near ")
+                name = f"{RESONANCE_MOVED} {resonance_name(chain, float(place.split()[0]))} of chain {chain}"
             effect = by_name.get(name) or next(
                 (e for e in library if addresses and e.kind != "resonance" and effect_targets(e) == sorted(addresses)),
                 None)

@@ -336,15 +336,22 @@ class Chain:
     Every transfer function through the chain is multiplied by::
 
         gain * converter * exp(-s (delay + delay_samples / sample_rate_hz))
-             * filter(s) * foton(z) / (1 + loop(s) exp(-s loop_delay)) / (1 + s time_constant)
+             * filter(s) * foton(z) * readout(s) / (1 + s time_constant)
              * (1 + s / (2 pi stage_zero_hz)) / (1 + s / (2 pi stage_pole_hz))
-             * resonant(antiresonance_hz, antiresonance_q) / resonant(resonance_hz, resonance_q)
+             * each of the chain's resonances ([resonances.NAME], :class:`Resonance`)
 
     and on a drive reaches ``signal + leak_gain * leak_signal`` (on an output: reads it):
     a coil driver's crosstalk into another stage's drive, say.
 
     with converter = 1 / counts_per_volt on a drive (a DAC: counts in, volts out) and
-    counts_per_volt on an output (an ADC), 1 where it is 0. A chain is outside the
+    counts_per_volt on an output (an ADC), 1 where it is 0. A readout taken through a
+    loop of open-loop gain G = loop(s) exp(-s loop_delay) has readout = 1 / (1 + G); a
+    calibrated one (``loop_calibrated``: the loop's effect taken out with a model of
+    its actuation, as a calibrated interferometer readout is) has readout = 1 + e G / (1 + G),
+    where the true actuation is (1 + calibration_actuation_error)
+    exp(-s calibration_actuation_delay) times the calibration's model of it and
+    e = exp(s calibration_actuation_delay) / (1 + calibration_actuation_error) - 1: 1
+    when the model is exact. A chain is outside the
     model's states and control laws: its delays and digital filters are exact at
     every frequency. A signal is taken through it by the chain's name (as a channel
     map names it, for compare, diagnose, fit and measure); the model's own signal
@@ -365,17 +372,39 @@ class Chain:
     stage_pole_hz: Value = _q("Hz", "its pole", default=0.0)
     foton: Any = field(default=None, metadata={
         "kind": "foton", "doc": "digital filter: { file = Foton file, module = NAME, filters = [FM numbers on] }"})
-    loop: Any = _filter("open-loop gain G of a loop the readout is taken through: the chain has 1 / (1 + G)")
+    loop: Any = field(default=None, metadata={
+        "kind": "loop", "doc": "open-loop gain G of a loop the readout is taken through: a filter, or a measured "
+                               "one, { file = DTT text export (Hz, real, imaginary), sign = -1 where it holds -G }"})
     loop_delay: Value = _q("s", "delay inside the loop's open-loop gain", default=0.0)
+    loop_calibrated: bool = _flag("the readout is calibrated: the loop's effect is taken out, to within the "
+                                  "calibration's actuation error")
+    calibration_actuation_error: Value = _q("1", "relative error of the calibration's actuation model (true / "
+                                                 "model - 1)", default=0.0)
+    calibration_actuation_delay: Value = _q("s", "delay of the true actuation behind the calibration's model",
+                                            default=0.0)
     leak_signal: str | None = field(default=None, metadata={
         "kind": "signal", "doc": "another model input (or output) that the chain's signal also reaches: crosstalk"})
     leak_gain: Value = _q("1", "how much of it: the chain carries signal + leak_gain * leak_signal", default=0.0)
     leak_corner_hz: Value = _q("Hz", "0: a flat leak; > 0: an inductive one (mutual inductance into a circuit "
                                      "of this L/R corner), leak_gain * (s / w) / (1 + s / w)", default=0.0)
-    resonance_hz: Value = _q("Hz", "a narrow resonance of the chain (0: none), with resonance_q", default=0.0)
-    resonance_q: Value = _q("1", "its quality factor", default=0.0)
-    antiresonance_hz: Value = _q("Hz", "the zero pair beside it", default=0.0)
-    antiresonance_q: Value = _q("1", "its quality factor", default=0.0)
+
+
+@dataclass(frozen=True)
+class Resonance:
+    """A narrow resonance in a measurement chain (a resonant mount, a cable, a coil's
+    own mode): a pole pair and the zero pair beside it, a factor on the chain's
+    response of::
+
+        (1 + s / (w_a antiresonance_q) + (s / w_a)^2) / (1 + s / (w_r q) + (s / w_r)^2)
+
+    with w_r = 2 pi frequency_hz and w_a = 2 pi antiresonance_hz. A chain has as many
+    as its model gives it."""
+
+    chain: str = field(metadata={"kind": "ref", "target": "chain", "doc": "the measurement chain it is in"})
+    frequency_hz: Value = _q("Hz", "the resonance")
+    q: Value = _q("1", "its quality factor")
+    antiresonance_hz: Value = _q("Hz", "the zero pair beside it")
+    antiresonance_q: Value = _q("1", "its quality factor")
 
 
 CONTROL_KINDS: dict[str, type] = {"loop": Loop, "blend": Blend, "correction": Correction}

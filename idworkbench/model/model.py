@@ -21,7 +21,7 @@ from typing import Any
 
 import numpy as np
 
-from ..errors import ModelError
+from ..errors import ModelError, unknown_name
 from . import expressions
 from .elements import (
     DESIGN,
@@ -34,6 +34,7 @@ from .elements import (
     Correction,
     GeneralSpring,
     Loop,
+    Resonance,
     Sensor,
     Spring,
     Stage,
@@ -44,7 +45,8 @@ from .elements import (
 )
 from .filters import Filter, StateSpaceFilter
 
-SECTIONS = ("stages", "springs", "sensors", "actuators", "banks", "controls", "chains")
+KEY_PARTS = 6           # parts of the deepest key a model file has (stages.top.inertia_axes.roll, ...)
+SECTIONS = ("stages", "springs", "sensors", "actuators", "banks", "controls", "chains", "resonances")
 
 
 @dataclass(frozen=True)
@@ -59,8 +61,8 @@ class Source:
     def locate(self, key: str) -> tuple[str | None, int | None]:
         """File and line of a key path: an error in stages.top.com.z is reported at the
         line of the nearest key written, in the file that wrote it."""
-        parts = key.split(".")
-        for n in range(len(parts), 0, -1):
+        parts = key.split(".", KEY_PARTS)[:KEY_PARTS]      # a longer key is no key of a model file: its
+        for n in range(len(parts), 0, -1):                  # first parts locate it (3000 had taken minutes)
             line = self.lines.get(".".join(parts[:n]))
             if line:
                 return self.file, line
@@ -86,6 +88,7 @@ class Model:
     banks: Mapping[str, Bank] = field(default_factory=dict)
     controls: Mapping[str, Loop | Blend | Correction] = field(default_factory=dict)
     chains: Mapping[str, Chain] = field(default_factory=dict)
+    resonances: Mapping[str, Resonance] = field(default_factory=dict)
     history: tuple[Mapping, ...] = ()   # fits that made this model: step, effects, chi2, error
     source: Source = field(default_factory=Source, compare=False, repr=False)
 
@@ -255,14 +258,14 @@ class Model:
             changes = {}
             for f in dataclasses.fields(element):
                 kind = f.metadata.get("kind")
-                if kind not in ("value", "filter"):
+                if kind not in ("value", "filter", "loop"):
                     continue
                 key = f"{section}.{name}.{f.name}"
                 raw = getattr(element, f.name)
                 try:
-                    changes[f.name] = (_evaluate_filter(raw, scope) if kind == "filter"
+                    changes[f.name] = (_evaluate_filter(raw, scope) if kind in ("filter", "loop")
                                        else _evaluate_value(raw, scope))
-                    if kind == "filter" and isinstance(changes[f.name], Filter):
+                    if isinstance(changes[f.name], Filter):
                         changes[f.name].polynomials()       # its roots are checked here, located
                 except (ModelError, ValueError) as exc:
                     if not isinstance(exc, ModelError):
@@ -291,7 +294,8 @@ class Model:
         return (f"{self.name}: {len(free)} stages ({', '.join(free)}), fixed: {', '.join(fixed) or 'none'}; "
                 f"springs: {springs or 'none'}; {len(self.sensors)} sensors, {len(self.actuators)} "
                 f"actuators, {len(self.banks)} banks, {len(self.controls)} control laws"
-                + (f", {len(self.chains)} measurement chains ({', '.join(self.chains)})" if self.chains else ""))
+                + (f", {len(self.chains)} measurement chains ({', '.join(self.chains)})" if self.chains else "")
+                + (f", {len(self.resonances)} chain resonances" if self.resonances else ""))
 
 
 # The largest magnitude a number of each unit may have in a model of a real system.
@@ -313,6 +317,7 @@ class Numbers:
     banks: dict[str, Bank]
     controls: dict[str, Loop | Blend | Correction]
     chains: dict[str, Chain]
+    resonances: dict[str, Resonance]
 
     def check(self) -> None:
         err = self.model.error
@@ -347,6 +352,8 @@ class Numbers:
             self._check_bank(name, bank)
         for name, chain in self.chains.items():
             self._check_chain(name, chain)
+        for name, resonance in self.resonances.items():
+            self._check_resonance(name, resonance)
         for name, law in self.controls.items():
             if isinstance(law, Correction):
                 needed = ("filter",) if law.design == "hand-set" else ("ground_motion", "seismometer_noise")
@@ -429,14 +436,25 @@ class Numbers:
         if (chain.stage_zero_hz > 0) != (chain.stage_pole_hz > 0) or min(chain.stage_zero_hz, chain.stage_pole_hz) < 0:
             raise err(f"stage zero {chain.stage_zero_hz:g} Hz and pole {chain.stage_pole_hz:g} Hz", f"{key}.stage_zero_hz",
                       "both > 0 Hz (a stage of one zero and one pole), or both 0 (none)")
-        pair = (chain.resonance_hz, chain.resonance_q, chain.antiresonance_hz, chain.antiresonance_q)
-        if any(pair) and not all(v > 0 for v in pair):
-            raise err(f"resonance {pair[0]:g} Hz Q {pair[1]:g}, antiresonance {pair[2]:g} Hz Q {pair[3]:g}",
-                      f"{key}.resonance_hz", "all four > 0 (a resonance and the zero pair beside it), or all 0")
+        if chain.calibration_actuation_error <= -1:
+            raise err(f"calibration_actuation_error {chain.calibration_actuation_error:g}: no actuation",
+                      f"{key}.calibration_actuation_error", "> -1 (true / model - 1)")
+        if chain.loop_calibrated and chain.loop is None:
+            raise err("a calibrated readout needs the loop it is calibrated for", f"{key}.loop_calibrated",
+                      "loop = a filter or { file = ..., sign = ... }")
         if chain.leak_corner_hz < 0:
             raise err("leak_corner_hz is negative", f"{key}.leak_corner_hz", ">= 0 Hz")
         if chain.delay_samples > 0 and not chain.sample_rate_hz > 0:
             raise err("delay_samples needs the sample rate", f"{key}.sample_rate_hz", "the rate in Hz, > 0")
+
+    def _check_resonance(self, name: str, resonance: Resonance) -> None:
+        key = f"resonances.{name}"
+        if resonance.chain not in self.chains:
+            err = unknown_name("measurement chain", resonance.chain, list(self.chains))
+            raise self.model.error(err.message, f"{key}.chain", err.expected)
+        for f in ("frequency_hz", "q", "antiresonance_hz", "antiresonance_q"):
+            if not getattr(resonance, f) > 0:
+                raise self.model.error(f"{f} {getattr(resonance, f):g} is not positive", f"{key}.{f}", "> 0")
 
     def _check_bank(self, name: str, bank: Bank) -> None:
         key = f"banks.{name}"
@@ -525,7 +543,7 @@ def _evaluate_value(raw: Any, scope: Mapping[str, float]) -> Any:
 
 
 def _evaluate_filter(raw, scope: Mapping[str, float]):
-    if raw is None or isinstance(raw, StateSpaceFilter):
+    if not isinstance(raw, Filter):          # none, a state-space filter or a measured response: numbers already
         return raw
     value = lambda v: _evaluate_value(v, scope)
     return Filter(value(raw.gain), tuple(value(f) for f in raw.zeros_hz),

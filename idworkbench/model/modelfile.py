@@ -14,6 +14,8 @@ Layout of a model file::
     [controls.NAME]    kind = "loop" | "blend" | "correction", then that kind's fields
     [chains.NAME]      fields of idworkbench.model.elements.Chain: a measurement chain on a
                        model signal (delays, DAC or ADC, analog and Foton filters, a loop)
+    [resonances.NAME]  fields of idworkbench.model.elements.Resonance: a narrow resonance in
+                       a chain
     [mounts.NAME]      model, on, replaces, prefix, position, rotation: a whole model
                        placed under a body of this one (idworkbench.model.mount)
 
@@ -40,19 +42,22 @@ from ..errors import ModelError, WorkbenchError
 from ..limits import EXTENDS, FILTER_ORDER, FILTER_STATES, STAGES, check_document, check_file
 from . import expressions
 from .digital import FotonFilter, read_foton_filter
-from .elements import CONTROL_KINDS, DESIGN, SPRING_KINDS, Actuator, Bank, Chain, Sensor, Stage, kind_of
+from .elements import CONTROL_KINDS, DESIGN, SPRING_KINDS, Actuator, Bank, Chain, Resonance, Sensor, Stage, kind_of
 from .filters import Filter, StateSpaceFilter
+from .measured import MeasuredResponse, read_measured_response
 from .model import SECTIONS, Model, Source
 from .mount import Mount, mounted
 
 TOP_LEVEL = ("model", "parameters", *SECTIONS, "mounts")
 MOUNT_KEYS = ("model", "on", "replaces", "prefix", "position", "rotation")
 MODEL_KEYS = ("name", "description", "gravity", "extends", "history")
-PLAIN = {"stages": Stage, "sensors": Sensor, "actuators": Actuator, "banks": Bank, "chains": Chain}
+PLAIN = {"stages": Stage, "sensors": Sensor, "actuators": Actuator, "banks": Bank, "chains": Chain,
+         "resonances": Resonance}
 KINDED = {"springs": SPRING_KINDS, "controls": CONTROL_KINDS}
 FILTER_KEYS = ("gain", "zeros_hz", "poles_hz", "resonant_zeros", "resonant_poles")
 STATESPACE_KEYS = ("a", "b", "c", "d")
 FOTON_KEYS = ("file", "module", "filters")
+MEASURED_KEYS = ("file", "sign")
 
 
 def builtin_names() -> list[str]:
@@ -270,6 +275,8 @@ def _fields_of(element) -> dict:
 def _plain(value):
     if isinstance(value, FotonFilter):
         return {"file": value.file, "module": value.module, "filters": list(value.filters)}
+    if isinstance(value, MeasuredResponse):
+        return {"file": value.file, "sign": value.sign}
     if isinstance(value, StateSpaceFilter):
         return {k: _plain(getattr(value, k)) for k in STATESPACE_KEYS}
     if isinstance(value, Filter):
@@ -328,6 +335,9 @@ def _element(cls, table: dict, key: str, fail, folder: Path):
             values[name] = _filter(raw, where, fail)
         elif kind == "foton":
             values[name] = _foton(raw, where, folder, fail)
+        elif kind == "loop":
+            measured = isinstance(raw, dict) and "file" in raw
+            values[name] = _measured(raw, where, folder, fail) if measured else _filter(raw, where, fail)
         else:
             values[name] = _value(raw, where, meta["shape"], meta["design"], fail)
     return cls(**values)
@@ -374,6 +384,16 @@ def _foton(raw, key: str, folder: Path, fail) -> FotonFilter:
         raise fail("filters is not a list of FM numbers", f"{key}.filters", "filters = [1, 2]: the sections on")
     try:
         return read_foton_filter(folder / table["file"], table["module"], tuple(filters))
+    except ModelError as exc:
+        raise fail(exc.message, key, exc.expected) from None
+
+
+def _measured(table: dict, key: str, folder: Path, fail) -> MeasuredResponse:
+    _known_keys(table, MEASURED_KEYS, key, fail)
+    if not isinstance(table["file"], str):
+        raise fail("file is not a path", f"{key}.file", 'loop = { file = "olg.txt", sign = -1 }')
+    try:
+        return read_measured_response(folder / table["file"], table.get("sign", 1))
     except ModelError as exc:
         raise fail(exc.message, key, exc.expected) from None
 

@@ -156,7 +156,7 @@ class _Placement:
                 changes[f.name] = self.signal(raw)
             elif meta_kind == "names":
                 changes[f.name] = tuple(self.mount.prefix + n for n in raw)
-            elif meta_kind == "filter":
+            elif meta_kind in ("filter", "loop"):
                 changes[f.name] = (dataclasses.replace(raw, **{g.name: self.value(getattr(raw, g.name))
                                                               for g in dataclasses.fields(raw)})
                                    if isinstance(raw, Filter) else raw)

@@ -189,6 +189,57 @@ def _system(noise: Filter | control.StateSpace, what: str) -> control.StateSpace
     return sys
 
 
+PROBE_HZ = np.logspace(-4, 4, 401)     # where a noise model is looked at before a design
+NOISE_PEAK = (1e-30, 1e10)              # the range of a noise ASD's peak (SI per rtHz) a design takes
+NOISE_SPREAD = 1e12                     # a sensor noisier than another by more than this at every frequency
+                                        # takes no part in a blend (1e200 apart had been a LinAlgError)
+
+
+def _noise(noise: Filter | control.StateSpace, what: str) -> control.StateSpace:
+    """A noise model (a sensor's, a tilt's): a system as :func:`_system` makes it, of
+    positive gain (an ASD has no sign) and a peak within NOISE_PEAK."""
+    if isinstance(noise, Filter):
+        if not noise.gain > 0:
+            raise ModelError(f"{what} has gain {noise.gain:g}", key=what,
+                             expected="a gain > 0: an ASD is positive (and a noise of zero is left out, not written)")
+        peak = float(np.max(np.abs(noise.response(PROBE_HZ))))
+    else:
+        peak = None
+    sys = _system(noise, what)
+    peak = float(np.max(_asd(sys, PROBE_HZ))) if peak is None else peak
+    if not NOISE_PEAK[0] <= peak <= NOISE_PEAK[1]:
+        raise ModelError(f"{what} peaks at {peak:.3g} over {PROBE_HZ[0]:g}-{PROBE_HZ[-1]:g} Hz", key=what,
+                         expected=f"an ASD whose peak is within {NOISE_PEAK[0]:g}-{NOISE_PEAK[1]:g} (SI units per "
+                                  "rtHz: a seismometer's is near 1e-9 m/rtHz)")
+    return sys
+
+
+def _check_spread(noises: Sequence[control.StateSpace], names: Sequence[str]) -> None:
+    """Refuse a sensor NOISE_SPREAD noisier than another at every frequency: the blend
+    is the other alone, and numbers that far apart are below a solver's precision."""
+    asd = np.array([_asd(n, PROBE_HZ) for n in noises])
+    for i, name in enumerate(names):
+        for j, other in enumerate(names):
+            ratio = np.min(asd[i] / np.maximum(asd[j], 1e-300))
+            if i != j and ratio > NOISE_SPREAD:
+                raise ModelError(f"sensor {name} is at least {ratio:.3g} times as noisy as {other} at every "
+                                 f"frequency ({PROBE_HZ[0]:g}-{PROBE_HZ[-1]:g} Hz)", key=f"sensors.{name}.noise",
+                                 expected=f"noises within {NOISE_SPREAD:g} of each other somewhere (or {other} "
+                                          f"alone, without {name}: a blend would not use it)")
+
+
+def _static_blend(objective: str, names: tuple[str, ...], noises: list[control.StateSpace]) -> Blend:
+    """The blend of sensors whose noises are all flat: constant filters, each sensor
+    weighed by the inverse of its noise power, the least blended noise there is."""
+    power = np.array([float(_asd(n, [1.0])[0]) ** 2 for n in noises])
+    shares = (1 / power) / np.sum(1 / power)
+    filters = tuple(control.ss([], [], [], [[h]]) for h in shares)
+    achieved = _norm(filters, noises, objective)
+    return Blend(objective, names, filters, tuple(noises), achieved, achieved, noise_limit(noises, objective), None,
+                 ("the noises are all flat: the best blend is constant, each sensor weighed by the inverse of its "
+                  "noise power",))
+
+
 def _band_pass(band_hz: tuple[float, float]) -> control.StateSpace:
     lo, hi = (TWO_PI * f for f in band_hz)
     s = control.tf("s")
@@ -217,11 +268,14 @@ def optimal_blend(noises: Mapping[str, Filter | control.StateSpace], *, objectiv
     names = tuple(noises)
     weighted = []
     for name in names:
-        sys = _system(noises[name], f"sensors.{name}.noise")
+        sys = _noise(noises[name], f"sensors.{name}.noise")
         if weights and name in weights:
             sys = _system(weights[name], f"sensors.{name}.weight") * sys
         weighted.append(sys)
+    _check_spread(weighted, names)
     output = None if weight is None else _system(weight, "weight")
+    if objective == "hinf" and output is None and not any(n.nstates for n in weighted):
+        return _static_blend(objective, names, weighted)
     if band_hz is not None:
         output = _band_pass(band_hz) if output is None else _band_pass(band_hz) * output
     last = _passing_sensor(weighted)
@@ -279,7 +333,7 @@ def tilt_noise(tilt: Filter | control.StateSpace, what: str = "tilt") -> control
     sqrt(Hz)): g theta / w^2, as the stable filter g T / (s + w_c)^2 (w_c from
     TILT_CUT_HZ, far below any crossover, so a blend sees the 1 / f^2 rise)."""
     wc = TWO_PI * TILT_CUT_HZ
-    return control.ss(control.tf([G], [1.0, 2 * wc, wc ** 2])) * _system(tilt, what)
+    return control.ss(control.tf([G], [1.0, 2 * wc, wc ** 2])) * _noise(tilt, what)
 
 
 def with_tilt(noise: Filter | control.StateSpace, tilt: Filter | control.StateSpace,

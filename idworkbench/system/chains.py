@@ -10,12 +10,12 @@ frequency: the system's ``response`` applies it to the chain's own signal name.
 from __future__ import annotations
 
 from collections.abc import Mapping, Sequence
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 
 import numpy as np
 
 from ..errors import unknown_name
-from ..model.elements import Chain
+from ..model.elements import Chain, Resonance
 from ..model.model import Model
 
 TWO_PI = 2 * np.pi
@@ -29,6 +29,7 @@ class MeasuredChain:
     signal: str
     on_input: bool           # a drive's chain (data excitation -> model input), else an output's
     chain: Chain             # evaluated: numbers, filters and the Foton module read
+    resonances: tuple[Resonance, ...] = field(default=())     # the model's resonances in it, evaluated
 
     def leak(self, freq_hz: np.ndarray) -> np.ndarray:
         """The leak's share at ``freq_hz``: flat, or inductive above its corner."""
@@ -57,11 +58,20 @@ class MeasuredChain:
             h = h * c.foton.response(f)
         if c.stage_zero_hz > 0:
             h = h * (1 + s / (TWO_PI * c.stage_zero_hz)) / (1 + s / (TWO_PI * c.stage_pole_hz))
-        if c.resonance_hz > 0:
-            h = h * _resonant(s, c.antiresonance_hz, c.antiresonance_q) / _resonant(s, c.resonance_hz, c.resonance_q)
+        for r in self.resonances:
+            h = h * _resonant(s, r.antiresonance_hz, r.antiresonance_q) / _resonant(s, r.frequency_hz, r.q)
         if c.loop is not None:
-            h = h / (1 + c.loop.response(f) * np.exp(-s * c.loop_delay))
+            h = h * self._readout(f, s)
         return h
+
+    def _readout(self, f: np.ndarray, s: np.ndarray) -> np.ndarray:
+        """What the loop does to the readout: 1 / (1 + G), or, calibrated, 1 + e G / (1 + G)."""
+        c = self.chain
+        g = c.loop.response(f) * np.exp(-s * c.loop_delay)
+        if not c.loop_calibrated:
+            return 1 / (1 + g)
+        error = np.exp(s * c.calibration_actuation_delay) / (1 + c.calibration_actuation_error) - 1
+        return 1 + error * g / (1 + g)
 
 
 def _resonant(s: np.ndarray, f_hz: float, q: float) -> np.ndarray:
@@ -69,10 +79,11 @@ def _resonant(s: np.ndarray, f_hz: float, q: float) -> np.ndarray:
     return 1 + s / (w * q) + (s / w) ** 2
 
 
-def compile_chains(chains: Mapping[str, Chain], inputs: Sequence[str], outputs: Sequence[str],
-                   model: Model) -> dict[str, MeasuredChain]:
-    """The model's chains on the plant's ``inputs`` and ``outputs`` (their labels);
-    a chain on no signal of the plant, or named like one, is an error at its key."""
+def compile_chains(chains: Mapping[str, Chain], resonances: Mapping[str, Resonance], inputs: Sequence[str],
+                   outputs: Sequence[str], model: Model) -> dict[str, MeasuredChain]:
+    """The model's chains (with their resonances) on the plant's ``inputs`` and
+    ``outputs`` (their labels); a chain on no signal of the plant, or named like one,
+    is an error at its key."""
     out = {}
     for name, chain in chains.items():
         key = f"chains.{name}"
@@ -88,5 +99,6 @@ def compile_chains(chains: Mapping[str, Chain], inputs: Sequence[str], outputs: 
             err = unknown_name(f"model {'input' if on_input else 'output'} for the chain's leak", chain.leak_signal,
                                [n for n in side if n != chain.signal])
             raise model.error(err.message, f"{key}.leak_signal", err.expected)
-        out[name] = MeasuredChain(name, chain.signal, on_input, chain)
+        out[name] = MeasuredChain(name, chain.signal, on_input, chain,
+                                  tuple(r for r in resonances.values() if r.chain == name))
     return out

@@ -230,7 +230,7 @@ def build(model: Model, banks: Mapping[str, BankMatrix] | None = None) -> System
     loops = {n: c for n, c in numbers.controls.items() if isinstance(c, Loop)}
     plant = _assemble_plant(mech, sensors, actuators, banks, blends, model)
     _check_loops(loops, plant, model)
-    chains = compile_chains(numbers.chains, list(plant.input_labels), list(plant.output_labels), model)
+    chains = compile_chains(numbers.chains, numbers.resonances, list(plant.input_labels), list(plant.output_labels), model)
     return System(model, mech, sensors, actuators, banks, blends, loops, open_loop=plant, chains=chains)
 
 
