@@ -42,13 +42,13 @@ def random_plant(n: int, seed: int) -> GeneralizedPlant:
 
 
 def _state_feedback(p):
-    from synthesis.lmi import hinf_state_feedback
+    from synthesis.state_feedback import hinf_state_feedback
     d = hinf_state_feedback(p)
     return d.gamma_achieved, ""
 
 
 def _output_feedback(p):
-    from synthesis.lmi import hinf_output_feedback
+    from synthesis.hinf import hinf_output_feedback
     d = hinf_output_feedback(p)
     return d.gamma_achieved, f"bound {d.gamma_bound:.6g}"
 

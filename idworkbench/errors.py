@@ -75,6 +75,19 @@ def unknown_name(what: str, name: str, known, *, file: str | None = None, hint: 
     return WorkbenchError(f"no {what} named {name!r}", file=file, key=name, expected=expected)
 
 
+def require(name: str, value, types: type | tuple[type, ...], expected: str) -> None:
+    """A WorkbenchError naming the argument ``name`` unless ``value`` is of ``types``
+    (a wrong-type call to the API had ended deep inside in an AttributeError)."""
+    if not isinstance(value, types) or isinstance(value, bool) and bool not in (types if isinstance(types, tuple)
+                                                                                 else (types,)):
+        raise WorkbenchError(f"{name} is {type(value).__name__} {_short(value)}", key=name, expected=expected)
+
+
+def _short(value) -> str:
+    text = repr(value)
+    return text if len(text) <= 40 else text[:37] + "..."
+
+
 def user_errors() -> tuple[type[Exception], ...]:
     """Every error a user can cause, across the three packages: what the command line
     reports in one line (any other exception is a bug, and shows its traceback)."""

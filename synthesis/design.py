@@ -5,8 +5,9 @@ suspension's longitudinal-pitch, transverse-roll, vertical and yaw groups share 
 state, input or output: each is solved alone and the controller is block diagonal,
 which is exact for H-infinity, whose closed-loop norm is then the largest of the
 parts'), reduces each part by balanced truncation when it is larger than
-``max_states`` (error bound reported), designs by the LMI methods of
-:mod:`synthesis.lmi`, and verifies the assembled controller on the full plant.
+``max_states`` (error bound reported), designs by the LMI methods
+(:mod:`synthesis.hinf`, :mod:`synthesis.stable`, :mod:`synthesis.h2`; what they share in
+:mod:`synthesis.lmi`), and verifies the assembled controller on the full plant.
 """
 
 from __future__ import annotations
@@ -21,9 +22,12 @@ from scipy.sparse.csgraph import connected_components
 
 from . import tuning
 from .errors import SynthesisError
-from .lmi import RELAX, Design, h2_output_feedback, hinf_output_feedback, mixed_output_feedback
+from .h2 import h2_output_feedback, mixed_output_feedback
+from .hinf import hinf_output_feedback
+from .lmi import RELAX, Design
 from .plant import KEYS, GeneralizedPlant, require_stabilizable
 from .reduce import balanced_truncation
+from .stable import hinf_stable_output_feedback
 from .verify import Controller, verify
 
 MAX_STATES = 30        # above this a part is reduced before synthesis (cost ~ n^6)
@@ -96,7 +100,9 @@ def synthesize(plant: GeneralizedPlant, objective: str = "hinf", *, gamma_max: f
     design: a regularization search keeps its best verified controller, anything else
     raises SynthesisTimeout saying where it stopped. ``stable_controller`` (H-infinity):
     every part whose controller has unstable poles is designed again for one that has
-    none, the cost in gamma in the notes (:func:`synthesis.lmi.hinf_stable_output_feedback`)."""
+    none, the cost in gamma in the notes (:func:`synthesis.stable.hinf_stable_output_feedback`)."""
+    if not isinstance(plant, GeneralizedPlant):
+        raise SynthesisError(f"plant is {type(plant).__name__}: a GeneralizedPlant (synthesis.plant) is designed for")
     t0 = time.perf_counter()
     deadline = None if time_limit is None else t0 + time_limit
     require_stabilizable(plant)
@@ -148,6 +154,9 @@ def synthesize_robust(plants: list[GeneralizedPlant], *, start: Controller | Non
     each part starts from its nominal design, made further from its optimum until it
     stabilizes every plant (:func:`_robust_start`; parts above ``max_states`` reduced
     for it). ``time_limit`` (s) stops the tuning with its best controller."""
+    if not (isinstance(plants, (list, tuple)) and plants and all(isinstance(p, GeneralizedPlant) for p in plants)):
+        raise SynthesisError(f"plants are {type(plants).__name__} {str(plants)[:40]}: a non-empty list of "
+                             "GeneralizedPlant (synthesis.plant), the nominal first, is designed for")
     t0 = time.perf_counter()
     deadline = None if time_limit is None else t0 + time_limit
 
@@ -252,7 +261,10 @@ def _design_part(sub: GeneralizedPlant, objective: str, gamma_max: float | None,
 def _design_one(p: GeneralizedPlant, objective: str, gamma_max: float | None, relax: float,
                 deadline: float | None, stable_controller: bool) -> Design:
     if objective == "hinf":
-        return hinf_output_feedback(p, relax=relax, deadline=deadline, stable_controller=stable_controller)
+        design = hinf_output_feedback(p, relax=relax, deadline=deadline)
+        if stable_controller and design.controller.unstable_poles:     # again, for one with none
+            return hinf_stable_output_feedback(p, design, deadline=deadline)
+        return design
     if objective == "h2":
         return h2_output_feedback(p, deadline=deadline)
     if objective == "mixed":

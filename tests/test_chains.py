@@ -353,3 +353,26 @@ def test_two_narrow_resonances_and_an_inductive_crosstalk_of_a_chain_are_each_na
         assert (r.q, r.antiresonance_q) == pytest.approx((q, qz), rel=0.15)
     chain = result.model.chains["h2_exc"]
     assert chain.leak_gain * centre / chain.leak_corner_hz == pytest.approx(0.03, rel=0.05)
+
+
+def test_a_drives_and_a_readouts_chain_with_one_transfer_function_between_them_are_offered_once(chained_platform):
+    """Through one drive's chain and one readout's, a lag, a stage or a resonance in
+    either is the same to the data: the library offers it once, in the drive's chain.
+    With a second drive through the readout only, the two chains differ and each has
+    its own."""
+    from idworkbench.fitting.effects import candidate_effects
+    model = dataclasses.replace(chained_platform, chains={**chained_platform.chains,
+                                                          "geo_cal": Chain(signal="geo_h2")})
+    system = iw.build(model)
+
+    def offered(drives):
+        data = simulate_measurement(system, drives, ["geo_cal"], band_hz=(3, 30), resolution_hz=1.0, seed=1)
+        names = [e.name for e in candidate_effects(model, data, resonances_hz=[9.0])]
+        return {chain: [n for n in names if n.startswith(("unmodelled resonance in chain", "unmodelled pole (lag)",
+                                                          "unmodelled zero and pole")) and f"chain {chain}" in n]
+                for chain in ("h2_exc", "geo_cal")}
+
+    one = offered(["h2_exc"])
+    assert len(one["h2_exc"]) == 5 and one["geo_cal"] == []          # a lag, 3 stages, a resonance
+    two = offered(["h2_exc", "vc_v1"])
+    assert len(two["h2_exc"]) == 5 and len(two["geo_cal"]) == 5

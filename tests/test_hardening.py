@@ -473,3 +473,52 @@ def test_an_address_of_3000_parts_through_extends_is_refused_at_once_and_shown_s
     assert time.perf_counter() - began < 5.0          # a hang guard, not a timing: it takes milliseconds
     assert "no stage named 'stages'" in str(err.value) and len(str(err.value)) < 600
     assert "(20999 characters)" in str(err.value)
+
+
+WRONG = [None, 3, "x", [], {}, [1, 2], float("nan"), object(), np.zeros((2, 2)), True]
+
+
+def test_wrong_types_into_the_python_api_are_errors_that_name_the_argument():
+    """Each entry point given a value of the wrong kind (None, a number, text, a list,
+    a dict, NaN, an object, an array, True): 157 of 209 such calls had ended in an
+    AttributeError, TypeError, IndexError or KeyError deep inside; each is now the
+    project's own error (WorkbenchError, or the libraries' SynthesisError), before
+    any work."""
+    from idworkbench.controls.design import design_controller
+    from idworkbench.data.noise_model import fit_asd
+    from idworkbench.data.simulate import simulate_measurement
+    from idworkbench.errors import user_errors
+    from idworkbench.model.filters import Filter
+    from idworkbench.system.blends import optimal_blend, sensor_correction
+    from synthesis.design import synthesize, synthesize_robust
+    model = iw.load_model("stanford_platform")
+    system = iw.build(model)
+    data = simulate_measurement(system, ["vc_v1"], ["geo_v1"], band_hz=(2, 20), averages=4, seed=1)
+    pair = {"a": Filter(1e-9), "b": Filter(2e-9, (), (1.0,))}
+    calls = {
+        "compare(system)": lambda b: iw.compare(b, data), "compare(data)": lambda b: iw.compare(system, b),
+        "diagnose(model)": lambda b: iw.diagnose(b, data), "diagnose(data)": lambda b: iw.diagnose(model, b),
+        "fit_effects(data)": lambda b: iw.fit_effects(model, b, []),
+        "run_loop(max_steps)": lambda b: iw.run_loop(model, data, max_steps=0 if type(b) is int else b),
+        "build": iw.build, "freeze_design": iw.freeze_design, "load_model": iw.load_model,
+        "with_values": lambda b: model.with_values([] if isinstance(b, dict) else b),
+        "optimal_blend": optimal_blend, "optimal_blend(noise)": lambda b: optimal_blend({"a": Filter(1e-9), "b": b}),
+        "optimal_blend(band)": lambda b: optimal_blend(
+            pair, objective="h2", band_hz=[2, 1] if b is None or isinstance(b, list) and len(b) == 2 else b),
+        "optimal_blend(objective)": lambda b: optimal_blend(pair, objective=b),
+        "sensor_correction": lambda b: sensor_correction(b, Filter(1e-9)),
+        "fit_asd": lambda b: fit_asd(b, [1, 2, 3]) if not isinstance(b, list) else fit_asd([1, 2, 3], {}),
+        "synthesize": synthesize, "synthesize_robust": synthesize_robust, "design_controller": design_controller,
+    }
+    leaks = []
+    for name, call in calls.items():
+        for value in WRONG:
+            try:
+                call(value)
+            except user_errors():
+                continue
+            except Exception as exc:        # anything else is what this test is for
+                leaks.append(f"{name} <- {value!r:.20}: {type(exc).__name__}: {exc}"[:160])
+            else:
+                leaks.append(f"{name} <- {value!r:.20}: accepted")
+    assert leaks == [], leaks

@@ -6,7 +6,6 @@ from __future__ import annotations
 import dataclasses
 import json
 import re
-import time
 from pathlib import Path
 
 import control
@@ -18,19 +17,16 @@ import scipy.signal as sig
 import idworkbench as iw
 from idworkbench.app.cli import main
 from idworkbench.controls.spec import builtin_spec, read_spec
-from synthesis import lmi, riccati
+from synthesis import hinf as hinf_lmi
+from synthesis import lmi, riccati, stable
 from synthesis.design import decouple, synthesize, synthesize_robust
 from synthesis.errors import SynthesisError, SynthesisTimeout
 from synthesis.export import discretize, read_foton, write_controller, write_foton
-from synthesis.lmi import (
-    h2_output_feedback,
-    h2_state_feedback,
-    hinf_output_feedback,
-    hinf_state_feedback,
-    mixed_output_feedback,
-)
+from synthesis.h2 import h2_output_feedback, mixed_output_feedback
+from synthesis.hinf import hinf_output_feedback
 from synthesis.plant import GeneralizedPlant, check_assumptions, load_plant, save_plant
 from synthesis.reduce import balanced_truncation
+from synthesis.state_feedback import h2_state_feedback, hinf_state_feedback
 from synthesis.tuning import CERTIFICATE_MARGIN, _Loop, certify, tune
 from synthesis.verify import Controller, h2_norm, hinf_norm, verify
 
@@ -114,7 +110,7 @@ def test_the_riccati_infimum_is_the_sdp_optimum(test_data):
               load_plant(test_data / "compleib" / "HE6.npz")):
         cond = lmi._condition(p)
         infimum = riccati.infimum(cond.plant)
-        sdp = lmi._elimination(p, False, None)[1]
+        sdp = hinf_lmi._elimination(p, False, None)[1]
         assert sdp * (1 - 1e-3) <= infimum <= sdp * (1 + 1e-7), p.name
 
 
@@ -246,7 +242,7 @@ def test_a_certificate_holds_only_where_it_is_checked():
     p = random_plant(6, 2)
     # the SDP's controller: the Riccati path's central controller (gains of 800) leaves
     # the analysis SDP itself outside its LMI by 3e-8
-    k = lmi._hinf_exact(p, lmi.RELAX, fast=False).controller
+    k = hinf_lmi._hinf_exact(p, lmi.RELAX, fast=False).controller
     problem, lyap, g = lmi._analysis(p, k, None)
     lmi._solve(problem, "analysis", p, careful=True)
     loop = lmi._closed_loop_matrices(p, k)
@@ -356,7 +352,7 @@ def test_time_limit_names_the_step_or_keeps_the_best_controller(test_data, monke
     assert secured.stable and any("regularized by eps" in n for n in secured.notes)
     assert secured.gamma_achieved <= 1.5e-5
     assert any("the exact SDP did not finish in the time limit" in n for n in secured.notes)
-    real, solved = lmi._hinf_exact, []
+    real, solved = hinf_lmi._hinf_exact, []
 
     def stopped_after_the_first_success(plant, relax, careful=False, deadline=None, channels=True, fast=True):
         if solved:
@@ -365,9 +361,9 @@ def test_time_limit_names_the_step_or_keeps_the_best_controller(test_data, monke
         solved.append(plant.name)
         return d
 
-    monkeypatch.setattr(lmi, "_elimination_optimum", lambda plant, deadline: None)
-    monkeypatch.setattr(lmi, "_hinf_exact", stopped_after_the_first_success)
-    d = lmi._regularization_search(uwv, lmi.RELAX, SynthesisError("singular"), None)
+    monkeypatch.setattr(hinf_lmi, "_elimination_optimum", lambda plant, deadline: None)
+    monkeypatch.setattr(hinf_lmi, "_hinf_exact", stopped_after_the_first_success)
+    d = hinf_lmi._regularization_search(uwv, lmi.RELAX, SynthesisError("singular"), None)
     assert solved == ["UWV_regularized"]
     assert d.stable and d.gamma_achieved <= d.gamma_bound * (1 + 1e-6)
     assert "the search stopped at the time limit" in d.notes[0]
@@ -566,21 +562,69 @@ def test_quad_robust_design_is_tuned_from_its_damping_and_certified(quad_design,
     check_certificates(plants, d.controller, d.gamma_bound)
 
 
-@pytest.mark.slow       # about 3 minutes: 13 plants of 52-state loops, each peak by its Hamiltonian
+def test_the_worst_case_search_finds_what_a_dense_grid_of_the_box_finds(tmp_path):
+    """The LF OSEM's gain and the test mass (rebalanced), each by 5 %, with the
+    model's own velocity damping: the search (4 vertices, 5 inside, one local
+    maximization) finds a plant at least as bad as the worst of a 9 x 9 grid over the
+    box (the baseline), worse than the worst of the specification's 5 plants, and
+    that plant is real: its own closed loop has the norm reported. No bound over the
+    box is claimed."""
+    from idworkbench.controls.design import classical_controller
+    from idworkbench.controls.worstcase import search_worst_case
+    spec = quad_set(tmp_path, osems=("LF",))
+    model = iw.load_model("quad2005_control")
+    box = spec.box(model)
+    k = classical_controller(iw.build(model), spec)
+    on_the_set = max(verify(p, k).hinf for p in spec.plants(model))
+    found = search_worst_case(box, k, on_the_set, interior=5, local=1)
+    print(found)
+    grid = max(verify(box.plant(np.array([a, b])), k).hinf for a in np.linspace(-1, 1, 9) for b in np.linspace(-1, 1, 9))
+    assert (found.vertices, found.interior, found.local) == (4, 5, 1)
+    assert found.worst_found >= grid * (1 - 1e-6) and found.worst_found > on_the_set
+    assert verify(box.plant(np.array(found.fractions)), k).hinf == pytest.approx(found.worst_found, rel=1e-9)
+    assert found.where == box.changed(np.array(found.fractions)) and found.above > 0
+    summary = found.to_dict()
+    assert summary["upper_bound"] is None and "no bound holding for every plant" in summary["upper_bound_how"]
+
+
+def test_the_stability_margin_is_how_far_the_box_grows_before_a_vertex_fails(tmp_path):
+    """The velocity damping keeps every vertex stable to 10 x the box (the LF gain and
+    the test mass +-50 %, rebalanced); as built, a test mass 5 % light has no PUM pitch
+    stiffness, so the box itself fails, and the margin says where."""
+    from idworkbench.controls.design import classical_controller
+    from idworkbench.controls.worstcase import stability_margin
+    spec = quad_set(tmp_path, osems=("LF",))
+    model = iw.load_model("quad2005_control")
+    k = classical_controller(iw.build(model), spec)
+    margin = stability_margin(spec.box(model), k)
+    assert (margin.factor, margin.failed_at, margin.vertices) == (10.0, None, 4)
+    as_built = dataclasses.replace(spec, robust=tuple(dataclasses.replace(c, rebalanced=False) for c in spec.robust))
+    fails = stability_margin(as_built.box(model), k)
+    assert (fails.factor, fails.failed_at) == (0.0, 1.0) and "parameters.m_tst = 37.62" in fails.why
+    assert str(fails).startswith("robust stability: every vertex stable up to 0 x the box; at 1 x unstable at")
+
+
+@pytest.mark.slow       # several minutes: designs on 13 plants and more, of 52-state loops, and searches of the box
 def test_quad_robust_design_over_its_osems_and_test_mass(quad_design, tmp_path, capsys):
-    """Issue 31's set: the five L/P OSEMs' gains and the test mass, each by 5 %: one
-    controller, stable on the 13 plants, certified, within 50 % of the nominal optimum
-    and below the velocity damping's worst case, in under 5 minutes."""
+    """Issue 31's set: the five L/P OSEMs' gains and the test mass, each by 5 %, 13
+    plants. On them alone the design had been certified at 41.5 while 41 of the box's
+    64 vertices exceeded that (issue 41). Now the box is searched after each design and
+    the worst plant found joins the set: one controller, stable on every plant of the
+    grown set and certified there, within 50 % of the nominal optimum and below the
+    velocity damping's worst case, and the last search finds nothing 0.5 % above the
+    design's worst (or the rounds ran out, and it says so). No bound over the box is
+    claimed."""
+    from idworkbench.controls.design import ADDED, ROUNDS, WORSE
     path = tmp_path / "robust.toml"
     quad_set(tmp_path)
-    t0 = time.perf_counter()
     code = main(["synthesize", "quad2005_control", "--spec", str(path), "--json", "--quiet"])
-    took = time.perf_counter() - t0
     result = json.loads(capsys.readouterr().out)
-    assert code == 0 and result["robust_error"] is None and len(result["plants"]) == 13
+    print(json.dumps({k: result[k] for k in ("gamma_achieved", "gamma_bound", "worst_case", "rounds",
+                                             "robust_stability")}, indent=1))
+    assert code == 0 and result["robust_error"] is None and len(result["plants"]) >= 13
     assert [p["name"].split(" ", 1)[-1] for p in result["plants"]][1:3] == \
         ["sensors.osem_F1.gain = 0.95", "sensors.osem_F1.gain = 1.05"]
-    assert result["plants"][-1]["name"].endswith("parameters.m_tst = 41.58 rebalanced")
+    assert result["plants"][12]["name"].endswith("parameters.m_tst = 41.58 rebalanced")
     assert result["gamma_achieved"] == pytest.approx(max(p["hinf"] for p in result["plants"]))
     assert result["controller_order"] == 4 and result["controller_unstable_poles"] == 0
     assert all(p["stable"] for p in result["plants"])
@@ -588,8 +632,15 @@ def test_quad_robust_design_over_its_osems_and_test_mass(quad_design, tmp_path, 
     worst_classical = float(re.search(r"worst H-infinity ([0-9.]+)", classical).group(1))
     optimum = quad_design[2].gamma_optimal
     assert result["gamma_achieved"] < worst_classical and result["gamma_achieved"] < 1.5 * optimum
-    assert any("certified below" in n and "on 13 of 13 plants" in n for n in result["notes"])
-    assert took < 300
+    n = len(result["plants"])
+    assert any("certified below" in note and f"on {n} of {n} plants" in note for note in result["notes"])
+    rounds, worst = result["rounds"], result["worst_case"]
+    assert rounds[0]["plants"] == 13 and rounds[-1]["plants"] == n and n <= 13 + ADDED * (len(rounds) - 1)
+    assert rounds[0]["worst_found_in_the_box"] > rounds[0]["worst_on_the_set"] * (1 + WORSE)   # issue 41's finding
+    assert worst["vertices"] == 64 and worst["worst_found"] == rounds[-1]["worst_found_in_the_box"]
+    assert len(rounds) == ROUNDS or worst["worst_found"] <= result["gamma_achieved"] * (1 + WORSE)
+    assert worst["upper_bound"] is None and result["certified_over_the_box"] is False
+    assert result["robust_stability"]["factor"] >= 1.0
 
 
 def test_a_fixed_order_quad_controller_is_tuned_and_exported_to_foton(tmp_path, capfd):
@@ -815,7 +866,7 @@ def test_the_stable_controller_search_stops_at_the_time_limit(test_data):
     unconstrained = hinf_output_feedback(ac4)
     assert unconstrained.controller.unstable_poles
     with pytest.raises(SynthesisTimeout, match=r"stable controller, Youla parameter at 1x\): stopped at the time limit"):
-        lmi.hinf_stable_output_feedback(ac4, unconstrained, deadline=time.perf_counter())
+        stable.hinf_stable_output_feedback(ac4, unconstrained, deadline=time.perf_counter())
 
 
 def test_a_stable_controller_that_cannot_be_found_says_so(test_data, capsys):

@@ -6,11 +6,19 @@ perturbed copies. :func:`design_controller` designs for them with :mod:`synthesi
 when the robust (tuned) design fails, the nominal design is returned instead,
 verified on every plant of the set, and the failure is said in the notes and in
 ``robust_error``: a user gets a checked controller and the reason, not a traceback.
+
+A robust design is certified on its set of plants only; the box its uncertain values
+span is searched for a worse plant (:mod:`idworkbench.controls.worstcase`), the worst
+found is added to the set and the design tuned again from where it was, until the
+search finds nothing more than :data:`WORSE` above the design's worst (at most
+:data:`ROUNDS` designs). The result says how many plants and rounds it took, the worst
+plant found over the box and that no bound over every plant of the box is computed.
 """
 
 from __future__ import annotations
 
 import dataclasses
+import time
 from dataclasses import dataclass
 
 import numpy as np
@@ -26,6 +34,12 @@ from ..limits import CONTROLLER_ORDER
 from ..model.model import Model
 from ..system.signals import System, build, laws_matrices
 from .spec import Spec
+from .worstcase import StabilityMargin, WorstCase, search_worst_case, stability_margin
+
+ROUNDS = 4            # robust designs on a growing set, at most
+WORSE = 0.005         # the box's worst found may exceed the design's worst by this share, and the set stays
+ADDED = 8             # plants added to the set per round: the worst found and the next worst elsewhere in the
+                      # box (one a round, the quad's worst had moved from corner to corner: 4 rounds left 2.7 %)
 
 
 @dataclass(frozen=True)
@@ -35,6 +49,10 @@ class ControlDesign:
     design: Design
     plants: tuple[GeneralizedPlant, ...]
     robust_error: str | None = None      # why the robust design failed, if it did
+    worst_case: WorstCase | None = None  # the search of the box, for a robust design
+    rounds: tuple[tuple[int, float, float], ...] = ()   # each design on the growing set: its plants, its
+                                                        # worst on them, the worst the box search found
+    stability: StabilityMargin | None = None             # how much larger a box its vertices keep stable
 
     @property
     def plant(self) -> GeneralizedPlant:
@@ -51,10 +69,21 @@ class ControlDesign:
             out["plants"] = [{"name": p.name, "stable": v.stable, "hinf": v.hinf if v.stable else None}
                              for p, v in zip(self.plants, self.design.verification)]
             out["robust_error"] = self.robust_error
+        if self.worst_case is not None:
+            out["worst_case"] = self.worst_case.to_dict()
+            out["rounds"] = [{"plants": n, "worst_on_the_set": a, "worst_found_in_the_box": w} for n, a, w in self.rounds]
+            out["certified_over_the_box"] = self.worst_case.upper_bound is not None
+        if self.stability is not None:
+            out["robust_stability"] = self.stability.to_dict()
         return out
 
     def __str__(self) -> str:
-        return f"{self.plant}\n{self.design}"
+        lines = [str(self.plant), str(self.design)]
+        if self.worst_case is not None:
+            lines.append(f"  over the box: {self.worst_case}")
+        if self.stability is not None:
+            lines.append(f"  {self.stability}")
+        return "\n".join(lines)
 
 
 def classical_controller(system: System, spec: Spec) -> Controller | None:
@@ -82,6 +111,12 @@ def design_controller(target: Model | GeneralizedPlant, spec: Spec | None = None
     specification opens where they stabilize every plant (their worst norm over the
     set is said in the notes, the classical design to beat), else from the nominal
     design."""
+    if not isinstance(target, (Model, GeneralizedPlant)):
+        raise WorkbenchError(f"target is {type(target).__name__}", key="target",
+                             expected="a Model with a specification, or a synthesis GeneralizedPlant")
+    if spec is not None and not isinstance(spec, Spec):
+        raise WorkbenchError(f"spec is {type(spec).__name__}", key="spec",
+                             expected="a Spec (idworkbench.controls.spec.read_spec(path))")
     if order is not None and not (isinstance(order, int) and 1 <= order <= CONTROLLER_ORDER):
         raise WorkbenchError(f"controller order {order!r}", key="order",
                              expected=f"a whole number of states from 1 to {CONTROLLER_ORDER} (the limit)")
@@ -121,6 +156,8 @@ def design_controller(target: Model | GeneralizedPlant, spec: Spec | None = None
         start = None if unstable else classical
     try:
         d = synthesize_robust(plants, start=start, order=order, stable_controller=stable_controller, **sizes)
+        if spec is not None and spec.robust:
+            return _over_the_box(target, spec, d, list(plants), said, stable_controller, time_limit, sizes)
     except SynthesisError as err:
         if len(plants) == 1:
             raise
@@ -129,8 +166,42 @@ def design_controller(target: Model | GeneralizedPlant, spec: Spec | None = None
                                                                     for p in plants])
         checked.notes.extend(said + [f"robust design failed ({err}): the nominal design, checked on the set"])
         return ControlDesign(checked, tuple(plants), str(err))
-    # the price of robustness and of a fixed order: the nominal plant's full-order optimum
-    optimum = synthesize(plants[0], objective, **sizes).gamma_optimal
-    said.append(f"the nominal plant's full-order optimum {optimum:.6g}: this design's worst case is "
-                f"{100 * (d.gamma_achieved / optimum - 1):+.1f} % from it")
-    return ControlDesign(dataclasses.replace(d, notes=said + d.notes), tuple(plants))
+    return ControlDesign(dataclasses.replace(d, notes=said + _price(plants[0], d, sizes) + d.notes), tuple(plants))
+
+
+def _price(nominal: GeneralizedPlant, d: Design, sizes: dict) -> list[str]:
+    """The price of robustness and of a fixed order: the nominal plant's full-order optimum."""
+    optimum = synthesize(nominal, "hinf", **sizes).gamma_optimal
+    return [f"the nominal plant's full-order optimum {optimum:.6g}: this design's worst case is "
+            f"{100 * (d.gamma_achieved / optimum - 1):+.1f} % from it"]
+
+
+def _over_the_box(model: Model, spec: Spec, d: Design, plants: list[GeneralizedPlant], said: list[str],
+                  stable_controller: bool, time_limit: float | None, sizes: dict) -> ControlDesign:
+    """The robust design checked over its box: searched, the worst plant found added to
+    the set and the design tuned again from its controller, for at most ROUNDS designs."""
+    t0 = time.perf_counter()
+    left = lambda: None if time_limit is None else max(time_limit - (time.perf_counter() - t0), 1.0)
+    box = spec.box(model)
+    search = search_worst_case(box, d.controller, d.gamma_bound, time_limit=left())
+    rounds, error = [(len(plants), d.gamma_achieved, search.worst_found)], None
+    while search.worst_found > (1 + WORSE) * d.gamma_achieved and len(rounds) < ROUNDS:
+        grown = plants + [box.plant(x) for x in search.worst_points((1 + WORSE) * d.gamma_achieved, ADDED)]
+        try:
+            redesign = synthesize_robust(grown, start=d.controller, stable_controller=stable_controller,
+                                         time_limit=left())
+        except SynthesisError as err:       # the controller so far cannot be tuned on the worse plant
+            error = f"the design could not be tuned on the worst plant found ({err})"
+            break
+        plants, d = grown, redesign
+        search = search_worst_case(box, d.controller, d.gamma_bound, time_limit=left())
+        rounds.append((len(plants), d.gamma_achieved, search.worst_found))
+    if not np.isfinite(search.worst_found):
+        error = error or "a plant of the box is unstable with the controller"
+    grew = (f"{len(rounds)} designs, the set grown to {len(plants)} plants by the worst found in the box ("
+            + "; ".join(f"{n} plants: {a:.6g} on them, {w:.6g} found in the box" for n, a, w in rounds) + ")"
+            if len(rounds) > 1 else f"one design on {len(plants)} plants")
+    margin = stability_margin(box, d.controller)
+    said.append(grew + (f"; {error}" if error else ""))
+    return ControlDesign(dataclasses.replace(d, notes=said + _price(plants[0], d, sizes) + d.notes),
+                         tuple(plants), error, search, tuple(rounds), margin)

@@ -109,9 +109,19 @@ class Spec:
         keep the nominal matrices). The changes are to the built hardware (wires keep
         the lengths cut for the nominal design, so a heavier stage sags), except those
         that say rebalanced (the wires re-cut and the blades re-shaped for the value)."""
+        box = self.box(model)
+        plants = [box.plant(np.zeros(len(self.robust)))]
+        for k in range(len(self.robust)):
+            for side in (-1.0, 1.0):
+                plants.append(box.plant(np.eye(len(self.robust))[k] * side))
+        return plants
+
+    def box(self, model: Model) -> Box:
+        """The set of plants the robust changes span, every change anywhere in its range
+        at once (:class:`Box`)."""
         built = freeze_design(model)
         nominal = build(built)
-        plants = [self.plant(nominal, name=model.name)]
+        values = []
         for change in self.robust:
             try:
                 value = built.get(change.address)
@@ -121,13 +131,42 @@ class Spec:
             if not np.isscalar(value):
                 raise ModelError("names a vector", file=self.source, key=f"robust.{change.address}",
                                  expected="one component, e.g. sensors.NAME.position.z")
-            for v in change.values(float(value)):
-                changed = (freeze_design(model.with_values({change.address: v}, recut=True)) if change.rebalanced
-                           else built.with_values({change.address: v}))
-                system = build(changed, banks=nominal.banks)
-                plants.append(self.plant(system, name=f"{model.name} {change.address} = {v:.6g}"
-                                         + (" rebalanced" if change.rebalanced else "")))
-        return plants
+            values.append(float(value))
+        return Box(self, model, built, nominal, tuple(values))
+
+
+@dataclass(frozen=True)
+class Box:
+    """The plants of a robust specification's box: a point is one fraction per change
+    in [-1, 1] (-1: the value moved by -delta, 1: by +delta, 0: nominal), every change
+    at once. The rebalanced changes re-cut the design for their values, then the others
+    change the hardware so built; the banks keep the nominal matrices."""
+
+    spec: Spec
+    model: Model
+    built: Model
+    nominal: System
+    values: tuple[float, ...]
+
+    def changed(self, fractions: np.ndarray) -> dict[str, float]:
+        """The changed values (SI) at ``fractions``, by address."""
+        out = {}
+        for change, value, x in zip(self.spec.robust, self.values, fractions):
+            low, high = change.values(value)
+            out[change.address] = value + float(x) * (high - value if x >= 0 else value - low)
+        return out
+
+    def plant(self, fractions: np.ndarray) -> GeneralizedPlant:
+        changed = self.changed(fractions)
+        moved = [(c, changed[c.address]) for c, x in zip(self.spec.robust, fractions) if x != 0]
+        balanced = {c.address: v for c, v in moved if c.rebalanced}
+        hardware = {c.address: v for c, v in moved if not c.rebalanced}
+        model = freeze_design(self.model.with_values(balanced, recut=True)) if balanced else self.built
+        if hardware:
+            model = model.with_values(hardware)
+        name = self.model.name + "".join(f" {c.address} = {v:.6g}" + (" rebalanced" if c.rebalanced else "")
+                                         for c, v in moved)
+        return self.spec.plant(build(model, banks=self.nominal.banks), name=name)
 
 
 def filter_table(value, where: str, source: str, what: str = "weight") -> Filter:

@@ -97,7 +97,11 @@ def fit_asd(freq_hz, asd, *, max_order: int = MAX_ORDER, tolerance: float = TOLE
             what: str = "noise") -> NoiseFit:
     """The filter (module docstring) whose magnitude follows ``asd`` (units / rtHz) at
     ``freq_hz`` (Hz, positive, two decades or less are fine)."""
-    f, a = np.asarray(freq_hz, dtype=float).ravel(), np.asarray(asd, dtype=float).ravel()
+    try:
+        f, a = np.asarray(freq_hz, dtype=float).ravel(), np.asarray(asd, dtype=float).ravel()
+    except (TypeError, ValueError):
+        raise ModelError(f"frequencies {str(freq_hz)[:30]} and ASD {str(asd)[:30]} are not arrays of numbers",
+                         key=what, expected="two arrays of numbers of one length (Hz, units/rtHz)") from None
     if f.shape != a.shape or f.size < 3:
         raise ModelError(f"{f.size} frequencies and {a.size} ASD values", key=what,
                          expected="as many ASD values as frequencies, three or more")

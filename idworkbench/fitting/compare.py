@@ -26,6 +26,7 @@ from sysid.subspace import PHYSICAL_DAMPING
 
 from ..data.channelmap import check_signals
 from ..data.measurement import TransferData
+from ..errors import require
 from ..system.signals import System
 
 MAX_SIGMA = 0.5      # points less certain than this carry no weight in the error figure
@@ -165,6 +166,8 @@ def compare(system: System, data: TransferData, *, closed: bool = False,
     """The model against the data. Transfer functions the data knows only up to a gain
     (``metadata["free_gain"]``, from a channel map) are compared in shape: each
     gets the real gain that fits it best."""
+    require("system", system, System, "a System (iw.build(model))")
+    require("data", data, TransferData, "a TransferData (iw.load_measurement(path))")
     model = model_response(system, data, closed)
     return compare_arrays(model, data, system=system, band_edges_hz=band_edges_hz, closed=closed)
 

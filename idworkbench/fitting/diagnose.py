@@ -35,7 +35,7 @@ import scipy.optimize
 import scipy.stats
 
 from ..data.measurement import TransferData
-from ..errors import DataError, ModelError, WorkbenchError
+from ..errors import DataError, ModelError, WorkbenchError, require
 from ..model.model import Model
 from ..physics.assembly import freeze_design
 from ..physics.equilibrium import EquilibriumError
@@ -301,6 +301,8 @@ def diagnose(model: Model, data: TransferData, *, effects: Iterable[Effect] | No
     scheduler address 'tcp://host:port', or any concurrent.futures Executor. Past
     ``deadline`` (time.time()) every refit stops at its next iteration: the loop's time
     limit."""
+    require("model", model, Model, "a Model (iw.load_model(name or path))")
+    require("data", data, TransferData, "a TransferData (iw.load_measurement(path))")
     progress = progress or (lambda done, total: None)
     # the model stands for built hardware: its wires are cut and blades preloaded for
     # the nominal design, so an added effect moves the stages instead of re-cutting them
@@ -851,6 +853,8 @@ def fit_effects(model: Model, data: TransferData, effects: Sequence[Effect], *,
     significant when the step's likelihood-ratio test (on the added parameters)
     passes at :data:`SIGNIFICANCE`. ``executor`` as for :func:`diagnose` (the fit's
     Jacobians are computed there; serial by default); ``deadline`` as for :func:`diagnose`."""
+    require("model", model, Model, "a Model (iw.load_model(name or path))")
+    require("data", data, TransferData, "a TransferData (iw.load_measurement(path))")
     base = freeze_design(model)
     new_names = [e.name for e in effects]
     library = candidate_effects(base, data, resonances_hz=())
@@ -901,6 +905,8 @@ def fit(model: Model, data: TransferData, effect_names: Sequence[str] | None = N
     and breakoff update every stage's mass and every link's wires at once, for a model
     that differs from the data in many parameters), or else the diagnosis's best,
     added and refitted jointly by :func:`fit_effects` (``deadline`` as for :func:`diagnose`)."""
+    require("model", model, Model, "a Model (iw.load_model(name or path))")
+    require("data", data, TransferData, "a TransferData (iw.load_measurement(path))")
     if effect_names or kinds:
         library = _library(freeze_design(model), data, closed)[0]
         effects = find_effects(library, effect_names) if effect_names else []

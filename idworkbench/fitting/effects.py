@@ -165,9 +165,34 @@ def candidate_effects(model: Model, data: TransferData | None = None, resonance_
             places.append(fr)
     for name in free:
         effects.extend(_resonance_effect(name, fr) for fr in places)
+    seen = _alike_chains(model, data)
     for name in model.chains:       # a chain's narrow resonances at every measured one: two 0.5 % apart are two
-        effects.extend(_chain_effects(name, model, _band(data), measured))
+        effects.extend(_chain_effects(name, model, _band(data), measured, new=name not in seen))
     return effects
+
+
+def _alike_chains(model: Model, data: TransferData | None) -> set[str]:
+    """The chains that every measured channel through them also passes through an
+    earlier chain (a drive's and a readout's, with one transfer function between them):
+    a lag, a stage or a resonance in one is the same in the other, so the library
+    offers each such element once, in the earlier chain."""
+    if data is None:
+        return set()
+    usable = data.usable.any(axis=0)          # [output, input]
+    carried = {}
+    for name in model.chains:
+        rows = [k for k, o in enumerate(data.outputs) if o == name]
+        cols = [k for k, i in enumerate(data.inputs) if i == name]
+        mask = np.zeros_like(usable)
+        mask[rows, :] = True
+        mask[:, cols] = True
+        carried[name] = frozenset(zip(*np.nonzero(mask & usable)))
+    alike, earlier = set(), []
+    for name, channels in carried.items():
+        if channels and any(carried[e] == channels for e in earlier):
+            alike.add(name)
+        earlier.append(name)
+    return alike
 
 
 def _band(data: TransferData | None) -> np.ndarray | None:
@@ -179,27 +204,30 @@ def _band(data: TransferData | None) -> np.ndarray | None:
     return f if f.size else None
 
 
-def _chain_effects(name: str, model: Model, freq_hz: np.ndarray | None, places: Sequence[float]) -> list[Effect]:
+def _chain_effects(name: str, model: Model, freq_hz: np.ndarray | None, places: Sequence[float],
+                   new: bool = True) -> list[Effect]:
     """What a measurement chain may hide: an unknown delay (the front end's, a
     calibration's), a lag, a zero and a pole (a coil driver's or whitening stage not
     modelled) near each of three places around the band, a gain where the chain
     states it as uncertain, within that, crosstalk into another stage's signal (flat,
     or inductive), a narrow resonance at each resonance place where the chain has
-    none, and, for a calibrated readout, the calibration's actuation error."""
+    none, and, for a calibrated readout, the calibration's actuation error. Not
+    ``new``: no new lag, stage or resonance (an earlier chain's are the same to the data)."""
     key = f"chains.{name}"
     chain = model.chains[name]
     delay, lag = (float(model.get(f"{key}.{f}")) for f in ("delay", "time_constant"))
     out = [Effect(f"unknown delay in chain {name}", "chain_delay", (
-               Parameter("delay", ((f"{key}.delay", 1.0),), False, 1e-4, "s", lower=-delay, prior=DELAY_PRIOR),)),
-           Effect(f"unmodelled pole (lag) in chain {name}", "chain_lag", (
-               Parameter("time constant", ((f"{key}.time_constant", 1.0),), False, 1e-4, "s", lower=-lag),))]
+               Parameter("delay", ((f"{key}.delay", 1.0),), False, 1e-4, "s", lower=-delay, prior=DELAY_PRIOR),))]
+    if new or lag:
+        out.append(Effect(f"unmodelled pole (lag) in chain {name}", "chain_lag", (
+            Parameter("time constant", ((f"{key}.time_constant", 1.0),), False, 1e-4, "s", lower=-lag),)))
     uncertainty = float(model.get(f"{key}.gain_uncertainty"))
     if uncertainty > 0:
         out.append(Effect(f"gain error of chain {name}", "chain_gain", (
             Parameter("gain", ((f"{key}.gain", 1.0),), True, 1e-3, "", lower=POSITIVE, prior=uncertainty),)))
     centre = None if freq_hz is None or not len(freq_hz) else float(np.sqrt(np.min(freq_hz) * np.max(freq_hz)))
     out += _leak_effects(name, model, centre)
-    out += _resonance_effects(name, model, places)
+    out += _resonance_effects(name, model, places if new else ())
     if chain.loop is not None and chain.loop_calibrated:
         error = float(model.get(f"{key}.calibration_actuation_error"))
         out.append(Effect(f"actuation error of the calibration of chain {name}", "chain_calibration", (
@@ -211,7 +239,7 @@ def _chain_effects(name: str, model: Model, freq_hz: np.ndarray | None, places: 
         out.append(Effect(f"{STAGE_MOVED} {name}", "chain_stage", tuple(
             Parameter(what, ((f"{key}.stage_{what}_hz", 1.0),), True, 1e-2, "", lower=POSITIVE, prior=ROOT_PRIOR)
             for what in ("zero", "pole"))))
-    elif freq_hz is not None and len(freq_hz):
+    elif new and freq_hz is not None and len(freq_hz):
         low, high = float(np.min(freq_hz)), float(np.max(freq_hz))
         for place in (low / np.sqrt(10), np.sqrt(low * high), high * np.sqrt(10)):
             out.append(Effect(f"{ROOTS} {name} near {place:.3g} Hz", "chain_roots", (

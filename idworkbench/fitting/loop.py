@@ -31,7 +31,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from ..data.measurement import TransferData
-from ..errors import WorkbenchError
+from ..errors import WorkbenchError, require
 from ..model.model import Model
 from ..physics.assembly import freeze_design
 from ..system.signals import build
@@ -119,6 +119,10 @@ def run_loop(model: Model, data: TransferData, *, closed: bool = False, max_step
     every step; ``on_step`` is told of each step as it ends (the command line prints it),
     ``on_model`` of the best model so far after each step that lowered chi2 (the command
     line writes it, so that a run stopped part-way loses nothing)."""
+    require("model", model, Model, "a Model (iw.load_model(name or path))")
+    require("data", data, TransferData, "a TransferData (iw.load_measurement(path))")
+    if isinstance(max_steps, bool) or not isinstance(max_steps, int) or max_steps < 1:
+        raise WorkbenchError(f"max_steps {max_steps!r}", key="max_steps", expected="a whole number of steps, 1 or more")
     if time_limit_s is not None and not (np.isfinite(time_limit_s) and time_limit_s >= 0):
         raise WorkbenchError(f"time limit {time_limit_s!r} s", key="time_limit_s",
                              expected="a finite number of seconds, at least 0 (or None for none)")

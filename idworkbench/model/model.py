@@ -139,6 +139,9 @@ class Model:
         heavier stage sags: ``freeze_design(model).with_values(changes)``. The caller
         says which; a change that leaves "design" values in place without
         ``recut=True`` is refused."""
+        if not isinstance(changes, Mapping):
+            raise self.error(f"changes are {type(changes).__name__}, not a mapping", None,
+                             "a dict of address -> value, e.g. {'stages.top.mass': 20.0}")
         if not changes:
             return self
         model = self

@@ -19,6 +19,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from ..errors import require
 from ..model.elements import DESIGN, DOF6, Blade, GeneralSpring, Wire
 from ..model.model import Model, Numbers
 from .rotations import rotation, rotation_vector
@@ -337,6 +338,7 @@ def freeze_design(model: Model) -> Model:
     Use it before perturbing a model that stands for built hardware: the wires were
     cut for the nominal design, so a centre-of-mass or mass error makes the stages
     move instead of silently re-cutting the wires."""
+    require("model", model, Model, "a Model (iw.load_model(name or path))")
     return model.with_values(assemble(model).design_preloads)
 
 

@@ -175,6 +175,9 @@ def model_file_form(num: np.ndarray, den: np.ndarray) -> dict:
 
 def _system(noise: Filter | control.StateSpace, what: str) -> control.StateSpace:
     """A noise or weight as a stable, proper system with one output."""
+    if not isinstance(noise, (Filter, StateSpaceFilter, control.StateSpace, control.TransferFunction)):
+        raise ModelError(f"{what} is {type(noise).__name__}", key=what,
+                         expected="a Filter (idworkbench.model.filters) or a python-control system")
     if isinstance(noise, (Filter, StateSpaceFilter)):
         if noise.relative_degree < 0:
             raise ModelError(f"{what} has more zeros than poles: an ASD model must be proper", key=what,
@@ -256,12 +259,18 @@ def optimal_blend(noises: Mapping[str, Filter | control.StateSpace], *, objectiv
     multiplied by its weight in ``weights``, and the blended noise by ``weight`` (one
     for every sensor: the inverse of a requirement, say, which asks for the blend
     nearest what the sensors allow at every frequency at once); ``band_hz`` for 'h2'."""
-    if objective not in OBJECTIVES:
+    if not isinstance(objective, str) or objective not in OBJECTIVES:
         raise ModelError(f"objective {objective!r}", key="objective", expected=" or ".join(OBJECTIVES))
+    if not isinstance(noises, Mapping):
+        raise ModelError(f"noises are {type(noises).__name__}", key="sensors",
+                         expected="a dict of sensor name -> noise ASD model (Filter or python-control system)")
     if len(noises) < 2:
         raise ModelError(f"{len(noises)} sensor(s): a blend needs two or more", key="sensors")
     if band_hz is not None:
-        band_hz = tuple(float(b) for b in band_hz)
+        try:
+            band_hz = tuple(float(b) for b in band_hz)
+        except (TypeError, ValueError):
+            raise ModelError(f"band {band_hz!r}", key="band", expected="[low, high] in Hz") from None
         if objective != "h2" or len(band_hz) != 2 or not 0 < band_hz[0] < band_hz[1] < np.inf:
             raise ModelError(f"band {band_hz}", key="band",
                              expected="[low, high] in Hz, 0 < low < high, with objective = 'h2'")

@@ -27,7 +27,7 @@ from dataclasses import dataclass, field
 import control
 import numpy as np
 
-from ..errors import ModelError, WorkbenchError, unknown_name
+from ..errors import ModelError, WorkbenchError, require, unknown_name
 from ..model.elements import DOF6, DOF_LABELS, VELOCITY_SENSORS, Actuator, Blend, Correction, Loop, Sensor, kind_of
 from ..model.filters import Filter, complementary_pair
 from ..model.model import Model
@@ -219,6 +219,7 @@ def build(model: Model, banks: Mapping[str, BankMatrix] | None = None) -> System
     bank name): the real-time system applies the matrix of the geometry it believes
     (the nominal model's, ``build(nominal).banks``) to sensors that may be placed,
     tilted or calibrated otherwise; that mismatch is the cross-coupling error."""
+    require("model", model, Model, "a Model (iw.load_model(name or path))")
     numbers = model.evaluate()
     mech = linearize(model, numbers)
     sensors = {n: _compile_sensor(n, s, mech, model) for n, s in numbers.sensors.items()}
