@@ -250,3 +250,5 @@ def test_the_loop_explains_the_real_file_through_chain_effects(dtt, pool):
     peaks = [(float(result.model.get(f"resonances.{r}.frequency_hz")), float(result.model.get(f"resonances.{r}.q")))
              for r in result.model.resonances]
     assert any(abs(f - 92.7) < 1.0 and q > 50 for f, q in peaks), peaks
+    assert any(u.startswith("channel deltal <- l1_exc") for u in result.unexplained)      # what is left, located
+    assert any(u.startswith("band ") for u in result.unexplained)

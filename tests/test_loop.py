@@ -222,6 +222,9 @@ def test_the_loop_on_data_that_cannot_judge_or_with_no_time_says_so(platform):
         run_loop(platform, data, executor=None, time_limit_s=-1.0)
     none = run_loop(platform, data, executor=None, time_limit_s=0.0)
     assert none.steps == () and "before it began" in none.stopped and none.model.history == platform.history
+    # above the noise, the result says where: the worst channels and band of the model it ends with
+    assert any(u.startswith("channel ") for u in none.unexplained) and any(u.startswith("band ") for u in none.unexplained)
+    assert "unexplained: channel" in str(none) and none.to_dict()["unexplained"] == list(none.unexplained)
 
 
 @pytest.mark.slow         # 293-393 s on two cores (measured)

@@ -237,8 +237,10 @@ def parser() -> argparse.ArgumentParser:
 
     bl = sub.add_parser("blend", help="optimal complementary filters for sensors of one degree of freedom, "
                                       "from their noise")
-    bl.add_argument("spec", help="blend specification (.toml): objective = 'hinf' or 'h2' (with band = [lo, hi] "
-                                 "Hz), an optional weight on the blended noise, and [sensors.NAME] tables with "
+    bl.add_argument("spec", help="blend specification (.toml): objective = 'mixed' (the default: the least rms "
+                                 "with the peak within peak_factor = 1.05 of the least), 'hinf' or 'h2' (with "
+                                 "band = [lo, hi] Hz), an optional weight on the blended noise, and "
+                                 "[sensors.NAME] tables with "
                                  "noise = { gain, zeros_hz, poles_hz, ... } "
                                  "(an ASD model in the model files' filter convention), an optional weight, and "
                                  "for a horizontal inertial sensor an optional tilt (rad/sqrt(Hz), read as "

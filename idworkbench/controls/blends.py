@@ -1,7 +1,10 @@
 """Blend specification files, for ``idwb blend`` (the design is
 :mod:`idworkbench.system.blends`)::
 
-    objective = "hinf"                      # or "h2", over all frequencies or in band = [lo, hi] (Hz)
+    objective = "mixed"                     # the default: the least rms with the peak within peak_factor
+                                            # (1.05) of the least; or "hinf" (the least peak), or "h2" (over
+                                            # all frequencies or in band = [lo, hi], Hz)
+    peak_factor = 1.05
     weight = { gain = 1e10, zeros_hz = [0.004], poles_hz = [0.06] }   # optional, on the blended noise
     [sensors.pos]
     noise = { gain = 1e-10 }                # an ASD model in the model files' filter convention
@@ -28,10 +31,11 @@ from ..data.noise_model import NoiseFit, fit_asd, read_asd
 from ..errors import ModelError
 from ..limits import BLEND_SENSORS, read_toml
 from ..model.filters import Filter
+from ..system.blend_design import PEAK_FACTOR
 from ..system.blends import Blend, optimal_blend, with_tilt
 from .spec import filter_table
 
-SPEC_KEYS = {"objective", "band", "sensors", "weight"}
+SPEC_KEYS = {"objective", "band", "sensors", "weight", "peak_factor"}
 SENSOR_KEYS = {"noise", "weight", "tilt"}
 MEASURED_KEYS = {"file", "channel", "scale", "integrate"}
 
@@ -47,12 +51,13 @@ class BlendSpec:
     objective: str
     band_hz: list | None
     source: str
+    peak_factor: float = PEAK_FACTOR
     fits: dict[str, NoiseFit] = field(default_factory=dict)
 
     def design(self) -> Blend:
         try:
             return optimal_blend(self.noises, objective=self.objective, weights=self.weights, weight=self.weight,
-                                 band_hz=self.band_hz)
+                                 band_hz=self.band_hz, peak_factor=self.peak_factor)
         except ModelError as err:       # the design's objection, located in the spec
             raise ModelError(err.message, file=self.source, key=err.key, expected=err.expected) from None
 
@@ -90,12 +95,16 @@ def read_blend_spec(path: str | Path) -> BlendSpec:
                                      where)
         if "weight" in table:
             weights[name] = filter_table(table["weight"], f"{where}.weight", source)
-    objective = data.get("objective", "hinf")
+    objective = data.get("objective", "mixed")
+    peak_factor = data.get("peak_factor", PEAK_FACTOR)
+    if isinstance(peak_factor, bool) or not isinstance(peak_factor, (int, float)) or not 1 <= peak_factor < float("inf"):
+        raise ModelError(f"peak_factor {peak_factor!r}", file=source, key="peak_factor",
+                         expected="a number >= 1: the peak allowed, times the least (1.05 by default)")
     band = data.get("band")
     if band is not None and not (isinstance(band, list) and all(isinstance(b, (int, float)) for b in band)):
         raise ModelError(f"band = {str(band)[:40]}", file=source, key="band", expected="[low, high] in Hz")
     weight = filter_table(data["weight"], "weight", source) if "weight" in data else None
-    return BlendSpec(noises, weights, weight, objective, band, source, fits)
+    return BlendSpec(noises, weights, weight, objective, band, source, peak_factor=float(peak_factor), fits=fits)
 
 
 def _measured(table: dict, where: str, path: Path) -> NoiseFit:

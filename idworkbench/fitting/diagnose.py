@@ -753,7 +753,7 @@ def _verdict(chi2_0: float, candidates: list[Candidate], base, alike: tuple[Alik
                 "no candidate effect is significant", [])
     if best and best.significant and best.chi2_after < CONSISTENT:
         return f"missing effect: {best.describe()}" + alike_text, []
-    where = _unexplained(base)
+    where = unexplained_parts(base)
     if best and best.significant and _explains(best, chi2_0):
         return (f"{best.effect.name} explains most of the residual (chi2 per point {chi2_0:.3g} -> "
                 f"{best.chi2_after:.3g}); add it and diagnose again for the rest"
@@ -819,7 +819,7 @@ def _centres_of_mass(system) -> dict[str, np.ndarray]:
             + d[:3] for n, d in eq.displacement.items()}
 
 
-def _unexplained(comparison) -> list[str]:
+def unexplained_parts(comparison) -> list[str]:
     """Where the residual is: the worst channels, the worst band, and the frequency at
     which those channels are most wrong relatively (chi2 would point at the sharpest
     measured resonance instead, where a small error has a large weight)."""

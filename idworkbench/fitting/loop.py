@@ -36,7 +36,7 @@ from ..model.model import Model
 from ..physics.assembly import freeze_design
 from ..system.signals import build
 from .compare import CONSISTENT, compare_arrays, json_value, model_response
-from .diagnose import Candidate, Diagnosis, diagnose, fit, fit_effects, judgeable, open_executor, past
+from .diagnose import Candidate, Diagnosis, diagnose, fit, fit_effects, judgeable, open_executor, past, unexplained_parts
 from .effects import NUISANCE_KINDS, candidate_effects, nuisances
 
 STALL = 0.5                 # a step that leaves chi2 above this fraction of where it began has stalled
@@ -91,6 +91,7 @@ class LoopResult:
     chi2_before: float
     chi2_after: float
     stopped: str                      # why the loop ended, in words
+    unexplained: tuple[str, ...] = () # above the noise: where the last model's residual is (channels, band)
 
     @property
     def consistent(self) -> bool:
@@ -99,11 +100,12 @@ class LoopResult:
     def to_dict(self) -> dict:
         return {"chi2_before": json_value(self.chi2_before), "chi2_after": json_value(self.chi2_after),
                 "consistent": self.consistent, "stopped": self.stopped,
-                "steps": [s.to_dict() for s in self.steps]}
+                "steps": [s.to_dict() for s in self.steps], "unexplained": list(self.unexplained)}
 
     def __str__(self) -> str:
         return "\n".join([str(s) for s in self.steps]
-                         + [f"chi2 per point {self.chi2_before:.4g} -> {self.chi2_after:.4g}: {self.stopped}"])
+                         + [f"chi2 per point {self.chi2_before:.4g} -> {self.chi2_after:.4g}: {self.stopped}"]
+                         + [f"  unexplained: {u}" for u in self.unexplained])
 
 
 def run_loop(model: Model, data: TransferData, *, closed: bool = False, max_steps: int = MAX_STEPS,
@@ -211,7 +213,9 @@ def _loop(current: Model, data: TransferData, closed: bool, max_steps: int, stal
                    if how == DIAGNOSIS and stalled else "")
     if chi2 <= CONSISTENT:
         stopped = f"at the noise (chi2 per point {chi2:.4g} <= {CONSISTENT})"
-    return LoopResult(current, tuple(steps), start, chi2, stopped)
+        return LoopResult(current, tuple(steps), start, chi2, stopped)
+    last = compare_arrays(model_response(build(current), data, closed=closed), data)
+    return LoopResult(current, tuple(steps), start, chi2, stopped, tuple(unexplained_parts(last)))
 
 
 def _moved_nuisance(candidate: Candidate) -> bool:

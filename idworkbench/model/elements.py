@@ -269,7 +269,8 @@ class Blend:
     (L + H = 1): a low-frequency sensor (position) and a high-frequency one (inertial)
     of the same motion in the same units. ``design = "classical"``: the pair of
     ``order`` crossing at ``crossover_hz``; ``"optimal"``: the pair optimal in
-    ``objective`` ('hinf', or 'h2' in ``band_hz``, [0, 0] for every frequency) for the
+    ``objective`` ('mixed', the default: the least rms with the peak within 1.05 x the
+    least; 'hinf'; or 'h2' in ``band_hz``, [0, 0] for every frequency) for the
     two signals' noise, ``low_noise`` and ``high_noise`` (ASDs as the blend sees them,
     in the signals' units per rtHz: a position sensor's includes the ground motion it
     reads), designed when the model is built
@@ -282,7 +283,7 @@ class Blend:
     design: str = _choice("how the filters are made", ("classical", "optimal"), default="classical")
     low_noise: Any = _filter("ASD of the low signal's noise (optimal), signal unit/rtHz")
     high_noise: Any = _filter("ASD of the high signal's noise (optimal), signal unit/rtHz")
-    objective: str = _choice("what the optimal pair minimizes", ("hinf", "h2"), default="hinf")
+    objective: str = _choice("what the optimal pair minimizes", ("mixed", "hinf", "h2"), default="mixed")
     band_hz: tuple[Value, Value] = _q("Hz", "band of an h2 pair ([0, 0]: every frequency)", shape=(2,),
                                       components=("low", "high"), default=(0.0, 0.0))
 
