@@ -406,7 +406,8 @@ def test_a_smooth_noise_is_fitted_to_its_filter():
         fit_asd([1.0, 2.0, 3.0], [1.0, -1.0, 1.0])
 
 
-@pytest.mark.parametrize("band", [(0.01, 100), (0.1, 10), (1e-3, 1e3)])
+@pytest.mark.parametrize("band", [pytest.param((0.01, 100), marks=pytest.mark.slow),
+                                  pytest.param((0.1, 10), marks=pytest.mark.slow), (1e-3, 1e3)])
 def test_a_noise_with_a_flat_floor_and_an_f2_rise_is_fitted_closer_than_a_hand_drawn_filter(band):
     """1e-8 sqrt(1 + f^-4) (a floor, rising as f^-2 below 1 Hz): from the spread start
     alone the fit had ended 150-380 % rms off (its poles at the band's ends). Now each
@@ -508,7 +509,7 @@ def _random_noise(rng) -> Filter:
     return Filter(10 ** rng.uniform(-11, -8), zeros, poles)
 
 
-@pytest.mark.parametrize("seed", [0, 1, 2])
+@pytest.mark.parametrize("seed", [0, pytest.param(1, marks=pytest.mark.slow), pytest.param(2, marks=pytest.mark.slow)])
 def test_no_classical_pair_beats_a_design_on_random_noises(seed):
     """Random pairs of noise models (three draws of two pairs): no complementary pair of
     order 1-4 at any of 25 crossovers a decade, the low-pass on either sensor, has a

@@ -159,6 +159,7 @@ def test_effect_names_are_found_and_unknown_ones_refused(nominal):
     assert len(candidate_effects(nominal, measure(nominal, 0))) >= 40
 
 
+@pytest.mark.slow       # 7 s: a local Dask cluster's start-up
 def test_dask_cluster_gives_the_same_ranking(nominal):
     distributed = pytest.importorskip("distributed")
     data = measure(nominal.with_values({"sensors.geo_v3.gain": 276.0 * 1.03}, recut=True), 3)

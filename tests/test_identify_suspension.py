@@ -62,6 +62,7 @@ def test_channels_fit_to_the_noise(identified):
     assert "channel_errors" in result.to_dict() and "order chosen" in str(result)
 
 
+@pytest.mark.slow       # 14 s: the identification rerun in other units
 def test_the_answer_does_not_depend_on_units():
     """The same data in nm/uN (1e3 times m/N) with every output and input rescaled
     apart as well (factors 1e-9 to 1e9): the same modes to 1e-8 and the same per-channel

@@ -105,6 +105,7 @@ def sympy_model():
     return x, np.array(f_hess(x), dtype=float), mass, j
 
 
+@pytest.mark.slow       # 11 s; the slack-wire equilibrium below runs by default
 def test_equilibrium_stiffness_and_mass_term_by_term():
     x, k_sym, m_sym, j = sympy_model()
     mech = iw.linearize(idworkbench_model())
