@@ -608,10 +608,10 @@ def test_a_design_that_loses_to_a_baseline_returns_the_baseline_and_says_so(monk
     real = blends.solve
 
     def spoiled(basis, magnitude, **kw):
-        x, least, h2 = real(basis, magnitude, **kw)
+        x, least = real(basis, magnitude, **kw)
         bad = np.zeros_like(x)
         bad[1, 0] = 1.0
-        return bad, least, h2
+        return bad, least
 
     monkeypatch.setattr(blends, "solve", spoiled)
     blend = optimal_blend({"pos": POS, "geo": GEO}, objective="hinf")

@@ -18,7 +18,7 @@ So on a frequency grid
   blended noise never above the noisiest sensor at any frequency, the same with cones,
 
 each solved by cvxpy with Clarabel to its global optimum for those poles. The grid
-runs two decades beyond the basis each way, with DC and infinite frequency as points of
+runs a decade beyond the basis each way, with DC and infinite frequency as points of
 their own (where the filters are the constants sum_k c_ik + d_i and d_i), so no peak
 hides outside it. The design is then judged anew on the fine grid of
 :func:`idworkbench.system.blends._norm`, never by the solver's numbers.
@@ -77,6 +77,7 @@ class Basis:
 
     @property
     def band_hz(self) -> tuple[float, float]:
+        """The lowest and highest pole (Hz): where the rms is taken and crossovers are tried."""
         return float(self.poles_hz[0]), float(self.poles_hz[-1])
 
     def response(self, freq_hz) -> np.ndarray:
@@ -121,13 +122,13 @@ def grid_weights(freq_hz: np.ndarray, band_weight: np.ndarray | None) -> np.ndar
 
 
 def solve(basis: Basis, magnitude: np.ndarray, *, objective: str, h2_weights: np.ndarray,
-          peak_factor: float = PEAK_FACTOR, cap: np.ndarray | None = None) -> tuple[np.ndarray, float, float]:
+          peak_factor: float = PEAK_FACTOR, cap: np.ndarray | None = None) -> tuple[np.ndarray, float]:
     """The coefficients (rows per sensor) of the filters for the weighted noises'
     ``magnitude`` [sensor, f] on the basis's grid, for 'hinf' (the least peak, then
     the least rms within TIE of it), 'mixed' (the least rms with the peak within
     ``peak_factor`` of the least), or 'h2' (the least rms, with the blended noise at
-    most ``cap`` [f] if given). Returns the coefficients, the least peak found (nan for
-    'h2') and the squared H2 norm on the grid, all in the units of ``magnitude``."""
+    most ``cap`` [f] if given). Returns the coefficients and the least peak found (nan
+    for 'h2', in the units of ``magnitude``)."""
     n_sensors, n_coef = magnitude.shape[0], basis.phi.shape[1]
     scale = float(np.max(magnitude))
     m = magnitude / scale
@@ -152,8 +153,7 @@ def solve(basis: Basis, magnitude: np.ndarray, *, objective: str, h2_weights: np
     x = y.value.copy()
     x[-1] = np.r_[1.0, np.zeros(n_coef - 1)] - x[:-1].sum(axis=0)      # complementary to rounding, not to the
                                                                         # solver's tolerance
-    power = np.sum(np.abs(basis.phi @ x.T) ** 2 * m.T ** 2, axis=1)
-    return x, least * scale, float(np.sum(h2_weights * power)) * scale ** 2
+    return x, least * scale
 
 
 def _solved(problem: cp.Problem) -> None:

@@ -318,7 +318,7 @@ def _static_blend(objective: str, names: tuple[str, ...], noises: list[control.S
     return Blend(objective, names, filters, tuple(judged), achieved, achieved, _norm(filters, noises, "hinf"),
                  _rms(filters, noises, band), band, "constant filters", {"constant filters": achieved}, band_hz,
                  ("the noises are all flat: the best blend is constant, each sensor weighed by the inverse of its "
-                  "noise power (the rms is per sqrt(Hz) of band: over 0-1 Hz)",))
+                  "noise power (the rms, of flat noises, over 0-1 Hz)",))
 
 
 @dataclass(frozen=True)
@@ -338,7 +338,7 @@ class _Candidates:
         self.names, self.noises, self.objective, self.band_hz = names, noises, objective, band_hz
         # at least a little above the least peak: held at it exactly, the rms has no room (infeasible)
         self.basis, self.peak_factor = basis, max(peak_factor, 1 + 2 * TIE)
-        self.rms_band = band_hz or (float(basis.poles_hz[0]), float(basis.poles_hz[-1]))
+        self.rms_band = band_hz or basis.band_hz
         self.judged = noises if band_hz is None else [_band_pass(band_hz) * n for n in noises]
         self.magnitude = np.array([_magnitude(n, basis.freq_hz) for n in noises])
         self.h2_weights = self._weights(basis.freq_hz)
@@ -399,7 +399,7 @@ class _Candidates:
         for _ in range(REFINE + 1):
             m = magnitude(basis.freq_hz)
             cap = np.max(m, axis=0) * (1 - CAP_MARGIN) if self.objective == "h2" else None
-            x, least, _ = solve(basis, m, objective=self.objective, h2_weights=self._weights(basis.freq_hz),
+            x, least = solve(basis, m, objective=self.objective, h2_weights=self._weights(basis.freq_hz),
                                 peak_factor=self.peak_factor * (1 - CAP_MARGIN), cap=cap)
             blended = np.sum(np.abs(basis.response(GRID_HZ) @ x.T) ** 2 * fine_power, axis=1)
             # the bound judged: the noisiest sensor, the peak allowed, or (for 'hinf', whose
@@ -456,7 +456,7 @@ class _Candidates:
         out = {}
         f = self.basis.freq_hz[1:-1]
         m2, w = self.magnitude[:, 1:-1] ** 2, self.h2_weights[1:-1]
-        lo, hi = np.log10(self.basis.poles_hz[0]), np.log10(self.basis.poles_hz[-1])
+        lo, hi = np.log10(self.basis.band_hz)
         crossovers = np.logspace(lo, hi, int(10 * (hi - lo)) + 1)
         for order in range(1, 5):
             low, high = (np.abs(r) ** 2 for r in _pair_response(crossovers[:, None], order, f[None, :]))
